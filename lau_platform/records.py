@@ -1,0 +1,111 @@
+"""Self-describing run records: every signal with its unit, plus config, seed and version.
+
+A record is written as ``<name>.npz`` (numpy; one array per signal plus a ``__meta__`` JSON
+string) and, alongside, ``<name>.mat`` (MATLAB v5, via scipy) so that a lab can open it without
+this package. Both files hold the same signals; units and metadata are in ``__meta__`` (npz)
+and in the ``meta_json`` / ``units`` variables (mat).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.io
+
+from lau_platform import __version__
+from lau_platform.errors import RecordError
+
+_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+
+@dataclass
+class Record:
+    """Signals of one run (equal-length 1-D arrays unless noted) with units and metadata."""
+
+    scenario: str
+    seed: int
+    config: Mapping[str, Any]
+    signals: dict[str, np.ndarray] = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def add(self, name: str, values: Any, unit: str) -> None:
+        """Add signal ``name`` (a MATLAB-safe identifier) with its unit."""
+        if not _NAME_RE.match(name):
+            raise RecordError(f"signal name must be an identifier, got {name!r}")
+        self.signals[name] = np.asarray(values)
+        self.units[name] = unit
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.signals[name]
+        except KeyError as exc:
+            raise RecordError(
+                f"record {self.scenario!r} has no signal {name!r}; it has: "
+                + ", ".join(sorted(self.signals))
+            ) from exc
+
+    def metadata(self) -> dict[str, Any]:
+        return {
+            "scenario": self.scenario,
+            "seed": self.seed,
+            "package": "lau_platform",
+            "version": __version__,
+            "config": self.config,
+            "units": self.units,
+            **self.meta,
+        }
+
+    def save(self, path_stem: str | Path, *, mat: bool = True) -> list[Path]:
+        """Write ``<stem>.npz`` (and ``<stem>.mat``); returns the paths written."""
+        stem = Path(path_stem)
+        stem.parent.mkdir(parents=True, exist_ok=True)
+        meta_json = json.dumps(self.metadata(), default=_json_default)
+        out = [stem.with_suffix(".npz")]
+        try:
+            np.savez_compressed(out[0], __meta__=np.array(meta_json), **self.signals)
+            if mat:
+                out.append(stem.with_suffix(".mat"))
+                scipy.io.savemat(
+                    out[1],
+                    {**self.signals, "meta_json": meta_json,
+                     "units": {k: v for k, v in self.units.items()}},
+                    do_compression=True,
+                )
+        except OSError as exc:
+            raise RecordError(f"cannot write record {stem}: {exc}") from exc
+        return out
+
+
+def load_record(path: str | Path) -> Record:
+    """Read a record written by :meth:`Record.save` (the ``.npz`` file)."""
+    p = Path(path)
+    if p.suffix != ".npz":
+        p = p.with_suffix(".npz")
+    try:
+        with np.load(p, allow_pickle=False) as data:
+            meta = json.loads(str(data["__meta__"]))
+            signals = {k: data[k] for k in data.files if k != "__meta__"}
+    except (OSError, KeyError, ValueError) as exc:
+        raise RecordError(f"{p}: not a lau_platform record ({exc})") from exc
+    rec = Record(scenario=meta.pop("scenario"), seed=meta.pop("seed"), config=meta.pop("config"))
+    rec.units = meta.pop("units")
+    meta.pop("package", None)
+    meta.pop("version", None)
+    rec.signals = signals
+    rec.meta = meta
+    return rec
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -1,0 +1,85 @@
+"""Config validation: each kind of mistake gives one line naming the key, exit code 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lau_platform.config import build, read_toml
+from lau_platform.errors import ConfigError
+from lau_platform.params import BenchConfig
+from tests.conftest import BENCH_TOML
+
+
+def _mutated(tmp_path: Path, old: str, new: str) -> Path:
+    text = BENCH_TOML.read_text()
+    assert old in text, f"fixture line {old!r} not in the bench config"
+    p = tmp_path / "bad.toml"
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+def test_bench_config_loads_with_table_2_1_values(bench: BenchConfig) -> None:
+    assert bench.plant.mass_kg == 1.3174
+    assert bench.plant.area_m2 == 3.1466e-4
+    assert bench.plant.c_damp_n_s_m == 27.365
+    # 16-bit DACs, section 2.1: 30.51 ubar and 40.58 uA per LSB (printed truncated).
+    assert bench.dac.pressure_bar.lsb == pytest.approx(30.51e-6, rel=1e-3)
+    assert bench.dac.current_a.lsb == pytest.approx(40.58e-6, rel=1e-3)
+    # K_current = 0.91286, eq. (2.19); 1/K_current = 1.0955, eq. (3.59)
+    assert bench.current.k_current == pytest.approx(0.91286, rel=1e-5)
+    assert 1.0 / bench.current.k_current == pytest.approx(1.0955, rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key", "fragment"),
+    [
+        ("mass_kg = 1.3174", "mass_kg = 1.3174\nmass_lb = 3.0", "plant.mass_lb", "no such key"),
+        ("mass_kg = 1.3174", "", "plant.mass_kg", "missing"),
+        ("mass_kg = 1.3174", 'mass_kg = "heavy"', "plant.mass_kg", "a number"),
+        ("mass_kg = 1.3174", "mass_kg = -1.0", "plant.mass_kg", "(0.01, 100] kg"),
+        ("bits = 16", "bits = 16.5", "dac.pressure_bar.bits", "an integer"),
+        ('model = "ou"', 'model = "pink"', "pressure_disturbance.model", "one of 'ou'"),
+        ("enabled = true", "enabled = 1", "pressure_disturbance.enabled", "true or false"),
+    ],
+)
+def test_each_kind_of_mistake_names_key_and_range(
+    tmp_path: Path, old: str, new: str, key: str, fragment: str
+) -> None:
+    bad = _mutated(tmp_path, old, new)
+    with pytest.raises(ConfigError) as info:
+        build(BenchConfig, read_toml(bad), source=str(bad))
+    msg = str(info.value)
+    assert info.value.key == key
+    assert key in msg and fragment in msg
+    assert "\n" not in msg
+
+
+def test_cross_field_check_dac_range(tmp_path: Path) -> None:
+    bad = _mutated(tmp_path, "max_value = 2.0", "max_value = -1.0")
+    with pytest.raises(ConfigError, match=r"dac\.pressure_bar\.max_value: expected a number > "):
+        build(BenchConfig, read_toml(bad), source=str(bad))
+
+
+def test_cli_reports_config_error_in_one_line_with_exit_2(tmp_path: Path) -> None:
+    bad = _mutated(tmp_path, "ts_s = 1.0e-4", "ts_s = 5.0")
+    proc = subprocess.run(
+        [sys.executable, "-m", "lau_platform.cli", "run", "constant-pressure", "--config",
+         str(bad), "--duration", "0.01", "--out", str(tmp_path / "o")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "simulation.ts_s" in lines[0] and "[1e-06, 0.01] s" in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_toml_syntax_error_is_one_line(tmp_path: Path) -> None:
+    p = tmp_path / "broken.toml"
+    p.write_text("[plant\nmass_kg = 1")
+    with pytest.raises(ConfigError, match="valid TOML"):
+        read_toml(p)
