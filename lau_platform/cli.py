@@ -64,7 +64,6 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from lau_platform import config as cfg
     from lau_platform.scenarios import RunContext, get
 
     spec = get(args.scenario)

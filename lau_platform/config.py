@@ -63,10 +63,7 @@ def describe_range(meta: Mapping[str, Any]) -> str:
     right = ")" if meta.get("hi_open") else "]"
     lo_s = "-inf" if lo is None else f"{lo:g}"
     hi_s = "inf" if hi is None else f"{hi:g}"
-    if lo is None and hi is None:
-        text = "a number"
-    else:
-        text = f"a number in {left}{lo_s}, {hi_s}{right}"
+    text = "a number" if lo is None and hi is None else f"a number in {left}{lo_s}, {hi_s}{right}"
     return f"{text} {unit}".rstrip()
 
 

@@ -8,6 +8,7 @@ Table and equation numbers refer to the thesis (see ``../shared/PARAMETERS.md``)
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 from lau_platform.config import choice, quantity
@@ -171,7 +172,7 @@ class MagneticConfig:
             if len(x) != len(f):
                 raise ConfigError(f"{prefix}.{fs}", f"a list of {len(x)} values (as {xs})",
                                   list(f), source)
-            if any(b <= a for a, b in zip(x, x[1:], strict=False)):
+            if any(b <= a for a, b in itertools.pairwise(x)):
                 raise ConfigError(f"{prefix}.{xs}", "strictly increasing positions", list(x),
                                   source)
 
