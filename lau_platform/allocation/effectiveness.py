@@ -1,0 +1,257 @@
+"""Effectiveness model of the LAU platform: what the units can do, kept apart from the method.
+
+This module says *what* the actuators can produce; :mod:`~lau_platform.allocation.qp` and
+:mod:`~lau_platform.allocation.pseudo_inverse` say *how* a commanded wrench is shared among
+them (the split PX4's control allocator makes between effectiveness and allocation method).
+
+Sign convention (right-handed platform frame, origin at the platform reference point, z up):
+unit ``i`` pushes upward with force ``f_i`` at its attachment point ``(x_i, y_i)``. The wrench
+``tau = [Fz, Mx, My]`` about the reference point is ``r x F`` summed over the units, with
+``r = (x_i, y_i, 0)`` and ``F = (0, 0, f_i)``::
+
+    Fz = sum f_i,   Mx = sum y_i f_i,   My = -sum x_i f_i          tau = B f   (thesis 3.9)
+
+so ``B`` has the columns ``[1, y_i, -x_i]``. By virtual work the unit mover heights follow from
+the pose ``q = [z, rx, ry]`` (small angles) through the same matrix: ``z_units = B^T q``, i.e.
+``z_i = z + y_i rx - x_i ry`` (a positive ``rx`` lifts the units with ``y_i > 0``).
+
+Unit force bookkeeping (docs/platform.md): ``f_i`` is the force the unit applies to the rigid
+body *beyond its own magnetic force*, which its agent compensates (4.64-4.68); gravity of the
+whole rigid body (platform, payload and movers) is the coordinator's business.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lau_platform import lau_model
+from lau_platform.errors import AllocationError
+
+#: Names of the three vertical degrees of freedom, in wrench / pose order.
+DOF_NAMES = ("z", "rx", "ry")
+WRENCH_NAMES = ("Fz", "Mx", "My")
+#: Relative singular-value threshold below which a direction counts as not producible.
+RANK_TOL = 1e-9
+
+
+def effectiveness_matrix(x_m: Sequence[float], y_m: Sequence[float]) -> np.ndarray:
+    """B (3 x N) mapping vertical unit forces to ``[Fz, Mx, My]`` (module doc, thesis 3.9)."""
+    x = np.asarray(x_m, dtype=float)
+    y = np.asarray(y_m, dtype=float)
+    if x.ndim != 1 or x.shape != y.shape or x.size == 0:
+        raise AllocationError(
+            f"attachment points: expected two equal-length 1-D lists of x and y, got shapes "
+            f"{x.shape} and {y.shape}"
+        )
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise AllocationError("attachment points: expected finite coordinates, got NaN or inf")
+    return np.vstack([np.ones_like(x), y, -x])
+
+
+def numerical_rank(b: np.ndarray) -> int:
+    """Rank of ``b`` with the relative tolerance :data:`RANK_TOL`."""
+    if b.size == 0:
+        return 0
+    s = np.linalg.svd(b, compute_uv=False)
+    return int(np.sum(s > RANK_TOL * max(1.0, float(s[0]))))
+
+
+def holdable_dofs(b: np.ndarray, priority: Sequence[int] = (0, 1, 2)) -> tuple[int, ...]:
+    """The DoFs that can be commanded independently, chosen greedily in ``priority`` order.
+
+    A set S of wrench components can be produced independently iff the rows S of ``b`` have
+    full row rank |S|. With two units left of three (say at ``(+-a, -c)``) the rows Fz and Mx
+    are proportional, so z and ry can be held but rx then follows z.
+    """
+    held: list[int] = []
+    for k in priority:
+        trial = [*held, k]
+        if numerical_rank(b[trial, :]) == len(trial):
+            held.append(k)
+    return tuple(sorted(held))
+
+
+def check_rank(b: np.ndarray, x_m: Sequence[float], y_m: Sequence[float]) -> None:
+    """Refuse a geometry that cannot produce every wrench ``[Fz, Mx, My]``.
+
+    Raises :class:`AllocationError` saying why: too few units, or points on one line (which
+    cannot make a moment about that line).
+    """
+    n = b.shape[1]
+    r = numerical_rank(b)
+    if r == 3:
+        return
+    if n < 3:
+        raise AllocationError(
+            f"geometry: expected at least 3 units in service to produce [Fz, Mx, My], got {n}"
+        )
+    pts = ", ".join(f"({x:.4g}, {y:.4g})" for x, y in zip(x_m, y_m, strict=True))
+    held = ", ".join(DOF_NAMES[k] for k in holdable_dofs(b))
+    raise AllocationError(
+        f"geometry: expected attachment points not all on one line (rank 3), got rank {r} for "
+        f"points {pts} m; only {held or 'nothing'} could be held"
+    )
+
+
+@dataclass(frozen=True)
+class ActuatorRange:
+    """What one unit's actuators can deliver (DAC ranges, section 2.1), nominal per unit."""
+
+    area_m2: float           # chamber cross-section A (2.8)
+    p_min_bar: float         # lowest pressure setpoint (DAC / regulator)
+    p_max_bar: float         # highest pressure setpoint (DAC, never above supply)
+    i_max_a: float           # largest coil current magnitude reached (DAC max * K_current, 2.19)
+
+    def validate(self) -> None:
+        if not (self.area_m2 > 0 and self.p_max_bar > self.p_min_bar and self.i_max_a >= 0):
+            raise AllocationError(
+                f"actuator range: expected area > 0, p_max > p_min, i_max >= 0, got {self}"
+            )
+
+
+def force_limits(x_mm: Sequence[float], ranges: Sequence[ActuatorRange],
+                 coil_ok: Sequence[bool] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-unit bounds (f_min, f_max) in N of the force ``f_i`` at the current positions.
+
+    ``u_i = p A + K_motor(x) i`` (2.8), (2.15); the agent compensates F_magnetic,avg(x) (2.7),
+    so the force left for the platform is ``f_i = u_i - F_mag,avg(x_i)``. The guarded
+    polynomials of :mod:`lau_platform.lau_model` are used (the printed ones are unsafe above
+    4.5 mm). ``coil_ok[i] = False`` (coil fault) removes the coil's share.
+    """
+    n = len(ranges)
+    if len(x_mm) != n:
+        raise AllocationError(f"force limits: expected {n} unit positions, got {len(x_mm)}")
+    lo = np.empty(n)
+    hi = np.empty(n)
+    for i, (x, r) in enumerate(zip(x_mm, ranges, strict=True)):
+        fmag = lau_model.guarded_f_mag_avg(float(x))
+        coil = 0.0 if (coil_ok is not None and not coil_ok[i]) else (
+            lau_model.guarded_k_motor(float(x)) * r.i_max_a)
+        lo[i] = r.p_min_bar * 1e5 * r.area_m2 - coil - fmag
+        hi[i] = r.p_max_bar * 1e5 * r.area_m2 + coil - fmag
+    return lo, hi
+
+
+def weighted_pinv(b: np.ndarray, w_inv: np.ndarray | None = None) -> np.ndarray:
+    """Weighted pseudo-inverse B^I = W^-1 B^T (B W^-1 B^T)^-1, thesis (3.12).
+
+    ``w_inv`` is the diagonal of W^-1 (unit weights of (3.10)); None means W = I. ``b`` must
+    have full row rank.
+    """
+    wi = np.ones(b.shape[1]) if w_inv is None else np.asarray(w_inv, dtype=float)
+    bw = b * wi  # B W^-1 (columns scaled)
+    return bw.T @ np.linalg.inv(bw @ b.T)
+
+
+@dataclass(frozen=True)
+class EffectivenessModel:
+    """B from the geometry, with the in-service mask applied (columns of units out removed).
+
+    ``b_full`` has every unit; ``b`` only the units in service (``active`` are their indices).
+    Construction runs the rank check on the units in service unless ``allow_deficient``: a
+    platform that lost a unit keeps running on the DoFs it can still hold
+    (:attr:`held_dofs`), which is a decision the caller makes explicitly.
+    """
+
+    x_m: tuple[float, ...]
+    y_m: tuple[float, ...]
+    in_service: tuple[bool, ...]
+    allow_deficient: bool = False
+    b_full: np.ndarray = field(init=False, repr=False, compare=False)
+    b: np.ndarray = field(init=False, repr=False, compare=False)
+    active: np.ndarray = field(init=False, repr=False, compare=False)
+    rank: int = field(init=False, compare=False)
+    held_dofs: tuple[int, ...] = field(init=False, compare=False)
+
+    def __post_init__(self) -> None:
+        b_full = effectiveness_matrix(self.x_m, self.y_m)
+        n = b_full.shape[1]
+        if len(self.in_service) != n:
+            raise AllocationError(
+                f"in-service mask: expected {n} flags (one per unit), got {len(self.in_service)}"
+            )
+        active = np.flatnonzero(np.asarray(self.in_service, dtype=bool))
+        b = b_full[:, active]
+        if not self.allow_deficient:
+            check_rank(b, [self.x_m[i] for i in active], [self.y_m[i] for i in active])
+        for name, val in (("b_full", b_full), ("b", b), ("active", active),
+                          ("rank", numerical_rank(b)), ("held_dofs", holdable_dofs(b))):
+            object.__setattr__(self, name, val)
+        b_full.setflags(write=False)
+        b.setflags(write=False)
+        active.setflags(write=False)
+
+    @property
+    def n_units(self) -> int:
+        return len(self.x_m)
+
+    @property
+    def full_rank(self) -> bool:
+        return self.rank == 3
+
+    def with_mask(self, in_service: Sequence[bool], allow_deficient: bool | None = None
+                  ) -> EffectivenessModel:
+        """The same geometry with another in-service mask."""
+        allow = self.allow_deficient if allow_deficient is None else allow_deficient
+        return EffectivenessModel(self.x_m, self.y_m, tuple(bool(v) for v in in_service), allow)
+
+    def unit_heights(self, pose: Sequence[float]) -> np.ndarray:
+        """Small-angle unit heights z_i = z + y_i rx - x_i ry = (B^T q)_i for every unit."""
+        return self.b_full.T @ np.asarray(pose, dtype=float)
+
+    def held_dof_names(self) -> tuple[str, ...]:
+        return tuple(DOF_NAMES[k] for k in self.held_dofs)
+
+    def static_load_share(self, wrench: Sequence[float],
+                          w_inv: Sequence[float] | None = None) -> np.ndarray:
+        """Preferred static share (trim) f_ref of ``wrench`` over all units (zeros if out).
+
+        The weighted minimum-norm solution of ``B f = wrench`` (3.11)-(3.12) with c = 0. For
+        three units it is the unique solution; with a rank-deficient set the least-squares
+        solution (minimum ||B f - wrench||, then minimum norm).
+        """
+        f = np.zeros(self.n_units)
+        tau = np.asarray(wrench, dtype=float)
+        wi = None if w_inv is None else np.asarray(w_inv, dtype=float)[self.active]
+        if self.full_rank:
+            f[self.active] = weighted_pinv(self.b, wi) @ tau
+        else:
+            s = np.ones(self.b.shape[1]) if wi is None else np.sqrt(wi)
+            f[self.active] = s * np.linalg.lstsq(self.b * s, tau, rcond=None)[0]
+        return f
+
+
+def rate_window(f_prev: np.ndarray, df: np.ndarray, f_min: np.ndarray, f_max: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Effective box ``[lo, hi]`` = force limits intersected with ``|f - f_prev| <= df``.
+
+    When the rate window lies wholly outside the force limits (the position moved the limits
+    past the previous force) the force limits win: the window is clipped into them, so the
+    box is never empty. Raises if a force limit is itself empty or not finite.
+    """
+    if np.any(~np.isfinite(f_min)) or np.any(~np.isfinite(f_max)) or np.any(f_max < f_min):
+        bad = [i for i in range(len(f_min)) if not f_min[i] <= f_max[i]]
+        raise AllocationError(
+            "force limits: expected finite f_min <= f_max per unit, got "
+            + ", ".join(f"unit {i}: [{f_min[i]:g}, {f_max[i]:g}] N" for i in bad)
+        )
+    lo = np.minimum(np.maximum(f_prev - df, f_min), f_max)
+    hi = np.maximum(np.minimum(f_prev + df, f_max), f_min)
+    return lo, hi
+
+
+def describe_units(idx: Sequence[int]) -> str:
+    return ", ".join(f"unit{i}" for i in idx) or "none"
+
+
+def pairwise_distances(x_m: Sequence[float], y_m: Sequence[float]) -> float:
+    """Smallest distance between two attachment points (m), for config validation."""
+    pts = list(zip(x_m, y_m, strict=True))
+    if len(pts) < 2:
+        return float("inf")
+    return min(float(np.hypot(a[0] - b[0], a[1] - b[1]))
+               for a, b in itertools.combinations(pts, 2))
