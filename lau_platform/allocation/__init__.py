@@ -34,10 +34,13 @@ class AllocationWeights:
     r: float
 
     def validate(self) -> None:
-        if not (all(v > 0 for v in self.w) and self.r >= 0):
+        """w >= 0 (a zero weight drops a DoF that cannot be held); r > 0 keeps the QP strictly
+        convex whatever the geometry (r = 0 only with every w > 0)."""
+        ok = len(self.w) == 3 and all(v >= 0 for v in self.w) and self.r >= 0
+        if not ok or (self.r == 0 and not all(v > 0 for v in self.w)):
             raise AllocationError(
-                f"allocation weights: expected w > 0 (3 values) and r >= 0, got w={self.w}, "
-                f"r={self.r}"
+                f"allocation weights: expected 3 weights w >= 0 and r > 0 (or r = 0 with all "
+                f"w > 0), got w={self.w}, r={self.r}"
             )
 
 
@@ -81,7 +84,8 @@ class Allocator(Protocol):
     def allocate(self, tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray,
                  f_max: np.ndarray, f_ref: np.ndarray) -> AllocationResult: ...
 
-    def set_model(self, model: EffectivenessModel) -> None: ...
+    def set_model(self, model: EffectivenessModel,
+                  weights: AllocationWeights | None = None) -> None: ...
 
 
 def finish(model: EffectivenessModel, tau_c: np.ndarray, f_act: np.ndarray, lo: np.ndarray,

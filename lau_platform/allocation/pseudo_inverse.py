@@ -77,9 +77,14 @@ class PseudoInverseAllocator:
         self.model = model
         self._w_axis = np.asarray(weights.w, dtype=float)
 
-    def set_model(self, model: EffectivenessModel) -> None:
-        """Change the in-service mask or geometry (takes effect on the next call)."""
+    def set_model(self, model: EffectivenessModel,
+                  weights: AllocationWeights | None = None) -> None:
+        """Change the in-service mask or geometry and weights (for the next call)."""
         self.model = model
+        if weights is not None:
+            weights.validate()
+            self.weights = weights
+            self._w_axis = np.asarray(weights.w, dtype=float)
 
     def allocate(self, tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray,
                  f_max: np.ndarray, f_ref: np.ndarray) -> AllocationResult:

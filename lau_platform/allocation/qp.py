@@ -82,12 +82,19 @@ class QpAllocator:
         self.set_model(model)
 
     # -- set-up (once per mask) -------------------------------------------------------------
-    def set_model(self, model: EffectivenessModel) -> None:
-        """Use another in-service mask or geometry; rebuilds the persistent solver now.
+    def set_model(self, model: EffectivenessModel,
+                  weights: AllocationWeights | None = None) -> None:
+        """Use another in-service mask or geometry (and weights); rebuilds the solver now.
 
         Called when a unit goes out of service, so the next :meth:`allocate` (the same
         coordinator tick) already redistributes over the remaining units.
         """
+        if weights is not None:
+            weights.validate()
+            self.weights = weights
+            self._wv = np.asarray(weights.w, dtype=float)
+            self._w2 = self._wv ** 2
+            self._r2 = float(weights.r) ** 2
         if self.df_n.shape != (model.n_units,):
             raise AllocationError(
                 f"rate limits: expected {model.n_units} values (one per unit), got "

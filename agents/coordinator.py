@@ -1,0 +1,312 @@
+"""Platform coordinator (issue 5): pose control of z, rx, ry and allocation to the N units.
+
+Pure logic, no transport: one :meth:`Coordinator.tick` takes the platform pose (triple-beam
+interferometer) and one :class:`UnitReport` per unit, and returns the force command of every
+unit. Per tick, in this order:
+
+1. Faults: a unit reporting an actuator fault (or configured out) leaves service *now*: its
+   column is removed from B, its force is frozen at its last command (the agent holds its
+   pressure; the coil is gone), and the QP redistributes in this same tick. With three units
+   the DoFs that can still be held are chosen by priority z, rx, ry
+   (:func:`~lau_platform.allocation.effectiveness.holdable_dofs`); the others get zero weight.
+2. Setpoint profile per DoF (4.1-4.4): rate limit, then the first-order filter with pole
+   e^(-w_c Ts). The rate limits share the unit speed budget: ``v_z = s_z v``,
+   ``v_rx = s_rx v / max|y_i|``, ``v_ry = s_ry v / max|x_i|`` with ``s_z + s_rx + s_ry <= 1``,
+   so ``|z_i'| <= v_z + |y_i| v_rx + |x_i| v_ry <= v`` for every unit (the filter has a
+   positive impulse response and cannot raise the rate).
+3. LQR with integrator per DoF (4.69-4.75) on ``q'' = -a_k q' + v_k``, states scaled to nm /
+   nrad, plus the reference's speed and acceleration as feedforward.
+4. Feedback linearisation of the rigid body (4.64-4.68 for the platform):
+   ``tau_c = -G + M_q v + (D - M_q diag(a)) q' - B F_d``: gravity of plate, payload and
+   movers; the inertia; the damping coupling beyond the diagonal the LQR model keeps; and the
+   units' reported disturbance estimates mapped through the geometry (the agents compensate
+   only their own magnetic force; docs/platform.md, force bookkeeping).
+5. Allocation of ``tau_c`` minus the frozen forces of units out of service, within per-unit
+   limits from the actuator ranges at the current positions and a rate limit per tick.
+6. Anti-windup: a DoF's integrator does not integrate while the last allocation left a part
+   of its wrench unallocated (above ``antiwindup_tol``) or while the DoF is not held.
+
+LQR design: a thin scipy DARE design (:func:`design_lqr_integrator`), reproducing the thesis'
+(4.73); to be replaced by the control branch's design function when it lands.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg, signal
+
+from lau_platform.allocation import AllocationResult, AllocationWeights
+from lau_platform.allocation.effectiveness import (
+    DOF_NAMES,
+    ActuatorRange,
+    EffectivenessModel,
+    force_limits,
+)
+from lau_platform.allocation.pseudo_inverse import PseudoInverseAllocator
+from lau_platform.allocation.qp import QpAllocator
+from lau_platform.errors import DesignError, UsageError
+from lau_platform.platform_params import DofLqrConfig, PlatformConfig
+
+#: State scaling of the LQR design (4.70): m -> nm, rad -> nrad.
+LQR_SCALE = 1e9
+
+
+def design_lqr_integrator(a_damp: float, ts_s: float, w: DofLqrConfig,
+                          scale: float = LQR_SCALE) -> tuple[np.ndarray, np.ndarray]:
+    """LQR gain K (1 x 3) and continuous closed-loop eigenvalues, thesis (4.69)-(4.75).
+
+    Model ``z' = [[0, 1, 0], [0, -a, 0], [-1, 0, 0]] z + [0, 1, 0]^T v`` with
+    ``z = [position, speed, integral(r0 - position)]``, scaled by ``scale`` (4.70), ZOH at
+    ``ts_s``, discrete Riccati (scipy). The law is ``v = -K (scale * z)``.
+    """
+    a = np.array([[0.0, 1.0, 0.0], [0.0, -a_damp, 0.0], [-1.0, 0.0, 0.0]])
+    b = np.array([[0.0], [1.0], [0.0]]) * scale  # the scaled model: T B, T = scale * I
+    ad, bd, *_ = signal.cont2discrete((a, b, np.eye(3), np.zeros((3, 1))), ts_s, method="zoh")
+    q = np.diag([w.q_pos, w.q_vel, w.q_int])
+    r = np.array([[w.r]])
+    try:
+        p = linalg.solve_discrete_are(ad, bd, q, r)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"LQR: discrete Riccati equation has no stabilising solution for "
+                          f"a={a_damp}, Ts={ts_s}, weights {w}") from exc
+    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
+    eig_z = np.linalg.eigvals(ad - bd @ k)
+    if np.any(np.abs(eig_z) >= 1.0):
+        raise DesignError(f"LQR: closed loop not stable for weights {w} (|z| = "
+                          f"{np.abs(eig_z).max():.6f})")
+    return k.ravel(), np.log(eig_z.astype(complex)) / ts_s
+
+
+@dataclass(frozen=True, slots=True)
+class UnitReport:
+    """What a unit's agent reports each coordinator tick."""
+
+    x_mm: float          # mover position (EKF estimate or interferometer), mm
+    v_mm_s: float        # mover speed (EKF), mm/s
+    f_dist_n: float      # EKF disturbance estimate F_d (4.19-4.35), N, upward positive
+    fault: bool = False  # actuator fault (e.g. coil open): leave service
+
+
+@dataclass(frozen=True)
+class CoordinatorOutput:
+    """One tick's result: unit force commands (N) and what produced them."""
+
+    tick: int
+    f_cmd: np.ndarray
+    tau_c: np.ndarray
+    reference: np.ndarray
+    allocation: AllocationResult
+    integrating: tuple[bool, bool, bool]
+
+
+class SetpointProfile:
+    """Rate limit then first-order filter (4.1)-(4.4), one per DoF (vectorised over 3)."""
+
+    def __init__(self, v_max: np.ndarray, omega_c: float, ts_s: float) -> None:
+        self.v_max = np.asarray(v_max, dtype=float)
+        self.pole = math.exp(-omega_c * ts_s)  # derived from w_c, not the rounded (4.4)
+        self.gain = 1.0 - self.pole
+        self.ts = ts_s
+        self.r_rl = np.zeros(3)
+        self.r_f = np.zeros(3)
+        self.target = np.zeros(3)
+        self._rd_prev = np.zeros(3)
+
+    def reset(self, q: np.ndarray) -> None:
+        self.r_rl = np.array(q, dtype=float)
+        self.r_f = np.array(q, dtype=float)
+        self.target = np.array(q, dtype=float)
+        self._rd_prev = np.zeros(3)
+
+    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance one tick; returns (r, r', r'') of the filtered reference."""
+        dmax = self.v_max * self.ts
+        self.r_rl = self.r_rl + np.clip(self.target - self.r_rl, -dmax, dmax)
+        r_new = self.pole * self.r_f + self.gain * self.r_rl
+        rd = (r_new - self.r_f) / self.ts
+        rdd = (rd - self._rd_prev) / self.ts
+        self.r_f = r_new
+        self._rd_prev = rd
+        return r_new.copy(), rd, rdd
+
+
+class Coordinator:
+    """The platform coordinator (module doc). ``cfg`` is a validated PlatformConfig."""
+
+    def __init__(self, cfg: PlatformConfig) -> None:
+        from sim.platform_dynamics import platform_body  # nominal mass model, no sim state
+
+        self.cfg = cfg
+        c = cfg.coordinator
+        self.ts = 1.0 / c.rate_hz
+        n = cfg.n_units
+        self.n = n
+        self.x = np.asarray(cfg.units.x_m, dtype=float)
+        self.y = np.asarray(cfg.units.y_m, dtype=float)
+        self.body = platform_body(cfg)
+        self.model_full = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * n)
+        self.b_all = self.model_full.b_full
+        # damping in generalised coordinates, D = B C B^T, and the diagonal the LQR keeps
+        self.d_gen = (self.b_all * cfg.plant.c_damp_n_s_m) @ self.b_all.T
+        self.a_damp = np.diag(self.body.m_q_inv @ self.d_gen).copy()
+        self.d_coupling = self.d_gen - self.body.m_q @ np.diag(self.a_damp)
+        self.k = np.zeros((3, 3))
+        self.eig_s: list[np.ndarray] = []
+        for i, w in enumerate((c.z, c.rx, c.ry)):
+            k, eig = design_lqr_integrator(float(self.a_damp[i]), self.ts, w)
+            self.k[i] = k
+            self.eig_s.append(eig)
+        v = c.max_unit_speed_mm_s * 1e-3
+        v_max = np.array([c.speed_share_z * v, c.speed_share_rx * v / np.max(np.abs(self.y)),
+                          c.speed_share_ry * v / np.max(np.abs(self.x))])
+        self.profile = SetpointProfile(v_max, c.profile_omega_c_rad_s, self.ts)
+        a = c.allocation
+        self.weights = AllocationWeights((a.w_fz_1_n, a.w_mx_1_nm, a.w_my_1_nm), a.r_1_n)
+        self.df = np.full(n, a.rate_n_per_tick)
+        i_max = a.coil_share * cfg.dac.current_a.max_value * cfg.current.k_current
+        self.ranges = [ActuatorRange(cfg.plant.area_m2, max(cfg.dac.pressure_bar.min_value, 0.0),
+                                     min(a.p_max_bar, cfg.dac.pressure_bar.max_value,
+                                         cfg.pneumatic.supply_bar), i_max)] * n
+        self.in_service = np.array(cfg.units.in_service, dtype=bool)
+        self.coil_ok = np.ones(n, dtype=bool)
+        model = self.model_full.with_mask(self.in_service, allow_deficient=True)
+        self.allocator: QpAllocator | PseudoInverseAllocator
+        if a.method == "qp":
+            self.allocator = QpAllocator(model, self.weights, self.df, a.backend)
+        else:
+            self.allocator = PseudoInverseAllocator(model, self.weights, self.df)
+        self._apply_model(model)
+        self.f_held = np.zeros(n)
+        self.f_prev = np.zeros(n)
+        self.xi = np.zeros(3)  # integral of (r - q), m and rad
+        self.integrating = (True, True, True)
+        self.tick_count = 0
+        self._started = False
+        self._pending_target: np.ndarray | None = None
+        self._last: CoordinatorOutput | None = None
+
+    # -- configuration changes --------------------------------------------------------------
+    def _apply_model(self, model: EffectivenessModel) -> None:
+        """Install an in-service mask; DoFs that cannot be held get zero weight in W, so they
+        do not trade against the held ones (R keeps the QP strictly convex)."""
+        self.model = model
+        w = tuple(wk if k in model.held_dofs else 0.0 for k, wk in enumerate(self.weights.w))
+        self.allocator.set_model(model, AllocationWeights(w, self.weights.r))  # type: ignore[arg-type]
+
+    def set_unit_out(self, i: int, out: bool = True) -> None:
+        """Take unit ``i`` out of service (its force frozen at its last command) or back."""
+        if not 0 <= i < self.n:
+            raise UsageError(f"unit: expected an index in [0, {self.n - 1}], got {i}")
+        mask = self.in_service.copy()
+        mask[i] = not out
+        if mask[i] == self.in_service[i]:
+            return
+        self.f_held[i] = self.f_prev[i] if out else 0.0
+        self.in_service = mask
+        self._apply_model(self.model_full.with_mask(mask, allow_deficient=True))
+
+    def set_initial_forces(self, f_n: Sequence[float] | None = None) -> None:
+        """Start from these unit forces (default: the static load share), e.g. when taking
+        over a platform that already floats; the rate limit counts from them."""
+        f = (self.model.static_load_share(-self.body.gravity_wrench) if f_n is None
+             else np.asarray(f_n, dtype=float))
+        if f.shape != (self.n,) or not np.all(np.isfinite(f)):
+            raise UsageError(f"initial forces: expected {self.n} finite values (N), got {f_n}")
+        self.f_prev = f.copy()
+
+    def set_target(self, z_m: float | None = None, rx_rad: float | None = None,
+                   ry_rad: float | None = None) -> None:
+        """Set the pose target; refuses values outside the travel or the tilt limit."""
+        c = self.cfg
+        lim = c.platform.tilt_limit_urad * 1e-6
+        travel_mm = (0.0, c.contact.limiter_mm)
+        new = self.profile.target.copy()
+        for k, (val, name) in enumerate(((z_m, "z"), (rx_rad, "rx"), (ry_rad, "ry"))):
+            if val is None:
+                continue
+            if not math.isfinite(val):
+                raise UsageError(f"{name}: expected a finite number, got {val}")
+            if k == 0 and not (travel_mm[0] < val * 1e3 < travel_mm[1]):
+                raise UsageError(f"z: expected a height inside the travel ({travel_mm[0]:g}, "
+                                 f"{travel_mm[1]:g}) mm, got {val * 1e3:g} mm")
+            if k > 0 and abs(val) > lim:
+                raise UsageError(f"{name}: expected |{name}| <= {lim * 1e6:g} urad "
+                                 f"(platform.tilt_limit_urad), got {val * 1e6:g} urad")
+            new[k] = val
+        heights_mm = (self.b_all.T @ new) * 1e3
+        if np.any(heights_mm <= travel_mm[0]) or np.any(heights_mm >= travel_mm[1]):
+            raise UsageError("pose: expected every unit inside its travel, got unit heights "
+                             + ", ".join(f"{h:.4g}" for h in heights_mm) + " mm")
+        if not self._started:
+            self._pending_target = new
+        self.profile.target = new
+
+    # -- one tick ---------------------------------------------------------------------------
+    def tick(self, pose: Sequence[float], reports: Sequence[UnitReport]) -> CoordinatorOutput:
+        """One coordinator tick (module doc). ``pose`` = [z m, rx rad, ry rad]."""
+        q = np.asarray(pose, dtype=float)
+        if q.shape != (3,) or not np.all(np.isfinite(q)):
+            raise UsageError(f"pose: expected 3 finite values [z m, rx rad, ry rad], got {pose}")
+        if len(reports) != self.n:
+            raise UsageError(f"reports: expected {self.n} unit reports, got {len(reports)}")
+        for i, rep in enumerate(reports):
+            if rep.fault and self.in_service[i]:
+                self.coil_ok[i] = False
+                self.set_unit_out(i)
+        if not self._started:
+            target = self._pending_target
+            self.profile.reset(q)
+            if target is not None:
+                self.profile.target = target
+            self._started = True
+        r, rd, rdd = self.profile.step()
+        x_mm = np.array([rep.x_mm for rep in reports])
+        v_units = np.array([rep.v_mm_s for rep in reports]) * 1e-3
+        f_dist = np.array([rep.f_dist_n for rep in reports])
+        # speed of the pose from every unit's speed (all still measure), least squares
+        qd = np.linalg.lstsq(self.b_all.T, v_units, rcond=None)[0]
+        # integrators (anti-windup from the previous tick's allocation)
+        integ = self.integrating
+        self.xi = self.xi + self.ts * (r - q) * np.asarray(integ, dtype=float)
+        s = LQR_SCALE
+        v = rdd + self.a_damp * rd - (self.k[:, 0] * (q - r) * s + self.k[:, 1] * (qd - rd) * s
+                                      + self.k[:, 2] * self.xi * s)
+        tau_c = (-self.body.gravity_wrench + self.body.m_q @ v + self.d_coupling @ qd
+                 - self.b_all @ f_dist)
+        out = ~self.in_service
+        tau_alloc = tau_c - self.b_all[:, out] @ self.f_held[out]
+        f_min, f_max = force_limits(x_mm, self.ranges, self.coil_ok)
+        f_ref = self.model.static_load_share(
+            -self.body.gravity_wrench - self.b_all[:, out] @ self.f_held[out])
+        res = self.allocator.allocate(tau_alloc, self.f_prev, f_min, f_max, f_ref)
+        f_cmd = res.f.copy()
+        f_cmd[out] = self.f_held[out]
+        held = self.model.held_dofs
+        tol = self.cfg.coordinator.antiwindup_tol
+        self.integrating = tuple(bool(k in held and abs(res.unallocated[k]) <= tol)
+                                 for k in range(3))  # type: ignore[assignment]
+        self.f_prev = f_cmd
+        self.tick_count += 1
+        self._last = CoordinatorOutput(self.tick_count - 1, f_cmd, tau_c, r, res, integ)
+        return self._last
+
+    def held_dof_names(self) -> tuple[str, ...]:
+        return tuple(DOF_NAMES[k] for k in self.model.held_dofs)
+
+    def telemetry(self) -> dict[str, object]:
+        """JSON-able state: wrench, allocation, residual, saturation (for queries/records)."""
+        o = self._last
+        if o is None:
+            return {"tick": 0, "started": False}
+        a = o.allocation
+        return {
+            "tick": o.tick, "tau_c": o.tau_c.tolist(), "f_cmd": o.f_cmd.tolist(),
+            "unallocated": a.unallocated.tolist(), "saturated": a.saturated.tolist(),
+            "rate_limited": a.rate_limited.tolist(), "status": a.status,
+            "in_service": self.in_service.tolist(), "held_dofs": list(self.held_dof_names()),
+            "integrating": list(o.integrating), "reference": o.reference.tolist(),
+        }

@@ -1,0 +1,243 @@
+"""Parameters of the LAU platform (issue 5): rigid z / tip / tilt stage on N LAUs.
+
+``PlatformConfig`` is the schema of ``config/npps100_6d.toml`` (three units at 120 deg) and
+``config/npps100_4unit.toml``; :func:`lau_platform.cli.load_bench_config` picks it for a TOML
+that has a ``[platform]`` or ``[units]`` table. The per-unit tables (``plant``, ``pneumatic``,
+``current``, ``magnetic``, ``contact``, ``dac``, ``interferometer``, ``encoder``,
+``pressure_disturbance``) are BenchConfig's own dataclasses, so one unit of the platform is
+described exactly like the thesis bench; :meth:`PlatformConfig.unit_bench_config` returns it
+as a :class:`~lau_platform.params.BenchConfig`. On the platform ``plant.mass_kg`` is the mover
+alone (the bench's 1.3174 kg includes a 0.9164 kg test load; the platform replaces it).
+
+The real NPS6D100 geometry and masses are not published (PARAMETERS.md); the chosen values
+and why are in docs/platform.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from lau_platform.config import choice, quantity
+from lau_platform.errors import ConfigError
+from lau_platform.params import (
+    BenchConfig,
+    ContactConfig,
+    CurrentConfig,
+    DacConfig,
+    EncoderConfig,
+    InterferometerConfig,
+    MagneticConfig,
+    MetaConfig,
+    PlantConfig,
+    PneumaticConfig,
+    PressureDisturbanceConfig,
+    SimulationConfig,
+)
+from lau_platform.rng import child_rng
+
+
+@dataclass(frozen=True)
+class PlatformBodyConfig:
+    """The rigid platform plate (without payload and unit movers), about its own centroid."""
+
+    mass_kg: float = quantity("kg", 0.01, 1000.0, "platform plate + mirrors", lo_open=True)
+    ixx_kg_m2: float = quantity("kg*m^2", 0.0, 100.0, "inertia about x through its centroid")
+    iyy_kg_m2: float = quantity("kg*m^2", 0.0, 100.0, "inertia about y through its centroid")
+    com_x_m: float = quantity("m", -1.0, 1.0, "centroid x relative to the reference point")
+    com_y_m: float = quantity("m", -1.0, 1.0, "centroid y relative to the reference point")
+    kinematics: str = choice("small_angle", "exact",
+                             doc="unit heights from the pose: linear or exact rotation")
+    tilt_limit_urad: float = quantity("urad", 1.0, 1e5, "largest tip/tilt setpoint accepted")
+
+
+@dataclass(frozen=True)
+class PayloadConfig:
+    """Payload on the platform: a rigid body at an offset from the reference point."""
+
+    mass_kg: float = quantity("kg", 0.0, 100.0, "payload mass")
+    x_m: float = quantity("m", -1.0, 1.0, "payload centroid x")
+    y_m: float = quantity("m", -1.0, 1.0, "payload centroid y")
+    ixx_kg_m2: float = quantity("kg*m^2", 0.0, 100.0, "payload inertia about its centroid, x")
+    iyy_kg_m2: float = quantity("kg*m^2", 0.0, 100.0, "payload inertia about its centroid, y")
+
+
+@dataclass(frozen=True)
+class UnitSpreadConfig:
+    """Seeded unit-to-unit spread of the simulated units (relative standard deviations)."""
+
+    mass_rel: float = quantity("", 0.0, 0.2, "mover mass")
+    area_rel: float = quantity("", 0.0, 0.2, "chamber area A")
+    c_damp_rel: float = quantity("", 0.0, 0.5, "damping C_damp")
+    k_motor_rel: float = quantity("", 0.0, 0.2, "motor factor K_motor")
+    f_mag_offset_n: float = quantity("N", 0.0, 1.0, "std of a constant offset of F_magnetic")
+
+
+@dataclass(frozen=True)
+class UnitsConfig:
+    """The N LAUs: attachment points (platform frame, z up) and service flags."""
+
+    x_m: tuple[float, ...] = quantity("m", -1.0, 1.0, "attachment x per unit")
+    y_m: tuple[float, ...] = quantity("m", -1.0, 1.0, "attachment y per unit")
+    in_service: tuple[bool, ...] = dataclasses.field(
+        metadata={"doc": "false: unit out of service (its column is removed)"})
+    x0_mm: float = quantity("mm", 0.0, 10.0, "start height of every mover (0: on the O-ring)")
+    spread: UnitSpreadConfig
+
+    @property
+    def n(self) -> int:
+        return len(self.x_m)
+
+    def validate(self, prefix: str, source: str | None) -> None:
+        n = len(self.x_m)
+        if n < 3:
+            raise ConfigError(f"{prefix}.x_m", "at least 3 attachment points", list(self.x_m),
+                              source)
+        for key in ("y_m", "in_service"):
+            if len(getattr(self, key)) != n:
+                raise ConfigError(f"{prefix}.{key}", f"a list of {n} values (as x_m)",
+                                  list(getattr(self, key)), source)
+        from lau_platform.allocation.effectiveness import effectiveness_matrix, numerical_rank
+
+        if numerical_rank(effectiveness_matrix(self.x_m, self.y_m)) < 3:
+            raise ConfigError(f"{prefix}.x_m", "attachment points not all on one line",
+                              list(zip(self.x_m, self.y_m, strict=True)), source)
+
+
+@dataclass(frozen=True)
+class PlatformInterferometerConfig:
+    """Triple-beam interferometer under the platform (z, rx, ry from three heights)."""
+
+    beam_x_m: tuple[float, ...] = quantity("m", -1.0, 1.0, "beam x positions (3)")
+    beam_y_m: tuple[float, ...] = quantity("m", -1.0, 1.0, "beam y positions (3)")
+    resolution_nm: float = quantity("nm", 1e-3, 100.0, "count size per beam")
+    noise_std_nm: float = quantity("nm", 0.0, 100.0, "white read noise per beam")
+
+    def validate(self, prefix: str, source: str | None) -> None:
+        if len(self.beam_x_m) != 3 or len(self.beam_y_m) != 3:
+            raise ConfigError(f"{prefix}.beam_x_m", "3 beam positions in x and in y",
+                              [list(self.beam_x_m), list(self.beam_y_m)], source)
+        from lau_platform.allocation.effectiveness import effectiveness_matrix, numerical_rank
+
+        if numerical_rank(effectiveness_matrix(self.beam_x_m, self.beam_y_m)) < 3:
+            raise ConfigError(f"{prefix}.beam_x_m", "beams not on one line",
+                              list(zip(self.beam_x_m, self.beam_y_m, strict=True)), source)
+
+
+@dataclass(frozen=True)
+class DofLqrConfig:
+    """LQR-with-integrator weights of one DoF (4.69-4.75): states scaled to nm or nrad."""
+
+    q_pos: float = quantity("", 0.0, 1e12, "weight on position (nm or nrad)^2")
+    q_vel: float = quantity("", 0.0, 1e12, "weight on speed")
+    q_int: float = quantity("", 0.0, 1e12, "weight on the integral of the error", lo_open=True)
+    r: float = quantity("", 1e-6, 1e30, "weight on the input v (m/s^2 or rad/s^2)",
+                        lo_open=True)
+
+
+@dataclass(frozen=True)
+class AllocationConfig:
+    """Allocation method and weights (see lau_platform.allocation)."""
+
+    method: str = choice("qp", "pseudo_inverse", doc="primary method")
+    backend: str = choice("daqp", "osqp", "qpsolvers:daqp", "qpsolvers:osqp",
+                          doc="QP backend (chosen by benchmarks/bench_allocation.py)")
+    w_fz_1_n: float = quantity("1/N", 0.0, 1e8, "weight W on the Fz error", lo_open=True)
+    w_mx_1_nm: float = quantity("1/(N*m)", 0.0, 1e8, "weight W on the Mx error", lo_open=True)
+    w_my_1_nm: float = quantity("1/(N*m)", 0.0, 1e8, "weight W on the My error", lo_open=True)
+    r_1_n: float = quantity("1/N", 0.0, 1e8, "weight R^(1/2) on f - f_ref")
+    rate_n_per_tick: float = quantity("N", 1e-6, 1e4, "largest force change per tick",
+                                      lo_open=True)
+    p_max_bar: float = quantity("bar", 0.0, 10.0, "highest pressure the allocation may use")
+    coil_share: float = quantity("", 0.0, 1.0, "fraction of the coil range the limits count")
+
+
+@dataclass(frozen=True)
+class CoordinatorConfig:
+    """Platform coordinator: rate, setpoint profile, LQR per DoF, anti-windup, allocation."""
+
+    rate_hz: float = quantity("Hz", 1.0, 1e5, "coordinator tick rate (1 kHz default)")
+    max_unit_speed_mm_s: float = quantity("mm/s", 0.01, 10.0, "no unit faster than this")
+    speed_share_z: float = quantity("", 0.0, 1.0, "share of the unit speed budget for z",
+                                    lo_open=True)
+    speed_share_rx: float = quantity("", 0.0, 1.0, "share for rx", lo_open=True)
+    speed_share_ry: float = quantity("", 0.0, 1.0, "share for ry", lo_open=True)
+    profile_omega_c_rad_s: float = quantity("rad/s", 0.1, 1e4, "setpoint filter corner (4.4)")
+    z: DofLqrConfig
+    rx: DofLqrConfig
+    ry: DofLqrConfig
+    antiwindup_tol: float = quantity("N or N*m", 0.0, 1.0,
+                                     "unallocated wrench above which integrators freeze")
+    allocation: AllocationConfig
+
+    def validate(self, prefix: str, source: str | None) -> None:
+        total = self.speed_share_z + self.speed_share_rx + self.speed_share_ry
+        if total > 1.0:
+            raise ConfigError(f"{prefix}.speed_share_z",
+                              "speed shares z + rx + ry <= 1 (so no unit exceeds the limit)",
+                              total, source)
+
+
+@dataclass(frozen=True)
+class PlatformConfig:
+    """Complete configuration of the LAU platform (module doc)."""
+
+    meta: MetaConfig
+    simulation: SimulationConfig
+    platform: PlatformBodyConfig
+    payload: PayloadConfig
+    units: UnitsConfig
+    platform_interferometer: PlatformInterferometerConfig
+    coordinator: CoordinatorConfig
+    # per-unit tables, BenchConfig's own dataclasses
+    plant: PlantConfig
+    pneumatic: PneumaticConfig
+    current: CurrentConfig
+    magnetic: MagneticConfig
+    contact: ContactConfig
+    dac: DacConfig
+    interferometer: InterferometerConfig
+    encoder: EncoderConfig
+    pressure_disturbance: PressureDisturbanceConfig
+
+    @property
+    def n_units(self) -> int:
+        return self.units.n
+
+    def unit_bench_config(self, i: int, *, with_spread: bool = False) -> BenchConfig:
+        """The single-LAU configuration of unit ``i`` (nominal, or with its seeded spread).
+
+        Every BenchConfig table is taken from this config by name, so tables added to both
+        (e.g. a control table) flow through without change here.
+        """
+        if not 0 <= i < self.n_units:
+            raise ConfigError("units", f"a unit index in [0, {self.n_units - 1}]", i)
+        kw = {f.name: getattr(self, f.name) for f in fields(BenchConfig)}
+        if with_spread:
+            s = unit_spread(self, i)
+            kw["plant"] = dataclasses.replace(
+                self.plant, mass_kg=self.plant.mass_kg * s["mass"],
+                area_m2=self.plant.area_m2 * s["area"],
+                c_damp_n_s_m=self.plant.c_damp_n_s_m * s["c_damp"])
+        kw["meta"] = dataclasses.replace(self.meta, platform=f"{self.meta.platform}/unit{i}")
+        return BenchConfig(**kw)
+
+
+def unit_spread(cfg: PlatformConfig, i: int) -> dict[str, float]:
+    """Seeded multiplicative factors (and the F_mag offset, N) of unit ``i``'s parameters.
+
+    Drawn from ``child_rng(seed, "unit<i>", "spread")`` (normal, clipped at 3 sigma) so each
+    unit's spread is fixed by the master seed and independent of the other units.
+    """
+    sp = cfg.units.spread
+    rng = child_rng(cfg.meta.seed, f"unit{i}", "spread")
+    z = np.clip(rng.standard_normal(5), -3.0, 3.0)
+    return {
+        "mass": 1.0 + sp.mass_rel * float(z[0]),
+        "area": 1.0 + sp.area_rel * float(z[1]),
+        "c_damp": 1.0 + sp.c_damp_rel * float(z[2]),
+        "k_motor": 1.0 + sp.k_motor_rel * float(z[3]),
+        "f_mag_offset_n": sp.f_mag_offset_n * float(z[4]),
+    }

@@ -1,0 +1,171 @@
+"""Rigid-body dynamics of the platform in z, rx (tip) and ry (tilt), as pure functions.
+
+Frame and signs as in :mod:`lau_platform.allocation.effectiveness`: origin at the platform
+reference point, z up; the pose is ``q = [z (m), rx (rad), ry (rad)]``. The platform (plate,
+payload and the N unit movers, which are rigidly attached at ``(x_i, y_i)``) is one rigid body.
+
+Kinematics. ``exact``: the body is rotated by R = Rx(rx) Ry(ry) about the reference point, so
+a point (x, y, 0) of the body is at height ``z + y sin(rx) - x sin(ry) cos(rx)``;
+``small_angle``: ``z + y rx - x ry`` (= B^T q). At 50 urad on a 0.12 m radius the two differ by
+~0.15 pm; at 1 mrad by 60 nm, which is why ``exact`` is the default in the simulator.
+
+Dynamics (Lagrange, vertical motion only; the planar x/y/rz drive is not modelled):
+``M_q q'' = J(q)^T f_units - m_tot g a_c``, with ``M_q = sum_k m_k a_k a_k^T + diag(0, Ixx, Iyy)``
+over the bodies (``a_k = [1, y_k, -x_k]`` at their centroids, own inertias added), ``a_c`` the
+same vector at the total centroid, ``J`` the Jacobian of the unit heights. ``M_q`` is kept at
+its q = 0 value: its change is of order rx^2 ~ 1e-6 relative at 1 mrad. Unit forces
+``f_units`` (upward, N) are everything the units apply at their attachment points except the
+movers' weight, which is part of the body: pressure, coil, magnetic, damping, contact.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from lau_platform.errors import ModelError
+from lau_platform.platform_params import PlatformConfig
+from lau_platform.rng import child_rng
+
+
+@dataclass(frozen=True)
+class RigidBody:
+    """Mass properties of the platform about the reference point (module doc)."""
+
+    mass_kg: float
+    com_x_m: float
+    com_y_m: float
+    m_q: np.ndarray      # 3 x 3 generalised mass matrix (kg, kg m, kg m^2)
+    m_q_inv: np.ndarray
+    g_m_s2: float
+
+    @property
+    def gravity_wrench(self) -> np.ndarray:
+        """Generalised gravity force ``-m g a_c`` = [-m g, -m g y_c, m g x_c] (N, N m)."""
+        w = self.mass_kg * self.g_m_s2
+        return np.array([-w, -w * self.com_y_m, w * self.com_x_m])
+
+
+def rigid_body(bodies: Sequence[tuple[float, float, float, float, float]], g_m_s2: float
+               ) -> RigidBody:
+    """Combine ``(mass, x, y, Ixx_c, Iyy_c)`` point bodies into one :class:`RigidBody`."""
+    m_q = np.zeros((3, 3))
+    mass = sx = sy = 0.0
+    for m, x, y, ixx, iyy in bodies:
+        a = np.array([1.0, y, -x])
+        m_q += m * np.outer(a, a)
+        m_q[1, 1] += ixx
+        m_q[2, 2] += iyy
+        mass += m
+        sx += m * x
+        sy += m * y
+    if mass <= 0 or np.linalg.matrix_rank(m_q) < 3:
+        raise ModelError(f"platform: expected positive mass and full-rank inertia, got mass "
+                         f"{mass} kg and M_q rank {np.linalg.matrix_rank(m_q)}")
+    return RigidBody(mass, sx / mass, sy / mass, m_q, np.linalg.inv(m_q), g_m_s2)
+
+
+def platform_body(cfg: PlatformConfig, mover_masses_kg: Sequence[float] | None = None
+                  ) -> RigidBody:
+    """The rigid body of ``cfg``: plate, payload and the unit movers (nominal or given)."""
+    p, pl, u = cfg.platform, cfg.payload, cfg.units
+    movers = [cfg.plant.mass_kg] * u.n if mover_masses_kg is None else list(mover_masses_kg)
+    bodies = [(p.mass_kg, p.com_x_m, p.com_y_m, p.ixx_kg_m2, p.iyy_kg_m2)]
+    if pl.mass_kg > 0:
+        bodies.append((pl.mass_kg, pl.x_m, pl.y_m, pl.ixx_kg_m2, pl.iyy_kg_m2))
+    bodies += [(m, x, y, 0.0, 0.0) for m, x, y in zip(movers, u.x_m, u.y_m, strict=True)]
+    return rigid_body(bodies, cfg.plant.g_m_s2)
+
+
+def point_heights(q: Sequence[float], x: np.ndarray, y: np.ndarray, exact: bool) -> np.ndarray:
+    """Heights (m) of body points (x, y, 0) at pose ``q`` (module doc)."""
+    z, rx, ry = float(q[0]), float(q[1]), float(q[2])
+    if exact:
+        return z + y * math.sin(rx) - x * math.sin(ry) * math.cos(rx)
+    return z + y * rx - x * ry
+
+
+def point_jacobian(q: Sequence[float], x: np.ndarray, y: np.ndarray, exact: bool
+                   ) -> np.ndarray:
+    """d(heights)/dq, shape (N, 3); equals B^T for small angles."""
+    rx, ry = float(q[1]), float(q[2])
+    if exact:
+        srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
+        return np.column_stack([np.ones_like(x), y * crx + x * sry * srx, -x * cry * crx])
+    return np.column_stack([np.ones_like(x), y, -x])
+
+
+def accel(q: np.ndarray, f_units: np.ndarray, body: RigidBody, x: np.ndarray, y: np.ndarray,
+          exact: bool) -> np.ndarray:
+    """q'' = M_q^-1 (J^T f_units - m g a_c) (module doc)."""
+    jac = point_jacobian(q, x, y, exact)
+    return body.m_q_inv @ (jac.T @ f_units + body.gravity_wrench)
+
+
+UnitForceFn = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+
+
+def rk4_step(t: float, q: np.ndarray, qd: np.ndarray, h: float, force: UnitForceFn,
+             body: RigidBody, x: np.ndarray, y: np.ndarray, exact: bool
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """One RK4 step of the rigid body; ``force(t, z_units, zd_units)`` gives the unit forces."""
+
+    def deriv(tt: float, qq: np.ndarray, vv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        jac = point_jacobian(qq, x, y, exact)
+        zi = point_heights(qq, x, y, exact)
+        f = force(tt, zi, jac @ vv)
+        return vv, body.m_q_inv @ (jac.T @ f + body.gravity_wrench)
+
+    k1q, k1v = deriv(t, q, qd)
+    k2q, k2v = deriv(t + h / 2, q + h / 2 * k1q, qd + h / 2 * k1v)
+    k3q, k3v = deriv(t + h / 2, q + h / 2 * k2q, qd + h / 2 * k2v)
+    k4q, k4v = deriv(t + h, q + h * k3q, qd + h * k3v)
+    return (q + h / 6 * (k1q + 2 * k2q + 2 * k3q + k4q),
+            qd + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+
+
+def pose_from_heights(h: Sequence[float], x: np.ndarray, y: np.ndarray, exact: bool,
+                      iterations: int = 3) -> np.ndarray:
+    """Invert three point heights to the pose (beams of the triple-beam interferometer).
+
+    Small angles: one linear solve of ``h = B^T q``. Exact: Newton iterations from it (the
+    small-angle answer is already within ~R theta^2 of the truth).
+    """
+    b_t = np.column_stack([np.ones_like(x), y, -x])
+    hh = np.asarray(h, dtype=float)
+    q = np.linalg.solve(b_t, hh)
+    if exact:
+        for _ in range(iterations):
+            q = q - np.linalg.solve(point_jacobian(q, x, y, True),
+                                    point_heights(q, x, y, True) - hh)
+    return q
+
+
+class TripleBeamInterferometer:
+    """Three interferometer beams under the platform: quantised noisy heights -> pose.
+
+    Each beam reads its height with white noise (``child_rng(seed, "platform_ifm", j)``) and
+    counts of ``resolution_nm``; :meth:`measure` returns ``(z_nm, rx_nrad, ry_nrad)`` as the
+    coordinator sees them and the three raw readings.
+    """
+
+    def __init__(self, cfg: PlatformConfig, seed: int | None = None) -> None:
+        c = cfg.platform_interferometer
+        self.x = np.asarray(c.beam_x_m, dtype=float)
+        self.y = np.asarray(c.beam_y_m, dtype=float)
+        self.res_m = c.resolution_nm * 1e-9
+        self.noise_m = c.noise_std_nm * 1e-9
+        self.exact = cfg.platform.kinematics == "exact"
+        s = cfg.meta.seed if seed is None else seed
+        self._rng = [child_rng(s, "platform_ifm", j) for j in range(3)]
+
+    def measure(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(pose [z m, rx rad, ry rad] reconstructed from the beams, beam readings m)."""
+        h = point_heights(q, self.x, self.y, self.exact)
+        noisy = np.array([h[j] + self.noise_m * float(self._rng[j].standard_normal())
+                          for j in range(3)])
+        read = np.round(noisy / self.res_m) * self.res_m
+        return pose_from_heights(read, self.x, self.y, self.exact), read
