@@ -184,6 +184,10 @@ class QpAllocator:
             tol = 1e-9 * (1.0 + np.abs(x))
             active = (x <= lo + tol) | (x >= hi - tol)
         free = ~active
+        if self.backend == "daqp" and np.count_nonzero(free) <= 3:
+            # no null space among the free forces: H_F has the modest condition of (W B_F)^2
+            # and the active-set solver's answer is already exact to round-off
+            return x
         x = x.copy()
         x[active] = np.where(np.abs(x - lo) <= np.abs(x - hi), lo, hi)[active]
         if not np.any(free):
