@@ -86,8 +86,13 @@ class DacChannel:
 
     @property
     def lsb(self) -> float:
-        """Quantisation step: full range / (2^bits - 1)."""
-        return (self.max_value - self.min_value) / (2**self.bits - 1)
+        """Quantisation step: full range / 2^bits.
+
+        The DS1104 DACs are two's-complement converters (codes -2^(bits-1) .. 2^(bits-1)-1 over
+        the symmetric range), so zero is a code and the top of the range is one LSB short of
+        ``max_value``: 2.66 A / 65536 = 40.588 uA, 2 bar / 65536 = 30.518 ubar (section 2.1).
+        """
+        return (self.max_value - self.min_value) / 2**self.bits
 
     def validate(self, prefix: str, source: str | None) -> None:
         if self.max_value <= self.min_value:
@@ -134,6 +139,9 @@ class PressureDisturbanceConfig:
     std_bar: float = quantity("bar", 0.0, 0.1, "stationary standard deviation of d_p")
     corr_time_s: float = quantity("s", 1e-4, 1e4, "correlation time of d_p", lo_open=True)
     offset_bar: float = quantity("bar", -0.1, 0.1, "constant part of d_p")
+    reference_bar: float = quantity(
+        "bar", 0.01, 2.0, "setpoint at which std/offset hold; d_p scales with setpoint/ref"
+    )
 
 
 @dataclass(frozen=True)

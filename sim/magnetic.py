@@ -1,0 +1,414 @@
+"""Hysteretic magnetic force of the LAU and the position-dependent motor factor (sim side).
+
+Block "F_magnetic" and "K_motor" of Fig. 2.3 / (2.28). Two parts:
+
+**Branch curves.** The thesis gives the up and down branches of the magnetic force as 6th-order
+polynomials (2.5), (2.6) and the motor factor as (2.15), x in mm. Their coefficients are
+truncated (PARAMETERS.md), so they are used only on ``[poly_lo_mm, poly_hi_mm]`` (0.4-4.5 mm);
+outside, monotone piecewise cubics through the ``[magnetic]`` anchor points take over. The
+anchors encode the characteristic-curve landmarks of section 2.3.1 / Fig. 2.4 (lift-off at
+0.375 bar, the up branch's maximum of 6.333 N at 6.345 mm, the down branch's 4.949 N at
+4.979 mm and its minimum near 10.11 mm) and make the branches merge at both travel ends. The
+polynomial is sampled densely with its exact slopes; anchor slopes are PCHIP slopes
+(Fritsch-Carlson), so the join is C1 and the extension adds no spurious extrema.
+
+**Hysteresis.** F(x, history) = R(x) - H(x, history), with R a smooth reversible part and H a
+Preisach operator (I. D. Mayergoyz, *Mathematical Models of Hysteresis*, Springer 1991,
+ch. 1) built from 0/1 relays (on when x >= alpha, off when x <= beta, alpha >= beta) whose
+non-negative density lies on the curve alpha = T(beta) = C^-1(D(beta)), with
+
+    C(x) = R(x) - F_up(x),  D(x) = R(x) - F_down(x),  R'(x) = max(F_up', F_down', 0) + k_h.
+
+C and D are increasing (slope >= k_h), C <= D because F_up >= F_down, and C = D = 0 at the
+lower end. The Everett function is then closed-form, E(a, b) = max(0, C(a) - D(b)), and the
+major ascending / descending branches are exactly F_up / F_down. The output is evaluated from
+the memory of alternating dominant extrema (wiping-out property, Mayergoyz sec. 1.2):
+
+    H = sum_j t_j + (current segment),  t_j = +E(s_j, s_{j-1}) (j odd, max)
+                                               -E(s_{j-1}, s_j) (j even, min),  s_0 = x_lo.
+
+Prefix sums P_j (= H at extremum s_j) make one evaluation O(1) except on push/pop.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicHermiteSpline, PchipInterpolator
+
+from lau_platform import lau_model
+from lau_platform.errors import ConfigError, ModelError
+from lau_platform.params import MagneticConfig
+
+#: Uniform table step (mm) for the pure-Python curve evaluation.
+TABLE_STEP_MM = 0.005
+#: Spacing (mm) of the polynomial samples that the extension splines pass through.
+POLY_SAMPLE_MM = 0.05
+#: Memory cap: at most this many (max, min) pairs; beyond it the innermost pair is merged away.
+MAX_PAIRS = 64
+
+
+def _hermite_extension(
+    coeffs: tuple[float, ...], lo: float, hi: float,
+    ax: tuple[float, ...], af: tuple[float, ...], name: str,
+) -> CubicHermiteSpline:
+    """Polynomial on [lo, hi] joined C1 to PCHIP-sloped cubics through the anchors outside."""
+    for x in ax:
+        if lo < x < hi:
+            raise ConfigError(f"magnetic.{name}_anchor_x_mm",
+                              f"positions outside the polynomial band ({lo:g}, {hi:g}) mm", list(ax))
+    n = max(2, round((hi - lo) / POLY_SAMPLE_MM) + 1)
+    xb = np.linspace(lo, hi, n)
+    poly = np.array(coeffs)
+    fb = np.polyval(poly, xb)
+    keep = [(x, f) for x, f in zip(ax, af, strict=True) if not math.isclose(x, lo)
+            and not math.isclose(x, hi)]
+    xs = np.concatenate([xb, [x for x, _ in keep]])
+    fs = np.concatenate([fb, [f for _, f in keep]])
+    order = np.argsort(xs)
+    xs, fs = xs[order], fs[order]
+    slopes = PchipInterpolator(xs, fs).derivative()(xs)
+    inband = (xs >= lo - 1e-12) & (xs <= hi + 1e-12)
+    slopes[inband] = np.polyval(np.polyder(poly), xs[inband])
+    return CubicHermiteSpline(xs, fs, slopes)
+
+
+@dataclass(frozen=True)
+class MagneticCurves:
+    """Branch curves, motor factor and the Preisach tables for one ``MagneticConfig``.
+
+    ``rows[i]`` holds cubic coefficients (in t = x_mm - i*h) of R, C, D, K_motor on interval i:
+    ``(r0, r1, r2, r3, c0, c1, c2, c3, d0, d1, d2, d3, k0, k1, k2, k3)``.
+    """
+
+    x_lo_mm: float
+    x_hi_mm: float
+    h_mm: float
+    n: int
+    rows: tuple[tuple[float, ...], ...]
+    total_n: float  # C(x_hi) = D(x_hi): total Preisach mass
+    up: CubicHermiteSpline
+    down: CubicHermiteSpline
+    kmotor: CubicHermiteSpline
+    k_h_n_per_mm: float
+
+    # --- pure-Python evaluation (table) --------------------------------------------------
+    def _row(self, x_mm: float) -> tuple[tuple[float, ...], float]:
+        x = min(max(x_mm, self.x_lo_mm), self.x_hi_mm) - self.x_lo_mm
+        i = int(x / self.h_mm)
+        if i >= self.n:
+            i = self.n - 1
+        return self.rows[i], x - i * self.h_mm
+
+    def eval_all(self, x_mm: float) -> tuple[float, float, float, float]:
+        """(R, C, D, K_motor) at x_mm (clipped to the travel), from the table."""
+        row, t = self._row(x_mm)
+        r = ((row[3] * t + row[2]) * t + row[1]) * t + row[0]
+        c = ((row[7] * t + row[6]) * t + row[5]) * t + row[4]
+        d = ((row[11] * t + row[10]) * t + row[9]) * t + row[8]
+        k = ((row[15] * t + row[14]) * t + row[13]) * t + row[12]
+        return r, c, d, k
+
+    def f_up(self, x_mm: float) -> float:
+        """Up branch F_up(x) in N (= R - C), table evaluation."""
+        r, c, _, _ = self.eval_all(x_mm)
+        return r - c
+
+    def f_down(self, x_mm: float) -> float:
+        """Down branch F_down(x) in N (= R - D), table evaluation."""
+        r, _, d, _ = self.eval_all(x_mm)
+        return r - d
+
+    def k_motor(self, x_mm: float) -> float:
+        """Motor factor K_motor(x) in N/A (extended (2.15)), table evaluation."""
+        return self.eval_all(x_mm)[3]
+
+    def c_of(self, x_mm: float) -> float:
+        return self.eval_all(x_mm)[1]
+
+    def d_of(self, x_mm: float) -> float:
+        return self.eval_all(x_mm)[2]
+
+    def everett(self, a_mm: float, b_mm: float) -> float:
+        """E(a, b) = mass{alpha <= a, beta >= b} = max(0, C(a) - D(b)) in N."""
+        return max(0.0, self.c_of(a_mm) - self.d_of(b_mm))
+
+    def width_mm(self, beta_mm: float) -> float:
+        """Width T(beta) - beta of the relay at beta (mm); T = C^-1(D(beta))."""
+        target = self.d_of(beta_mm)
+        lo, hi = beta_mm, self.x_hi_mm
+        if self.c_of(hi) <= target:
+            return hi - beta_mm
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if self.c_of(mid) < target:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi) - beta_mm
+
+
+def _validate_branches(mc: MagneticConfig, up: CubicHermiteSpline,
+                       down: CubicHermiteSpline, km: CubicHermiteSpline) -> tuple[float, float]:
+    lo = min(mc.up_anchor_x_mm[0], mc.down_anchor_x_mm[0])
+    hi = max(mc.up_anchor_x_mm[-1], mc.down_anchor_x_mm[-1])
+    for name, xs in (("up", mc.up_anchor_x_mm), ("down", mc.down_anchor_x_mm),
+                     ("kmotor", mc.kmotor_anchor_x_mm)):
+        if not xs or xs[0] > mc.poly_lo_mm or xs[-1] < mc.poly_hi_mm:
+            raise ConfigError(f"magnetic.{name}_anchor_x_mm",
+                              "anchors on both sides of the polynomial band", list(xs))
+        if xs[0] != lo or xs[-1] != hi:
+            raise ConfigError(f"magnetic.{name}_anchor_x_mm",
+                              f"first/last anchor at the travel ends {lo:g} and {hi:g} mm",
+                              list(xs))
+    for end in (lo, hi):
+        if abs(float(up(end)) - float(down(end))) > 1e-9:
+            raise ConfigError("magnetic.down_anchor_f_n",
+                              f"branches that merge at {end:g} mm (F_up = {float(up(end)):g} N)",
+                              float(down(end)))
+    xs = np.linspace(lo, hi, 21001)
+    gap = up(xs) - down(xs)
+    if gap.min() < -1e-9:
+        x_bad = float(xs[np.argmin(gap)])
+        raise ConfigError("magnetic.up_anchor_f_n",
+                          f"anchors with F_up >= F_down everywhere (violated at {x_bad:.3f} mm)",
+                          f"F_up - F_down = {gap.min():.4f} N")
+    kv = km(xs)
+    if kv.min() <= 0.0:
+        raise ConfigError("magnetic.kmotor_anchor_n_a", "anchors keeping K_motor > 0",
+                          f"min {kv.min():.4f} N/A at {float(xs[np.argmin(kv)]):.3f} mm")
+    return lo, hi
+
+
+def _hermite_rows(f: np.ndarray, df: np.ndarray, h: float) -> np.ndarray:
+    """Per-interval cubic coefficients (c0..c3 in t) of the Hermite interpolant of (f, df)."""
+    f0, f1, d0, d1 = f[:-1], f[1:], df[:-1], df[1:]
+    c2 = (3.0 * (f1 - f0) / h - 2.0 * d0 - d1) / h
+    c3 = (d0 + d1 - 2.0 * (f1 - f0) / h) / (h * h)
+    return np.stack([f0, d0, c2, c3], axis=1)
+
+
+@functools.lru_cache(maxsize=8)
+def build_curves(mc: MagneticConfig) -> MagneticCurves:
+    """Build (and cache) the branch splines and the Preisach tables for ``mc``."""
+    lo_b, hi_b = mc.poly_lo_mm, mc.poly_hi_mm
+    up = _hermite_extension(lau_model.F_UP_COEFFS, lo_b, hi_b, mc.up_anchor_x_mm,
+                            mc.up_anchor_f_n, "up")
+    down = _hermite_extension(lau_model.F_DOWN_COEFFS, lo_b, hi_b, mc.down_anchor_x_mm,
+                              mc.down_anchor_f_n, "down")
+    km = _hermite_extension(lau_model.K_MOTOR_COEFFS, lo_b, hi_b, mc.kmotor_anchor_x_mm,
+                            mc.kmotor_anchor_n_a, "kmotor")
+    lo, hi = _validate_branches(mc, up, down, km)
+    n = max(1, round((hi - lo) / TABLE_STEP_MM))
+    h = (hi - lo) / n
+    xg = lo + h * np.arange(n + 1)
+    k_h = mc.hysteron_stiffness_n_per_mm
+
+    def r_prime(x: np.ndarray) -> np.ndarray:
+        return np.maximum(np.maximum(up.derivative()(x), down.derivative()(x)), 0.0) + k_h
+
+    # R by 5-point Gauss-Legendre per interval (R' is piecewise smooth, kinks are harmless).
+    gx, gw = np.polynomial.legendre.leggauss(5)
+    mids = 0.5 * (xg[:-1] + xg[1:])
+    pts = mids[:, None] + 0.5 * h * gx[None, :]
+    incr = (r_prime(pts) * gw[None, :]).sum(axis=1) * 0.5 * h
+    r0 = float(up(lo))
+    rg = r0 + np.concatenate([[0.0], np.cumsum(incr)])
+    drg = r_prime(xg)
+    fu, dfu = up(xg), up.derivative()(xg)
+    fd, dfd = down(xg), down.derivative()(xg)
+    rr = _hermite_rows(rg, drg, h)
+    cr = rr - _hermite_rows(fu, dfu, h)
+    dr = rr - _hermite_rows(fd, dfd, h)
+    kr = _hermite_rows(km(xg), km.derivative()(xg), h)
+    table = np.concatenate([rr, cr, dr, kr], axis=1)
+    rows = tuple(tuple(float(v) for v in row) for row in table)
+    total = float(rg[-1] - fu[-1])
+    return MagneticCurves(lo, hi, h, n, rows, total, up, down, km, k_h)
+
+
+class PreisachMagnet:
+    """History state of the magnetic force: the Preisach memory of alternating extrema.
+
+    ``force(x_mm)`` evaluates (F_magnetic [N], K_motor [N/A]) for a trial position without
+    changing the memory (used at RK4 stages); ``commit(x_mm)`` accepts a position (end of a
+    sub-step) and updates the memory. Positions are clipped to the travel [x_lo, x_hi] (the
+    operator saturates there). A reversal is registered only after the input moved back by
+    more than ``memory_epsilon_nm``; until then the exact trial-reversal value is returned,
+    so the output is continuous in x.
+    """
+
+    __slots__ = ("_c_of_r", "_d_of_r", "_eps", "_rows", "_up", "cs", "curves", "ds", "p", "r",
+                 "s")
+
+    def __init__(self, curves: MagneticCurves, mc: MagneticConfig, x0_mm: float) -> None:
+        self.curves = curves
+        self._rows = curves.rows
+        self._eps = mc.memory_epsilon_nm * 1e-6
+        lo, hi = curves.x_lo_mm, curves.x_hi_mm
+        x0 = min(max(x0_mm, lo), hi)
+        _, c_lo, d_lo, _ = curves.eval_all(lo)
+        # s: extrema (s[0] = lower saturation), cs/ds: C and D there, p: H at each extremum.
+        self.s = [lo]
+        self.cs = [c_lo]
+        self.ds = [d_lo]
+        self.p = [0.0]
+        if mc.initial_branch == "down":
+            # as if the mover came down from the top: one maximum at the upper saturation
+            _, c_hi, d_hi, _ = curves.eval_all(hi)
+            self.s.append(hi)
+            self.cs.append(c_hi)
+            self.ds.append(d_hi)
+            self.p.append(max(0.0, c_hi - d_lo))
+            self._up = False
+        else:
+            self._up = True
+        self.r = self.s[-1]
+        _, self._c_of_r, self._d_of_r, _ = curves.eval_all(self.r)
+        self.commit(x0)
+
+    # ------------------------------------------------------------------------------------
+    @property
+    def ascending(self) -> bool:
+        """True while the current input segment is (registered as) increasing."""
+        return self._up
+
+    @property
+    def n_extrema(self) -> int:
+        """Number of registered extrema in the memory (excluding the lower saturation)."""
+        return len(self.s) - 1
+
+    def _eval(self, x: float) -> tuple[float, float, float]:
+        """(F_mag, K_motor, H) at clipped position x (mm), memory unchanged."""
+        rows = self._rows
+        cur = self.curves
+        xl = x - cur.x_lo_mm
+        i = int(xl / cur.h_mm)
+        if i >= cur.n:
+            i = cur.n - 1
+        elif i < 0:
+            i = 0
+        t = xl - i * cur.h_mm
+        (r0, r1, r2, r3, c0, c1, c2, c3, d0, d1, d2, d3, k0, k1, k2, k3) = rows[i]
+        rx = ((r3 * t + r2) * t + r1) * t + r0
+        kx = ((k3 * t + k2) * t + k1) * t + k0
+        s, p = self.s, self.p
+        top = len(s) - 1
+        r = self.r
+        if self._up:
+            if x >= r:
+                cx = ((c3 * t + c2) * t + c1) * t + c0
+                while top >= 2 and x > s[top - 1]:
+                    top -= 2
+                e = cx - self.ds[top]
+                h = p[top] + (e if e > 0.0 else 0.0)
+            else:
+                dx = ((d3 * t + d2) * t + d1) * t + d0
+                e = self._c_of_r - self.ds[top]
+                base = p[top] + (e if e > 0.0 else 0.0)
+                # trial reversal at r; wipe-out of minima that x passes below
+                if top >= 1 and x < s[top]:
+                    top -= 1  # now s[top] is a maximum; walk down the stack
+                    while top >= 2 and x < s[top - 1]:
+                        top -= 2
+                    e = self.cs[top] - dx
+                    h = p[top] - (e if e > 0.0 else 0.0)
+                else:
+                    e = self._c_of_r - dx
+                    h = base - (e if e > 0.0 else 0.0)
+        else:
+            if x <= r:
+                dx = ((d3 * t + d2) * t + d1) * t + d0
+                while top >= 2 and x < s[top - 1]:
+                    top -= 2
+                e = self.cs[top] - dx
+                h = p[top] - (e if e > 0.0 else 0.0)
+            else:
+                cx = ((c3 * t + c2) * t + c1) * t + c0
+                e = self.cs[top] - self._d_of_r
+                base = p[top] - (e if e > 0.0 else 0.0)
+                if x > s[top]:
+                    top -= 1  # s[top] is a minimum
+                    while top >= 2 and x > s[top - 1]:
+                        top -= 2
+                    e = cx - self.ds[top]
+                    h = p[top] + (e if e > 0.0 else 0.0)
+                else:
+                    e = cx - self._d_of_r
+                    h = base + (e if e > 0.0 else 0.0)
+        return rx - h, kx, h
+
+    def force(self, x_mm: float) -> tuple[float, float]:
+        """(F_magnetic [N], K_motor [N/A]) at a trial position; the memory is unchanged."""
+        lo, hi = self.curves.x_lo_mm, self.curves.x_hi_mm
+        x = lo if x_mm < lo else (hi if x_mm > hi else x_mm)
+        f, k, _ = self._eval(x)
+        return f, k
+
+    def hysteresis_n(self, x_mm: float) -> float:
+        """The Preisach output H(x) in N (F = R - H) at a trial position."""
+        lo, hi = self.curves.x_lo_mm, self.curves.x_hi_mm
+        return self._eval(min(max(x_mm, lo), hi))[2]
+
+    def _push(self, x: float, c: float, d: float, h_at: float) -> None:
+        s = self.s
+        if len(s) - 1 >= 2 * MAX_PAIRS:
+            # Merge away the innermost (most recent, smallest) pair: the new extremum then
+            # follows the extremum before it; H is recomputed from there (documented error).
+            del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
+            top = len(s) - 1
+            if self._up:
+                e = c - self.ds[top]
+                h_at = self.p[top] + (e if e > 0.0 else 0.0)
+            else:
+                e = self.cs[top] - d
+                h_at = self.p[top] - (e if e > 0.0 else 0.0)
+        s.append(x)
+        self.cs.append(c)
+        self.ds.append(d)
+        self.p.append(h_at)
+
+    def commit(self, x_mm: float) -> tuple[float, float]:
+        """Accept position ``x_mm`` (end of a sub-step); returns (F_magnetic, K_motor) there."""
+        if x_mm != x_mm:
+            raise ModelError("magnetic force: position must be a number, got NaN")
+        cur = self.curves
+        x = cur.x_lo_mm if x_mm < cur.x_lo_mm else (cur.x_hi_mm if x_mm > cur.x_hi_mm else x_mm)
+        s = self.s
+        if self._up:
+            if x >= self.r:
+                self.r = x
+                _, self._c_of_r, self._d_of_r, _ = cur.eval_all(x)
+                while len(s) >= 3 and x > s[-2]:
+                    del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
+            elif x < self.r - self._eps:
+                top = len(s) - 1
+                e = self._c_of_r - self.ds[top]
+                self._push(self.r, self._c_of_r, self._d_of_r,
+                           self.p[top] + (e if e > 0.0 else 0.0))
+                self._up = False
+                self.r = x
+                _, self._c_of_r, self._d_of_r, _ = cur.eval_all(x)
+                while len(s) >= 3 and x < s[-2]:
+                    del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
+        else:
+            if x <= self.r:
+                self.r = x
+                _, self._c_of_r, self._d_of_r, _ = cur.eval_all(x)
+                while len(s) >= 3 and x < s[-2]:
+                    del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
+            elif x > self.r + self._eps:
+                top = len(s) - 1
+                e = self.cs[top] - self._d_of_r
+                self._push(self.r, self._c_of_r, self._d_of_r,
+                           self.p[top] - (e if e > 0.0 else 0.0))
+                self._up = True
+                self.r = x
+                _, self._c_of_r, self._d_of_r, _ = cur.eval_all(x)
+                while len(s) >= 3 and x > s[-2]:
+                    del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
+        f, k, _ = self._eval(x)
+        return f, k

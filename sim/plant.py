@@ -1,0 +1,191 @@
+"""``LauPlant``: one simulated LAU on the thesis test bench (Fig. 2.1 / 2.3, eq. (2.28)).
+
+Signal chain per sample Ts (everything held constant over the sample by the DACs):
+
+    ActuatorCommand -> DAC (16 bit, clipped) -> G_pneumatic (2.16) + d_p (2.18) -> p A
+                                             -> G_current (2.19) -> K_motor(x) I
+    -> mechanics (2.28) with hysteretic F_magnetic and end-stop contact
+    -> interferometer (0.3955 nm, noise, count loss), encoder (1 um), pressure sensor
+
+Integration: the linear actuators are discretised exactly (ZOH) and evaluated at the RK4 stage
+times; the mechanics use ``substeps`` RK4 steps per sample; the Preisach memory is committed
+after every sub-step. The plant applies a command in the sample it is given (the runner, not
+the plant, implements ``simulation.actuation_delay_ticks``). It imports nothing from
+``agents/``: inputs are setpoints, outputs are sensor readings, the truth is for analysis only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lau_platform.errors import ModelError, UsageError
+from lau_platform.params import BAR_TO_PA, BenchConfig
+from lau_platform.rng import child_rng
+from lau_platform.signals import ActuatorCommand, SensorFrame
+from sim.contact import contact_force_n
+from sim.current import current_zoh
+from sim.dac import Dac
+from sim.disturbance import PressureDisturbance
+from sim.lau_dynamics import MechParams, rk4_substep
+from sim.magnetic import PreisachMagnet, build_curves
+from sim.pneumatic import pneumatic_zoh
+from sim.sensors import Interferometer, encoder_read_um
+
+
+@dataclass(frozen=True, slots=True)
+class PlantTruth:
+    """True state of the plant at time ``t_s`` = tick * Ts (for analysis, never for control)."""
+
+    t_s: float
+    x_m: float                # position (0 = at rest on the O-ring at 0 bar)
+    v_m_s: float              # speed
+    p_bar: float              # chamber pressure, incl. d_p (2.18)
+    dp_bar: float             # pressure disturbance d_p
+    i_a: float                # coil current
+    f_mag_n: float            # magnetic force (acts downward in (2.28))
+    f_coil_n: float           # K_motor(x) * I
+    f_contact_n: float        # O-ring (>= 0) / limiter (<= 0) force, upward positive
+    k_motor_n_a: float        # motor factor at x
+    pressure_set_bar: float   # DAC output of the last pressure command
+    current_set_a: float      # DAC output of the last current command
+    hyst_h_n: float           # Preisach output H (F_mag = R(x) - H)
+    hyst_ascending: bool      # True while the registered input segment is increasing
+    hyst_extrema: int         # registered extrema in the Preisach memory
+    ifm_lost_nm: float        # interferometer error from lost counts (reading - truth)
+
+
+class LauPlant:
+    """One LAU: setpoints in (:meth:`step`), sensor readings out (:meth:`measure`)."""
+
+    def __init__(self, cfg: BenchConfig, *, unit: str = "unit0", seed: int | None = None,
+                 x0_mm: float | None = None) -> None:
+        self.cfg = cfg
+        self.unit = unit
+        self.seed = cfg.meta.seed if seed is None else int(seed)
+        sim = cfg.simulation
+        self.ts_s: float = sim.ts_s
+        self.tick: int = 0
+        n = sim.substeps
+        self._n = n
+        self._h = sim.ts_s / n
+        self._mp = MechParams.from_config(cfg)
+        self._pz = pneumatic_zoh(cfg.pneumatic, sim.ts_s, n)
+        self._cz = current_zoh(cfg.current, sim.ts_s, n)
+        self._dac_p = Dac(cfg.dac.pressure_bar, "ActuatorCommand.pressure_bar")
+        self._dac_i = Dac(cfg.dac.current_a, "ActuatorCommand.current_ma")
+        self._curves = build_curves(cfg.magnetic)
+        self._dist = PressureDisturbance(cfg.pressure_disturbance, sim.ts_s,
+                                         child_rng(self.seed, unit, "pressure_disturbance"))
+        self._ifm = Interferometer(cfg.interferometer,
+                                   child_rng(self.seed, unit, "interferometer"))
+        # actuator states: pneumatic [p (bar), dp/dt (bar/s)], coil current (A), DAC outputs
+        self._z1 = 0.0
+        self._z2 = 0.0
+        self._i = 0.0
+        self._u_p = 0.0
+        self._u_i = 0.0
+        self._dp = 0.0
+        if x0_mm is None:
+            x0 = self._rest_position_m()
+        else:
+            if not (x0_mm == x0_mm) or x0_mm < -1.0 or x0_mm > cfg.contact.limiter_mm + 1.0:
+                raise UsageError(f"x0_mm: expected a position in [-1, "
+                                 f"{cfg.contact.limiter_mm + 1.0:g}] mm, got {x0_mm!r}")
+            x0 = x0_mm * 1e-3
+        self._x = x0
+        self._v = 0.0
+        self._mag = PreisachMagnet(self._curves, cfg.magnetic, x0 * 1e3)
+        self._frame: SensorFrame | None = None
+
+    # --------------------------------------------------------------------------------------
+    def _rest_position_m(self) -> float:
+        """Equilibrium on the O-ring at 0 bar, 0 A (initial branch of the magnetic memory)."""
+        mp = self._mp
+        c = mp.contact
+        x = 0.0
+        for _ in range(50):
+            mag = PreisachMagnet(self._curves, self.cfg.magnetic, x * 1e3)
+            f_mag, _ = mag.force(x * 1e3)
+            x_new = c.oring_free_m - (mp.weight_n + f_mag) / c.oring_k
+            if abs(x_new - x) < 1e-15:
+                break
+            x = x_new
+        if x >= c.oring_free_m:
+            raise ModelError("plant: the mover does not rest on the O-ring at 0 bar "
+                             f"(weight + magnetic force = {mp.weight_n + f_mag:.4g} N)")
+        return x
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time of the current sample (s)."""
+        return self.tick * self.ts_s
+
+    def measure(self) -> SensorFrame:
+        """Sensor readings at time tick * Ts (the same frame if called twice in a sample)."""
+        fr = self._frame
+        if fr is not None and fr.tick == self.tick:
+            return fr
+        t = self.tick * self.ts_s
+        fr = SensorFrame(
+            tick=self.tick,
+            x_ifm_nm=self._ifm.read_nm(self._x, t),
+            ifm_fault=self._ifm.fault,
+            x_enc_um=encoder_read_um(self._x, self.cfg.encoder),
+            p_sensor_bar=self._z1 + self._dp,
+        )
+        self._frame = fr
+        return fr
+
+    def step(self, cmd: ActuatorCommand) -> None:
+        """Apply ``cmd`` through the DACs for one sample Ts, integrate, and advance ``tick``."""
+        u_p = self._dac_p(cmd.pressure_bar)
+        u_i = self._dac_i(cmd.current_ma * 1e-3)
+        dist = self._dist
+        dp = dist.value(u_p)
+        self._u_p, self._u_i, self._dp = u_p, u_i, dp
+        z1, z2, i0 = self._z1, self._z2, self._i
+        ps = [a * z1 + b * z2 + g * u_p + dp for a, b, g in self._pz.stage]
+        cs = [e * i0 + g * u_i for e, g in self._cz.stage]
+        mag = self._mag
+        force = mag.force
+        mp = self._mp
+        h = self._h
+        x, v = self._x, self._v
+        j = 0
+        for _ in range(self._n):
+            x, v = rk4_substep(x, v, h, ps[j], ps[j + 1], ps[j + 2], cs[j], cs[j + 1],
+                               cs[j + 2], force, mp)
+            j += 2
+            mag.commit(x * 1e3)
+        if not (abs(x) < 1.0):  # NaN or a runaway: never silently continue
+            raise ModelError(f"plant {self.unit}: integration diverged at tick {self.tick} "
+                             f"(x = {x!r} m)")
+        self._x, self._v = x, v
+        pz = self._pz
+        self._z1 = pz.a11 * z1 + pz.a12 * z2 + pz.b1 * u_p
+        self._z2 = pz.a21 * z1 + pz.a22 * z2 + pz.b2 * u_p
+        cz = self._cz
+        self._i = cz.phi * i0 + cz.gamma * u_i
+        dist.advance()
+        self._dp = dist.value(u_p)
+        self._ifm.advance(v, self.ts_s)
+        self.tick += 1
+
+    def truth(self) -> PlantTruth:
+        """The true state at time tick * Ts."""
+        x, v = self._x, self._v
+        f_mag, k = self._mag.force(x * 1e3)
+        p = self._z1 + self._dp
+        return PlantTruth(
+            t_s=self.tick * self.ts_s, x_m=x, v_m_s=v, p_bar=p, dp_bar=self._dp, i_a=self._i,
+            f_mag_n=f_mag, f_coil_n=k * self._i,
+            f_contact_n=contact_force_n(x, v, self._mp.contact), k_motor_n_a=k,
+            pressure_set_bar=self._u_p, current_set_a=self._u_i,
+            hyst_h_n=self._mag.hysteresis_n(x * 1e3), hyst_ascending=self._mag.ascending,
+            hyst_extrema=self._mag.n_extrema, ifm_lost_nm=self._ifm.lost_nm,
+        )
+
+    @property
+    def pneumatic_force_n(self) -> float:
+        """Current pneumatic force p A in N (convenience for analysis)."""
+        return (self._z1 + self._dp) * BAR_TO_PA * self._mp.area_m2
