@@ -185,6 +185,10 @@ class LauPlant:
             hyst_extrema=self._mag.n_extrema, ifm_lost_nm=self._ifm.lost_nm,
         )
 
+    def position_speed(self) -> tuple[float, float]:
+        """True (position m, speed m/s) now: a cheap subset of :meth:`truth` for loops."""
+        return self._x, self._v
+
     @property
     def pneumatic_force_n(self) -> float:
         """Current pneumatic force p A in N (convenience for analysis)."""
