@@ -58,18 +58,85 @@ def rk4_substep(x_m: float, v_m_s: float, h_s: float,
     """One classical RK4 step of (2.28) over ``h_s``.
 
     ``p0, pm, p1`` / ``i0, im, i1`` are the chamber pressure (bar) and coil current (A) at the
-    start, middle and end of the step (exact actuator outputs at the stage times).
+    start, middle and end of the step (exact actuator outputs at the stage times). The four
+    stage accelerations are :func:`accel` written out in line (this is the plant's hot loop;
+    ``tests/test_plant_dynamics.py`` checks it against :func:`accel`).
     """
-    a1 = accel(x_m, v_m_s, p0, i0, mag, mp)
+    c = mp.contact
+    ofree, ok, oc = c.oring_free_m, c.oring_k, c.oring_c
+    lim, lk, lc = c.limiter_m, c.limiter_k, c.limiter_c
+    fa = BAR_TO_PA * mp.area_m2
+    w = mp.weight_n
+    cd = mp.c_damp_n_s_m
+    inv_m = 1.0 / mp.mass_kg
     hh = 0.5 * h_s
+
+    x, v, p, i = x_m, v_m_s, p0, i0
+    fm, k = mag(x * 1e3)
+    fc = 0.0
+    if x < ofree:
+        fc = ok * (ofree - x) - oc * v
+        fc = fc if fc > 0.0 else 0.0
+    elif x > lim:
+        fc = -lk * (x - lim) - lc * v
+        fc = fc if fc < 0.0 else 0.0
+    a1 = (p * fa + k * i - w - fm - cd * v + fc) * inv_m
+
     x2 = x_m + hh * v_m_s
     v2 = v_m_s + hh * a1
-    a2 = accel(x2, v2, pm, im, mag, mp)
+    x, v, p, i = x2, v2, pm, im
+    fm, k = mag(x * 1e3)
+    fc = 0.0
+    if x < ofree:
+        fc = ok * (ofree - x) - oc * v
+        fc = fc if fc > 0.0 else 0.0
+    elif x > lim:
+        fc = -lk * (x - lim) - lc * v
+        fc = fc if fc < 0.0 else 0.0
+    a2 = (p * fa + k * i - w - fm - cd * v + fc) * inv_m
+
     x3 = x_m + hh * v2
     v3 = v_m_s + hh * a2
-    a3 = accel(x3, v3, pm, im, mag, mp)
+    x, v = x3, v3
+    fm, k = mag(x * 1e3)
+    fc = 0.0
+    if x < ofree:
+        fc = ok * (ofree - x) - oc * v
+        fc = fc if fc > 0.0 else 0.0
+    elif x > lim:
+        fc = -lk * (x - lim) - lc * v
+        fc = fc if fc < 0.0 else 0.0
+    a3 = (p * fa + k * i - w - fm - cd * v + fc) * inv_m
+
     x4 = x_m + h_s * v3
     v4 = v_m_s + h_s * a3
+    x, v, p, i = x4, v4, p1, i1
+    fm, k = mag(x * 1e3)
+    fc = 0.0
+    if x < ofree:
+        fc = ok * (ofree - x) - oc * v
+        fc = fc if fc > 0.0 else 0.0
+    elif x > lim:
+        fc = -lk * (x - lim) - lc * v
+        fc = fc if fc < 0.0 else 0.0
+    a4 = (p * fa + k * i - w - fm - cd * v + fc) * inv_m
+
+    h6 = h_s / 6.0
+    return (x_m + h6 * (v_m_s + 2.0 * (v2 + v3) + v4),
+            v_m_s + h6 * (a1 + 2.0 * (a2 + a3) + a4))
+
+
+def rk4_substep_reference(x_m: float, v_m_s: float, h_s: float,
+                          p0: float, pm: float, p1: float, i0: float, im: float, i1: float,
+                          mag: MagFn, mp: MechParams) -> tuple[float, float]:
+    """The same RK4 step built from :func:`accel` (readable reference for the tests)."""
+    a1 = accel(x_m, v_m_s, p0, i0, mag, mp)
+    hh = 0.5 * h_s
+    x2, v2 = x_m + hh * v_m_s, v_m_s + hh * a1
+    a2 = accel(x2, v2, pm, im, mag, mp)
+    x3, v3 = x_m + hh * v2, v_m_s + hh * a2
+    a3 = accel(x3, v3, pm, im, mag, mp)
+    x4, v4 = x_m + h_s * v3, v_m_s + h_s * a3
     a4 = accel(x4, v4, p1, i1, mag, mp)
     h6 = h_s / 6.0
     return (x_m + h6 * (v_m_s + 2.0 * (v2 + v3) + v4),

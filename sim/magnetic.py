@@ -59,7 +59,8 @@ def _hermite_extension(
     for x in ax:
         if lo < x < hi:
             raise ConfigError(f"magnetic.{name}_anchor_x_mm",
-                              f"positions outside the polynomial band ({lo:g}, {hi:g}) mm", list(ax))
+                              f"positions outside the polynomial band ({lo:g}, {hi:g}) mm",
+                              list(ax))
     n = max(2, round((hi - lo) / POLY_SAMPLE_MM) + 1)
     xb = np.linspace(lo, hi, n)
     poly = np.array(coeffs)
@@ -241,12 +242,13 @@ class PreisachMagnet:
     so the output is continuous in x.
     """
 
-    __slots__ = ("_c_of_r", "_d_of_r", "_eps", "_rows", "_up", "cs", "curves", "ds", "p", "r",
-                 "s")
+    __slots__ = ("_c_of_r", "_d_of_r", "_eps", "_geo", "_h_last", "_rows", "_up", "cs",
+                 "curves", "ds", "p", "r", "s")
 
     def __init__(self, curves: MagneticCurves, mc: MagneticConfig, x0_mm: float) -> None:
         self.curves = curves
         self._rows = curves.rows
+        self._geo = (curves.x_lo_mm, curves.x_hi_mm, 1.0 / curves.h_mm, curves.h_mm, curves.n - 1)
         self._eps = mc.memory_epsilon_nm * 1e-6
         lo, hi = curves.x_lo_mm, curves.x_hi_mm
         x0 = min(max(x0_mm, lo), hi)
@@ -266,8 +268,8 @@ class PreisachMagnet:
             self._up = False
         else:
             self._up = True
-        self.r = self.s[-1]
-        _, self._c_of_r, self._d_of_r, _ = curves.eval_all(self.r)
+        self._h_last = 0.0
+        self._set_r(self.s[-1])
         self.commit(x0)
 
     # ------------------------------------------------------------------------------------
@@ -281,18 +283,20 @@ class PreisachMagnet:
         """Number of registered extrema in the memory (excluding the lower saturation)."""
         return len(self.s) - 1
 
-    def _eval(self, x: float) -> tuple[float, float, float]:
-        """(F_mag, K_motor, H) at clipped position x (mm), memory unchanged."""
-        rows = self._rows
-        cur = self.curves
-        xl = x - cur.x_lo_mm
-        i = int(xl / cur.h_mm)
-        if i >= cur.n:
-            i = cur.n - 1
-        elif i < 0:
-            i = 0
-        t = xl - i * cur.h_mm
-        (r0, r1, r2, r3, c0, c1, c2, c3, d0, d1, d2, d3, k0, k1, k2, k3) = rows[i]
+    def force(self, x_mm: float) -> tuple[float, float]:
+        """(F_magnetic [N], K_motor [N/A]) at a trial position; the memory is unchanged.
+
+        The position is clipped to the travel (the operator saturates at both ends). This is
+        the hot path of the plant (called at every RK4 stage), hence written out in full.
+        """
+        lo, hi, inv_h, hstep, imax = self._geo
+        x = lo if x_mm < lo else (hi if x_mm > hi else x_mm)
+        xl = x - lo
+        i = int(xl * inv_h)
+        if i > imax:
+            i = imax
+        t = xl - i * hstep
+        (r0, r1, r2, r3, c0, c1, c2, c3, d0, d1, d2, d3, k0, k1, k2, k3) = self._rows[i]
         rx = ((r3 * t + r2) * t + r1) * t + r0
         kx = ((k3 * t + k2) * t + k1) * t + k0
         s, p = self.s, self.p
@@ -339,19 +343,26 @@ class PreisachMagnet:
                 else:
                     e = cx - self._d_of_r
                     h = base + (e if e > 0.0 else 0.0)
-        return rx - h, kx, h
-
-    def force(self, x_mm: float) -> tuple[float, float]:
-        """(F_magnetic [N], K_motor [N/A]) at a trial position; the memory is unchanged."""
-        lo, hi = self.curves.x_lo_mm, self.curves.x_hi_mm
-        x = lo if x_mm < lo else (hi if x_mm > hi else x_mm)
-        f, k, _ = self._eval(x)
-        return f, k
+        self._h_last = h
+        return rx - h, kx
 
     def hysteresis_n(self, x_mm: float) -> float:
         """The Preisach output H(x) in N (F = R - H) at a trial position."""
-        lo, hi = self.curves.x_lo_mm, self.curves.x_hi_mm
-        return self._eval(min(max(x_mm, lo), hi))[2]
+        self.force(x_mm)
+        return self._h_last
+
+    def _set_r(self, x: float) -> None:
+        """Running extremum r = x, with C(r) and D(r) from the table."""
+        cur = self.curves
+        xl = x - cur.x_lo_mm
+        i = int(xl / cur.h_mm)
+        if i >= cur.n:
+            i = cur.n - 1
+        t = xl - i * cur.h_mm
+        row = self._rows[i]
+        self.r = x
+        self._c_of_r = ((row[7] * t + row[6]) * t + row[5]) * t + row[4]
+        self._d_of_r = ((row[11] * t + row[10]) * t + row[9]) * t + row[8]
 
     def _push(self, x: float, c: float, d: float, h_at: float) -> None:
         s = self.s
@@ -371,8 +382,8 @@ class PreisachMagnet:
         self.ds.append(d)
         self.p.append(h_at)
 
-    def commit(self, x_mm: float) -> tuple[float, float]:
-        """Accept position ``x_mm`` (end of a sub-step); returns (F_magnetic, K_motor) there."""
+    def commit(self, x_mm: float) -> None:
+        """Accept position ``x_mm`` (end of a sub-step) into the memory."""
         if x_mm != x_mm:
             raise ModelError("magnetic force: position must be a number, got NaN")
         cur = self.curves
@@ -380,8 +391,7 @@ class PreisachMagnet:
         s = self.s
         if self._up:
             if x >= self.r:
-                self.r = x
-                _, self._c_of_r, self._d_of_r, _ = cur.eval_all(x)
+                self._set_r(x)
                 while len(s) >= 3 and x > s[-2]:
                     del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
             elif x < self.r - self._eps:
@@ -390,14 +400,12 @@ class PreisachMagnet:
                 self._push(self.r, self._c_of_r, self._d_of_r,
                            self.p[top] + (e if e > 0.0 else 0.0))
                 self._up = False
-                self.r = x
-                _, self._c_of_r, self._d_of_r, _ = cur.eval_all(x)
+                self._set_r(x)
                 while len(s) >= 3 and x < s[-2]:
                     del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
         else:
             if x <= self.r:
-                self.r = x
-                _, self._c_of_r, self._d_of_r, _ = cur.eval_all(x)
+                self._set_r(x)
                 while len(s) >= 3 and x < s[-2]:
                     del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
             elif x > self.r + self._eps:
@@ -406,9 +414,6 @@ class PreisachMagnet:
                 self._push(self.r, self._c_of_r, self._d_of_r,
                            self.p[top] - (e if e > 0.0 else 0.0))
                 self._up = True
-                self.r = x
-                _, self._c_of_r, self._d_of_r, _ = cur.eval_all(x)
+                self._set_r(x)
                 while len(s) >= 3 and x > s[-2]:
                     del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
-        f, k, _ = self._eval(x)
-        return f, k

@@ -96,6 +96,20 @@ class LauPlant:
         self._v = 0.0
         self._mag = PreisachMagnet(self._curves, cfg.magnetic, x0 * 1e3)
         self._frame: SensorFrame | None = None
+        #: Pressure setpoint (bar) that holds the initial position (0 at rest on the O-ring).
+        self.initial_pressure_bar = 0.0
+        if x0_mm is not None:
+            # Start in equilibrium at x0: the chamber is pre-filled to the holding pressure
+            # (the pressure controller's state at steady state; its setpoint is the same).
+            mp = self._mp
+            f_mag, _ = self._mag.force(x0 * 1e3)
+            f_need = mp.weight_n + f_mag - contact_force_n(x0, 0.0, mp.contact)
+            p0 = max(0.0, f_need / (BAR_TO_PA * mp.area_m2))
+            u0 = p0 * cfg.pneumatic.a0_1_s2 / cfg.pneumatic.gain_k_1_s2  # DC gain of (2.16)
+            self._z1 = p0
+            self._u_p = u0
+            self.initial_pressure_bar = u0
+            self._dp = self._dist.value(u0)
 
     # --------------------------------------------------------------------------------------
     def _rest_position_m(self) -> float:
@@ -188,6 +202,15 @@ class LauPlant:
     def position_speed(self) -> tuple[float, float]:
         """True (position m, speed m/s) now: a cheap subset of :meth:`truth` for loops."""
         return self._x, self._v
+
+    @property
+    def coil_current_a(self) -> float:
+        """True coil current now (A)."""
+        return self._i
+
+    def magnetic_force_n(self) -> float:
+        """True magnetic force now (N), without building a full :class:`PlantTruth`."""
+        return self._mag.force(self._x * 1e3)[0]
 
     @property
     def pneumatic_force_n(self) -> float:

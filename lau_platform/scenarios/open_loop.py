@@ -7,7 +7,6 @@ Each scenario drives the plant with setpoints only (no controller) and reports t
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -73,14 +72,14 @@ def drive(
     for k in range(n):
         p, i = pl[k], il[k]
         if k % every == 0:
-            tr = plant.truth()
             fr = plant.measure()
-            out["t_s"].append(tr.t_s)
-            out["x_m"].append(tr.x_m)
-            out["v_m_s"].append(tr.v_m_s)
-            out["p_bar"].append(tr.p_bar)
-            out["i_a"].append(tr.i_a)
-            out["f_mag_n"].append(tr.f_mag_n)
+            x, v = plant.position_speed()
+            out["t_s"].append(plant.tick * plant.ts_s)
+            out["x_m"].append(x)
+            out["v_m_s"].append(v)
+            out["p_bar"].append(fr.p_sensor_bar)
+            out["i_a"].append(plant.coil_current_a)
+            out["f_mag_n"].append(plant.magnetic_force_n())
             out["x_ifm_nm"].append(fr.x_ifm_nm)
             out["x_enc_um"].append(fr.x_enc_um)
             out["ifm_fault"].append(fr.ifm_fault)
@@ -249,3 +248,443 @@ def _fig_cc(rec: Record, fig: Any) -> None:
     ax.legend(loc="upper left", fontsize=8)
 
 
+
+
+# ------------------------------------------------------------------------------------------
+# helpers shared by the dynamic scenarios (run at the configured Ts)
+# ------------------------------------------------------------------------------------------
+#: Approach to an operating pressure from rest: linear ramp, then a hold (not evaluated).
+APPROACH_RAMP_S = 2.0
+APPROACH_HOLD_S = 3.0
+
+
+def _ticks(cfg: BenchConfig, seconds: float) -> int:
+    return max(1, round(seconds / cfg.simulation.ts_s))
+
+
+def approach_profile(cfg: BenchConfig, p_bar: float) -> np.ndarray:
+    """Per-tick setpoints that lift the mover from rest to ``p_bar`` gently (ramp + hold)."""
+    n_r = _ticks(cfg, APPROACH_RAMP_S)
+    n_h = _ticks(cfg, APPROACH_HOLD_S)
+    return np.concatenate([np.linspace(0.0, p_bar, n_r), np.full(n_h, p_bar)])
+
+
+def holding_pressure_bar(cfg: BenchConfig, x_mm: float, branch: str = "up") -> float:
+    """Setpoint whose static force balance (2.1) holds ``x_mm`` on the given branch."""
+    cur = build_curves(cfg.magnetic)
+    f = cur.f_up(x_mm) if branch == "up" else cur.f_down(x_mm)
+    w, a = _weight_area(cfg)
+    return (w + f) / a / BAR_TO_PA
+
+
+# ------------------------------------------------------------------------------------------
+# constant-pressure (Fig. 2.16)
+# ------------------------------------------------------------------------------------------
+CONSTANT_PRESSURE_BAR = 0.45
+
+
+@scenario("constant-pressure",
+          "Fig. 2.16: open loop at a constant 0.45 bar, position variance (nm^2)",
+          default_duration_s=100.0)
+def constant_pressure(ctx: RunContext) -> ScenarioResult:
+    """Approach 0.45 bar from rest (ramp + hold), then hold it for ``duration`` seconds."""
+    cfg = _bench(ctx)
+    plant = LauPlant(cfg, seed=ctx.seed)
+    pre = approach_profile(cfg, CONSTANT_PRESSURE_BAR)
+    n = _ticks(cfg, ctx.duration_s)
+    with _progress(ctx, len(pre) + n, "constant-pressure") as bar:
+        drive(plant, pre, every=len(pre), progress=bar)
+        s = drive(plant, np.full(n, CONSTANT_PRESSURE_BAR), every=1, progress=bar)
+    x_nm = s["x_ifm_nm"]
+    metrics = {
+        "position_variance_nm2": float(np.var(x_nm)),
+        "mean_position_mm": float(np.mean(s["x_m"]) * 1e3),
+        "position_range_nm": float(np.ptp(x_nm)),
+        "pressure_disturbance_std_bar": float(np.std(s["p_bar"] - np.mean(s["p_bar"]))),
+    }
+    rec = _new_record(ctx, "constant-pressure")
+    every = max(1, _ticks(cfg, 1e-3))
+    dec = {k: v[::every] for k, v in s.items()}
+    _add_series(rec, dec)
+    rec.meta["decimation_ticks"] = every
+    return ScenarioResult(rec, metrics)
+
+
+@figure("constant-pressure", "fig2_16_constant_pressure.png")
+def _fig_cp(rec: Record, fig: Any) -> None:
+    t = rec["t_s"] - rec["t_s"][0]
+    x = rec["x_ifm_nm"]
+    ax1 = fig.add_subplot(211)
+    ax1.plot(t, x - x.mean(), lw=0.6)
+    ax1.set_ylabel("position - mean [nm]")
+    ax1.set_title(f"Constant pressure 0.45 bar (cf. thesis Fig. 2.16): "
+                  f"variance {np.var(x):.3g} nm^2")
+    ax1.grid(True, alpha=0.3)
+    ax2 = fig.add_subplot(212, sharex=ax1)
+    ax2.plot(t, (rec["p_bar"] - rec["p_set_bar"]) * 1e3, lw=0.6)
+    ax2.set_ylabel("chamber - setpoint [mbar]")
+    ax2.set_xlabel("time [s]")
+    ax2.grid(True, alpha=0.3)
+
+
+def _levels_profile(cfg: BenchConfig, levels: list[float], hold_s: float) -> np.ndarray:
+    n = _ticks(cfg, hold_s)
+    return np.repeat(np.asarray(levels, dtype=float), n)
+
+
+def _settled(x: np.ndarray, n_levels: int, offset: int = 0, tail: float = 0.2) -> np.ndarray:
+    """Mean of the last ``tail`` fraction of each of ``n_levels`` equal holds in ``x``."""
+    per = (len(x) - offset) // n_levels
+    blocks = x[offset:offset + per * n_levels].reshape(n_levels, per)
+    k = max(1, round(per * tail))
+    return blocks[:, -k:].mean(axis=1)
+
+
+def step_metrics(t: np.ndarray, y: np.ndarray, t_step: float) -> dict[str, float]:
+    """Delay (2 %), 10-90 % rise time, overshoot of a step response ``y(t)`` after ``t_step``."""
+    before = t < t_step
+    y0 = float(np.mean(y[before][-max(1, before.sum() // 5):]))
+    n_tail = max(1, len(y) // 10)
+    y1 = float(np.mean(y[-n_tail:]))
+    dy = y1 - y0
+    after = ~before
+    ta, ya = t[after] - t_step, (y[after] - y0) / dy if dy != 0 else np.zeros(after.sum())
+
+    def first(level: float) -> float:
+        idx = np.nonzero(ya >= level)[0]
+        return float(ta[idx[0]]) if idx.size else math.nan
+
+    return {"change": dy, "delay_s": first(0.02), "rise_time_s": first(0.9) - first(0.1),
+            "overshoot_pct": float(max(0.0, (ya.max() - 1.0) * 100.0))}
+
+
+# ------------------------------------------------------------------------------------------
+# pressure-step (Fig. 2.17)
+# ------------------------------------------------------------------------------------------
+PSTEP_AT_MM = 2.4
+PSTEP_BAR = 0.05
+PRE_STEP_S = 0.2
+
+
+@scenario("pressure-step", "Fig. 2.17: 0.05 bar pressure step at 2.4 mm, open loop",
+          default_duration_s=2.0)
+def pressure_step(ctx: RunContext) -> ScenarioResult:
+    cfg = _bench(ctx)
+    plant = LauPlant(cfg, seed=ctx.seed)
+    p0 = holding_pressure_bar(cfg, PSTEP_AT_MM, "up")
+    pre = approach_profile(cfg, p0)
+    n0, n1 = _ticks(cfg, PRE_STEP_S), _ticks(cfg, ctx.duration_s)
+    prof = np.concatenate([np.full(n0, p0), np.full(n1, p0 + PSTEP_BAR)])
+    every = max(1, _ticks(cfg, 2e-4))
+    with _progress(ctx, len(pre) + len(prof), "pressure-step") as bar:
+        drive(plant, pre, every=len(pre), progress=bar)
+        s = drive(plant, prof, every=every, progress=bar)
+    t = s["t_s"] - s["t_s"][0]
+    pos = step_metrics(t, s["x_m"] * 1e3, PRE_STEP_S)
+    prs = step_metrics(t, s["p_bar"], PRE_STEP_S)
+    metrics = {
+        "initial_position_mm": float(s["x_m"][t < PRE_STEP_S].mean() * 1e3),
+        "position_change_mm": pos["change"],
+        "position_delay_s": pos["delay_s"],
+        "position_rise_time_s": pos["rise_time_s"],
+        "position_overshoot_pct": pos["overshoot_pct"],
+        "pressure_delay_s": prs["delay_s"],
+        "pressure_rise_time_s": prs["rise_time_s"],
+        "pressure_overshoot_pct": prs["overshoot_pct"],
+    }
+    rec = _new_record(ctx, "pressure-step")
+    _add_series(rec, s)
+    rec.meta["step_time_s"] = float(s["t_s"][0] + PRE_STEP_S)
+    return ScenarioResult(rec, metrics)
+
+
+@figure("pressure-step", "fig2_17_pressure_step.png")
+def _fig_ps(rec: Record, fig: Any) -> None:
+    t = rec["t_s"] - rec.meta["step_time_s"]
+    x = rec["x_m"] * 1e3
+    p = rec["p_bar"]
+    pre = t < 0
+    ax1 = fig.add_subplot(211)
+    ax1.plot(t, rec["p_set_bar"], "k--", lw=0.8, label="setpoint")
+    ax1.plot(t, p, lw=0.8, label="chamber pressure (G_pneumatic + d_p)")
+    ax1.set_ylabel("pressure [bar]")
+    ax1.set_title("Pressure step 0.05 bar at 2.4 mm (cf. thesis Fig. 2.17)")
+    ax1.legend(fontsize=8)
+    ax1.grid(True, alpha=0.3)
+    ax2 = fig.add_subplot(212, sharex=ax1)
+    ax2.plot(t, x - x[pre].mean(), lw=0.8)
+    ax2.set_ylabel("position change [mm]")
+    ax2.set_xlabel("time after the step [s]")
+    ax2.grid(True, alpha=0.3)
+
+
+# ------------------------------------------------------------------------------------------
+# current-step (Fig. 2.20)
+# ------------------------------------------------------------------------------------------
+CSTEP_PRESSURE_BAR = 0.5
+CSTEP_MA = 100.0
+
+
+@scenario("current-step", "Fig. 2.20: 100 mA coil-current step at 0.5 bar, open loop",
+          default_duration_s=1.0)
+def current_step(ctx: RunContext) -> ScenarioResult:
+    cfg = _bench(ctx)
+    plant = LauPlant(cfg, seed=ctx.seed)
+    pre = approach_profile(cfg, CSTEP_PRESSURE_BAR)
+    n0, n1 = _ticks(cfg, PRE_STEP_S), _ticks(cfg, ctx.duration_s)
+    prof = np.full(n0 + n1, CSTEP_PRESSURE_BAR)
+    cur = np.concatenate([np.zeros(n0), np.full(n1, CSTEP_MA)])
+    with _progress(ctx, len(pre) + len(prof), "current-step") as bar:
+        drive(plant, pre, every=len(pre), progress=bar)
+        s = drive(plant, prof, cur, every=1, progress=bar)
+    t = s["t_s"] - s["t_s"][0]
+    pos = step_metrics(t, s["x_m"] * 1e6, PRE_STEP_S)
+    i_a = s["i_a"]
+    after = t >= PRE_STEP_S
+    i_final = float(i_a[-1])
+    # first-order response sampled at Ts: i(Ts) = i_final (1 - exp(-Ts / tau))
+    i_first = float(i_a[after][1]) if after.sum() > 1 else math.nan
+    ts = cfg.simulation.ts_s
+    frac = i_first / i_final if i_final else math.nan
+    tau = -ts / math.log(1.0 - frac) if 0.0 < frac < 1.0 else math.nan
+    x_mm = float(s["x_m"][~after].mean() * 1e3)
+    k = build_curves(cfg.magnetic).k_motor(x_mm)
+    metrics = {
+        "initial_position_mm": x_mm,
+        "position_change_um": pos["change"],
+        "position_rise_time_s": pos["rise_time_s"],
+        "position_overshoot_pct": pos["overshoot_pct"],
+        "current_final_ma": i_final * 1e3,
+        "current_time_constant_s": tau,
+        "coil_force_change_n": k * i_final,
+    }
+    rec = _new_record(ctx, "current-step")
+    every = max(1, _ticks(cfg, 2e-4))
+    dec = {key: v[::every] for key, v in s.items()}
+    _add_series(rec, dec)
+    rec.meta["step_time_s"] = float(s["t_s"][0] + PRE_STEP_S)
+    return ScenarioResult(rec, metrics)
+
+
+@figure("current-step", "fig2_20_current_step.png")
+def _fig_cs(rec: Record, fig: Any) -> None:
+    t = rec["t_s"] - rec.meta["step_time_s"]
+    x = rec["x_m"] * 1e3
+    pre = t < 0
+    ax1 = fig.add_subplot(211)
+    ax1.plot(t, rec["i_set_ma"], "k--", lw=0.8, label="setpoint")
+    ax1.plot(t, rec["i_a"] * 1e3, lw=0.8, label="coil current (G_current)")
+    ax1.set_ylabel("current [mA]")
+    ax1.set_title("Current step 100 mA at 0.5 bar (cf. thesis Fig. 2.20)")
+    ax1.legend(fontsize=8)
+    ax1.grid(True, alpha=0.3)
+    ax2 = fig.add_subplot(212, sharex=ax1)
+    ax2.plot(t, x - x[pre].mean(), lw=0.8)
+    ax2.set_ylabel("position change [mm]")
+    ax2.set_xlabel("time after the step [s]")
+    ax2.grid(True, alpha=0.3)
+
+
+# ------------------------------------------------------------------------------------------
+# random-square (Fig. 2.11 / 2.12)
+# ------------------------------------------------------------------------------------------
+RSQ_LO_BAR = 0.36
+RSQ_HI_BAR = 0.62
+RSQ_HOLD_S = 3.0
+RSQ_FORCE_TOL_N = 0.005  # pressure noise + residual motion when classifying points
+
+
+@scenario("random-square",
+          "Fig. 2.11/2.12: random square pressure 0.36-0.62 bar, stationary points in the loop",
+          default_duration_s=120.0)
+def random_square(ctx: RunContext) -> ScenarioResult:
+    cfg = _bench(ctx)
+    from lau_platform.rng import child_rng
+
+    n_levels = max(1, round(ctx.duration_s / RSQ_HOLD_S))
+    rng = child_rng(ctx.seed, "scenario", "random-square")
+    levels = rng.uniform(RSQ_LO_BAR, RSQ_HI_BAR, n_levels)
+    plant = LauPlant(cfg, seed=ctx.seed)
+    prof = _levels_profile(cfg, levels.tolist(), RSQ_HOLD_S)
+    every = max(1, _ticks(cfg, 1e-3))
+    with _progress(ctx, len(prof), "random-square") as bar:
+        s = drive(plant, prof, every=every, progress=bar)
+    x_st = _settled(s["x_m"] * 1e3, n_levels, tail=0.1)
+    w, a = _weight_area(cfg)
+    f_st = levels * BAR_TO_PA * a - w  # eq. (2.1): F_mag = F_pneumatic - F_weight
+    cur = build_curves(cfg.magnetic)
+    valid = (x_st > 0.4) & (x_st < 10.0)
+    inside = np.array([cur.f_down(x) - RSQ_FORCE_TOL_N <= f <= cur.f_up(x) + RSQ_FORCE_TOL_N
+                       for x, f in zip(x_st, f_st, strict=True)])
+    metrics = {
+        "n_stationary_points": int(n_levels),
+        "n_valid_points": int(valid.sum()),
+        "fraction_inside_loop": float(inside[valid].mean()) if valid.any() else math.nan,
+        "points_above_10mm": int(np.sum(x_st >= 10.0)),
+        "position_min_mm": float(x_st.min()),
+        "position_max_mm": float(x_st.max()),
+    }
+    rec = _new_record(ctx, "random-square")
+    _add_series(rec, s)
+    rec.add("level_bar", levels, "bar")
+    rec.add("stationary_x_mm", x_st, "mm")
+    rec.add("stationary_f_mag_n", f_st, "N")
+    rec.add("stationary_inside", inside.astype(np.int8), "1")
+    rec.add("stationary_valid", valid.astype(np.int8), "1")
+    _add_branches(rec, cfg)
+    return ScenarioResult(rec, metrics)
+
+
+@figure("random-square", "fig2_11_random_square.png")
+def _fig_rs(rec: Record, fig: Any) -> None:
+    t = rec["t_s"]
+    ax1 = fig.add_subplot(211)
+    ax1.plot(t, rec["p_set_bar"], lw=0.8)
+    ax1.set_ylabel("pressure setpoint [bar]")
+    ax1.set_title("Random square pressure 0.36-0.62 bar (cf. thesis Fig. 2.11)")
+    ax1.grid(True, alpha=0.3)
+    ax2 = fig.add_subplot(212, sharex=ax1)
+    ax2.plot(t, rec["x_m"] * 1e3, lw=0.8, label="position")
+    n = len(rec["stationary_x_mm"])
+    t_end = t[0] + (np.arange(n) + 1) * (t[-1] - t[0] + (t[1] - t[0])) / n
+    ax2.plot(t_end, rec["stationary_x_mm"], "rx", label="stationary points")
+    ax2.set_ylabel("position [mm]")
+    ax2.set_xlabel("time [s]")
+    ax2.legend(fontsize=8)
+    ax2.grid(True, alpha=0.3)
+
+
+@figure("random-square", "fig2_12_stationary_points.png")
+def _fig_rs2(rec: Record, fig: Any) -> None:
+    from lau_platform import lau_model
+
+    ax = fig.add_subplot(111)
+    ax.plot(rec["branch_x_mm"], rec["branch_up_n"], "C0-", lw=0.8, label="F_up (simulator)")
+    ax.plot(rec["branch_x_mm"], rec["branch_down_n"], "C1-", lw=0.8,
+            label="F_down (simulator)")
+    xb = np.linspace(lau_model.POLY_VALID_LO_MM, lau_model.POLY_VALID_HI_MM, 200)
+    ax.plot(xb, [lau_model.f_mag_up(x) for x in xb], "C0:", lw=1.5, label="(2.5) up")
+    ax.plot(xb, [lau_model.f_mag_down(x) for x in xb], "C1:", lw=1.5, label="(2.6) down")
+    ins = rec["stationary_inside"] > 0
+    val = rec["stationary_valid"] > 0
+    xs, fs = rec["stationary_x_mm"], rec["stationary_f_mag_n"]
+    ax.plot(xs[ins & val], fs[ins & val], "k.", label="stationary points (2.1)")
+    ax.plot(xs[~ins & val], fs[~ins & val], "rx", label="outside the loop")
+    ax.plot(xs[~val], fs[~val], "o", mfc="none", color="0.5",
+            label="on the O-ring / limiter (not valid)")
+    ax.set_xlabel("position [mm]")
+    ax.set_ylabel("magnetic force [N]")
+    ax.set_title("Stationary points on the magnetic loop (cf. thesis Fig. 2.12)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+# ------------------------------------------------------------------------------------------
+# input-history (Fig. 2.8 / 2.9)
+# ------------------------------------------------------------------------------------------
+HIST_PA_BAR = 0.42
+HIST_PB_BAR = 0.48
+HIST_STAIR_STEPS = 6
+HIST_PERIODIC_STEPS = 3
+HIST_CYCLES = 5
+
+
+def _history_programs() -> dict[str, list[float]]:
+    """Level sequences (bar) of the three experiments, each starting after the approach."""
+    a, b = HIST_PA_BAR, HIST_PB_BAR
+    stair = [a + (b - a) * (k + 1) / HIST_STAIR_STEPS for k in range(HIST_STAIR_STEPS)]
+    down = [a + (b - a) * k / HIST_STAIR_STEPS for k in range(HIST_STAIR_STEPS - 1, -1, -1)]
+    pu = [a + (b - a) * (k + 1) / HIST_PERIODIC_STEPS for k in range(HIST_PERIODIC_STEPS)]
+    pd = [a + (b - a) * k / HIST_PERIODIC_STEPS for k in range(HIST_PERIODIC_STEPS - 1, -1, -1)]
+    return {"one_step": [b, a], "staircase": stair + down, "periodic": (pu + pd) * HIST_CYCLES}
+
+
+@scenario("input-history",
+          "Fig. 2.8/2.9: same end pressure via different input histories; persistent loop",
+          default_duration_s=44.0)
+def input_history(ctx: RunContext) -> ScenarioResult:
+    """Three runs from the same start (0.42 bar approached from rest): one step to 0.48 bar and
+    back, a 6-step staircase to 0.48 bar and back, and a periodic 3-step stair (5 cycles)."""
+    cfg = _bench(ctx)
+    progs = _history_programs()
+    n_total = sum(len(v) for v in progs.values())
+    hold = ctx.duration_s / n_total
+    every = max(1, _ticks(cfg, 1e-3))
+    rec = _new_record(ctx, "input-history")
+    settled: dict[str, np.ndarray] = {}
+    start: dict[str, float] = {}
+    pre = approach_profile(cfg, HIST_PA_BAR)
+    with _progress(ctx, len(progs) * len(pre) + n_total * _ticks(cfg, hold),
+                   "input-history") as bar:
+        for name, levels in progs.items():
+            plant = LauPlant(cfg, seed=ctx.seed)
+            drive(plant, pre[:-1], every=len(pre), progress=bar)
+            s0 = drive(plant, pre[-1:], every=1)
+            start[name] = float(s0["x_m"][0] * 1e3)
+            s = drive(plant, _levels_profile(cfg, levels, hold), every=every, progress=bar)
+            settled[name] = _settled(s["x_m"] * 1e3, len(levels))
+            rec.add(f"{name}_t_s", s["t_s"] - s["t_s"][0], "s")
+            rec.add(f"{name}_x_mm", s["x_m"] * 1e3, "mm")
+            rec.add(f"{name}_p_set_bar", s["p_set_bar"], "bar")
+            rec.add(f"{name}_levels_bar", np.asarray(levels), "bar")
+            rec.add(f"{name}_settled_mm", settled[name], "mm")
+    one, stair, per = settled["one_step"], settled["staircase"], settled["periodic"]
+    k = HIST_STAIR_STEPS
+    cyc = per.reshape(HIST_CYCLES, 2 * HIST_PERIODIC_STEPS)
+    top = cyc[:, HIST_PERIODIC_STEPS - 1]
+    bottom = cyc[:, -1]
+    metrics = {
+        "start_position_mm": start["one_step"],
+        "final_one_step_mm": float(one[0]),
+        "final_staircase_mm": float(stair[k - 1]),
+        "history_difference_um": float((one[0] - stair[k - 1]) * 1e3),
+        "return_offset_one_step_um": float((one[1] - start["one_step"]) * 1e3),
+        "return_offset_staircase_um": float((stair[-1] - start["staircase"]) * 1e3),
+        "loop_first_cycle_change_nm": float(max(abs(top[1] - top[0]),
+                                                abs(bottom[1] - bottom[0])) * 1e6),
+        "loop_last_cycle_change_nm": float(max(abs(top[-1] - top[-2]),
+                                               abs(bottom[-1] - bottom[-2])) * 1e6),
+        "loop_width_um": float((top[-1] - bottom[-1]) * 1e3),
+    }
+    _add_branches(rec, cfg)
+    rec.meta["hold_s"] = hold
+    return ScenarioResult(rec, metrics, {"hold_s": hold})
+
+
+@figure("input-history", "fig2_8_input_history.png")
+def _fig_ih(rec: Record, fig: Any) -> None:
+    ax1 = fig.add_subplot(211)
+    ax2 = fig.add_subplot(212)
+    for name, label in (("one_step", "one step"), ("staircase", "6-step staircase")):
+        ax1.plot(rec[f"{name}_t_s"], rec[f"{name}_p_set_bar"], lw=0.8, label=label)
+        ax2.plot(rec[f"{name}_t_s"], rec[f"{name}_x_mm"], lw=0.8, label=label)
+    ax1.set_ylabel("pressure setpoint [bar]")
+    ax1.set_title("Final position depends on the input history (cf. thesis Fig. 2.8)")
+    ax1.legend(fontsize=8)
+    ax1.grid(True, alpha=0.3)
+    ax2.set_ylabel("position [mm]")
+    ax2.set_xlabel("time [s]")
+    ax2.grid(True, alpha=0.3)
+
+
+@figure("input-history", "fig2_9_persistent_loop.png")
+def _fig_ih2(rec: Record, fig: Any) -> None:
+    ax = fig.add_subplot(111)
+    p, x = rec["periodic_p_set_bar"], rec["periodic_x_mm"]
+    n_c = HIST_CYCLES
+    per = len(p) // n_c
+    for c in range(n_c):
+        sl = slice(c * per, (c + 1) * per)
+        ax.plot(p[sl], x[sl], lw=0.8, label=f"cycle {c + 1}")
+    lv = rec["periodic_levels_bar"]
+    ax.plot(lv, rec["periodic_settled_mm"], "k.", ms=5, label="settled points")
+    ax.plot(rec["branch_up_bar"], rec["branch_x_mm"], "k:", lw=0.8, label="equilibria on F_up")
+    ax.plot(rec["branch_down_bar"], rec["branch_x_mm"], "k--", lw=0.8,
+            label="equilibria on F_down")
+    ax.set_xlim(HIST_PA_BAR - 0.02, HIST_PB_BAR + 0.02)
+    ax.set_ylim(float(x.min()) - 0.4, float(x.max()) + 0.4)
+    ax.set_xlabel("pressure setpoint [bar]")
+    ax.set_ylabel("position [mm]")
+    ax.set_title("Periodic stair input converges to a persistent loop (cf. thesis Fig. 2.9)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
