@@ -26,7 +26,7 @@ CC_STEP_BAR = 0.001
 CC_TOP_BAR = 0.7
 #: The quasi-static staircase runs the plant at 1 ms with 4 RK4 sub-steps (see docs/plant.md).
 CC_TS_S = 1.0e-3
-CC_SUBSTEPS = 4
+CC_SUBSTEPS = 2
 #: A level counts as settled when |v| stayed below this over one window of CC_CHUNK_S.
 CC_SETTLE_SPEED_M_S = 2.0e-6
 CC_CHUNK_S = 0.02
