@@ -105,8 +105,9 @@ class LauPlant:
             f_mag, _ = self._mag.force(x0 * 1e3)
             f_need = mp.weight_n + f_mag - contact_force_n(x0, 0.0, mp.contact)
             p0 = max(0.0, f_need / (BAR_TO_PA * mp.area_m2))
-            u0 = p0 * cfg.pneumatic.a0_1_s2 / cfg.pneumatic.gain_k_1_s2  # DC gain of (2.16)
-            self._z1 = p0
+            # setpoint = a DAC code (so that holding it changes nothing), DC gain of (2.16)
+            u0 = self._dac_p(p0 * cfg.pneumatic.a0_1_s2 / cfg.pneumatic.gain_k_1_s2)
+            self._z1 = u0 * cfg.pneumatic.gain_k_1_s2 / cfg.pneumatic.a0_1_s2
             self._u_p = u0
             self.initial_pressure_bar = u0
             self._dp = self._dist.value(u0)

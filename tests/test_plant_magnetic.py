@@ -128,7 +128,8 @@ def test_monotone_sweeps_converge_to_the_major_branches(bench: BenchConfig,
         mag.commit(x)
     width = max(curves.width_mm(b) for b in np.linspace(0.0, 10.5, 211))
     off_branch = 0.0
-    for x in np.linspace(x, 10.5, 4000):
+    x_end = x
+    for x in np.linspace(x_end, 10.5, 4000):
         mag.commit(float(x))
         f = mag.force(float(x))[0]
         if x > hist_max + width:  # past the history's largest maximum and one relay width

@@ -116,7 +116,7 @@ def staircase_levels(step_bar: float = CC_STEP_BAR, top_bar: float = CC_TOP_BAR)
     """Setpoints 0, step, ..., top, ..., step, 0 (bar)."""
     n = round(top_bar / step_bar)
     up = np.arange(n + 1) * step_bar
-    return np.concatenate([up, up[-2::-1]])
+    return np.round(np.concatenate([up, up[-2::-1]]), 12)
 
 
 def characteristic_metrics(levels: np.ndarray, settled_mm: np.ndarray) -> dict[str, float]:

@@ -1,0 +1,147 @@
+"""LauPlant as a whole: interface, determinism, step halving, equilibria, independence."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lau_platform.config import replace_path
+from lau_platform.params import BenchConfig
+from lau_platform.signals import ActuatorCommand, SensorFrame
+from sim.lau_dynamics import MechParams, rk4_substep, rk4_substep_reference
+from sim.magnetic import PreisachMagnet, build_curves
+from sim.plant import LauPlant, PlantTruth
+
+W_N = 1.3174 * 9.81
+A_M2 = 3.1466e-4
+
+
+def _commands(n: int, seed: int = 0, p0: float = 0.46) -> list[tuple[float, float]]:
+    rng = np.random.default_rng(seed)
+    p = p0 + 0.01 * np.repeat(rng.standard_normal(n // 500 + 1), 500)[:n]
+    i = 50.0 * np.repeat(rng.standard_normal(n // 300 + 1), 300)[:n]
+    return list(zip(p.tolist(), i.tolist(), strict=True))
+
+
+def _run(plant: LauPlant, cmds: list[tuple[float, float]], rep: int = 1
+         ) -> tuple[list[SensorFrame], np.ndarray]:
+    frames, xs = [], []
+    for p, i in cmds:
+        frames.append(plant.measure())
+        xs.append(plant.truth().x_m)
+        for _ in range(rep):
+            plant.step(ActuatorCommand(plant.tick, p, i))
+    return frames, np.asarray(xs)
+
+
+def test_public_interface(bench: BenchConfig) -> None:
+    plant = LauPlant(bench, unit="unit0", seed=None, x0_mm=None)
+    assert plant.ts_s == bench.simulation.ts_s and plant.tick == 0
+    fr = plant.measure()
+    assert isinstance(fr, SensorFrame) and fr.tick == 0
+    assert plant.measure() is fr                       # same sample, same frame
+    plant.step(ActuatorCommand(0, 0.2, 10.0))
+    assert plant.tick == 1 and plant.measure().tick == 1
+    tr = plant.truth()
+    assert isinstance(tr, PlantTruth)
+    assert tr.t_s == pytest.approx(bench.simulation.ts_s)
+    assert tr.f_coil_n == pytest.approx(tr.k_motor_n_a * tr.i_a)
+    assert tr.p_bar == plant.measure().p_sensor_bar
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tr.x_m = 1.0  # type: ignore[misc]
+
+
+def test_same_seed_same_record_bit_for_bit(bench: BenchConfig) -> None:
+    cmds = _commands(3000)
+    fa, xa = _run(LauPlant(bench, x0_mm=2.5), cmds)
+    fb, xb = _run(LauPlant(bench, x0_mm=2.5), cmds)
+    assert fa == fb
+    assert np.array_equal(xa, xb)
+    fc, xc = _run(LauPlant(bench, x0_mm=2.5, seed=bench.meta.seed + 1), cmds)
+    assert fc != fa and not np.array_equal(xa, xc)
+    fd, _ = _run(LauPlant(bench, x0_mm=2.5, unit="unit1"), cmds)   # streams per unit
+    assert fd != fa
+
+
+def test_halving_the_integration_step_changes_1s_by_less_than_1nm(bench: BenchConfig) -> None:
+    cmds = _commands(10_000, seed=4)
+    _, x2 = _run(LauPlant(bench, x0_mm=2.5), cmds)
+    cfg4 = replace_path(bench, "simulation.substeps", 2 * bench.simulation.substeps)
+    _, x4 = _run(LauPlant(cfg4, x0_mm=2.5), cmds)
+    assert np.ptp(x2) > 50e-6                       # a real trajectory (> 50 um of motion)
+    assert np.max(np.abs(x2 - x4)) < 1e-9
+
+
+def test_halving_the_sample_time_changes_1s_by_less_than_1nm(bench: BenchConfig) -> None:
+    """Same continuous-time input (each command held for two half samples), d_p off."""
+    cfg = replace_path(bench, "pressure_disturbance.enabled", False)
+    cmds = _commands(10_000, seed=5)
+    _, xa = _run(LauPlant(cfg, x0_mm=2.5), cmds)
+    half = replace_path(cfg, "simulation.ts_s", cfg.simulation.ts_s / 2)
+    _, xb = _run(LauPlant(half, x0_mm=2.5), cmds, rep=2)
+    assert np.ptp(xa) > 50e-6
+    assert np.max(np.abs(xa - xb)) < 1e-9
+
+
+def test_inlined_rk4_equals_the_reference_built_from_accel(bench: BenchConfig) -> None:
+    mp = MechParams.from_config(bench)
+    mag = PreisachMagnet(build_curves(bench.magnetic), bench.magnetic, 3.0)
+    for x, v in ((3.0e-3, 1e-3), (1e-5, -2e-3), (10.51e-3, 5e-3)):
+        a = rk4_substep(x, v, 5e-5, 0.5, 0.51, 0.52, 0.01, 0.02, 0.03, mag.force, mp)
+        b = rk4_substep_reference(x, v, 5e-5, 0.5, 0.51, 0.52, 0.01, 0.02, 0.03, mag.force, mp)
+        assert a == b
+
+
+def test_settles_to_the_static_balance_2_1(bench: BenchConfig) -> None:
+    cfg = replace_path(bench, "pressure_disturbance.enabled", False)
+    plant = LauPlant(cfg, x0_mm=3.0)
+    cmd = ActuatorCommand(0, 0.47, 0.0)
+    for _ in range(30_000):
+        plant.step(cmd)
+    tr = plant.truth()
+    assert abs(tr.v_m_s) < 1e-7
+    assert tr.p_bar * 1e5 * A_M2 - W_N - tr.f_mag_n == pytest.approx(0.0, abs=1e-6)
+    cur = build_curves(cfg.magnetic)
+    x_mm = tr.x_m * 1e3
+    assert cur.f_down(x_mm) <= tr.f_mag_n <= cur.f_up(x_mm)
+
+
+def test_initial_position_starts_in_equilibrium(bench: BenchConfig) -> None:
+    cfg = replace_path(bench, "pressure_disturbance.enabled", False)
+    plant = LauPlant(cfg, x0_mm=2.5)
+    assert plant.truth().x_m == 2.5e-3
+    cmd = ActuatorCommand(0, plant.initial_pressure_bar, 0.0)
+    for _ in range(5000):
+        plant.step(cmd)
+    assert abs(plant.truth().x_m - 2.5e-3) < 0.5e-6
+    # the holding pressure lies between the branches' equilibrium pressures (2.1)
+    cur = build_curves(cfg.magnetic)
+    p_up = (W_N + cur.f_up(2.5)) / A_M2 / 1e5
+    p_dn = (W_N + cur.f_down(2.5)) / A_M2 / 1e5
+    assert p_dn - 1e-4 <= plant.initial_pressure_bar <= p_up + 1e-4
+
+
+def test_coil_force_moves_the_mover_up(bench: BenchConfig) -> None:
+    cfg = replace_path(bench, "pressure_disturbance.enabled", False)
+    a, b = LauPlant(cfg, x0_mm=2.5), LauPlant(cfg, x0_mm=2.5)
+    for _ in range(3000):
+        a.step(ActuatorCommand(a.tick, a.initial_pressure_bar, 0.0))
+        b.step(ActuatorCommand(b.tick, b.initial_pressure_bar, 100.0))
+    tr = b.truth()
+    assert tr.i_a == pytest.approx(0.1 * 24159.045 / 26465.29, rel=1e-3)  # K_current (2.19)
+    assert tr.x_m - a.truth().x_m > 10e-6
+
+
+def test_plant_imports_nothing_from_agents() -> None:
+    root = Path(__file__).resolve().parent.parent
+    code = "import sys, sim.plant; print(any(m.split('.')[0] == 'agents' for m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=root, env={"PYTHONPATH": str(root)}, timeout=60, check=True)
+    assert out.stdout.strip() == "False"
+    for f in (root / "sim").glob("*.py"):
+        assert "import agents" not in f.read_text() and "from agents" not in f.read_text()
