@@ -12,7 +12,7 @@ the caller commits the accepted position after each sub-step.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from lau_platform.params import BAR_TO_PA, BenchConfig
 from sim.contact import ContactParams, contact_force_n
@@ -29,6 +29,14 @@ class MechParams:
     c_damp_n_s_m: float
     area_m2: float
     contact: ContactParams
+    #: Flat constants for the hot loop: (O-ring free, k, c, limiter, k, c, A*1e5, m g, C, 1/m).
+    hot: tuple[float, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        c = self.contact
+        object.__setattr__(self, "hot", (
+            c.oring_free_m, c.oring_k, c.oring_c, c.limiter_m, c.limiter_k, c.limiter_c,
+            BAR_TO_PA * self.area_m2, self.weight_n, self.c_damp_n_s_m, 1.0 / self.mass_kg))
 
     @classmethod
     def from_config(cls, cfg: BenchConfig) -> MechParams:
@@ -62,13 +70,7 @@ def rk4_substep(x_m: float, v_m_s: float, h_s: float,
     stage accelerations are :func:`accel` written out in line (this is the plant's hot loop;
     ``tests/test_plant_dynamics.py`` checks it against :func:`accel`).
     """
-    c = mp.contact
-    ofree, ok, oc = c.oring_free_m, c.oring_k, c.oring_c
-    lim, lk, lc = c.limiter_m, c.limiter_k, c.limiter_c
-    fa = BAR_TO_PA * mp.area_m2
-    w = mp.weight_n
-    cd = mp.c_damp_n_s_m
-    inv_m = 1.0 / mp.mass_kg
+    ofree, ok, oc, lim, lk, lc, fa, w, cd, inv_m = mp.hot
     hh = 0.5 * h_s
 
     x, v, p, i = x_m, v_m_s, p0, i0

@@ -71,6 +71,8 @@ class LauPlant:
         self._mp = MechParams.from_config(cfg)
         self._pz = pneumatic_zoh(cfg.pneumatic, sim.ts_s, n)
         self._cz = current_zoh(cfg.current, sim.ts_s, n)
+        self._p_stage = self._pz.stage
+        self._c_stage = self._cz.stage
         self._dac_p = Dac(cfg.dac.pressure_bar, "ActuatorCommand.pressure_bar")
         self._dac_i = Dac(cfg.dac.current_a, "ActuatorCommand.current_ma")
         self._curves = build_curves(cfg.magnetic)
@@ -156,11 +158,12 @@ class LauPlant:
         u_p = self._dac_p(cmd.pressure_bar)
         u_i = self._dac_i(cmd.current_ma * 1e-3)
         dist = self._dist
-        dp = dist.value(u_p)
+        # d_p of this sample: the state advanced at the end of the last step, scaled by u_p
+        dp = self._dp if u_p == self._u_p else dist.value(u_p)
         self._u_p, self._u_i, self._dp = u_p, u_i, dp
         z1, z2, i0 = self._z1, self._z2, self._i
-        ps = [a * z1 + b * z2 + g * u_p + dp for a, b, g in self._pz.stage]
-        cs = [e * i0 + g * u_i for e, g in self._cz.stage]
+        ps = [a * z1 + b * z2 + g * u_p + dp for a, b, g in self._p_stage]
+        cs = [e * i0 + g * u_i for e, g in self._c_stage]
         mag = self._mag
         force = mag.force
         mp = self._mp
