@@ -81,7 +81,7 @@ def test_current_step_fig_2_20(tmp_path: Path) -> None:
 
 
 def test_input_history_fig_2_8_and_2_9(tmp_path: Path) -> None:
-    m = _cli(tmp_path, "input-history", 22.0)
+    m = _cli(tmp_path, "input-history", 27.0)
     for f in ("fig2_8_input_history.png", "fig2_9_persistent_loop.png"):
         assert (tmp_path / f).exists()
     # section 2.3.2: reaching the end pressure in one step ends higher than a staircase

@@ -596,15 +596,18 @@ def _history_programs() -> dict[str, list[float]]:
     down = [a + (b - a) * k / HIST_STAIR_STEPS for k in range(HIST_STAIR_STEPS - 1, -1, -1)]
     pu = [a + (b - a) * (k + 1) / HIST_PERIODIC_STEPS for k in range(HIST_PERIODIC_STEPS)]
     pd = [a + (b - a) * k / HIST_PERIODIC_STEPS for k in range(HIST_PERIODIC_STEPS - 1, -1, -1)]
-    return {"one_step": [b, a], "staircase": stair + down, "periodic": (pu + pd) * HIST_CYCLES}
+    n = HIST_STAIR_STEPS
+    return {"one_step": [b] * n + [a] * n, "staircase": stair + down,
+            "periodic": (pu + pd) * HIST_CYCLES}
 
 
 @scenario("input-history",
           "Fig. 2.8/2.9: same end pressure via different input histories; persistent loop",
-          default_duration_s=44.0)
+          default_duration_s=54.0)
 def input_history(ctx: RunContext) -> ScenarioResult:
     """Three runs from the same start (0.42 bar approached from rest): one step to 0.48 bar and
-    back, a 6-step staircase to 0.48 bar and back, and a periodic 3-step stair (5 cycles)."""
+    back, a 6-step staircase to 0.48 bar and back (same timing), and a periodic 3-step stair
+    (5 cycles). Each level is held ``duration / 54`` seconds."""
     cfg = _bench(ctx)
     progs = _history_programs()
     n_total = sum(len(v) for v in progs.values())
@@ -635,10 +638,10 @@ def input_history(ctx: RunContext) -> ScenarioResult:
     bottom = cyc[:, -1]
     metrics = {
         "start_position_mm": start["one_step"],
-        "final_one_step_mm": float(one[0]),
+        "final_one_step_mm": float(one[k - 1]),
         "final_staircase_mm": float(stair[k - 1]),
-        "history_difference_um": float((one[0] - stair[k - 1]) * 1e3),
-        "return_offset_one_step_um": float((one[1] - start["one_step"]) * 1e3),
+        "history_difference_um": float((one[k - 1] - stair[k - 1]) * 1e3),
+        "return_offset_one_step_um": float((one[-1] - start["one_step"]) * 1e3),
         "return_offset_staircase_um": float((stair[-1] - start["staircase"]) * 1e3),
         "loop_first_cycle_change_nm": float(max(abs(top[1] - top[0]),
                                                 abs(bottom[1] - bottom[0])) * 1e6),
