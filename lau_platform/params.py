@@ -204,3 +204,108 @@ class BenchConfig:
     interferometer: InterferometerConfig
     encoder: EncoderConfig
     pressure_disturbance: PressureDisturbanceConfig
+    control: ControlConfig
+
+
+# --------------------------------------------------------------------------------------------
+# Control stack of Fig. 4.1 (issue 3). Two tunings live side by side: ``thesis`` (the published
+# design parameters, chapters 3-5) and ``improved`` (ours). Gains and filters are *derived* from
+# these design parameters at start-up (lau_platform.lqr, .pi_lead, ...), never pasted.
+
+
+@dataclass(frozen=True)
+class ProfileConfig:
+    """Setpoint profile (4.1)-(4.4): speed saturation, then a first-order low-pass."""
+
+    rate_max_mm_s: float = quantity("mm/s", 1e-3, 1.977, "speed saturation r_dot_max (4.1)-(4.3)",
+                                    lo_open=True)
+    omega_c_rad_s: float = quantity("rad/s", 1.0, 3000.0, "filter cut-off w_c; pole e^(-w_c Ts)")
+
+
+@dataclass(frozen=True)
+class EkfConfig:
+    """EKF disturbance observer (4.19)-(4.35), states [x nm, v nm/s, F_d N, dF_d/dt N/s]."""
+
+    q_pos_nm2: float = quantity("nm^2", 0.0, 1e15, "Q[0,0] (4.34): 1e9")
+    q_vel_nm2_s2: float = quantity("nm^2/s^2", 0.0, 1e18, "Q[1,1] (4.34): 1e11")
+    q_force_n2: float = quantity("N^2", 0.0, 1e9, "Q[2,2] (4.34): 1e3")
+    q_dforce_n2_s2: float = quantity("N^2/s^2", 0.0, 1e9, "Q[3,3] (4.34): 1e2")
+    r_nm2: float = quantity("nm^2", 0.0, 1e9, "measurement variance R (4.35): 1e-3", lo_open=True)
+
+
+@dataclass(frozen=True)
+class LqrConfig:
+    """LQR with integrator (4.69)-(4.75) on the nm-scaled model; weights of (4.71)-(4.72)."""
+
+    q_pos: float = quantity("1/nm^2", 0.0, 1e12, "Q[0,0] on the position (4.71): 0.5")
+    q_vel: float = quantity("s^2/nm^2", 0.0, 1e12, "Q[1,1] on the speed (4.71): 5")
+    q_int: float = quantity("1/(nm^2 s^2)", 0.0, 1e12, "Q[2,2] on the integral (4.71): 500",
+                            lo_open=True)
+    r: float = quantity("s^4/m^2", 1e-6, 1e30, "R on v (4.72): 1e15", lo_open=True)
+
+
+@dataclass(frozen=True)
+class PiLeadConfig:
+    """PI with lead compensation (4.78)-(4.87); K_p = w_s^2, K_i = (C/m) K_p (4.81)-(4.82)."""
+
+    omega_s_rad_s: float = quantity("rad/s", 0.1, 2000.0, "double-integrator crossover w_s: 10",
+                                    lo_open=True)
+    omega_p_rad_s: float = quantity("rad/s", 0.1, 20000.0, "lead pole 1/T (4.86): 55",
+                                    lo_open=True)
+    lead_ratio_a: float = quantity("", 1.0, 1000.0, "lead ratio a > 1 (4.87): 12", lo_open=True)
+
+
+@dataclass(frozen=True)
+class AllocationConfig:
+    """Dynamic control allocation, chapter 3: frequency split and KF compensation."""
+
+    lpf_order: int = quantity("", 1, 8, "Butterworth order (3.39): 3")
+    lpf_cutoff_hz: float = quantity("Hz", 0.01, 1000.0, "Butterworth cut-off (3.39): 3",
+                                    lo_open=True)
+    kf_q_u: float = quantity("bar^2", 0.0, 1e6, "Q_u of the virtual input (3.56): 1", lo_open=True)
+    kf_q_act_p: float = quantity("bar^2", 0.0, 1e6, "Q_act[0,0] (3.55): 1e-5")
+    kf_q_act_dp: float = quantity("bar^2/s^2", 0.0, 1e6, "Q_act[1,1] (3.55): 1")
+    kf_r: float = quantity("bar^2", 0.0, 1e6, "R of the command 'measurement' (3.57): 1e-3",
+                           lo_open=True)
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """What the agent does between its commands and the DACs (improvements, docs/validation.md).
+
+    ``dac_shaping``: ``none`` sends the raw commands (the DAC rounds them, as in the thesis);
+    ``error_feedback`` rounds them to the DAC grid itself with first-order error feedback
+    (sigma-delta), pushing the rounding error to high frequencies where the pneumatic line and
+    the mover filter it out. ``coil_quantisation_compensation`` lets the coil cancel the force of
+    the pressure rounding error as the nominal pneumatic model (4.23) predicts it.
+    ``reference_feedforward`` adds the profile's acceleration and damping force to v.
+    """
+
+    dac_shaping: str = choice("none", "error_feedback", doc="DAC rounding strategy")
+    coil_quantisation_compensation: bool
+    reference_feedforward: bool
+
+
+@dataclass(frozen=True)
+class TuningConfig:
+    """One complete set of design parameters of the control stack of Fig. 4.1."""
+
+    controller: str = choice("pi_lead", "lqr", doc="high-level linear controller (4.4.2)")
+    profile: ProfileConfig
+    ekf: EkfConfig
+    lqr: LqrConfig
+    pi_lead: PiLeadConfig
+    allocation: AllocationConfig
+    output: OutputConfig
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """The control stack: shared limits plus the two tunings."""
+
+    default_tuning: str = choice("thesis", "improved", doc="tuning used when none is given")
+    oring_contact_mm: float = quantity(
+        "mm", 0.0, 1.0, "below this estimated position the mover rests on the O-ring: the "
+        "integrators are frozen (anti-windup)")
+    thesis: TuningConfig
+    improved: TuningConfig

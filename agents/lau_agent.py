@@ -1,0 +1,288 @@
+"""The LAU agent: the control structure of thesis Fig. 4.1 for one unit, one 10 kHz tick at a time.
+
+``tick(SensorFrame) -> ActuatorCommand`` runs, in this order:
+
+1. EKF correction with the interferometer reading (4.16)-(4.18) (encoder if counts were lost);
+2. setpoint profile (4.1)-(4.4) -> r0;
+3. high-level controller: PI-lead (4.78) or LQR (4.75) -> v, anti-windup while the estimate is
+   on the O-ring or an actuator saturated on the previous tick; optional reference
+   feedforward; in *force mode* an external force command replaces ``m v``;
+4. feedback linearisation (4.68) -> tau_c;
+5. dynamic control allocation: frequency split (3.37)-(3.39), transformation (3.40)-(3.41), KF
+   compensation (3.42)-(3.58), 1/K_current (3.59);
+6. output stage: range clipping, optional noise-shaped rounding to the DAC grid and coil
+   compensation of the pressure rounding (improved tuning, docs/validation.md);
+7. EKF prediction with the actuator models (4.22)-(4.24) driven by the commands sent.
+
+The agent only sees :class:`SensorFrame` and returns :class:`ActuatorCommand`: it does not know
+whether a simulator, a Zenoh link or hardware is on the other side. Design (gains, filters) is
+derived from the config at construction (:mod:`lau_platform.design`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from lau_platform import lau_model
+from lau_platform.design import ControlDesign, derive_design
+from lau_platform.disturbance_observer import DisturbanceObserver, PneumaticModel
+from lau_platform.errors import UsageError
+from lau_platform.frequency_split import FrequencySplit
+from lau_platform.kf_compensation import KfCompensation
+from lau_platform.lqr import LqrController
+from lau_platform.params import BAR_TO_PA, BenchConfig
+from lau_platform.pi_lead import PiLeadController
+from lau_platform.setpoint_profile import SetpointProfile
+from lau_platform.signals import ActuatorCommand, SensorFrame
+
+TUNINGS = ("thesis", "improved")
+MODES = ("position", "force")
+
+#: Internal signals of one tick, in the order of :meth:`LauAgent.signal_values`, with units.
+SIGNALS: tuple[tuple[str, str], ...] = (
+    ("z_nm", "nm"),                 # position measurement used by the EKF
+    ("r_nm", "nm"),                 # operator setpoint
+    ("r0_nm", "nm"),                # profile output (4.4)
+    ("x_hat_nm", "nm"),             # EKF position (a posteriori)
+    ("v_hat_nm_s", "nm/s"),         # EKF speed
+    ("f_d_hat_n", "N"),             # EKF disturbance force
+    ("df_d_hat_n_s", "N/s"),        # EKF disturbance derivative
+    ("innovation_nm", "nm"),        # z - x_hat prior
+    ("v_m_s2", "m/s^2"),            # linear controller output (incl. feedforward)
+    ("tau_c_n", "N"),               # commanded total force (4.68)
+    ("f_low_n", "N"),               # pneumatic share (3.37)
+    ("f_high_n", "N"),              # coil share (3.38)
+    ("u_c_pressure_bar", "bar"),    # (3.40)
+    ("u_c_current_ma", "mA"),       # (3.41)
+    ("u_pressure_bar", "bar"),      # KF-compensated pressure (3.58), before the output stage
+    ("u_current_ma", "mA"),         # (3.59), before the output stage
+    ("cmd_pressure_bar", "bar"),    # sent
+    ("cmd_current_ma", "mA"),       # sent
+    ("p_model_bar", "bar"),         # actuator-model pressure fed to the EKF (4.23)
+    ("freeze", "bool"),             # integrator frozen (anti-windup)
+    ("saturated", "bool"),          # an actuator command was clipped
+)
+
+
+def _grid_round(u: float, lo: float, lsb: float) -> float:
+    return lo + round((u - lo) / lsb) * lsb
+
+
+class LauAgent:
+    """Controller of one LAU (see module doc). ``tuning`` selects ``[control.<tuning>]``."""
+
+    def __init__(self, cfg: BenchConfig, *, tuning: str = "improved", unit: str = "unit0") -> None:
+        if tuning not in TUNINGS:
+            raise UsageError(f"tuning: expected one of {', '.join(TUNINGS)}, got {tuning!r}")
+        self.cfg = cfg
+        self.unit = unit
+        self.tuning = tuning
+        self.design: ControlDesign = derive_design(cfg, tuning)
+        d = self.design
+        tc = d.tuning
+        self._ts = cfg.simulation.ts_s
+        self._mass = cfg.plant.mass_kg
+        self._weight = cfg.plant.weight_n
+        self._c_over_m = cfg.plant.c_damp_n_s_m / cfg.plant.mass_kg
+        self._n_per_bar = cfg.plant.area_m2 * BAR_TO_PA
+        self._k_current = cfg.current.k_current
+        self._inv_k_current = d.inv_k_current
+        self._oring_nm = cfg.control.oring_contact_mm * 1e6
+        self._travel_mm = (0.0, cfg.contact.limiter_mm)
+        pd, cd = cfg.dac.pressure_bar, cfg.dac.current_a
+        self._p_lo, self._p_hi, self._p_lsb = pd.min_value, pd.max_value, pd.lsb
+        self._i_lo, self._i_hi, self._i_lsb = cd.min_value * 1e3, cd.max_value * 1e3, cd.lsb * 1e3
+        self._shaping = tc.output.dac_shaping == "error_feedback"
+        self._coil_comp = tc.output.coil_quantisation_compensation
+        self._feedforward = tc.output.reference_feedforward
+        self._use_lqr = tc.controller == "lqr"
+        # Blocks (state is (re)initialised on the first frame).
+        self.profile = SetpointProfile(d.profile, 0.0)
+        self.ekf = DisturbanceObserver(d.ekf, 0.0)
+        self.pi = PiLeadController(d.pi_lead, self._ts)
+        self.lqr = LqrController(d.lqr, self._ts)
+        self.split = FrequencySplit(d.split, 0.0)
+        self.kf = KfCompensation(d.kf, 0.0)
+        self.pneu_sent = PneumaticModel(cfg.pneumatic, self._ts)     # EKF input (4.22)-(4.23)
+        self.pneu_ideal = PneumaticModel(cfg.pneumatic, self._ts)    # response to unrounded u
+        self._mode = "position"
+        self._r_nm: float | None = None
+        self._f_cmd_n = 0.0
+        self._started = False
+        self._saturated = False
+        self._e_p = 0.0        # error-feedback memory, bar
+        self._e_i = 0.0        # error-feedback memory, mA
+        self._tick = -1
+        self._ifm_fault = False
+        self._last: tuple[float, ...] = (0.0,) * len(SIGNALS)
+
+    # ---------------------------------------------------------------- commands from outside
+    def set_setpoint_mm(self, r_mm: float) -> None:
+        """New operator setpoint r in mm (position mode). Raises :class:`UsageError` if not a
+        finite number inside the travel ``[0, limiter]`` mm."""
+        try:
+            r = float(r_mm)
+        except (TypeError, ValueError) as exc:
+            raise UsageError(f"setpoint: expected a number in mm, got {r_mm!r}") from exc
+        lo, hi = self._travel_mm
+        if not math.isfinite(r):
+            raise UsageError(f"setpoint: expected a finite number in mm, got {r_mm!r}")
+        if not lo <= r <= hi:
+            raise UsageError(f"setpoint: expected a position inside the travel [{lo:g}, {hi:g}] "
+                             f"mm, got {r:g} mm")
+        if self._mode != "position":
+            self._enter_position_mode()
+        self._r_nm = r * 1e6
+
+    def set_force_command_n(self, f_n: float) -> None:
+        """Platform mode: bypass profile and linear controller; ``f_n`` replaces ``m v`` in (4.68).
+
+        The EKF, the compensation of the unit's own weight, magnetic force and estimated
+        disturbance, and the allocation keep running. :meth:`set_setpoint_mm` returns to
+        position mode (the profile restarts from the current estimate, bumplessly).
+        """
+        try:
+            f = float(f_n)
+        except (TypeError, ValueError) as exc:
+            raise UsageError(f"force command: expected a number in N, got {f_n!r}") from exc
+        if not math.isfinite(f) or abs(f) > 100.0:
+            raise UsageError(f"force command: expected a finite force within +-100 N, got {f_n!r}")
+        self._mode = "force"
+        self._f_cmd_n = f
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    def _enter_position_mode(self) -> None:
+        self._mode = "position"
+        self.profile.reset(self.ekf.x0)
+        self.pi.reset()
+        self.lqr.reset()
+
+    # ---------------------------------------------------------------------------- the tick
+    def _start(self, frame: SensorFrame, z_nm: float) -> None:
+        p0 = frame.p_sensor_bar if math.isfinite(frame.p_sensor_bar) else 0.0
+        p0 = min(max(p0, self._p_lo), self._p_hi)
+        self.ekf.reset(z_nm)
+        self.profile.reset(z_nm)
+        if self._r_nm is None:
+            self._r_nm = z_nm
+        f0 = p0 * self._n_per_bar
+        self.split.reset(f0)
+        self.kf.reset(p0)
+        self.pneu_sent = PneumaticModel(self.cfg.pneumatic, self._ts, p0)
+        self.pneu_ideal = PneumaticModel(self.cfg.pneumatic, self._ts, p0)
+        self._started = True
+
+    def tick(self, frame: SensorFrame) -> ActuatorCommand:
+        """One sample of Fig. 4.1: measurement in, pressure (bar) and current (mA) out."""
+        z = frame.x_ifm_nm
+        if frame.ifm_fault or not math.isfinite(z):
+            # Counts lost: the interferometer is no longer a valid position; the 1 um encoder
+            # keeps the loop stable (at um precision) until a re-reference.
+            self._ifm_fault = True
+            z = frame.x_enc_um * 1e3
+        if not self._started:
+            self._start(frame, z)
+        self._tick = frame.tick
+        ekf = self.ekf
+        ekf.correct(z)                                           # (4.16)-(4.18)
+        x_hat, v_hat, f_d = ekf.x0, ekf.x1, ekf.x2
+        x_mm = x_hat * 1e-6
+        r = self._r_nm
+        freeze = x_hat < self._oring_nm or self._saturated
+        if self._mode == "position":
+            r0 = self.profile.step(r, self._ts)                  # (4.1)-(4.4)
+            if self._feedforward:
+                sp = self.profile.speed_nm_s
+                ff = (self.profile.accel_nm_s2 + self._c_over_m * sp) * 1e-9
+            else:
+                sp = 0.0
+                ff = 0.0
+            if self._use_lqr:
+                v = self.lqr.step(x_hat - r0, v_hat - sp, freeze)   # (4.75)
+            else:
+                v = self.pi.step((r0 - x_hat) * 1e-9, freeze)       # (4.78)
+            v += ff
+            f_lin = self._mass * v
+        else:
+            r0 = x_hat
+            v = self._f_cmd_n / self._mass
+            f_lin = self._f_cmd_n
+        tau = (self._weight + lau_model.guarded_f_mag_avg(x_mm) - f_d) + f_lin   # (4.68)
+        f_low, f_high = self.split.step(tau)                     # (3.37)-(3.38)
+        u_c_p = f_low / self._n_per_bar                          # (3.40)
+        k_m = lau_model.guarded_k_motor(x_mm)
+        u_c_i = 1e3 * f_high / k_m                               # (3.41)
+        u_p = self.kf.step(u_c_p)                                # (3.58)
+        u_i = u_c_i * self._inv_k_current                        # (3.59)
+        # Output stage.
+        sat = False
+        p_ideal = self.pneu_ideal.s1
+        p_model = self.pneu_sent.s1                              # pressure at k, (4.23)
+        if self._shaping:
+            want = u_p + self._e_p
+            p_cmd = _grid_round(want, self._p_lo, self._p_lsb)
+            if p_cmd < self._p_lo or p_cmd > self._p_hi:
+                p_cmd = self._p_lo if p_cmd < self._p_lo else self._p_hi
+                sat = True
+                self._e_p = 0.0
+            else:
+                self._e_p = want - p_cmd
+        else:
+            p_cmd = u_p
+            if p_cmd < self._p_lo or p_cmd > self._p_hi:
+                p_cmd = self._p_lo if p_cmd < self._p_lo else self._p_hi
+                sat = True
+        i_cmd = u_i
+        if self._coil_comp:
+            # Cancel with the coil the force the pneumatic model says the rounding/clipping
+            # of the pressure command causes now: A (p_sent_model - p_ideal_model).
+            i_cmd -= 1e3 * self._n_per_bar * (p_model - p_ideal) / k_m * self._inv_k_current
+        if self._shaping:
+            want = i_cmd + self._e_i
+            i_q = _grid_round(want, self._i_lo, self._i_lsb)
+            if i_q < self._i_lo or i_q > self._i_hi:
+                i_q = self._i_lo if i_q < self._i_lo else self._i_hi
+                sat = True
+                self._e_i = 0.0
+            else:
+                self._e_i = want - i_q
+            i_cmd = i_q
+        elif i_cmd < self._i_lo or i_cmd > self._i_hi:
+            i_cmd = self._i_lo if i_cmd < self._i_lo else self._i_hi
+            sat = True
+        self._saturated = sat
+        # EKF prediction with the actuator models (4.22)-(4.24) of what was sent.
+        self.pneu_sent.step(p_cmd)
+        self.pneu_ideal.step(u_p)
+        ekf.predict(p_model, self._k_current * i_cmd)            # (4.14)-(4.15), (4.33)
+        self._last = (z, r, r0, x_hat, v_hat, f_d, ekf.x3, ekf.innovation, v, tau, f_low,
+                      f_high, u_c_p, u_c_i, u_p, u_i, p_cmd, i_cmd, p_model, freeze, sat)
+        return ActuatorCommand(frame.tick, p_cmd, i_cmd)
+
+    # --------------------------------------------------------------------------- read-outs
+    def signal_values(self) -> tuple[float, ...]:
+        """Values of :data:`SIGNALS` of the last tick, in that order (cheap, for recording)."""
+        return self._last
+
+    def signals(self) -> dict[str, float]:
+        """Every internal signal of the last tick by name (units in :data:`SIGNALS`)."""
+        return {name: val for (name, _), val in zip(SIGNALS, self._last, strict=True)}
+
+    def telemetry(self) -> dict[str, Any]:
+        """JSON-able status summary of the last tick."""
+        s = self.signals()
+        return {
+            "unit": self.unit, "tuning": self.tuning, "mode": self._mode, "tick": self._tick,
+            "controller": self.design.tuning.controller,
+            "setpoint_mm": None if self._r_nm is None else self._r_nm * 1e-6,
+            "r0_mm": s["r0_nm"] * 1e-6, "x_hat_mm": s["x_hat_nm"] * 1e-6,
+            "v_hat_mm_s": s["v_hat_nm_s"] * 1e-6, "f_d_hat_n": s["f_d_hat_n"],
+            "tau_c_n": s["tau_c_n"], "pressure_bar": s["cmd_pressure_bar"],
+            "current_ma": s["cmd_current_ma"], "force_command_n": self._f_cmd_n,
+            "saturated": bool(s["saturated"]), "integrator_frozen": bool(s["freeze"]),
+            "ifm_fault": self._ifm_fault,
+        }

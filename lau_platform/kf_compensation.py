@@ -1,0 +1,102 @@
+"""Kalman-filter compensation of the pneumatic dynamics (Fig. 3.2), eqs. (3.42)-(3.59).
+
+Process model (3.43): the ZOH model of G_pneumatic (2.16) extended by a virtual input x_u that is
+a random walk (3.42),
+
+    [x_u; x_act](k+1) = [[1, 0], [B~, A~]] [x_u; x_act](k) + w,   y_act = [0, C~] [x_u; x_act]
+
+with A~, B~, C~ from :func:`lau_model.pneumatic_ss_zoh` (3.52)-(3.54; (3.53) is garbled in the
+text, ZOH gives B~ = [4.4832e-5, 0.89490]^T). The "measurement" is the desired pressure command
+u_c (3.44); the filter (3.45)-(3.49) then finds the input x_u whose model response follows u_c,
+i.e. it over-drives the slow pneumatics. The pressure setpoint is ``u = x_u_hat`` (3.51),
+(3.58). Q = diag(Q_u, Q_act) (3.50), (3.55)-(3.57), are design parameters from config.
+
+The model is time-invariant, so the Kalman gain converges; the filter runs with its
+steady-state gain, obtained from scipy's discrete Riccati solver at start-up (the recursive
+P(k) of (3.46)-(3.49) converges to it within a few hundred samples from any start).
+The voice-coil branch is the static inverse gain 1/K_current (3.59).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from lau_platform.errors import DesignError
+from lau_platform.lau_model import pneumatic_ss_zoh
+from lau_platform.params import AllocationConfig, CurrentConfig, PneumaticConfig
+
+
+@dataclass(frozen=True)
+class KfDesign:
+    """Matrices of (3.43), (3.50) and the steady-state gain."""
+
+    a_tilde: np.ndarray        # (3.52)
+    b_tilde: np.ndarray        # (3.53)
+    c_tilde: np.ndarray        # (3.54)
+    f: np.ndarray              # 3x3 transition of (3.43)
+    h: np.ndarray              # 1x3 output of (3.43)
+    q: np.ndarray              # (3.50)
+    r: float                   # (3.57)
+    p_prior: np.ndarray        # steady-state a-priori covariance
+    gain: tuple[float, float, float]
+
+
+def design_kf(al: AllocationConfig, pn: PneumaticConfig, ts_s: float) -> KfDesign:
+    """Build (3.43) from the ZOH pneumatic model and solve for the steady-state gain."""
+    ss = pneumatic_ss_zoh(pn, ts_s)
+    f = np.zeros((3, 3))
+    f[0, 0] = 1.0
+    f[1:, 0] = ss.b[:, 0]
+    f[1:, 1:] = ss.a
+    h = np.zeros((1, 3))
+    h[0, 1:] = ss.c[0]
+    q = np.diag([al.kf_q_u, al.kf_q_act_p, al.kf_q_act_dp])
+    r = np.array([[al.kf_r]])
+    try:
+        p_prior = scipy.linalg.solve_discrete_are(f.T, h.T, q, r)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"KF compensation: no steady-state Kalman gain for Q={np.diag(q)}, "
+                          f"R={al.kf_r}: {exc}") from exc
+    k = p_prior @ h.T / float((h @ p_prior @ h.T + r)[0, 0])
+    return KfDesign(a_tilde=ss.a, b_tilde=ss.b, c_tilde=ss.c, f=f, h=h, q=q, r=al.kf_r,
+                    p_prior=p_prior, gain=(float(k[0, 0]), float(k[1, 0]), float(k[2, 0])))
+
+
+class KfCompensation:
+    """The filter (3.45)-(3.49) with its steady-state gain; :meth:`step` returns u_pressure."""
+
+    __slots__ = ("_a11", "_a12", "_a21", "_a22", "_b1", "_b2", "_k0", "_k1", "_k2", "xa1",
+                 "xa2", "xu")
+
+    def __init__(self, design: KfDesign, u0_bar: float = 0.0) -> None:
+        a, b = design.a_tilde, design.b_tilde
+        self._a11, self._a12 = float(a[0, 0]), float(a[0, 1])
+        self._a21, self._a22 = float(a[1, 0]), float(a[1, 1])
+        self._b1, self._b2 = float(b[0, 0]), float(b[1, 0])
+        self._k0, self._k1, self._k2 = design.gain
+        self.reset(u0_bar)
+
+    def reset(self, u0_bar: float) -> None:
+        """Settle at a constant command (G_pneumatic has unit DC gain)."""
+        self.xu = float(u0_bar)
+        self.xa1 = float(u0_bar)
+        self.xa2 = 0.0
+
+    def step(self, u_c_bar: float) -> float:
+        """Predict (3.45) with the last estimate, correct (3.48) with z = u_c; returns x_u_hat."""
+        xu, xa1, xa2 = self.xu, self.xa1, self.xa2
+        p1 = self._b1 * xu + self._a11 * xa1 + self._a12 * xa2
+        p2 = self._b2 * xu + self._a21 * xa1 + self._a22 * xa2
+        inn = u_c_bar - p1
+        self.xu = xu + self._k0 * inn
+        self.xa1 = p1 + self._k1 * inn
+        self.xa2 = p2 + self._k2 * inn
+        return self.xu
+
+
+def inverse_current_gain(c: CurrentConfig) -> float:
+    """1/K_current of (3.59): 1.0955 on the bench."""
+    return 1.0 / c.k_current

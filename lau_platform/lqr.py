@@ -1,0 +1,85 @@
+"""LQR with integrator of Fig. 4.1 (one of the two linear controllers), eqs. (4.69)-(4.75).
+
+Model (4.69): ``z = [position, speed, integral of (r0 - position)]`` of the linearised system
+(4.67), ``z' = [[0, 1, 0], [0, -C/m, 0], [-1, 0, 0]] z + [0, 1, 0]^T v``, scaled to nm by
+``T = 1e9 I`` (4.70) (``A_bar = T A T^-1, B_bar = T B``), ZOH-discretised at Ts and solved with
+scipy's discrete Riccati equation for Q (4.71), R (4.72). The control law (4.75) is
+``v = -K z``; here z1 is taken relative to r0 (the integrator alone would otherwise have to
+carry K1 r0 at every operating point; both forms share K and the steady state).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from scipy import signal
+
+from lau_platform.errors import DesignError
+from lau_platform.params import LqrConfig, PlantConfig
+
+
+@dataclass(frozen=True)
+class LqrDesign:
+    """Derived gains and closed-loop eigenvalues of (4.73)-(4.74)."""
+
+    k: tuple[float, float, float]          # K_LQR (4.73), v [m/s^2] per nm, nm/s, nm s
+    eig_z: tuple[complex, ...]             # closed-loop eigenvalues, z-plane
+    eig_s: tuple[complex, ...]             # ... mapped to the s-plane, ln(z)/Ts (4.74)
+    ad: np.ndarray
+    bd: np.ndarray
+
+
+def design_lqr(q: LqrConfig, plant: PlantConfig, ts_s: float) -> LqrDesign:
+    """Solve the DARE of (4.69)-(4.72); raises :class:`DesignError` if it has no solution."""
+    c_m = plant.c_damp_n_s_m / plant.mass_kg
+    a = np.array([[0.0, 1.0, 0.0], [0.0, -c_m, 0.0], [-1.0, 0.0, 0.0]])
+    b = np.array([[0.0], [1.0], [0.0]])
+    t = 1e9 * np.eye(3)                                     # (4.70)
+    a_bar = t @ a @ np.linalg.inv(t)
+    b_bar = t @ b
+    ad, bd, *_ = signal.cont2discrete((a_bar, b_bar, np.eye(3), np.zeros((3, 1))), ts_s,
+                                      method="zoh")
+    qm = np.diag([q.q_pos, q.q_vel, q.q_int])
+    rm = np.array([[q.r]])
+    try:
+        p = scipy.linalg.solve_discrete_are(ad, bd, qm, rm)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise DesignError(f"LQR: the discrete Riccati equation has no stabilising solution for "
+                          f"Q=diag({q.q_pos}, {q.q_vel}, {q.q_int}), R={q.r}: {exc}") from exc
+    k = np.linalg.solve(rm + bd.T @ p @ bd, bd.T @ p @ ad)
+    eig_z = np.linalg.eigvals(ad - bd @ k)
+    if not np.all(np.abs(eig_z) < 1.0):
+        raise DesignError(f"LQR: closed loop not stable, |eig| = {np.abs(eig_z).tolist()}")
+    eig_s = np.log(eig_z.astype(complex)) / ts_s
+    order = np.argsort(-eig_s.real)
+    return LqrDesign(
+        k=(float(k[0, 0]), float(k[0, 1]), float(k[0, 2])),
+        eig_z=tuple(complex(v) for v in eig_z[order]),
+        eig_s=tuple(complex(v) for v in eig_s[order]), ad=ad, bd=bd,
+    )
+
+
+class LqrController:
+    """v = -K z (4.75) with a frozen-able integrator (anti-windup)."""
+
+    __slots__ = ("_k1", "_k2", "_k3", "_ts", "integral_nm_s")
+
+    def __init__(self, design: LqrDesign, ts_s: float) -> None:
+        self._k1, self._k2, self._k3 = design.k
+        self._ts = ts_s
+        self.integral_nm_s = 0.0
+
+    def reset(self) -> None:
+        self.integral_nm_s = 0.0
+
+    def step(self, error_nm: float, speed_err_nm_s: float, freeze: bool) -> float:
+        """``error_nm = x_hat - r0``, ``speed_err_nm_s = v_hat (- r0')``; returns v in m/s^2.
+
+        The integral state z3 = int(r0 - x) advances by forward Euler unless ``freeze``.
+        """
+        v = -(self._k1 * error_nm + self._k2 * speed_err_nm_s + self._k3 * self.integral_nm_s)
+        if not freeze:
+            self.integral_nm_s -= error_nm * self._ts
+        return v

@@ -1,0 +1,105 @@
+"""PI controller with lead compensation of Fig. 4.1, eqs. (4.77)-(4.87).
+
+``C(s) = (K_p + K_i / s) (a T s + 1) / (T s + 1)`` (4.78) on the linearised plant
+``G(s) = 1 / (s (s + C/m))`` (4.77), input the position error in m, output v in m/s^2. The PI
+zero cancels the damping pole, ``K_i = (C/m) K_p`` (4.81), and ``K_p = w_s^2`` puts the
+double-integrator crossover at w_s (4.82). T = 1/w_p, a: (4.86)-(4.87). The thesis reports a
+phase margin of 56.8 deg at 20.9 rad/s for w_s = 10, w_p = 55, a = 12.
+
+Discretisation (scipy, Tustin): the PI integrator and the lead are separate first-order
+sections so that the integrator can be frozen (anti-windup) without touching the lead state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize, signal
+
+from lau_platform.errors import DesignError
+from lau_platform.params import PiLeadConfig, PlantConfig
+
+
+@dataclass(frozen=True)
+class PiLeadDesign:
+    """Derived parameters of (4.81)-(4.87) and the loop's crossover and phase margin."""
+
+    kp: float                      # 1/s^2 (v per m of error)
+    ki: float                      # 1/s^3
+    t_s: float                     # T of the lead
+    a: float
+    lead_b: tuple[float, float]    # Tustin lead: y = b0 e + b1 e(k-1) - a1 y(k-1)
+    lead_a1: float
+    crossover_rad_s: float
+    phase_margin_deg: float
+
+
+def loop_gain(w: np.ndarray | float, d_kp: float, d_ki: float, t: float, a: float,
+              c_m: float) -> np.ndarray | complex:
+    """L(jw) = C(jw) G(jw), (4.79), without assuming the pole-zero cancellation."""
+    s = 1j * np.asarray(w, dtype=float)
+    c = (d_kp + d_ki / s) * (a * t * s + 1.0) / (t * s + 1.0)
+    return c / (s * (s + c_m))
+
+
+def design_pi_lead(p: PiLeadConfig, plant: PlantConfig, ts_s: float) -> PiLeadDesign:
+    """Derive K_p, K_i (4.81)-(4.82), discretise the lead, compute crossover and phase margin."""
+    c_m = plant.c_damp_n_s_m / plant.mass_kg
+    kp = p.omega_s_rad_s**2                                  # (4.82)
+    ki = c_m * kp                                            # (4.81)
+    t = 1.0 / p.omega_p_rad_s                                # (4.86)
+    a = p.lead_ratio_a                                       # (4.87)
+    num, den, _ = signal.cont2discrete(([a * t, 1.0], [t, 1.0]), ts_s, method="bilinear")
+    num = np.atleast_1d(np.squeeze(num)) / den[0]
+    den = np.asarray(den, dtype=float) / den[0]
+
+    def mag_minus_one(w: float) -> float:
+        return float(abs(loop_gain(w, kp, ki, t, a, c_m))) - 1.0
+
+    # |L| falls monotonically from +inf; bracket the 0 dB crossing on a log grid.
+    grid = np.logspace(-3, 6, 400)
+    mags = np.abs(loop_gain(grid, kp, ki, t, a, c_m))
+    idx = np.nonzero(mags < 1.0)[0]
+    if idx.size == 0 or idx[0] == 0:
+        raise DesignError(f"PI-lead: no 0 dB crossover found for w_s={p.omega_s_rad_s} rad/s")
+    try:
+        wc = optimize.brentq(mag_minus_one, grid[idx[0] - 1], grid[idx[0]], xtol=1e-12)
+    except ValueError as exc:
+        raise DesignError(f"PI-lead: crossover search failed: {exc}") from exc
+    pm = 180.0 + math.degrees(float(np.angle(loop_gain(wc, kp, ki, t, a, c_m))))
+    return PiLeadDesign(kp=kp, ki=ki, t_s=t, a=a, lead_b=(float(num[0]), float(num[1])),
+                        lead_a1=float(den[1]), crossover_rad_s=float(wc),
+                        phase_margin_deg=float(pm))
+
+
+class PiLeadController:
+    """Discrete C(z): Tustin PI (frozen-able integrator) in series with the Tustin lead."""
+
+    __slots__ = ("_a1", "_b0", "_b1", "_half_ts_ki", "_kp", "e_prev", "integral", "u_prev",
+                 "y_prev")
+
+    def __init__(self, design: PiLeadDesign, ts_s: float) -> None:
+        self._kp = design.kp
+        self._half_ts_ki = 0.5 * ts_s * design.ki
+        self._b0, self._b1 = design.lead_b
+        self._a1 = design.lead_a1
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral = 0.0    # K_i * int(e): m/s^2
+        self.e_prev = 0.0      # m
+        self.u_prev = 0.0      # PI output of the previous sample, m/s^2
+        self.y_prev = 0.0      # lead output of the previous sample, m/s^2
+
+    def step(self, error_m: float, freeze: bool) -> float:
+        """One sample: error r0 - x_hat in m -> v in m/s^2."""
+        if not freeze:
+            self.integral += self._half_ts_ki * (error_m + self.e_prev)
+        self.e_prev = error_m
+        u = self._kp * error_m + self.integral
+        y = self._b0 * u + self._b1 * self.u_prev - self._a1 * self.y_prev
+        self.u_prev = u
+        self.y_prev = y
+        return y
