@@ -6,7 +6,8 @@
 2. setpoint profile (4.1)-(4.4) -> r0;
 3. high-level controller: PI-lead (4.78) or LQR (4.75) -> v, anti-windup while the estimate is
    on the O-ring or an actuator saturated on the previous tick; optional reference
-   feedforward; in *force mode* an external force command replaces ``m v``;
+   feedforward; in *force mode* an external force command replaces ``m v``; while resting on
+   the O-ring below a higher setpoint, a lift-off ramp of the (pneumatic) force instead;
 4. feedback linearisation (4.68) -> tau_c;
 5. dynamic control allocation: frequency split (3.37)-(3.39), transformation (3.40)-(3.41), KF
    compensation (3.42)-(3.58), 1/K_current (3.59);
@@ -111,6 +112,10 @@ class LauAgent:
         self._f_cmd_n = 0.0
         self._started = False
         self._saturated = False
+        self._f_d_hold = 0.0   # F_d_hat kept while on the O-ring, N
+        self._tau_prev = 0.0   # tau_c of the previous tick, N
+        self._contact_prev = False
+        self._liftoff_step_n = cfg.control.liftoff_force_rate_n_s * self._ts
         self._e_p = 0.0        # error-feedback memory, bar
         self._e_i = 0.0        # error-feedback memory, mA
         self._tick = -1
@@ -171,6 +176,7 @@ class LauAgent:
             self._r_nm = z_nm
         f0 = p0 * self._n_per_bar
         self.split.reset(f0)
+        self._tau_prev = f0
         self.kf.reset(p0)
         self.pneu_sent = PneumaticModel(self.cfg.pneumatic, self._ts, p0)
         self.pneu_ideal = PneumaticModel(self.cfg.pneumatic, self._ts, p0)
@@ -189,10 +195,27 @@ class LauAgent:
         self._tick = frame.tick
         ekf = self.ekf
         ekf.correct(z)                                           # (4.16)-(4.18)
+        contact = ekf.x0 < self._oring_nm
+        if contact:
+            # Resting on the O-ring: its reaction force is not a disturbance of the free mover,
+            # and learning it would leave F_d_hat wrong by that force at lift-off (a kick).
+            # Hold the estimate at its value from before the contact (0 from rest).
+            ekf.x2 = self._f_d_hold
+            ekf.x3 = 0.0
+        else:
+            self._f_d_hold = ekf.x2
+            if self._contact_prev and self._mode == "position":
+                # Just lifted off: from now on F_d_hat carries the model error that the
+                # position error carried while the estimate was held. Re-anchor the profile at
+                # the estimate (keeping its speed) so that the two do not add up to a kick.
+                self.profile.shift(ekf.x0 - self.profile.output_nm)
+                self.pi.reset()
+                self.lqr.reset()
+        self._contact_prev = contact
         x_hat, v_hat, f_d = ekf.x0, ekf.x1, ekf.x2
         x_mm = x_hat * 1e-6
         r = self._r_nm
-        freeze = x_hat < self._oring_nm or self._saturated
+        freeze = contact or self._saturated
         if self._mode == "position":
             r0 = self.profile.step(r, self._ts)                  # (4.1)-(4.4)
             if self._feedforward:
@@ -212,6 +235,20 @@ class LauAgent:
             v = self._f_cmd_n / self._mass
             f_lin = self._f_cmd_n
         tau = (self._weight + lau_model.guarded_f_mag_avg(x_mm) - f_d) + f_lin   # (4.68)
+        if contact and self._mode == "position" and r > self._oring_nm:
+            # Lift-off from the O-ring. Resting, the mover needs no fast force: while tau_c is
+            # above what has been applied so far, it rises at most at liftoff_force_rate_n_s,
+            # all of it pneumatic (the split is kept settled at tau_c: the coil gets nothing),
+            # and the profile waits at the estimate so that r0 does not run away from a mover
+            # that cannot follow yet (no catch-up sprint after lift-off). Once the ramp has
+            # caught up, the normal split (coil included) and profile take over.
+            cap = self._tau_prev + self._liftoff_step_n
+            if tau > cap:
+                tau = cap
+                self.profile.reset(x_hat)
+                r0 = x_hat
+                self.split.reset(tau)
+        self._tau_prev = tau
         f_low, f_high = self.split.step(tau)                     # (3.37)-(3.38)
         u_c_p = f_low / self._n_per_bar                          # (3.40)
         k_m = lau_model.guarded_k_motor(x_mm)

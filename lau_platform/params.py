@@ -307,5 +307,8 @@ class ControlConfig:
     oring_contact_mm: float = quantity(
         "mm", 0.0, 1.0, "below this estimated position the mover rests on the O-ring: the "
         "integrators are frozen (anti-windup)")
+    liftoff_force_rate_n_s: float = quantity(
+        "N/s", 0.01, 1000.0, "rate of the commanded force ramp while lifting off the O-ring",
+        lo_open=True)
     thesis: TuningConfig
     improved: TuningConfig

@@ -56,6 +56,11 @@ class SetpointProfile:
         self._speed = 0.0
         self._acc = 0.0
 
+    def shift(self, delta_nm: float) -> None:
+        """Move the whole profile state by ``delta_nm``, keeping its speed (bumpless re-anchor)."""
+        self._q += delta_nm
+        self._m += delta_nm
+
     @property
     def output_nm(self) -> float:
         """r0: the internal position setpoint of the last :meth:`step`."""
