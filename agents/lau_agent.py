@@ -92,8 +92,11 @@ class LauAgent:
         self._oring_nm = cfg.control.oring_contact_mm * 1e6
         self._travel_mm = (0.0, cfg.contact.limiter_mm)
         pd, cd = cfg.dac.pressure_bar, cfg.dac.current_a
-        self._p_lo, self._p_hi, self._p_lsb = pd.min_value, pd.max_value, pd.lsb
-        self._i_lo, self._i_hi, self._i_lsb = cd.min_value * 1e3, cd.max_value * 1e3, cd.lsb * 1e3
+        # Highest DAC code: min + (2^bits - 1) LSB, one LSB below max_value (sim/dac.py).
+        self._p_lo, self._p_lsb = pd.min_value, pd.lsb
+        self._p_hi = pd.min_value + (2**pd.bits - 1) * pd.lsb
+        self._i_lo, self._i_lsb = cd.min_value * 1e3, cd.lsb * 1e3
+        self._i_hi = (cd.min_value + (2**cd.bits - 1) * cd.lsb) * 1e3
         self._shaping = tc.output.dac_shaping == "error_feedback"
         self._coil_comp = tc.output.coil_quantisation_compensation
         self._feedforward = tc.output.reference_feedforward
