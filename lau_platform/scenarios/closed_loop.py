@@ -137,14 +137,23 @@ def _coil_peaks(rec: Record, r_ohm: float) -> dict[str, float]:
     return {"coil_current_peak_ma": peak, "coil_power_peak_mw": r_ohm * (peak * 1e-3) ** 2 * 1e3}
 
 
+#: Simulated seconds spent lifting off and moving to the operating point before the nm
+#: scenarios start: ``LauPlant(x0_mm=...)`` places the mover there with the chamber at 0 bar
+#: (it would fall), so these scenarios start from rest on the O-ring like the bench does.
+PREROLL_S = 6.0
+
+
 def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
-                 schedule: dict[int, Any]) -> tuple[Record, str, int]:
+                 schedule: dict[int, Any], n_ticks: int | None = None
+                 ) -> tuple[Record, str, int]:
     cfg: BenchConfig = ctx.config
     tuning = _tuning(ctx)
-    plant = _make_plant(cfg, ctx.seed, x0_mm)
+    plant = _make_plant(cfg, ctx.seed, None)
     agent = LauAgent(cfg, tuning=tuning)
     agent.set_setpoint_mm(r_mm)
-    n = max(round(ctx.duration_s / cfg.simulation.ts_s), 10)
+    if n_ticks is None:
+        n_ticks = round(ctx.duration_s / cfg.simulation.ts_s)
+    n = max(n_ticks, 10)
     rec = _record(ctx, name, tuning)
     run_lockstep(plant, agent, n, rec, delay_ticks=cfg.simulation.actuation_delay_ticks,
                  schedule=schedule)
@@ -185,18 +194,20 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
     return ScenarioResult(rec, m, notes)
 
 
-@scenario("nm-steps", "Fig. 5.6-5.8: at 2.555 mm, steps of +100 nm then +10 nm", 6.0)
+@scenario("nm-steps", "Fig. 5.6-5.8: at 2.555 mm, steps of +100 nm then +10 nm "
+          "(after a 6 s pre-roll from rest; duration = the part after it)", 6.0)
 def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     ts = cfg.simulation.ts_s
     base = 2.555
-    n_total = max(round(ctx.duration_s / ts), 30)
-    k1, k2 = n_total // 3, 2 * n_total // 3
+    n_pre = round(PREROLL_S / ts)
+    n_meas = max(round(ctx.duration_s / ts), 30)
+    k1, k2 = n_pre + n_meas // 3, n_pre + 2 * n_meas // 3
     schedule = {k1: lambda a: a.set_setpoint_mm(base + 100e-6),
                 k2: lambda a: a.set_setpoint_mm(base + 110e-6)}
-    rec, tuning, n = _closed_loop(ctx, "nm-steps", base, base, schedule)
+    rec, tuning, n = _closed_loop(ctx, "nm-steps", base, base, schedule, n_pre + n_meas)
     x = rec["x_true_nm"]
-    half = k1 // 2
+    half = (n_meas // 3) // 2
 
     def mean(a: int, b: int) -> float:
         return float(np.mean(x[a:b]))
@@ -208,23 +219,28 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     m["pressure_bar"] = ss.pop("pressure_bar")
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, k1 - half, k1)
     m.update(ss)
-    notes = {"tuning": tuning, "steps_at_s": [k1 * ts, k2 * ts],
+    notes = {"tuning": tuning, "steps_at_s": [k1 * ts, k2 * ts], "preroll_s": PREROLL_S,
              "steady_state_window_s": [(k1 - half) * ts, k1 * ts],
              "step_levels": "means of the true position over the second half of each segment"}
     return ScenarioResult(rec, m, notes)
 
 
-@scenario("hold", "2.555 mm held for 60 s with every disturbance on", 60.0)
+@scenario("hold", "2.555 mm held for 60 s with every disturbance on (after a 6 s pre-roll "
+          "from rest)", 60.0)
 def run_hold(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     ts = cfg.simulation.ts_s
     base = 2.555
-    rec, tuning, n = _closed_loop(ctx, "hold", base, base, {})
-    i0 = round(min(10.0, ctx.duration_s / 3) / ts)
+    n_pre = round(PREROLL_S / ts)
+    rec, tuning, n = _closed_loop(ctx, "hold", base, base, {},
+                                  n_pre + round(ctx.duration_s / ts))
+    i0 = n_pre + round(min(5.0, ctx.duration_s / 3) / ts)
     m: dict[str, Any] = _ss_metrics(rec, i0, n, base * 1e6, ts, cfg.plant.coil_resistance_ohm)
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(_coil_peaks(rec, cfg.plant.coil_resistance_ohm))
-    notes = {"tuning": tuning, "steady_state_window_s": [i0 * ts, n * ts]}
+    notes = {"tuning": tuning, "steady_state_window_s": [i0 * ts, n * ts],
+             "preroll_s": PREROLL_S,
+             "preroll": "lift-off from the O-ring and profile to 2.555 mm before the hold"}
     return ScenarioResult(rec, m, notes)
 
 
