@@ -9,7 +9,7 @@ Table and equation numbers refer to the thesis (see ``../shared/PARAMETERS.md``)
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from lau_platform.config import choice, quantity
 from lau_platform.errors import ConfigError
@@ -204,3 +204,49 @@ class BenchConfig:
     interferometer: InterferometerConfig
     encoder: EncoderConfig
     pressure_disturbance: PressureDisturbanceConfig
+    zenoh: ZenohConfig = field(default_factory=lambda: ZenohConfig())
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """Zenoh session and distributed-runtime settings (docs/protocol.md).
+
+    Peer mode, multicast scouting off, explicit endpoints: the simulator listens on ``listen``;
+    every other process listens on ``peer_listen`` (port 0: any free port) and connects to
+    ``listen`` (+ ``connect``). With ``gossip`` the peers learn each other's listen locators
+    through the simulator and link up directly (Zenoh peers do not forward for one another).
+    Moving a process to another machine is a change of these endpoints only.
+    """
+
+    mode: str = choice("peer", doc="Zenoh session mode (peer-to-peer, no router needed)",
+                       default="peer")
+    listen: tuple[str, ...] = field(default=("tcp/127.0.0.1:7447",))
+    connect: tuple[str, ...] = field(default=())
+    peer_listen: tuple[str, ...] = field(default=("tcp/127.0.0.1:0",))
+    gossip: bool = True
+    multicast_scouting: bool = False
+    lease_ms: int = quantity("ms", 100, 60000, "transport lease: a frozen peer is dropped after it",
+                             default=1000)
+    keep_alive: int = quantity("", 1, 32, "keep-alive messages sent per lease", default=4)
+    lockstep_timeout_ms: float = quantity(
+        "ms", 0.1, 60000.0, "per-tick deadline for an expected actuator frame", default=250.0)
+    startup_timeout_s: float = quantity(
+        "s", 0.1, 600.0, "how long to wait for the peers of a run to appear", default=30.0)
+    priority: str = choice("real_time", "interactive_high", "interactive_low", "data_high",
+                           "data", doc="Zenoh priority of the 10 kHz streams",
+                           default="real_time")
+    express: bool = True
+    congestion_control: str = choice("block", "drop", doc="what a full queue does to a frame",
+                                     default="block")
+
+    def validate(self, prefix: str, source: str | None) -> None:
+        from lau_platform.transport.session import check_endpoint
+
+        for name in ("listen", "connect", "peer_listen"):
+            for i, ep in enumerate(getattr(self, name)):
+                reason = check_endpoint(ep)
+                if reason:
+                    raise ConfigError(f"{prefix}.{name}[{i}]", reason, ep, source)
+        if not self.listen and not self.connect:
+            raise ConfigError(f"{prefix}.listen", "at least one listen or connect endpoint",
+                              [], source)

@@ -1,0 +1,191 @@
+"""The agent process: one LAU's controller behind its Zenoh keys.
+
+Receives SENSOR frames of its unit, runs ``agent.tick`` and publishes the ACTUATOR frame (same
+tick) and an ESTIMATE frame; answers setpoint queries (JSON) with a JSON reply or a JSON error
+reply that says why nothing moved. Everything that reaches the controller passes through the
+single main-loop thread, in arrival order: sensor frames and setpoint requests share one queue,
+so a setpoint acknowledged before tick k's frame was sent is in force at tick k (this is what
+makes distributed runs with setpoint schedules deterministic).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import re
+import threading
+from typing import Any, Protocol
+
+import zenoh
+
+from lau_platform.errors import FrameError, LauError
+from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.transport import codec
+from lau_platform.transport.keys import Keys
+from lau_platform.transport.node import Node, direct_callback
+from lau_platform.transport.session import congestion_of, priority_of
+
+log = logging.getLogger("lau_platform.transport")
+
+#: Accepted forms of a setpoint value: a number (mm) or a string with a unit.
+_LENGTH_RE = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(mm|um|µm|nm|m)?\s*$")
+_TO_MM = {"mm": 1.0, None: 1.0, "um": 1e-3, "µm": 1e-3, "nm": 1e-6, "m": 1e3}
+
+
+class AgentLike(Protocol):
+    """What the agent node needs from a controller (agents.lau_agent.LauAgent)."""
+
+    def tick(self, frame: SensorFrame) -> ActuatorCommand: ...
+    def set_setpoint_mm(self, r_mm: float) -> None: ...
+    def signals(self) -> dict[str, float]: ...
+    def telemetry(self) -> dict[str, Any]: ...
+
+
+def parse_length_mm(value: Any) -> float:
+    """Setpoint value in mm from ``2.555``, ``"2.555mm"``, ``"2555 um"``; FrameError otherwise."""
+    if isinstance(value, bool):
+        raise FrameError(f"setpoint: expected a length like 2.555 or '2.555mm', got {value!r}")
+    if isinstance(value, int | float):
+        return float(value)
+    if isinstance(value, str):
+        m = _LENGTH_RE.match(value)
+        if m:
+            return float(m.group(1)) * _TO_MM[m.group(2)]
+    raise FrameError(f"setpoint: expected a length like 2.555 or '2.555mm', got {value!r}")
+
+
+def parse_setpoint_request(payload: bytes | None) -> float:
+    """Target in mm from a setpoint request ``{"r_mm": 2.555}`` or ``{"to": "2.555mm"}``."""
+    obj = codec.decode_json_object(payload, "setpoint request")
+    keys = set(obj) & {"r_mm", "to"}
+    if len(keys) != 1:
+        raise FrameError("setpoint request: expected exactly one of 'r_mm' (number, mm) or "
+                         f"'to' (e.g. '2.555mm'), got keys {sorted(obj)}")
+    return parse_length_mm(obj[keys.pop()])
+
+
+def estimate_values(signals: dict[str, float]) -> tuple[float, ...]:
+    """The ESTIMATE payload from an agent's ``signals()`` (order of codec.ESTIMATE_FIELDS)."""
+    try:
+        return tuple(float(signals[n]) for n in codec.ESTIMATE_FIELDS)
+    except KeyError as exc:
+        raise FrameError(f"agent signals: expected {list(codec.ESTIMATE_FIELDS)}, "
+                         f"got {sorted(signals)}") from exc
+
+
+class AgentNode(Node):
+    """Zenoh front end of one agent (see module doc)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, unit: str, agent: AgentLike, *,
+                 zc: Any, ts_s: float) -> None:
+        super().__init__(session, keys, "agent", unit, ts_s=ts_s)
+        self.unit = unit
+        self.agent = agent
+        self.last_tick = -1
+        self.gaps = 0
+        self.setpoints_accepted = 0
+        self.setpoints_refused = 0
+        self._inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        qos = {"priority": priority_of(zc.priority), "express": zc.express,
+               "congestion_control": congestion_of(zc.congestion_control)}
+        self._act_pub = session.declare_publisher(
+            keys.actuator(unit), encoding=codec.ENCODING_FRAME, **qos)
+        self._est_pub = session.declare_publisher(
+            keys.estimate(unit), encoding=codec.ENCODING_FRAME, **qos)
+        self._sensor_sub = session.declare_subscriber(
+            keys.sensor(unit), direct_callback(self._on_sensor))
+        self._setpoint_q = session.declare_queryable(
+            keys.setpoint(unit), zenoh.handlers.Callback(self._on_setpoint))
+        self.state = "waiting"
+
+    def _on_sensor(self, sample: zenoh.Sample) -> None:
+        self._inbox.put(("sensor", sample.payload.to_bytes()))
+
+    def _on_setpoint(self, query: zenoh.Query) -> None:
+        self._inbox.put(("setpoint", query))
+
+    def extra_telemetry(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"unit": self.unit, "frame_gaps": self.gaps,
+                               "setpoints": {"accepted": self.setpoints_accepted,
+                                             "refused": self.setpoints_refused}}
+        try:
+            out["agent"] = self.agent.telemetry()
+        except LauError as exc:
+            out["agent"] = {"error": str(exc)}
+        return out
+
+    def handle_sensor(self, data: bytes) -> None:
+        self.counters.received += 1
+        try:
+            _, frame = codec.decode_sensor(data, self.unit)
+        except FrameError as exc:
+            self.reject("sensor", exc)
+            return
+        if frame.tick <= self.last_tick:
+            self.reject("sensor", f"sensor frame: expected tick > {self.last_tick}, got "
+                                  f"{frame.tick} (stale or duplicate)")
+            return
+        if frame.tick != self.last_tick + 1 and self.last_tick >= 0:
+            self.gaps += frame.tick - self.last_tick - 1
+        self.last_tick = frame.tick
+        self.tick = frame.tick
+        self.state = "running"
+        cmd = self.agent.tick(frame)
+        if cmd.tick != frame.tick:  # the controller answers for the frame it was given
+            cmd = ActuatorCommand(frame.tick, cmd.pressure_bar, cmd.current_ma)
+        self._act_pub.put(codec.encode_actuator(self.unit, cmd))
+        self._est_pub.put(codec.encode_estimate(self.unit, frame.tick,
+                                                estimate_values(self.agent.signals())))
+        self.counters.published += 2
+
+    def handle_setpoint(self, query: zenoh.Query) -> None:
+        with query:  # always finalised, whatever the outcome
+            try:
+                r_mm = parse_setpoint_request(query.payload.to_bytes() if query.payload
+                                              else None)
+                self.agent.set_setpoint_mm(r_mm)
+            except FrameError as exc:
+                self.reject("setpoint", exc)
+                self.setpoints_refused += 1
+                query.reply_err(codec.encode_json({"ok": False, "unit": self.unit,
+                                                   "error": str(exc)}),
+                                encoding=codec.ENCODING_JSON)
+                return
+            except LauError as exc:  # the controller refused it (range, speed): nothing moves
+                self.setpoints_refused += 1
+                log.warning("agent/%s: refused setpoint: %s", self.unit, exc)
+                query.reply_err(codec.encode_json({"ok": False, "unit": self.unit,
+                                                   "error": str(exc)}),
+                                encoding=codec.ENCODING_JSON)
+                return
+            self.setpoints_accepted += 1
+            log.info("agent/%s: setpoint %.6g mm accepted at tick %d", self.unit, r_mm,
+                     self.last_tick + 1)
+            query.reply(self.keys.setpoint(self.unit),
+                        codec.encode_json({"ok": True, "unit": self.unit, "r_mm": r_mm,
+                                           "from_tick": self.last_tick + 1}),
+                        encoding=codec.ENCODING_JSON)
+
+    def serve(self, stop: threading.Event, max_ticks: int | None = None) -> None:
+        """Main loop until ``stop`` is set (or ``max_ticks`` frames were handled)."""
+        handled = 0
+        while not stop.is_set():
+            try:
+                kind, item = self._inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if kind == "sensor":
+                self.handle_sensor(item)
+                handled += 1
+                if max_ticks is not None and handled >= max_ticks:
+                    return
+            else:
+                self.handle_setpoint(item)
+
+    def close(self) -> None:
+        for ent in (self._sensor_sub, self._setpoint_q, self._act_pub, self._est_pub):
+            try:
+                ent.undeclare()
+            except zenoh.ZError:
+                pass
+        super().close()

@@ -1,0 +1,184 @@
+"""Compact, versioned binary frames for the 10 kHz streams, and JSON for everything else.
+
+Every binary frame is one little-endian ``struct`` with a fixed layout (docs/protocol.md)::
+
+    offset size field
+    0      2    magic  b"LZ"
+    2      1    schema version (SCHEMA_VERSION)
+    3      1    kind   (1 SENSOR, 2 ACTUATOR, 3 ESTIMATE)
+    4      8    unit id, ASCII, NUL-padded
+    12     8    tick   (uint64; time = tick * Ts)
+    20     ...  payload, fixed per kind (float64 values, then uint32 flags for SENSOR)
+
+Decoding checks length, magic, version, kind, unit and that every float is finite, and raises
+:class:`~lau_platform.errors.FrameError` saying what was expected and what arrived: a bad frame
+can be counted and dropped, never reach an actuator. Telemetry replies and setpoint requests
+are JSON (``application/json``) so any Zenoh client can read them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from lau_platform.errors import FrameError
+from lau_platform.signals import ActuatorCommand, SensorFrame
+
+MAGIC = b"LZ"
+SCHEMA_VERSION = 1
+KIND_SENSOR = 1
+KIND_ACTUATOR = 2
+KIND_ESTIMATE = 3
+KIND_NAMES = {KIND_SENSOR: "sensor", KIND_ACTUATOR: "actuator", KIND_ESTIMATE: "estimate"}
+UNIT_ID_BYTES = 8
+
+_HEADER = struct.Struct("<2sBB8sQ")
+HEADER_SIZE = _HEADER.size  # 20
+_SENSOR = struct.Struct("<2sBB8sQdddI")        # x_ifm_nm, x_enc_um, p_sensor_bar, flags
+_ACTUATOR = struct.Struct("<2sBB8sQdd")        # pressure_bar, current_ma
+FLAG_IFM_FAULT = 0x1
+
+#: ESTIMATE payload: the agent's observer/controller signals, in this order, as float64.
+ESTIMATE_FIELDS: tuple[str, ...] = (
+    "r_mm",            # shaped setpoint, mm
+    "x_hat_nm",        # estimated position, nm (EKF state 1, eq. 4.30)
+    "v_hat_nm_s",      # estimated speed, nm/s
+    "fd_hat_n",        # estimated disturbance force, N
+    "dfd_hat_n_s",     # its rate, N/s
+)
+_ESTIMATE = struct.Struct("<2sBB8sQ" + "d" * len(ESTIMATE_FIELDS))
+
+#: Zenoh encodings. The binary frames carry their schema in the encoding too, so a generic
+#: Zenoh tool shows what they are; decoding never trusts it and checks the header instead.
+ENCODING_FRAME = zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(f"lau-frame-v{SCHEMA_VERSION}")
+ENCODING_JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+def _unit_bytes(unit: str) -> bytes:
+    raw = unit.encode("ascii", errors="strict")
+    if len(raw) > UNIT_ID_BYTES:
+        raise FrameError(f"unit id: expected at most {UNIT_ID_BYTES} ASCII bytes, got {unit!r}")
+    return raw.ljust(UNIT_ID_BYTES, b"\0")
+
+
+def encode_sensor(unit: str, f: SensorFrame) -> bytes:
+    """SENSOR frame of one unit."""
+    flags = FLAG_IFM_FAULT if f.ifm_fault else 0
+    return _SENSOR.pack(MAGIC, SCHEMA_VERSION, KIND_SENSOR, _unit_bytes(unit), f.tick,
+                        f.x_ifm_nm, f.x_enc_um, f.p_sensor_bar, flags)
+
+
+def encode_actuator(unit: str, c: ActuatorCommand) -> bytes:
+    """ACTUATOR frame of one unit."""
+    return _ACTUATOR.pack(MAGIC, SCHEMA_VERSION, KIND_ACTUATOR, _unit_bytes(unit), c.tick,
+                          c.pressure_bar, c.current_ma)
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """Decoded ESTIMATE frame: tick and the values named by :data:`ESTIMATE_FIELDS`."""
+
+    unit: str
+    tick: int
+    values: tuple[float, ...]
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(zip(ESTIMATE_FIELDS, self.values, strict=True))
+
+
+def encode_estimate(unit: str, tick: int, values: tuple[float, ...] | list[float]) -> bytes:
+    """ESTIMATE frame; ``values`` in the order of :data:`ESTIMATE_FIELDS`."""
+    if len(values) != len(ESTIMATE_FIELDS):
+        raise FrameError(f"estimate: expected {len(ESTIMATE_FIELDS)} values, got {len(values)}")
+    return _ESTIMATE.pack(MAGIC, SCHEMA_VERSION, KIND_ESTIMATE, _unit_bytes(unit), tick, *values)
+
+
+def _check_header(data: bytes, kind: int, size: int, unit: str | None) -> str:
+    if len(data) < HEADER_SIZE:
+        raise FrameError(f"frame: expected at least {HEADER_SIZE} header bytes, got {len(data)}")
+    magic, version, got_kind, unit_raw, _tick = _HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise FrameError(f"frame: expected magic {MAGIC!r}, got {magic!r}")
+    if version != SCHEMA_VERSION:
+        raise FrameError(f"frame: expected schema version {SCHEMA_VERSION}, got {version}")
+    if got_kind != kind:
+        raise FrameError(f"frame: expected kind {KIND_NAMES[kind]} ({kind}), got "
+                         f"{KIND_NAMES.get(got_kind, 'unknown')} ({got_kind})")
+    if len(data) != size:
+        raise FrameError(f"{KIND_NAMES[kind]} frame: expected {size} bytes, got {len(data)}")
+    try:
+        got_unit = unit_raw.rstrip(b"\0").decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise FrameError(f"frame: unit id is not ASCII: {unit_raw!r}") from exc
+    if unit is not None and got_unit != unit:
+        raise FrameError(f"{KIND_NAMES[kind]} frame: expected unit {unit!r}, got {got_unit!r}")
+    return got_unit
+
+
+def _check_finite(kind: str, names: tuple[str, ...], values: tuple[float, ...]) -> None:
+    for n, v in zip(names, values, strict=True):
+        if not math.isfinite(v):
+            raise FrameError(f"{kind} frame: expected a finite {n}, got {v!r}")
+
+
+def decode_sensor(data: bytes, unit: str | None = None) -> tuple[str, SensorFrame]:
+    """``(unit, SensorFrame)`` from a SENSOR frame; FrameError if it is not a valid one."""
+    got_unit = _check_header(data, KIND_SENSOR, _SENSOR.size, unit)
+    _, _, _, _, tick, x_ifm, x_enc, p, flags = _SENSOR.unpack(data)
+    _check_finite("sensor", ("x_ifm_nm", "x_enc_um", "p_sensor_bar"), (x_ifm, x_enc, p))
+    if flags & ~FLAG_IFM_FAULT:
+        raise FrameError(f"sensor frame: expected flags within 0x{FLAG_IFM_FAULT:x}, "
+                         f"got 0x{flags:x}")
+    return got_unit, SensorFrame(tick, x_ifm, bool(flags & FLAG_IFM_FAULT), x_enc, p)
+
+
+def decode_actuator(data: bytes, unit: str | None = None) -> tuple[str, ActuatorCommand]:
+    """``(unit, ActuatorCommand)`` from an ACTUATOR frame; FrameError if not a valid one."""
+    got_unit = _check_header(data, KIND_ACTUATOR, _ACTUATOR.size, unit)
+    _, _, _, _, tick, p, i = _ACTUATOR.unpack(data)
+    _check_finite("actuator", ("pressure_bar", "current_ma"), (p, i))
+    return got_unit, ActuatorCommand(tick, p, i)
+
+
+def decode_estimate(data: bytes, unit: str | None = None) -> Estimate:
+    """Decoded ESTIMATE frame; FrameError if it is not a valid one."""
+    got_unit = _check_header(data, KIND_ESTIMATE, _ESTIMATE.size, unit)
+    fields = _ESTIMATE.unpack(data)
+    values = tuple(fields[5:])
+    return Estimate(got_unit, fields[4], values)
+
+
+def frame_size(kind: int) -> int:
+    """Size in bytes of a frame of ``kind``."""
+    return {KIND_SENSOR: _SENSOR.size, KIND_ACTUATOR: _ACTUATOR.size,
+            KIND_ESTIMATE: _ESTIMATE.size}[kind]
+
+
+# --- JSON messages ----------------------------------------------------------------------------
+
+def encode_json(obj: Any) -> bytes:
+    """Compact UTF-8 JSON (NaN/inf are not JSON: refused)."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+def decode_json_object(data: bytes | None, what: str) -> dict[str, Any]:
+    """Parse a JSON object; FrameError naming ``what`` if it is not one."""
+    if not data:
+        raise FrameError(f"{what}: expected a JSON object, got an empty payload")
+    try:
+        obj = json.loads(bytes(data).decode("utf-8"), parse_constant=_no_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
+        shown = bytes(data[:40])
+        raise FrameError(f"{what}: expected a JSON object, got {shown!r} ({exc})") from exc
+    if not isinstance(obj, dict):
+        raise FrameError(f"{what}: expected a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number")

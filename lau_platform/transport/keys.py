@@ -1,0 +1,113 @@
+"""The one place that builds Zenoh key expressions (layout: docs/protocol.md).
+
+Layout, designed so that an access-control policy can grant each process exactly the keys it
+may write (a later issue enforces it)::
+
+    lau/<platform>/unit/<unit>/sensor      simulator/bridge -> agent   binary SENSOR frames
+    lau/<platform>/unit/<unit>/actuator    agent -> simulator/bridge   binary ACTUATOR frames
+    lau/<platform>/unit/<unit>/estimate    agent -> anyone             binary ESTIMATE frames
+    lau/<platform>/unit/<unit>/setpoint    anyone -> agent (query)     JSON request / reply
+    lau/<platform>/unit/<unit>/force       coordinator -> agent        reserved (platform issue)
+    lau/<platform>/proc/<role>/<id>/telemetry   queryable, JSON reply
+    lau/<platform>/proc/<role>/<id>/alive       liveliness token
+
+Writers per key: the simulator writes ``unit/*/sensor``; the agent of unit U writes only
+``unit/U/actuator`` and ``unit/U/estimate``; only the coordinator writes ``unit/*/force``;
+each process replies only under its own ``proc/<role>/<id>/``.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from lau_platform.errors import UsageError
+
+ROOT = "lau"
+#: Roles of processes; part of the telemetry/liveliness keys.
+ROLES = ("sim", "agent", "coordinator", "client", "runner", "launcher")
+_CHUNK_RE = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")
+
+
+def check_chunk(what: str, value: str) -> str:
+    """Validate one key chunk (platform, unit or process id): no '/', '*', '$', '?', '#'."""
+    if not isinstance(value, str) or not _CHUNK_RE.match(value):
+        raise UsageError(
+            f"{what}: expected 1-32 characters of A-Z a-z 0-9 _ -, got {value!r}"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one platform (``lau/<platform>/...``)."""
+
+    platform: str
+
+    def __post_init__(self) -> None:
+        check_chunk("platform", self.platform)
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.platform}"
+
+    # --- per unit ---------------------------------------------------------------------------
+    def unit(self, unit: str) -> str:
+        return f"{self.prefix}/unit/{check_chunk('unit', unit)}"
+
+    def sensor(self, unit: str) -> str:
+        """SENSOR frames, simulator (or hardware bridge) -> agent."""
+        return f"{self.unit(unit)}/sensor"
+
+    def actuator(self, unit: str) -> str:
+        """ACTUATOR frames, agent -> simulator (or hardware bridge)."""
+        return f"{self.unit(unit)}/actuator"
+
+    def estimate(self, unit: str) -> str:
+        """ESTIMATE frames, agent -> anyone (recorder, coordinator, monitors)."""
+        return f"{self.unit(unit)}/estimate"
+
+    def setpoint(self, unit: str) -> str:
+        """Setpoint queryable of the agent (JSON request, JSON reply)."""
+        return f"{self.unit(unit)}/setpoint"
+
+    def force(self, unit: str) -> str:
+        """Force-command stream coordinator -> agent (reserved for the platform issue)."""
+        return f"{self.unit(unit)}/force"
+
+    # --- per process ------------------------------------------------------------------------
+    def proc(self, role: str, ident: str) -> str:
+        if role not in ROLES:
+            raise UsageError(f"role: expected one of {', '.join(ROLES)}, got {role!r}")
+        return f"{self.prefix}/proc/{role}/{check_chunk('process id', ident)}"
+
+    def telemetry(self, role: str, ident: str) -> str:
+        """Telemetry queryable of one process."""
+        return f"{self.proc(role, ident)}/telemetry"
+
+    def alive(self, role: str, ident: str) -> str:
+        """Liveliness token of one process."""
+        return f"{self.proc(role, ident)}/alive"
+
+    # --- selectors --------------------------------------------------------------------------
+    @property
+    def all_telemetry(self) -> str:
+        """Selector answered by every process of the platform."""
+        return f"{self.prefix}/**/telemetry"
+
+    @property
+    def all_alive(self) -> str:
+        """Liveliness selector of every process of the platform."""
+        return f"{self.prefix}/proc/**/alive"
+
+    @property
+    def all_estimates(self) -> str:
+        return f"{self.prefix}/unit/*/estimate"
+
+    def parse_alive(self, key: str) -> tuple[str, str] | None:
+        """``(role, id)`` of a liveliness key of this platform, or None if it is not one."""
+        parts = key.split("/")
+        if (len(parts) == 6 and parts[0] == ROOT and parts[1] == self.platform
+                and parts[2] == "proc" and parts[5] == "alive"):
+            return parts[3], parts[4]
+        return None
