@@ -10,6 +10,7 @@ makes distributed runs with setpoint schedules deterministic).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import re
@@ -37,7 +38,7 @@ class AgentLike(Protocol):
 
     def tick(self, frame: SensorFrame) -> ActuatorCommand: ...
     def set_setpoint_mm(self, r_mm: float) -> None: ...
-    def signals(self) -> dict[str, float]: ...
+    def signal_values(self) -> tuple[float, ...]: ...
     def telemetry(self) -> dict[str, Any]: ...
 
 
@@ -62,15 +63,6 @@ def parse_setpoint_request(payload: bytes | None) -> float:
         raise FrameError("setpoint request: expected exactly one of 'r_mm' (number, mm) or "
                          f"'to' (e.g. '2.555mm'), got keys {sorted(obj)}")
     return parse_length_mm(obj[keys.pop()])
-
-
-def estimate_values(signals: dict[str, float]) -> tuple[float, ...]:
-    """The ESTIMATE payload from an agent's ``signals()`` (order of codec.ESTIMATE_FIELDS)."""
-    try:
-        return tuple(float(signals[n]) for n in codec.ESTIMATE_FIELDS)
-    except KeyError as exc:
-        raise FrameError(f"agent signals: expected {list(codec.ESTIMATE_FIELDS)}, "
-                         f"got {sorted(signals)}") from exc
 
 
 class AgentNode(Node):
@@ -135,7 +127,7 @@ class AgentNode(Node):
             cmd = ActuatorCommand(frame.tick, cmd.pressure_bar, cmd.current_ma)
         self._act_pub.put(codec.encode_actuator(self.unit, cmd))
         self._est_pub.put(codec.encode_estimate(self.unit, frame.tick,
-                                                estimate_values(self.agent.signals())))
+                                                self.agent.signal_values()))
         self.counters.published += 2
 
     def handle_setpoint(self, query: zenoh.Query) -> None:
@@ -184,8 +176,6 @@ class AgentNode(Node):
 
     def close(self) -> None:
         for ent in (self._sensor_sub, self._setpoint_q, self._act_pub, self._est_pub):
-            try:
+            with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
-            except zenoh.ZError:
-                pass
         super().close()

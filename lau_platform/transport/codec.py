@@ -43,13 +43,14 @@ _SENSOR = struct.Struct("<2sBB8sQdddI")        # x_ifm_nm, x_enc_um, p_sensor_ba
 _ACTUATOR = struct.Struct("<2sBB8sQdd")        # pressure_bar, current_ma
 FLAG_IFM_FAULT = 0x1
 
-#: ESTIMATE payload: the agent's observer/controller signals, in this order, as float64.
+#: ESTIMATE payload: every internal signal of the agent's last tick, in this order, as
+#: float64 (the names and units of ``agents.lau_agent.SIGNALS``; a test keeps them equal, and a
+#: change of this list needs a new SCHEMA_VERSION).
 ESTIMATE_FIELDS: tuple[str, ...] = (
-    "r_mm",            # shaped setpoint, mm
-    "x_hat_nm",        # estimated position, nm (EKF state 1, eq. 4.30)
-    "v_hat_nm_s",      # estimated speed, nm/s
-    "fd_hat_n",        # estimated disturbance force, N
-    "dfd_hat_n_s",     # its rate, N/s
+    "z_nm", "r_nm", "r0_nm", "x_hat_nm", "v_hat_nm_s", "f_d_hat_n", "df_d_hat_n_s",
+    "innovation_nm", "v_m_s2", "tau_c_n", "f_low_n", "f_high_n", "u_c_pressure_bar",
+    "u_c_current_ma", "u_pressure_bar", "u_current_ma", "cmd_pressure_bar", "cmd_current_ma",
+    "p_model_bar", "freeze", "saturated",
 )
 _ESTIMATE = struct.Struct("<2sBB8sQ" + "d" * len(ESTIMATE_FIELDS))
 

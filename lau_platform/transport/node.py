@@ -15,6 +15,7 @@ back into the session or blocking inside a callback can stall Zenoh's own thread
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import threading
@@ -203,7 +204,6 @@ class Node:
         self._stop.set()
         self._thread.join(timeout=2.0)
         for ent in (self._alive_sub, self._queryable, self._token):
-            try:
+            # A closed session has nothing left to undeclare.
+            with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
-            except zenoh.ZError:  # session already closed: nothing left to undeclare
-                pass

@@ -86,11 +86,13 @@ def endpoints_for(zc: Any, hub: bool, listen: Sequence[str] | None = None,
     return ep
 
 
-def zenoh_config(zc: Any, ep: Endpoints) -> zenoh.Config:
-    """Build a :class:`zenoh.Config` from a validated :class:`~lau_platform.params.ZenohConfig`."""
+def zenoh_config(zc: Any, ep: Endpoints, mode: str | None = None) -> zenoh.Config:
+    """Build a :class:`zenoh.Config` from a validated :class:`~lau_platform.params.ZenohConfig`.
+
+    ``mode="client"`` is only used by the one-shot tools (telemetry, move)."""
     conf = zenoh.Config()
     try:
-        conf.insert_json5("mode", json.dumps(zc.mode))
+        conf.insert_json5("mode", json.dumps(mode or zc.mode))
         conf.insert_json5("listen/endpoints", json.dumps(list(ep.listen)))
         conf.insert_json5("connect/endpoints", json.dumps(list(ep.connect)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(zc.multicast_scouting)))
@@ -107,10 +109,10 @@ def zenoh_config(zc: Any, ep: Endpoints) -> zenoh.Config:
     return conf
 
 
-def open_session(zc: Any, ep: Endpoints) -> zenoh.Session:
+def open_session(zc: Any, ep: Endpoints, mode: str | None = None) -> zenoh.Session:
     """Open a Zenoh session; a failure (e.g. port in use) becomes one-line TransportError."""
     try:
-        return zenoh.open(zenoh_config(zc, ep))
+        return zenoh.open(zenoh_config(zc, ep, mode))
     except zenoh.ZError as exc:
         eps = ", ".join(ep.listen) or "(none)"
         raise TransportError(f"cannot open Zenoh session listening on {eps}: {exc}") from exc

@@ -1,0 +1,227 @@
+"""The simulator side of the lockstep protocol: the clock of a distributed run.
+
+Per tick k the simulator publishes every unit's SENSOR frame k, then (lockstep) waits for each
+unit's ACTUATOR frame k until ``zenoh.lockstep_timeout_ms``; a unit that misses it gets its last
+command again (or the hold command before the first one) and a deadline miss is counted. An
+agent whose liveliness token is gone is not waited for at all. Frames that do not decode, are
+for another unit, or carry another tick are rejected and counted: they never reach the plant.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from lau_platform.errors import FrameError, TransportError, UsageError
+from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.transport import codec
+from lau_platform.transport.keys import Keys
+from lau_platform.transport.node import Node, direct_callback, log
+from lau_platform.transport.session import congestion_of, priority_of
+
+
+class SimNode(Node):
+    """Zenoh front end of the simulator (see module doc)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, units: list[str] | tuple[str, ...],
+                 *, zc: Any, ts_s: float) -> None:
+        super().__init__(session, keys, "sim", "sim", ts_s=ts_s)
+        self.units = tuple(units)
+        self.zc = zc
+        self.timeout_s = zc.lockstep_timeout_ms * 1e-3
+        self._inbox: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
+        qos = {"priority": priority_of(zc.priority), "express": zc.express,
+               "congestion_control": congestion_of(zc.congestion_control)}
+        self._match = threading.Condition()
+        self._pubs = {}
+        self._subs = []
+        self._matching = []
+        for u in self.units:
+            pub = session.declare_publisher(keys.sensor(u), encoding=codec.ENCODING_FRAME, **qos)
+            self._pubs[u] = pub
+            self._matching.append(pub.declare_matching_listener(
+                zenoh.handlers.Callback(self._on_matching)))
+            self._subs.append(session.declare_subscriber(
+                keys.actuator(u), direct_callback(self._on_frame(codec.KIND_ACTUATOR, u))))
+            self._subs.append(session.declare_subscriber(
+                keys.estimate(u), direct_callback(self._on_frame(codec.KIND_ESTIMATE, u))))
+        self.last_cmd: dict[str, ActuatorCommand | None] = {u: None for u in self.units}
+        self.last_est: dict[str, tuple[float, ...]] = {
+            u: (0.0,) * len(codec.ESTIMATE_FIELDS) for u in self.units}
+        self._cmd_at: dict[str, ActuatorCommand] = {}
+        self._est_at: dict[str, tuple[float, ...]] = {}
+        self.deadline_misses_by_unit = {u: 0 for u in self.units}
+        self.wait_s_total = 0.0
+        self.realtime = False
+        self.overruns = 0
+        self.state = "waiting"
+
+    # --- callbacks: enqueue only ------------------------------------------------------------
+    def _on_frame(self, kind: int, unit: str) -> Any:
+        put = self._inbox.put
+
+        def cb(sample: zenoh.Sample) -> None:
+            put((kind, unit, sample.payload.to_bytes()))
+        return cb
+
+    def _on_matching(self, _status: zenoh.MatchingStatus) -> None:
+        with self._match:
+            self._match.notify_all()
+
+    def extra_telemetry(self) -> dict[str, Any]:
+        return {"units": list(self.units), "lockstep_timeout_ms": self.zc.lockstep_timeout_ms,
+                "deadline_misses_by_unit": dict(self.deadline_misses_by_unit),
+                "realtime": self.realtime, "overruns": self.overruns}
+
+    # --- start-up ---------------------------------------------------------------------------
+    def wait_ready(self, timeout_s: float, stop: threading.Event | None = None) -> None:
+        """Wait until every unit's agent is alive and subscribed to its sensor stream.
+
+        A frame put before the agent's subscriber is known here would be lost (pitfall 2 in
+        docs/protocol.md), so the clock does not start before every publisher matches.
+        """
+        deadline = time.monotonic() + timeout_s
+        missing = self.wait_peers([f"agent/{u}" for u in self.units], timeout_s, stop)
+        with self._match:
+            while True:
+                unmatched = [u for u, p in self._pubs.items() if not p.matching_status]
+                left = deadline - time.monotonic()
+                if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
+                    break
+                self._match.wait(min(left, 0.05))
+        if missing or unmatched:
+            raise TransportError(
+                f"simulator: expected agents for units {list(self.units)} within "
+                f"{timeout_s:g} s; not alive: {missing or 'none'}, not subscribed: "
+                f"{unmatched or 'none'}")
+        self.state = "ready"
+
+    # --- per tick ---------------------------------------------------------------------------
+    def publish(self, frames: dict[str, SensorFrame]) -> None:
+        for u, f in frames.items():
+            self._pubs[u].put(codec.encode_sensor(u, f))
+        self.counters.published += len(frames)
+        self.tick = next(iter(frames.values())).tick if frames else self.tick
+
+    def _book(self, kind: int, unit: str, data: bytes, k: int) -> None:
+        self.counters.received += 1
+        try:
+            if kind == codec.KIND_ACTUATOR:
+                _, cmd = codec.decode_actuator(data, unit)
+                tick = cmd.tick
+            else:
+                est = codec.decode_estimate(data, unit)
+                tick = est.tick
+        except FrameError as exc:
+            self.reject(codec.KIND_NAMES.get(kind, "frame"), exc)
+            return
+        if tick != k:
+            self.reject(codec.KIND_NAMES[kind],
+                        f"{codec.KIND_NAMES[kind]} frame of {unit}: expected tick {k}, got {tick}")
+            return
+        if kind == codec.KIND_ACTUATOR:
+            self._cmd_at[unit] = cmd
+        else:
+            self._est_at[unit] = est.values
+
+    def _wait(self, k: int, have: dict[str, Any], deadline: float) -> list[str]:
+        """Drain the inbox until every live unit is in ``have`` or ``deadline``; returns the
+        units still missing."""
+        inbox = self._inbox
+        while True:
+            missing = [u for u in self.units if u not in have]
+            if not missing:
+                return []
+            # An agent known to be gone is not waited for (liveliness layer).
+            if not any(self.peer_alive("agent", u) for u in missing):
+                return missing
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return missing
+            try:
+                kind, unit, data = inbox.get(timeout=left)
+            except queue.Empty:
+                continue
+            self._book(kind, unit, data, k)
+
+    def collect_commands(self, k: int, hold: dict[str, ActuatorCommand],
+                         deadline: float | None = None) -> dict[str, ActuatorCommand]:
+        """The ACTUATOR commands of tick k (see module doc for the timeout rule)."""
+        t0 = time.perf_counter()
+        end = t0 + self.timeout_s if deadline is None else deadline
+        missing = self._wait(k, self._cmd_at, end)
+        self.wait_s_total += time.perf_counter() - t0
+        out: dict[str, ActuatorCommand] = {}
+        for u in self.units:
+            cmd = self._cmd_at.pop(u, None)
+            if cmd is None:
+                self.counters.deadline_misses += 1
+                self.deadline_misses_by_unit[u] += 1
+                last = self.last_cmd[u]
+                cmd = last if last is not None else hold[u]
+                if self.counters.deadline_misses <= 10 or self.counters.deadline_misses % 1000 == 0:
+                    log.warning("sim: tick %d: no actuator frame from %s (%s); applying the last "
+                                "command (deadline miss #%d)", k, u,
+                                "agent alive" if self.peer_alive("agent", u) else "agent lost",
+                                self.counters.deadline_misses)
+            self.last_cmd[u] = cmd
+            out[u] = cmd
+        if missing:
+            self.state = "degraded"
+        return out
+
+    def collect_estimates(self, k: int, wait_s: float) -> dict[str, tuple[float, ...]]:
+        """The ESTIMATE values of tick k (last known ones for units that sent none in time)."""
+        self._wait(k, self._est_at, time.perf_counter() + wait_s)
+        out = {}
+        for u in self.units:
+            est = self._est_at.pop(u, None)
+            if est is not None:
+                self.last_est[u] = est
+            out[u] = self.last_est[u]
+        return out
+
+    def drain(self, k: int) -> None:
+        """Book whatever is queued (e.g. late frames) without waiting."""
+        while True:
+            try:
+                kind, unit, data = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            self._book(kind, unit, data, k)
+
+    # --- setpoints --------------------------------------------------------------------------
+    def request_setpoint(self, unit: str, r_mm: float, timeout_s: float = 5.0) -> dict[str, Any]:
+        """Send a setpoint to ``unit``'s agent and wait for its reply; UsageError if refused."""
+        return send_setpoint(self.session, self.keys, unit, {"r_mm": r_mm}, timeout_s)
+
+    def close(self) -> None:
+        for ent in (*self._matching, *self._subs, *self._pubs.values()):
+            with contextlib.suppress(zenoh.ZError):
+                ent.undeclare()
+        super().close()
+
+
+def send_setpoint(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any] | bytes,
+                  timeout_s: float) -> dict[str, Any]:
+    """Query ``unit``'s setpoint key; returns the JSON reply, raises UsageError on refusal and
+    TransportError if no agent answered."""
+    payload = request if isinstance(request, bytes) else codec.encode_json(request)
+    replies = session.get(keys.setpoint(unit), payload=payload, encoding=codec.ENCODING_JSON,
+                          timeout=timeout_s, target=zenoh.QueryTarget.ALL)
+    for reply in replies:
+        if reply.ok is not None:
+            return codec.decode_json_object(reply.ok.payload.to_bytes(), "setpoint reply")
+        err = reply.err
+        try:
+            msg = codec.decode_json_object(err.payload.to_bytes(), "setpoint error").get("error")
+        except FrameError:
+            msg = err.payload.to_bytes().decode(errors="replace")
+        raise UsageError(f"unit {unit}: setpoint refused: {msg}")
+    raise TransportError(f"unit {unit}: no agent answered on {keys.setpoint(unit)} within "
+                         f"{timeout_s:g} s")
