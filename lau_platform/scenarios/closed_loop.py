@@ -149,12 +149,18 @@ def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
     cfg: BenchConfig = ctx.config
     tuning = _tuning(ctx)
     plant = _make_plant(cfg, ctx.seed, None)
-    agent = LauAgent(cfg, tuning=tuning)
-    agent.set_setpoint_mm(r_mm)
     if n_ticks is None:
         n_ticks = round(ctx.duration_s / cfg.simulation.ts_s)
     n = max(n_ticks, 10)
     rec = _record(ctx, name, tuning)
+    if ctx.options.get("transport") == "zenoh":
+        # Same loop, agent in its own process (issue 4): lau_platform.transport.distributed.
+        from lau_platform.transport.distributed import run_closed_loop_zenoh
+
+        run_closed_loop_zenoh(ctx, plant, tuning, r_mm, n, rec, schedule)
+        return rec, tuning, n
+    agent = LauAgent(cfg, tuning=tuning)
+    agent.set_setpoint_mm(r_mm)
     run_lockstep(plant, agent, n, rec, delay_ticks=cfg.simulation.actuation_delay_ticks,
                  schedule=schedule)
     return rec, tuning, n
