@@ -84,11 +84,12 @@ class AgentNode(Node):
             keys.actuator(unit), encoding=codec.ENCODING_FRAME, **qos)
         self._est_pub = session.declare_publisher(
             keys.estimate(unit), encoding=codec.ENCODING_FRAME, **qos)
-        self._sensor_sub = session.declare_subscriber(
-            keys.sensor(unit), direct_callback(self._on_sensor))
         self._setpoint_q = session.declare_queryable(
             keys.setpoint(unit), zenoh.handlers.Callback(self._on_setpoint))
+        self._sensor_sub = session.declare_subscriber(
+            keys.sensor(unit), direct_callback(self._on_sensor))
         self.state = "waiting"
+        self.announce()
 
     def _on_sensor(self, sample: zenoh.Sample) -> None:
         self._inbox.put(("sensor", sample.payload.to_bytes()))

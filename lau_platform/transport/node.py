@@ -91,7 +91,7 @@ class Node:
         self._stop = threading.Event()
         self._closed = False
         self.telemetry_answered = 0
-        self._token = session.liveliness().declare_token(keys.alive(role, ident))
+        self._token: zenoh.LivelinessToken | None = None
         self._queryable = session.declare_queryable(
             keys.telemetry(role, ident), zenoh.handlers.Callback(self._enqueue_query))
         self._alive_sub = session.liveliness().declare_subscriber(
@@ -99,6 +99,12 @@ class Node:
         self._thread = threading.Thread(target=self._service, name=f"{role}-{ident}-svc",
                                         daemon=True)
         self._thread.start()
+
+    def announce(self) -> None:
+        """Declare the liveliness token: call it last, once everything the process offers is
+        declared, so that a peer that sees the token can use all of it."""
+        self._token = self.session.liveliness().declare_token(
+            self.keys.alive(self.role, self.ident))
 
     # --- callbacks: enqueue only ------------------------------------------------------------
     def _enqueue_query(self, query: zenoh.Query) -> None:
@@ -203,7 +209,9 @@ class Node:
         self.state = "stopped"
         self._stop.set()
         self._thread.join(timeout=2.0)
-        for ent in (self._alive_sub, self._queryable, self._token):
+        for ent in (self._token, self._alive_sub, self._queryable):
+            if ent is None:
+                continue
             # A closed session has nothing left to undeclare.
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()

@@ -59,7 +59,11 @@ class SimNode(Node):
         self.wait_s_total = 0.0
         self.realtime = False
         self.overruns = 0
+        self._setpoint_queriers = {
+            u: session.declare_querier(keys.setpoint(u), target=zenoh.QueryTarget.ALL)
+            for u in self.units}
         self.state = "waiting"
+        self.announce()
 
     # --- callbacks: enqueue only ------------------------------------------------------------
     def _on_frame(self, kind: int, unit: str) -> Any:
@@ -89,7 +93,8 @@ class SimNode(Node):
         missing = self.wait_peers([f"agent/{u}" for u in self.units], timeout_s, stop)
         with self._match:
             while True:
-                unmatched = [u for u, p in self._pubs.items() if not p.matching_status]
+                unmatched = [u for u, p in self._pubs.items() if not p.matching_status
+                             or not self._setpoint_queriers[u].matching_status]
                 left = deadline - time.monotonic()
                 if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
                     break
@@ -201,7 +206,8 @@ class SimNode(Node):
         return send_setpoint(self.session, self.keys, unit, {"r_mm": r_mm}, timeout_s)
 
     def close(self) -> None:
-        for ent in (*self._matching, *self._subs, *self._pubs.values()):
+        for ent in (*self._matching, *self._subs, *self._pubs.values(),
+                    *self._setpoint_queriers.values()):
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
         super().close()
