@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import queue
 import threading
 import time
@@ -182,6 +183,7 @@ class Node:
             "role": self.role,
             "id": self.ident,
             "platform": self.keys.platform,
+            "pid": os.getpid(),
             "tick": self.tick,
             "sim_time_s": self.tick * self.ts_s,
             "state": self.state,

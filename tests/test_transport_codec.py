@@ -1,0 +1,114 @@
+"""Binary frames and key layout (issue 4): no Zenoh session needed."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+
+from agents.lau_agent import SIGNALS
+from lau_platform.errors import FrameError, UsageError
+from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.transport import codec
+from lau_platform.transport.agent_node import parse_length_mm, parse_setpoint_request
+from lau_platform.transport.keys import Keys
+
+
+def test_sensor_and_actuator_frames_round_trip_exactly() -> None:
+    f = SensorFrame(123456789, 2.555e6 + 0.1, True, 2555.0, 0.4719)
+    data = codec.encode_sensor("unit0", f)
+    # Fixed layout: 20-byte header + 3 float64 + uint32 flags (docs/protocol.md).
+    assert len(data) == 20 + 3 * 8 + 4
+    assert data[:2] == b"LZ" and data[2] == codec.SCHEMA_VERSION and data[3] == 1
+    assert struct.unpack_from("<Q", data, 12)[0] == 123456789
+    assert codec.decode_sensor(data, "unit0") == ("unit0", f)
+    c = ActuatorCommand(7, 0.4619000000000001, -0.9650)
+    assert codec.decode_actuator(codec.encode_actuator("unit0", c), "unit0") == ("unit0", c)
+
+
+def test_estimate_fields_are_the_agent_signals() -> None:
+    assert codec.ESTIMATE_FIELDS == tuple(n for n, _ in SIGNALS)
+    vals = tuple(float(i) + 0.125 for i in range(len(SIGNALS)))
+    est = codec.decode_estimate(codec.encode_estimate("u1", 9, vals), "u1")
+    assert est.tick == 9 and est.values == vals
+
+
+def _good() -> bytes:
+    return codec.encode_actuator("unit0", ActuatorCommand(5, 0.45, 1.0))
+
+
+@pytest.mark.parametrize(
+    ("data", "fragment"),
+    [
+        (_good()[:-1], "expected 36 bytes, got 35"),                      # truncated payload
+        (_good()[:10], "at least 20 header bytes"),                        # truncated header
+        (b"XX" + _good()[2:], "magic"),                                    # not ours
+        (_good()[:2] + bytes([99]) + _good()[3:], "schema version 1, got 99"),
+        (codec.encode_sensor("unit0", SensorFrame(5, 1.0, False, 1.0, 0.4)), "kind actuator"),
+        (codec.encode_actuator("unit1", ActuatorCommand(5, 0.45, 1.0)), "unit 'unit0'"),
+        (codec.encode_actuator("unit0", ActuatorCommand(5, math.nan, 1.0)), "finite pressure"),
+        (codec.encode_actuator("unit0", ActuatorCommand(5, 0.4, math.inf)), "finite current"),
+        (b"", "at least 20"),
+    ],
+)
+def test_bad_actuator_frames_are_refused_with_reason(data: bytes, fragment: str) -> None:
+    with pytest.raises(FrameError, match="expected") as info:
+        codec.decode_actuator(data, "unit0")
+    assert fragment in str(info.value)
+
+
+def test_sensor_flags_outside_the_layout_are_refused() -> None:
+    data = bytearray(codec.encode_sensor("unit0", SensorFrame(1, 1.0, False, 1.0, 0.4)))
+    data[-4:] = struct.pack("<I", 0x80)
+    with pytest.raises(FrameError, match="flags"):
+        codec.decode_sensor(bytes(data), "unit0")
+
+
+@pytest.mark.parametrize(
+    ("payload", "expected_mm"),
+    [(b'{"r_mm": 2.555}', 2.555), (b'{"to": "2.555mm"}', 2.555), (b'{"to": "2555 um"}', 2.555),
+     (b'{"to": "100nm"}', 1e-4)],
+)
+def test_setpoint_requests_parse(payload: bytes, expected_mm: float) -> None:
+    assert parse_setpoint_request(payload) == pytest.approx(expected_mm, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b"2.555mm", b"\xff\xfe", b"[1, 2]", b'{"to": "fast"}', b'{"r_mm": NaN}', b"",
+     b'{"r_mm": 1, "to": "1mm"}', b'{"r_mm": true}'],
+)
+def test_malformed_setpoint_requests_are_refused(payload: bytes) -> None:
+    with pytest.raises(FrameError, match="expected"):
+        parse_setpoint_request(payload)
+
+
+def test_length_units() -> None:
+    assert parse_length_mm("1e-3 m") == pytest.approx(1.0)
+    with pytest.raises(FrameError):
+        parse_length_mm("2.5 inch")
+
+
+def test_keys_let_an_acl_grant_each_writer_exactly_its_keys() -> None:
+    import zenoh
+
+    k = Keys("bench")
+    assert k.actuator("unit0") == "lau/bench/unit/unit0/actuator"
+    assert k.telemetry("agent", "unit0") == "lau/bench/proc/agent/unit0/telemetry"
+    # Agent unit0's write grant: its own actuator and estimate keys and its proc subtree.
+    grant = [zenoh.KeyExpr(k.actuator("unit0")), zenoh.KeyExpr(k.estimate("unit0")),
+             zenoh.KeyExpr(k.proc("agent", "unit0") + "/**")]
+    for other in (k.actuator("unit1"), k.sensor("unit0"), k.force("unit0"),
+                  k.telemetry("sim", "sim")):
+        assert not any(g.intersects(zenoh.KeyExpr(other)) for g in grant), other
+    # The coordinator's grant "lau/bench/unit/*/force" covers every unit's force key only.
+    coord = zenoh.KeyExpr("lau/bench/unit/*/force")
+    assert coord.includes(zenoh.KeyExpr(k.force("unit2")))
+    assert not coord.intersects(zenoh.KeyExpr(k.actuator("unit2")))
+    # Every process's telemetry key is answered by the platform-wide selector.
+    assert zenoh.KeyExpr(k.all_telemetry).includes(zenoh.KeyExpr(k.telemetry("agent", "u1")))
+    with pytest.raises(UsageError, match="1-32 characters"):
+        k.sensor("unit/0")
+    with pytest.raises(UsageError):
+        Keys("be*nch")
