@@ -28,7 +28,7 @@ def test_sensor_and_actuator_frames_round_trip_exactly() -> None:
 
 
 def test_estimate_fields_are_the_agent_signals() -> None:
-    assert codec.ESTIMATE_FIELDS == tuple(n for n, _ in SIGNALS)
+    assert tuple(n for n, _ in SIGNALS) == codec.ESTIMATE_FIELDS
     vals = tuple(float(i) + 0.125 for i in range(len(SIGNALS)))
     est = codec.decode_estimate(codec.encode_estimate("u1", 9, vals), "u1")
     assert est.tick == 9 and est.values == vals

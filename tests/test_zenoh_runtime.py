@@ -138,7 +138,7 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
         for req in (b"not json", b'{"to": "2.5 furlongs"}', b'{"r_mm": 20.0}'):
             try:
                 send_setpoint(s, keys, "unit0", req, 5.0)
-            except Exception as exc:  # noqa: BLE001 - the reason is what is checked
+            except Exception as exc:
                 refusals.append(str(exc))
 
     with distributed_sim(cfg, ["unit0"], tuning=TUNING) as sim:
@@ -261,7 +261,7 @@ def test_launch_reports_a_killed_child_with_its_exit_code(hub_dir: Path) -> None
         tel = _running_telemetry(hub_dir)
         pids = [tel["sim"]["pid"], tel["agent"]["pid"]]
         os.kill(tel["agent"]["pid"], signal.SIGKILL)
-        out, err = proc.communicate(timeout=30)
+        _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
