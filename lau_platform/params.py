@@ -354,6 +354,7 @@ class ZenohConfig:
     express: bool = True
     congestion_control: str = choice("block", "drop", doc="what a full queue does to a frame",
                                      default="block")
+    lowlatency: bool = True   # Zenoh low-latency unicast transport (disables QoS/priorities)
 
     def validate(self, prefix: str, source: str | None) -> None:
         from lau_platform.transport.session import check_endpoint

@@ -64,7 +64,7 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
                              schedule: Mapping[int, Action] | None = None,
                              realtime: bool = False, stop: threading.Event | None = None,
                              progress: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Run ``n_ticks`` over Zenoh in the order of :mod:`lau_platform.runner` and record them
+    """Run ``n_ticks`` over Zenoh with the results of :mod:`lau_platform.runner` and record them
     (``record=None``: free run, nothing kept; returns transport statistics either way)."""
     schedule = schedule or {}
     unit = remote.unit
@@ -75,7 +75,7 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
     truths: list[tuple[float, ...]] = []
     sigs: list[tuple[float, ...]] = []
     applied_log: list[tuple[float, float]] = []
-    prev: ActuatorCommand | None = None
+    prev_hold: dict[str, ActuatorCommand] = {}
     ts = plant.ts_s
     sim.realtime = realtime
     sim.state = "running"
@@ -101,14 +101,21 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
         sim.publish({unit: frame})
         hold = {unit: ActuatorCommand(frame.tick, frame.p_sensor_bar, 0.0)}
         if delay_ticks == 0:
-            cmd = sim.collect_commands(frame.tick, hold, deadline)[unit]
-            applied = cmd
+            applied = sim.collect_commands(frame.tick, hold, deadline)[unit]
             plant.step(applied)
+            sig: tuple[float, ...] | None = sim.collect_estimates(frame.tick,
+                                                                 _ESTIMATE_WAIT_S)[unit]
         else:
-            applied = prev if prev is not None else hold[unit]
-            plant.step(applied)      # the agent computes tick k meanwhile
-            prev = sim.collect_commands(frame.tick, hold, deadline)[unit]
-        sig = sim.collect_estimates(frame.tick, _ESTIMATE_WAIT_S)[unit]
+            # Frame k is already on its way while we wait for command k-1, which is all that
+            # step k needs: the agent always has the next frame queued (pipeline depth 2).
+            if k == 0:
+                applied = hold[unit]
+                sig = None
+            else:
+                applied = sim.collect_commands(frame.tick - 1, prev_hold, deadline)[unit]
+                sig = sim.collect_estimates(frame.tick - 1, _ESTIMATE_WAIT_S)[unit]
+            prev_hold = hold
+            plant.step(applied)
         n_done += 1
         if progress is not None and k % 10000 == 0:
             progress(k)
@@ -116,8 +123,15 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
             continue
         frames.append((frame.x_ifm_nm, frame.ifm_fault, frame.x_enc_um, frame.p_sensor_bar))
         truths.append(tuple(getattr(tr, a) for a in attrs))
-        sigs.append(sig)
+        if sig is not None:
+            sigs.append(sig)
         applied_log.append((applied.pressure_bar, applied.current_ma))
+    if delay_ticks and n_done:
+        # The last tick's command is never applied, but its signals belong to the record.
+        sim.collect_commands(n_done - 1, prev_hold)
+        last_sig = sim.collect_estimates(n_done - 1, _ESTIMATE_WAIT_S)[unit]
+        if record is not None:
+            sigs.append(last_sig)
     sim.tick = n_done
     sim.state = "finished"
     wall = time.perf_counter() - t_wall0

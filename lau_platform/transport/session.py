@@ -100,6 +100,10 @@ def zenoh_config(zc: Any, ep: Endpoints, mode: str | None = None) -> zenoh.Confi
         conf.insert_json5("scouting/gossip/enabled", json.dumps(bool(zc.gossip)))
         conf.insert_json5("transport/link/tx/lease", json.dumps(int(zc.lease_ms)))
         conf.insert_json5("transport/link/tx/keep_alive", json.dumps(int(zc.keep_alive)))
+        # Low-latency transport: one priority lane, no batching; every peer must agree
+        # (all read the same [zenoh] table). Measured effect in docs/protocol.md.
+        conf.insert_json5("transport/unicast/lowlatency", json.dumps(bool(zc.lowlatency)))
+        conf.insert_json5("transport/unicast/qos/enabled", json.dumps(not zc.lowlatency))
         # A peer that is not up yet is retried instead of failing the whole program.
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/exit_on_failure", "false")

@@ -1,0 +1,322 @@
+"""Zenoh measurements for docs/protocol.md and docs/performance.md (one command, side by side).
+
+    PYTHONPATH=$PWD python benchmarks/bench_zenoh.py [--n 5000] [--seconds 1.0] [--quick]
+
+1. round trip between two Python processes (ping -> pong -> ping), per transport, QoS and
+   receive path: p50 / p99 / p99.9;
+2. pitfalls: a channel queryable that does not drop its query; a put right after the peer
+   declared its subscriber; liveliness loss of a killed and of a frozen (SIGSTOP) process;
+3. the distributed single-unit run at 10 kHz (mm-step) with and without the one-tick
+   actuation delay, against the in-process run, and telemetry query latency while it runs.
+Loopback only (unix sockets in a temp dir, 127.0.0.1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+PRIO = {"rt": zenoh.Priority.REAL_TIME, "data": zenoh.Priority.DATA}
+CC = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
+
+
+def _open(listen: list[str], connect: list[str], lowlatency: bool = False) -> zenoh.Session:
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    if lowlatency:
+        c.insert_json5("transport/unicast/lowlatency", "true")
+        c.insert_json5("transport/unicast/qos/enabled", "false")
+    return zenoh.open(c)
+
+
+def _receiver(s: zenoh.Session, key: str, how: str):  # type: ignore[no-untyped-def]
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    sub = s.declare_subscriber(key, zenoh.handlers.Callback(q.put, indirect=(how == "indirect")))
+    return sub, q
+
+
+def pong(ep: str, how: str, prio: str, express: bool, cc: str, lowlat: bool) -> None:
+    s = _open([ep], [], lowlat)
+    pub = s.declare_publisher("bench/pong", priority=PRIO[prio], express=express,
+                              congestion_control=CC[cc])
+    _sub, q = _receiver(s, "bench/ping", how)
+    print("ready", flush=True)
+    while True:
+        try:
+            b = q.get(timeout=30).payload.to_bytes()
+        except queue.Empty:
+            break
+        if b == b"stop":
+            break
+        pub.put(b)
+    s.close()
+
+
+def ping(ep: str, how: str, prio: str, express: bool, cc: str, lowlat: bool, n: int) -> dict:
+    child = subprocess.Popen([sys.executable, __file__, "--pong", ep, how, prio,
+                              str(int(express)), cc, str(int(lowlat))],
+                             stdout=subprocess.PIPE, text=True)
+    assert child.stdout is not None
+    child.stdout.readline()
+    s = _open([], [ep], lowlat)
+    pub = s.declare_publisher("bench/ping", priority=PRIO[prio], express=express,
+                              congestion_control=CC[cc])
+    _sub, q = _receiver(s, "bench/pong", how)
+    ml: queue.SimpleQueue = queue.SimpleQueue()
+    listener = pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
+    while not pub.matching_status:
+        ml.get(timeout=10)
+    lat = []
+    payload = bytes(48)
+    for i in range(n + 200):
+        t0 = time.perf_counter_ns()
+        pub.put(payload)
+        q.get(timeout=5)
+        if i >= 200:
+            lat.append(time.perf_counter_ns() - t0)
+    pub.put(b"stop")
+    listener.undeclare()
+    s.close()
+    child.wait(10)
+    a = np.array(lat) / 1e3
+    return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
+            "p99.9_us": float(np.percentile(a, 99.9)), "max_us": float(a.max())}
+
+
+def bench_round_trip(tmp: str, n: int, quick: bool) -> list[tuple[str, dict]]:
+    rows = []
+    cases = [
+        ("unix  rt express block direct", "unix", "direct", "rt", True, "block", False),
+        ("unix  data       block direct", "unix", "direct", "data", False, "block", False),
+        ("unix  data       drop  direct", "unix", "direct", "data", False, "drop", False),
+        ("unix  rt express block indirect", "unix", "indirect", "rt", True, "block", False),
+        ("tcp   rt express block direct", "tcp", "direct", "rt", True, "block", False),
+        ("tcp   data       block direct", "tcp", "direct", "data", False, "block", False),
+        ("tcp   lowlatency       direct", "tcp", "direct", "data", False, "block", True),
+    ]
+    if quick:
+        cases = cases[:2]
+    for i, (name, tr, how, prio, ex, cc, ll) in enumerate(cases):
+        ep = (f"unixsock-stream/{tmp}/rt{i}.sock" if tr == "unix"
+              else f"tcp/127.0.0.1:{27447 + i}")
+        rows.append((name, ping(ep, how, prio, ex, cc, ll, n)))
+        print(f"  {name:34s} " + "  ".join(f"{k}={v:8.1f}" for k, v in rows[-1][1].items()),
+              flush=True)
+    return rows
+
+
+def bench_queryable_drop(tmp: str) -> dict:
+    a = _open([f"unixsock-stream/{tmp}/q.sock"], [])
+    b = _open([], [f"unixsock-stream/{tmp}/q.sock"])
+    out = {}
+    for mode in ("with_query", "no_drop"):
+        qa = a.declare_queryable(f"bench/{mode}")
+        stop = threading.Event()
+
+        def serve(qa=qa, mode=mode, stop=stop) -> None:  # type: ignore[no-untyped-def]
+            held = []
+            while not stop.is_set():
+                q = qa.try_recv()
+                if q is None:
+                    time.sleep(0.0005)
+                    continue
+                if mode == "with_query":
+                    with q:
+                        q.reply(f"bench/{mode}", b"x")
+                else:
+                    q.reply(f"bench/{mode}", b"x")
+                    held.append(q)          # never dropped: the querier waits its timeout
+        th = threading.Thread(target=serve, daemon=True)
+        th.start()
+        ts = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            r = list(b.get(f"bench/{mode}", timeout=1.0))
+            ts.append(time.perf_counter() - t0)
+            assert r and r[0].ok is not None
+        stop.set()
+        th.join()
+        out[mode] = float(np.median(ts) * 1e3)
+    a.close()
+    b.close()
+    return out
+
+
+def bench_put_after_subscribe(tmp: str, trials: int) -> dict:
+    a = _open([f"unixsock-stream/{tmp}/m.sock"], [])
+    b = _open([], [f"unixsock-stream/{tmp}/m.sock"])
+    res = {}
+    for mode in ("put_at_once", "wait_matching"):
+        lost = 0
+        for i in range(trials):
+            key = f"bench/m/{mode}/{i}"
+            pub = b.declare_publisher(key)
+            ml: queue.SimpleQueue = queue.SimpleQueue()
+            lis = pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
+            got: queue.SimpleQueue = queue.SimpleQueue()
+            sub = a.declare_subscriber(key, zenoh.handlers.Callback(got.put))
+            if mode == "wait_matching":
+                while not pub.matching_status:
+                    ml.get(timeout=5)
+            pub.put(b"1")
+            try:
+                got.get(timeout=0.2)
+            except queue.Empty:
+                lost += 1
+            lis.undeclare()
+            sub.undeclare()
+            pub.undeclare()
+        res[mode] = f"{lost}/{trials} lost"
+    a.close()
+    b.close()
+    return res
+
+
+def bench_liveliness(tmp: str) -> dict:
+    """Time from SIGKILL / SIGSTOP of a peer process to its liveliness DELETE (lease 1 s)."""
+    code = ("import sys,json,zenoh,time;c=zenoh.Config();"
+            "c.insert_json5('mode','\"peer\"');c.insert_json5('scouting/multicast/enabled','false');"
+            "c.insert_json5('listen/endpoints','[]');"
+            "c.insert_json5('connect/endpoints',json.dumps([sys.argv[1]]));"
+            "c.insert_json5('transport/link/tx/lease','1000');"
+            "s=zenoh.open(c);t=s.liveliness().declare_token('bench/alive/x');print('up',flush=True);"
+            "time.sleep(60)")
+    ep = f"unixsock-stream/{tmp}/l.sock"
+    out = {}
+    for how in ("SIGKILL", "SIGSTOP"):
+        a = _open([ep], [])
+        ev: queue.SimpleQueue = queue.SimpleQueue()
+        sub = a.liveliness().declare_subscriber("bench/alive/**", zenoh.handlers.Callback(
+            lambda s, ev=ev: ev.put((s.kind, time.perf_counter()))), history=True)
+        p = subprocess.Popen([sys.executable, "-c", code, ep], stdout=subprocess.PIPE)
+        assert p.stdout is not None
+        p.stdout.readline()
+        kind, _ = ev.get(timeout=10)
+        t0 = time.perf_counter()
+        os.kill(p.pid, getattr(signal, how))
+        kind, t1 = ev.get(timeout=10)
+        out[how] = f"{(t1 - t0) * 1e3:.1f} ms"
+        if how == "SIGSTOP":
+            os.kill(p.pid, signal.SIGKILL)
+        p.wait()
+        sub.undeclare()
+        a.close()
+    return out
+
+
+def bench_runs(tmp: str, seconds: float) -> list[tuple[str, dict]]:
+    from agents.lau_agent import LauAgent
+    from lau_platform.config import load, replace_path
+    from lau_platform.params import BenchConfig
+    from lau_platform.records import Record
+    from lau_platform.runner import run_lockstep
+    from lau_platform.transport.commands import query_telemetry
+    from lau_platform.transport.distributed import (
+        RemoteAgent,
+        distributed_sim,
+        run_lockstep_distributed,
+    )
+    from lau_platform.transport.keys import Keys
+    from lau_platform.transport.session import endpoints_for, open_session
+    from sim.plant import LauPlant
+
+    base = load(BenchConfig, ROOT / "config" / "thesis_bench.toml")
+    zc = dataclasses.replace(base.zenoh, listen=(f"unixsock-stream/{tmp}/run.sock",))
+    base = dataclasses.replace(base, zenoh=zc)
+    n = round(seconds / base.simulation.ts_s)
+    rows = []
+    for delay in (0, 1):
+        cfg = replace_path(base, "simulation.actuation_delay_ticks", delay)
+        agent = LauAgent(cfg, tuning="improved")
+        agent.set_setpoint_mm(2.5)
+        t0 = time.perf_counter()
+        run_lockstep(LauPlant(cfg, seed=cfg.meta.seed), agent, n, Record("b", 0, {}),
+                     delay_ticks=delay)
+        wall_in = time.perf_counter() - t0
+        lat: list[float] = []
+        stop = threading.Event()
+        with distributed_sim(cfg, ["unit0"], tuning="improved") as sim:
+            remote = RemoteAgent(sim, "unit0")
+            remote.set_setpoint_mm(2.5)
+            client = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=False,
+                                                           listen=["none"]), mode="client")
+
+            def poll(client=client, stop=stop) -> None:  # type: ignore[no-untyped-def]
+                while not stop.wait(0.02):   # 50 queries/s: an operator dashboard
+                    t = time.perf_counter()
+                    rows_ = query_telemetry(client, Keys("bench").all_telemetry, 2.0)
+                    if len(rows_) == 2:
+                        lat.append(time.perf_counter() - t)
+            th = threading.Thread(target=poll, daemon=True)
+            th.start()
+            stats = run_lockstep_distributed(LauPlant(cfg, seed=cfg.meta.seed), sim, remote,
+                                             n, Record("b", 0, {}), delay_ticks=delay)
+            stop.set()
+            th.join()
+            client.close()
+        a = np.array(lat) * 1e3
+        row = {"rtf_inprocess": n * cfg.simulation.ts_s / wall_in,
+               "rtf_zenoh": stats["real_time_factor"],
+               "us_per_tick_zenoh": stats["wall_s"] / n * 1e6,
+               "deadline_misses": stats["deadline_misses"],
+               "telemetry_p50_ms": float(np.percentile(a, 50)) if a.size else float("nan"),
+               "telemetry_p99_ms": float(np.percentile(a, 99)) if a.size else float("nan"),
+               "telemetry_queries": int(a.size)}
+        rows.append((f"delay={delay}", row))
+        print(f"  delay={delay}: " + "  ".join(
+            f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+            flush=True)
+    return rows
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--pong":
+        ep, how, prio, ex, cc, ll = sys.argv[2:8]
+        pong(ep, how, prio, ex == "1", cc, ll == "1")
+        return
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=5000, help="round trips per case")
+    ap.add_argument("--seconds", type=float, default=1.0, help="simulated s per run")
+    ap.add_argument("--quick", action="store_true", help="fewer cases")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="lzb", dir="/tmp") as tmp:
+        print("1. round trip, two Python processes (us)")
+        rt = bench_round_trip(tmp, args.n, args.quick)
+        print("2. pitfalls")
+        qd = bench_queryable_drop(tmp)
+        print(f"  get latency, queryable with `with query:` {qd['with_query']:.2f} ms, "
+              f"without dropping the query {qd['no_drop']:.1f} ms")
+        pm = bench_put_after_subscribe(tmp, 50)
+        print(f"  put right after the peer's declare_subscriber: {pm['put_at_once']}; "
+              f"after waiting for matching: {pm['wait_matching']}")
+        lv = bench_liveliness(tmp)
+        print(f"  liveliness DELETE after SIGKILL {lv['SIGKILL']}, after SIGSTOP {lv['SIGSTOP']}"
+              " (lease 1000 ms)")
+        print(f"3. distributed single-unit mm-step at 10 kHz, {args.seconds:g} s simulated")
+        runs = bench_runs(tmp, args.seconds)
+    print(json.dumps({"round_trip": dict(rt), "queryable_drop_ms": qd,
+                      "put_after_subscribe": pm, "liveliness": lv, "runs": dict(runs)}))
+
+
+if __name__ == "__main__":
+    main()
