@@ -214,7 +214,7 @@ def bench_liveliness(tmp: str) -> dict:
         kind, _ = ev.get(timeout=10)
         t0 = time.perf_counter()
         os.kill(p.pid, getattr(signal, how))
-        kind, t1 = ev.get(timeout=10)
+        _, t1 = ev.get(timeout=10)
         out[how] = f"{(t1 - t0) * 1e3:.1f} ms"
         if how == "SIGSTOP":
             os.kill(p.pid, signal.SIGKILL)
@@ -261,7 +261,7 @@ def bench_runs(tmp: str, seconds: float) -> list[tuple[str, dict]]:
             client = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=False,
                                                            listen=["none"]), mode="client")
 
-            def poll(client=client, stop=stop) -> None:  # type: ignore[no-untyped-def]
+            def poll(client=client, stop=stop, lat=lat) -> None:  # type: ignore[no-untyped-def]
                 while not stop.wait(0.02):   # 50 queries/s: an operator dashboard
                     t = time.perf_counter()
                     rows_ = query_telemetry(client, Keys("bench").all_telemetry, 2.0)
