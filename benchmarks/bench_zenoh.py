@@ -211,7 +211,7 @@ def bench_liveliness(tmp: str) -> dict:
         p = subprocess.Popen([sys.executable, "-c", code, ep], stdout=subprocess.PIPE)
         assert p.stdout is not None
         p.stdout.readline()
-        kind, _ = ev.get(timeout=10)
+        ev.get(timeout=10)   # the token appeared
         t0 = time.perf_counter()
         os.kill(p.pid, getattr(signal, how))
         _, t1 = ev.get(timeout=10)
