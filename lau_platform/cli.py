@@ -44,7 +44,10 @@ def load_bench_config(path: str, seed: int | None = None) -> Any:
         except ImportError:  # platform support not installed in this build
             pass
         else:
+            from lau_platform.platform_params import resolve_platform_data
+
             schema = PlatformConfig
+            data = resolve_platform_data(data, path)
     conf = cfg.build(schema, data, source=path)
     if seed is not None:
         if seed < 0:

@@ -2,12 +2,19 @@
 
 ``PlatformConfig`` is the schema of ``config/npps100_6d.toml`` (three units at 120 deg) and
 ``config/npps100_4unit.toml``; :func:`lau_platform.cli.load_bench_config` picks it for a TOML
-that has a ``[platform]`` or ``[units]`` table. The per-unit tables (``plant``, ``pneumatic``,
-``current``, ``magnetic``, ``contact``, ``dac``, ``interferometer``, ``encoder``,
-``pressure_disturbance``) are BenchConfig's own dataclasses, so one unit of the platform is
-described exactly like the thesis bench; :meth:`PlatformConfig.unit_bench_config` returns it
-as a :class:`~lau_platform.params.BenchConfig`. On the platform ``plant.mass_kg`` is the mover
-alone (the bench's 1.3174 kg includes a 0.9164 kg test load; the platform replaces it).
+that has a ``[platform]`` or ``[units]`` table and loads it with :func:`load_platform_config`.
+
+One unit of the platform is described exactly like the thesis bench, and not by a copy: the
+platform TOML names the bench file (``[units] bench_config = "thesis_bench.toml"``, relative to
+the platform TOML) and lists only what differs on the platform in ``[units.overrides.<table>]``
+(e.g. ``plant.mass_kg = 0.401``: the mover alone; the bench's 1.3174 kg includes a 0.9164 kg
+test load that the platform replaces). The per-unit tables (:data:`UNIT_TABLES`: ``plant``,
+``pneumatic``, ``current``, ``magnetic``, ``contact``, ``dac``, ``interferometer``,
+``encoder``, ``pressure_disturbance``, ``control``) are BenchConfig's own dataclasses, filled
+from the bench file merged with the overrides, and every override key is validated against
+the same schema (errors name ``units.overrides.<table>.<key>``). ``meta``, ``simulation`` and
+``zenoh`` are the platform's own. :meth:`PlatformConfig.unit_bench_config` returns one unit as
+a :class:`~lau_platform.params.BenchConfig`.
 
 The real NPS6D100 geometry and masses are not published (PARAMETERS.md); the chosen values
 and why are in docs/platform.md.
@@ -16,15 +23,20 @@ and why are in docs/platform.md.
 from __future__ import annotations
 
 import dataclasses
+import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from lau_platform.config import choice, quantity
+from lau_platform.config import build, choice, quantity, read_toml
 from lau_platform.errors import ConfigError
 from lau_platform.params import (
     BenchConfig,
     ContactConfig,
+    ControlConfig,
     CurrentConfig,
     DacConfig,
     EncoderConfig,
@@ -35,6 +47,7 @@ from lau_platform.params import (
     PneumaticConfig,
     PressureDisturbanceConfig,
     SimulationConfig,
+    ZenohConfig,
 )
 from lau_platform.rng import child_rng
 
@@ -77,8 +90,12 @@ class UnitSpreadConfig:
 
 @dataclass(frozen=True)
 class UnitsConfig:
-    """The N LAUs: attachment points (platform frame, z up) and service flags."""
+    """The N LAUs: attachment points (platform frame, z up), service flags, and the bench
+    file that describes one unit (module doc; ``[units.overrides]`` is consumed by
+    :func:`load_platform_config` before this table is built)."""
 
+    bench_config: str = dataclasses.field(
+        metadata={"doc": "per-unit parameters: a bench TOML, relative to this file"})
     x_m: tuple[float, ...] = quantity("m", -1.0, 1.0, "attachment x per unit")
     y_m: tuple[float, ...] = quantity("m", -1.0, 1.0, "attachment y per unit")
     in_service: tuple[bool, ...] = dataclasses.field(
@@ -201,6 +218,8 @@ class PlatformConfig:
     interferometer: InterferometerConfig
     encoder: EncoderConfig
     pressure_disturbance: PressureDisturbanceConfig
+    control: ControlConfig
+    zenoh: ZenohConfig = dataclasses.field(default_factory=lambda: ZenohConfig())
 
     @property
     def n_units(self) -> int:
@@ -241,3 +260,71 @@ def unit_spread(cfg: PlatformConfig, i: int) -> dict[str, float]:
         "k_motor": 1.0 + sp.k_motor_rel * float(z[3]),
         "f_mag_offset_n": sp.f_mag_offset_n * float(z[4]),
     }
+
+
+#: BenchConfig tables that describe one unit and come from ``units.bench_config``.
+UNIT_TABLES: tuple[str, ...] = tuple(
+    f.name for f in fields(BenchConfig) if f.name not in ("meta", "simulation", "zenoh"))
+
+
+def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep merge of TOML tables: ``over`` wins, sub-tables are merged key by key."""
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def resolve_platform_data(data: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """Raw platform TOML -> raw data with the per-unit tables filled from the bench file.
+
+    The bench file is validated on its own first (errors name the bench file), then every
+    overridden table is validated merged, with the key named ``units.overrides.<table>...``
+    and the platform file as the source.
+    """
+    out = dict(data)
+    for t in UNIT_TABLES:
+        if t in out:
+            raise ConfigError(t, "no such table in a platform config: per-unit parameters come "
+                              "from units.bench_config, differences go in "
+                              f"[units.overrides.{t}]", "<table>", source)
+    units = out.get("units")
+    if not isinstance(units, Mapping):
+        raise ConfigError("units", "a table [units]", units, source)
+    units = dict(units)
+    ref = units.get("bench_config")
+    if not isinstance(ref, str) or not ref:
+        raise ConfigError("units.bench_config", "a bench TOML path (relative to this file)",
+                          "<missing>" if ref is None else ref, source)
+    bench_path = Path(source).parent / ref
+    bench_raw = read_toml(bench_path)
+    build(BenchConfig, bench_raw, source=str(bench_path))
+    overrides = units.pop("overrides", {})
+    if not isinstance(overrides, Mapping):
+        raise ConfigError("units.overrides", "tables [units.overrides.<table>]", overrides,
+                          source)
+    types = typing.get_type_hints(BenchConfig)
+    for t, ov in overrides.items():
+        if t not in UNIT_TABLES:
+            raise ConfigError(f"units.overrides.{t}", "one of the per-unit tables "
+                              + ", ".join(UNIT_TABLES), "<table>", source)
+        if not isinstance(ov, Mapping):
+            raise ConfigError(f"units.overrides.{t}", f"a table [units.overrides.{t}]", ov,
+                              source)
+        merged = _merge(bench_raw.get(t, {}), ov)
+        build(types[t], merged, prefix=f"units.overrides.{t}", source=source)
+        out[t] = merged
+    for t in UNIT_TABLES:
+        if t not in out and t in bench_raw:
+            out[t] = bench_raw[t]
+    out["units"] = units
+    return out
+
+
+def load_platform_config(path: str | Path) -> PlatformConfig:
+    """Read and validate a platform TOML (module doc)."""
+    source = str(path)
+    return build(PlatformConfig, resolve_platform_data(read_toml(path), source), source=source)

@@ -59,6 +59,7 @@ def test_unit_spread_is_seeded_and_differs_between_units(cfg3: PlatformConfig) -
 
 def test_config_rejects_collinear_units_and_mismatched_lists(tmp_path: Path) -> None:
     text = CFG3.read_text()
+    (tmp_path / "thesis_bench.toml").write_text((ROOT / "config" / "thesis_bench.toml").read_text())
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("y_m = [0.12, -0.06, -0.06]", "y_m = [0.0, 0.0, 0.0]"))
     with pytest.raises(ConfigError, match=r"units\.x_m: expected attachment points not all"):
@@ -70,6 +71,32 @@ def test_config_rejects_collinear_units_and_mismatched_lists(tmp_path: Path) -> 
     with pytest.raises(ConfigError, match="speed shares"):
         load_bench_config(str(bad))
     assert "platform" in read_toml(CFG3)
+
+
+def test_platform_refers_to_the_bench_and_validates_overrides(tmp_path: Path) -> None:
+    bench = ROOT / "config" / "thesis_bench.toml"
+    cfg3 = load_bench_config(str(CFG3))
+    bench_cfg = load_bench_config(str(bench))
+    # every per-unit table except the overridden mass is the bench's own
+    assert cfg3.magnetic == bench_cfg.magnetic and cfg3.control == bench_cfg.control
+    assert cfg3.pressure_disturbance == bench_cfg.pressure_disturbance
+    assert cfg3.plant.mass_kg == 0.401 and bench_cfg.plant.mass_kg == 1.3174
+    assert cfg3.plant.area_m2 == bench_cfg.plant.area_m2
+    (tmp_path / "thesis_bench.toml").write_text(bench.read_text())
+    text = CFG3.read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("mass_kg = 0.401 ", "mass_kg = -1.0 "))
+    with pytest.raises(ConfigError, match=r"units\.overrides\.plant\.mass_kg: expected a number"):
+        load_bench_config(str(bad))
+    bad.write_text(text.replace("mass_kg = 0.401 ", "mas_kg = 0.401 "))
+    with pytest.raises(ConfigError, match=r"units\.overrides\.plant\.mas_kg: expected no such"):
+        load_bench_config(str(bad))
+    bad.write_text(text + "\n[contact]\nlimiter_mm = 9.0\n")
+    with pytest.raises(ConfigError, match=r"contact: expected no such table in a platform"):
+        load_bench_config(str(bad))
+    bad.write_text(text.replace('bench_config = "thesis_bench.toml"', 'bench_config = "nope.toml"'))
+    with pytest.raises(ConfigError, match="an existing TOML file"):
+        load_bench_config(str(bad))
 
 
 def test_mass_matrix_and_gravity(cfg3: PlatformConfig) -> None:
