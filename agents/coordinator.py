@@ -17,10 +17,11 @@ unit. Per tick, in this order:
 3. LQR with integrator per DoF (4.69-4.75) on ``q'' = -a_k q' + v_k``, states scaled to nm /
    nrad, plus the reference's speed and acceleration as feedforward.
 4. Feedback linearisation of the rigid body (4.64-4.68 for the platform):
-   ``tau_c = -G + M_q v + (D - M_q diag(a)) q' - B F_d``: gravity of plate, payload and
-   movers; the inertia; the damping coupling beyond the diagonal the LQR model keeps; and the
-   units' reported disturbance estimates mapped through the geometry (the agents compensate
-   only their own magnetic force; docs/platform.md, force bookkeeping).
+   ``tau_c = -G_p + M_q v + (D - M_q diag(a)) q' - B F_d``: gravity of plate and payload
+   (``G_p``; each agent compensates its own mover's weight and magnetic force); the inertia
+   of the whole body, movers included; the damping coupling beyond the diagonal the LQR model
+   keeps; and the units' reported disturbance estimates mapped through the geometry
+   (docs/platform.md and docs/architecture.md, force bookkeeping).
 5. Allocation of ``tau_c`` minus the frozen forces of units out of service, within per-unit
    limits from the actuator ranges at the current positions and a rate limit per tick.
 6. Anti-windup: a DoF's integrator does not integrate while the last allocation left a part
@@ -148,6 +149,8 @@ class Coordinator:
         self.x = np.asarray(cfg.units.x_m, dtype=float)
         self.y = np.asarray(cfg.units.y_m, dtype=float)
         self.body = platform_body(cfg)
+        # gravity the coordinator compensates: plate + payload (the agents carry their movers)
+        self.g_comp = platform_body(cfg, [0.0] * n).gravity_wrench
         self.model_full = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * n)
         self.b_all = self.model_full.b_full
         # damping in generalised coordinates, D = B C B^T, and the diagonal the LQR keeps
@@ -170,7 +173,8 @@ class Coordinator:
         i_max = a.coil_share * cfg.dac.current_a.max_value * cfg.current.k_current
         self.ranges = [ActuatorRange(cfg.plant.area_m2, max(cfg.dac.pressure_bar.min_value, 0.0),
                                      min(a.p_max_bar, cfg.dac.pressure_bar.max_value,
-                                         cfg.pneumatic.supply_bar), i_max)] * n
+                                         cfg.pneumatic.supply_bar), i_max,
+                                     cfg.plant.weight_n)] * n
         self.in_service = np.array(cfg.units.in_service, dtype=bool)
         self.coil_ok = np.ones(n, dtype=bool)
         model = self.model_full.with_mask(self.in_service, allow_deficient=True)
@@ -212,7 +216,7 @@ class Coordinator:
     def set_initial_forces(self, f_n: Sequence[float] | None = None) -> None:
         """Start from these unit forces (default: the static load share), e.g. when taking
         over a platform that already floats; the rate limit counts from them."""
-        f = (self.model.static_load_share(-self.body.gravity_wrench) if f_n is None
+        f = (self.model.static_load_share(-self.g_comp) if f_n is None
              else np.asarray(f_n, dtype=float))
         if f.shape != (self.n,) or not np.all(np.isfinite(f)):
             raise UsageError(f"initial forces: expected {self.n} finite values (N), got {f_n}")
@@ -275,13 +279,13 @@ class Coordinator:
         s = LQR_SCALE
         v = rdd + self.a_damp * rd - (self.k[:, 0] * (q - r) * s + self.k[:, 1] * (qd - rd) * s
                                       + self.k[:, 2] * self.xi * s)
-        tau_c = (-self.body.gravity_wrench + self.body.m_q @ v + self.d_coupling @ qd
+        tau_c = (-self.g_comp + self.body.m_q @ v + self.d_coupling @ qd
                  - self.b_all @ f_dist)
         out = ~self.in_service
         tau_alloc = tau_c - self.b_all[:, out] @ self.f_held[out]
         f_min, f_max = force_limits(x_mm, self.ranges, self.coil_ok)
         f_ref = self.model.static_load_share(
-            -self.body.gravity_wrench - self.b_all[:, out] @ self.f_held[out])
+            -self.g_comp - self.b_all[:, out] @ self.f_held[out])
         res = self.allocator.allocate(tau_alloc, self.f_prev, f_min, f_max, f_ref)
         f_cmd = res.f.copy()
         f_cmd[out] = self.f_held[out]

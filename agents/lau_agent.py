@@ -8,7 +8,10 @@
    on the O-ring or an actuator saturated on the previous tick; optional reference
    feedforward; in *force mode* an external force command replaces ``m v``; while resting on
    the O-ring below a higher setpoint, a lift-off ramp of the (pneumatic) force instead;
-4. feedback linearisation (4.68) -> tau_c;
+4. feedback linearisation (4.68) -> tau_c; in *platform mode* (the coordinator's unit, docs/
+   platform.md) only the unit's own nonlinearity is compensated, ``tau_c = m g +
+   F_mag,avg(x_hat) + f_cmd``: the disturbance estimate is reported, not applied (the
+   coordinator maps it through the geometry), and the EKF takes ``f_cmd`` as a known load;
 5. dynamic control allocation: frequency split (3.37)-(3.39), transformation (3.40)-(3.41), KF
    compensation (3.42)-(3.58), 1/K_current (3.59);
 6. output stage: range clipping, optional noise-shaped rounding to the DAC grid and coil
@@ -38,7 +41,7 @@ from lau_platform.setpoint_profile import SetpointProfile
 from lau_platform.signals import ActuatorCommand, SensorFrame
 
 TUNINGS = ("thesis", "improved")
-MODES = ("position", "force")
+MODES = ("position", "force", "platform")
 
 #: Internal signals of one tick, in the order of :meth:`LauAgent.signal_values`, with units.
 SIGNALS: tuple[tuple[str, str], ...] = (
@@ -123,6 +126,14 @@ class LauAgent:
         self._e_i = 0.0        # error-feedback memory, mA
         self._tick = -1
         self._ifm_fault = False
+        self._coil_fault = False
+        # pneumatic-only hold of the unit's own height after a coil fault (platform mode):
+        # PI on a damping-dominated point, crossover w = Kp / C, Ki = Kp w / 4.
+        w_h = cfg.control.fault_hold_omega_rad_s
+        self._hold_kp = cfg.plant.c_damp_n_s_m * w_h          # N/m
+        self._hold_ki = self._hold_kp * w_h / 4.0             # N/(m s)
+        self._hold_x_nm: float | None = None
+        self._hold_int = 0.0                                  # m s
         self._last: tuple[float, ...] = (0.0,) * len(SIGNALS)
 
     # ---------------------------------------------------------------- commands from outside
@@ -158,6 +169,32 @@ class LauAgent:
             raise UsageError(f"force command: expected a finite force within +-100 N, got {f_n!r}")
         self._mode = "force"
         self._f_cmd_n = f
+
+    def set_platform_command_n(self, f_n: float) -> None:
+        """Platform mode (coordinator's unit): ``f_n`` is the force this unit must add, at its
+        attachment point, to its own weight and magnetic force (docs/platform.md).
+
+        The agent compensates ``m g + F_mag,avg(x_hat)``, applies ``f_n``, reports its EKF
+        disturbance estimate (:meth:`report`) instead of compensating it, and feeds ``f_n`` to
+        the EKF as a known load. The frequency split and KF compensation run as in
+        single-unit mode. Raises :class:`UsageError` for a non-finite or absurd force.
+        """
+        try:
+            f = float(f_n)
+        except (TypeError, ValueError) as exc:
+            raise UsageError(f"platform force command: expected a number in N, got "
+                             f"{f_n!r}") from exc
+        if not math.isfinite(f) or abs(f) > 100.0:
+            raise UsageError(f"platform force command: expected a finite force within +-100 N,"
+                             f" got {f_n!r}")
+        self._mode = "platform"
+        self._f_cmd_n = f
+
+    def report(self) -> tuple[float, float, float, bool]:
+        """What the coordinator needs after the last tick: ``(x_hat mm, v_hat mm/s, F_d_hat N,
+        actuator fault)`` (fields of :class:`agents.coordinator.UnitReport`)."""
+        e = self.ekf
+        return e.x0 * 1e-6, e.x1 * 1e-6, e.x2, self._coil_fault
 
     @property
     def mode(self) -> str:
@@ -199,6 +236,9 @@ class LauAgent:
         ekf = self.ekf
         ekf.correct(z)                                           # (4.16)-(4.18)
         contact = ekf.x0 < self._oring_nm
+        if frame.coil_fault and not self._coil_fault:
+            self._coil_fault = True
+            self._hold_x_nm = ekf.x0
         if contact:
             # Resting on the O-ring: its reaction force is not a disturbance of the free mover,
             # and learning it would leave F_d_hat wrong by that force at lift-off (a kick).
@@ -237,8 +277,21 @@ class LauAgent:
             r0 = x_hat
             v = self._f_cmd_n / self._mass
             f_lin = self._f_cmd_n
-        tau = (self._weight + lau_model.guarded_f_mag_avg(x_mm) - f_d) + f_lin   # (4.68)
-        if contact and self._mode == "position" and r > self._oring_nm:
+        platform = self._mode == "platform"
+        if platform:
+            # Own nonlinearity only (4.68 without F_d): F_d_hat goes to the coordinator.
+            tau = self._weight + lau_model.guarded_f_mag_avg(x_mm) + f_lin
+            if self._coil_fault and self._hold_x_nm is not None:
+                # Coil gone: the coordinator froze this unit's force; hold the unit's own
+                # height with the pneumatic path (PI), so the DoF it alone drove does not
+                # drift onto a stop.
+                e_m = (self._hold_x_nm - x_hat) * 1e-9
+                if not freeze:
+                    self._hold_int += e_m * self._ts
+                tau += self._hold_kp * e_m + self._hold_ki * self._hold_int
+        else:
+            tau = (self._weight + lau_model.guarded_f_mag_avg(x_mm) - f_d) + f_lin   # (4.68)
+        if contact and ((self._mode == "position" and r > self._oring_nm) or platform):
             # Lift-off from the O-ring. Resting, the mover needs no fast force: while tau_c is
             # above what has been applied so far, it rises at most at liftoff_force_rate_n_s,
             # all of it pneumatic (the split is kept settled at tau_c: the coil gets nothing),
@@ -248,11 +301,16 @@ class LauAgent:
             cap = self._tau_prev + self._liftoff_step_n
             if tau > cap:
                 tau = cap
-                self.profile.reset(x_hat)
-                r0 = x_hat
+                if not platform:
+                    self.profile.reset(x_hat)
+                    r0 = x_hat
                 self.split.reset(tau)
         self._tau_prev = tau
-        f_low, f_high = self.split.step(tau)                     # (3.37)-(3.38)
+        if self._coil_fault:
+            self.split.reset(tau)                                # all of it pneumatic
+            f_low, f_high = tau, 0.0
+        else:
+            f_low, f_high = self.split.step(tau)                 # (3.37)-(3.38)
         u_c_p = f_low / self._n_per_bar                          # (3.40)
         k_m = lau_model.guarded_k_motor(x_mm)
         u_c_i = 1e3 * f_high / k_m                               # (3.41)
@@ -298,7 +356,12 @@ class LauAgent:
         # EKF prediction with the actuator models (4.22)-(4.24) of what was sent.
         self.pneu_sent.step(p_cmd)
         self.pneu_ideal.step(u_p)
-        ekf.predict(p_model, self._k_current * i_cmd)            # (4.14)-(4.15), (4.33)
+        if platform:
+            # The coordinator's force goes into the platform: a known load on the mover.
+            ekf.predict(p_model - self._f_cmd_n / self._n_per_bar,
+                        0.0 if self._coil_fault else self._k_current * i_cmd)
+        else:
+            ekf.predict(p_model, self._k_current * i_cmd)        # (4.14)-(4.15), (4.33)
         self._last = (z, r, r0, x_hat, v_hat, f_d, ekf.x3, ekf.innovation, v, tau, f_low,
                       f_high, u_c_p, u_c_i, u_p, u_i, p_cmd, i_cmd, p_model, freeze, sat)
         return ActuatorCommand(frame.tick, p_cmd, i_cmd)
@@ -324,5 +387,5 @@ class LauAgent:
             "tau_c_n": s["tau_c_n"], "pressure_bar": s["cmd_pressure_bar"],
             "current_ma": s["cmd_current_ma"], "force_command_n": self._f_cmd_n,
             "saturated": bool(s["saturated"]), "integrator_frozen": bool(s["freeze"]),
-            "ifm_fault": self._ifm_fault,
+            "ifm_fault": self._ifm_fault, "coil_fault": self._coil_fault,
         }

@@ -321,6 +321,9 @@ class ControlConfig:
         lo_open=True)
     thesis: TuningConfig
     improved: TuningConfig
+    fault_hold_omega_rad_s: float = quantity(
+        "rad/s", 0.1, 100.0, "platform mode, coil failed: bandwidth of the pneumatic-only hold "
+        "of the unit's own height (docs/platform.md)", lo_open=True, default=5.0)
 
 
 @dataclass(frozen=True)

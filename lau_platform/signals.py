@@ -19,6 +19,7 @@ class SensorFrame:
     ifm_fault: bool          # True once the interferometer lost counts (over-speed)
     x_enc_um: float          # linear-encoder reading, um (1 um counts)
     p_sensor_bar: float      # pressure-controller sensor reading, bar
+    coil_fault: bool = False # current controller reports a coil fault (open circuit)
 
 
 @dataclass(frozen=True, slots=True)

@@ -45,6 +45,26 @@ class MechParams:
                    ContactParams.from_config(cfg.contact))
 
 
+def unit_force_n(x_m: float, v_m_s: float, p_bar: float, i_a: float, mag: MagFn,
+                 mp: MechParams) -> float:
+    """Upward force (N) the LAU applies to whatever carries its mover, weight excluded:
+    ``p A + K_motor(x) I - F_magnetic - C_damp v + F_contact`` of (2.28).
+
+    On the bench the mover is the whole load and (2.28) adds ``- m g``; on the platform the
+    mover is part of the rigid body (``sim.platform_plant``), whose gravity includes it.
+    """
+    ofree, ok, oc, lim, lk, lc, fa, _w, cd, _inv_m = mp.hot
+    fm, k = mag(x_m * 1e3)
+    fc = 0.0
+    if x_m < ofree:
+        fc = ok * (ofree - x_m) - oc * v_m_s
+        fc = fc if fc > 0.0 else 0.0
+    elif x_m > lim:
+        fc = -lk * (x_m - lim) - lc * v_m_s
+        fc = fc if fc < 0.0 else 0.0
+    return p_bar * fa + k * i_a - fm - cd * v_m_s + fc
+
+
 def accel(x_m: float, v_m_s: float, p_bar: float, i_a: float, mag: MagFn,
           mp: MechParams) -> float:
     """dv/dt of (2.28) in m/s^2 for chamber pressure ``p_bar`` and coil current ``i_a``."""

@@ -58,7 +58,8 @@ class LauPlant:
     """One LAU: setpoints in (:meth:`step`), sensor readings out (:meth:`measure`)."""
 
     def __init__(self, cfg: BenchConfig, *, unit: str = "unit0", seed: int | None = None,
-                 x0_mm: float | None = None) -> None:
+                 x0_mm: float | None = None, k_motor_scale: float = 1.0,
+                 f_mag_offset_n: float = 0.0) -> None:
         self.cfg = cfg
         self.unit = unit
         self.seed = cfg.meta.seed if seed is None else int(seed)
@@ -97,6 +98,22 @@ class LauPlant:
         self._x = x0
         self._v = 0.0
         self._mag = PreisachMagnet(self._curves, cfg.magnetic, x0 * 1e3)
+        # Magnetic force + motor factor as the mechanics see them; a unit of the platform may
+        # carry a seeded spread (K_motor factor, constant F_mag offset), the bench does not.
+        self._k_scale = float(k_motor_scale)
+        self._f_off = float(f_mag_offset_n)
+        if self._k_scale == 1.0 and self._f_off == 0.0:
+            self.mag_force = self._mag.force
+        else:
+            raw, ks, fo = self._mag.force, self._k_scale, self._f_off
+
+            def _spread_force(x_mm: float) -> tuple[float, float]:
+                fm, k = raw(x_mm)
+                return fm + fo, k * ks
+
+            self.mag_force = _spread_force
+        self.mech = self._mp
+        self._coil_fault = False
         self._frame: SensorFrame | None = None
         #: Pressure setpoint (bar) that holds the initial position (0 at rest on the O-ring).
         self.initial_pressure_bar = 0.0
@@ -104,15 +121,28 @@ class LauPlant:
             # Start in equilibrium at x0: the chamber is pre-filled to the holding pressure
             # (the pressure controller's state at steady state; its setpoint is the same).
             mp = self._mp
-            f_mag, _ = self._mag.force(x0 * 1e3)
-            f_need = mp.weight_n + f_mag - contact_force_n(x0, 0.0, mp.contact)
-            p0 = max(0.0, f_need / (BAR_TO_PA * mp.area_m2))
-            # setpoint = a DAC code (so that holding it changes nothing), DC gain of (2.16)
-            u0 = self._dac_p(p0 * cfg.pneumatic.a0_1_s2 / cfg.pneumatic.gain_k_1_s2)
-            self._z1 = u0 * cfg.pneumatic.gain_k_1_s2 / cfg.pneumatic.a0_1_s2
-            self._u_p = u0
-            self.initial_pressure_bar = u0
-            self._dp = self._dist.value(u0)
+            f_mag, _ = self.mag_force(x0 * 1e3)
+            self.prefill(mp.weight_n + f_mag - contact_force_n(x0, 0.0, mp.contact))
+
+    def prefill(self, f_pneumatic_n: float) -> None:
+        """Pre-fill the chamber (and the pressure controller's setpoint, rounded to a DAC code)
+        to the steady pressure that gives ``f_pneumatic_n`` (clipped at 0 bar)."""
+        cfg = self.cfg
+        p0 = max(0.0, f_pneumatic_n / (BAR_TO_PA * self._mp.area_m2))
+        # setpoint = a DAC code (so that holding it changes nothing), DC gain of (2.16)
+        u0 = self._dac_p(p0 * cfg.pneumatic.a0_1_s2 / cfg.pneumatic.gain_k_1_s2)
+        self._z1 = u0 * cfg.pneumatic.gain_k_1_s2 / cfg.pneumatic.a0_1_s2
+        self._z2 = 0.0
+        self._u_p = u0
+        self.initial_pressure_bar = u0
+        self._dp = self._dist.value(u0)
+        self._frame = None
+
+    def set_coil_fault(self, fault: bool = True) -> None:
+        """Inject (or clear) an open-circuit coil: no current flows from the next sample on, and
+        the current controller raises its fault flag (``SensorFrame.coil_fault``)."""
+        self._coil_fault = bool(fault)
+        self._frame = None
 
     # --------------------------------------------------------------------------------------
     def _rest_position_m(self) -> float:
@@ -149,23 +179,16 @@ class LauPlant:
             ifm_fault=self._ifm.fault,
             x_enc_um=encoder_read_um(self._x, self.cfg.encoder),
             p_sensor_bar=self._z1 + self._dp,
+            coil_fault=self._coil_fault,
         )
         self._frame = fr
         return fr
 
     def step(self, cmd: ActuatorCommand) -> None:
         """Apply ``cmd`` through the DACs for one sample Ts, integrate, and advance ``tick``."""
-        u_p = self._dac_p(cmd.pressure_bar)
-        u_i = self._dac_i(cmd.current_ma * 1e-3)
-        dist = self._dist
-        # d_p of this sample: the state advanced at the end of the last step, scaled by u_p
-        dp = self._dp if u_p == self._u_p else dist.value(u_p)
-        self._u_p, self._u_i, self._dp = u_p, u_i, dp
-        z1, z2, i0 = self._z1, self._z2, self._i
-        ps = [a * z1 + b * z2 + g * u_p + dp for a, b, g in self._p_stage]
-        cs = [e * i0 + g * u_i for e, g in self._c_stage]
+        ps, cs = self.begin_sample(cmd)
         mag = self._mag
-        force = mag.force
+        force = self.mag_force
         mp = self._mp
         h = self._h
         x, v = self._x, self._v
@@ -178,21 +201,54 @@ class LauPlant:
         if not (abs(x) < 1.0):  # NaN or a runaway: never silently continue
             raise ModelError(f"plant {self.unit}: integration diverged at tick {self.tick} "
                              f"(x = {x!r} m)")
-        self._x, self._v = x, v
+        self.end_sample(x, v)
+
+    # -- the unit's actuators along an imposed mover trajectory (platform simulator) --------
+    def begin_sample(self, cmd: ActuatorCommand) -> tuple[list[float], list[float]]:
+        """Latch ``cmd`` through the DACs and return the chamber pressure (bar) and coil
+        current (A) at the ``2 substeps + 1`` stage times of this sample (start, mid, end of
+        every sub-step): the exact ZOH actuator outputs the mechanics integrate with."""
+        u_p = self._dac_p(cmd.pressure_bar)
+        u_i = 0.0 if self._coil_fault else self._dac_i(cmd.current_ma * 1e-3)
+        if self._coil_fault:
+            self._i = 0.0  # open circuit: the current is gone at once
+        dist = self._dist
+        # d_p of this sample: the state advanced at the end of the last step, scaled by u_p
+        dp = self._dp if u_p == self._u_p else dist.value(u_p)
+        self._u_p, self._u_i, self._dp = u_p, u_i, dp
+        z1, z2, i0 = self._z1, self._z2, self._i
+        ps = [a * z1 + b * z2 + g * u_p + dp for a, b, g in self._p_stage]
+        cs = [e * i0 + g * u_i for e, g in self._c_stage]
+        return ps, cs
+
+    def commit_position(self, x_m: float) -> None:
+        """Register the accepted mover position of a sub-step in the magnetic memory."""
+        self._mag.commit(x_m * 1e3)
+
+    def end_sample(self, x_m: float, v_m_s: float) -> None:
+        """Finish the sample with the mover at ``(x_m, v_m_s)``: advance the actuator, the
+        disturbance and the interferometer states, and ``tick``."""
+        self._x, self._v = x_m, v_m_s
+        z1, z2, i0, u_p, u_i = self._z1, self._z2, self._i, self._u_p, self._u_i
         pz = self._pz
         self._z1 = pz.a11 * z1 + pz.a12 * z2 + pz.b1 * u_p
         self._z2 = pz.a21 * z1 + pz.a22 * z2 + pz.b2 * u_p
         cz = self._cz
         self._i = cz.phi * i0 + cz.gamma * u_i
+        dist = self._dist
         dist.advance()
         self._dp = dist.value(u_p)
-        self._ifm.advance(v, self.ts_s)
+        self._ifm.advance(v_m_s, self.ts_s)
         self.tick += 1
+
+    @property
+    def substeps(self) -> int:
+        return self._n
 
     def truth(self) -> PlantTruth:
         """The true state at time tick * Ts."""
         x, v = self._x, self._v
-        f_mag, k = self._mag.force(x * 1e3)
+        f_mag, k = self.mag_force(x * 1e3)
         p = self._z1 + self._dp
         return PlantTruth(
             t_s=self.tick * self.ts_s, x_m=x, v_m_s=v, p_bar=p, dp_bar=self._dp, i_a=self._i,
@@ -214,7 +270,7 @@ class LauPlant:
 
     def magnetic_force_n(self) -> float:
         """True magnetic force now (N), without building a full :class:`PlantTruth`."""
-        return self._mag.force(self._x * 1e3)[0]
+        return self.mag_force(self._x * 1e3)[0]
 
     @property
     def pneumatic_force_n(self) -> float:

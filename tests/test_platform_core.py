@@ -182,8 +182,11 @@ class IdealLoop:
             out = self.coord.tick(self.q, reps)
             f = out.f_cmd + self.extra
 
-            def force(t, z, zd, f=f):
-                return f - self.c * zd
+            # the agents compensate their own mover's weight (docs/platform.md)
+            w_mov = self.cfg.plant.mass_kg * self.cfg.plant.g_m_s2
+
+            def force(t, z, zd, f=f, w_mov=w_mov):
+                return f + w_mov - self.c * zd
 
             for _ in range(2):
                 self.q, self.qd = rk4_step(0.0, self.q, self.qd, ts / 2, force, self.body,
@@ -211,7 +214,8 @@ def test_integrator_removes_an_unreported_constant_disturbance(cfg3: PlatformCon
     np.testing.assert_allclose(q, [2.5e-3, 0.0, 0.0], atol=2e-10)
     # the units together cancel the disturbance: sum of commands = weight - sum(extra)
     f = loop.log[-1][2].f_cmd
-    assert f.sum() == pytest.approx(loop.body.mass_kg * 9.81 - 0.15, abs=1e-6)
+    m_p = loop.body.mass_kg - 3 * cfg3.plant.mass_kg  # movers are carried by their agents
+    assert f.sum() == pytest.approx(m_p * 9.81 - 0.15, abs=1e-6)
 
 
 def test_anti_windup_freezes_integrators_when_saturated(cfg3: PlatformConfig) -> None:

@@ -105,6 +105,7 @@ class ActuatorRange:
     p_min_bar: float         # lowest pressure setpoint (DAC / regulator)
     p_max_bar: float         # highest pressure setpoint (DAC, never above supply)
     i_max_a: float           # largest coil current magnitude reached (DAC max * K_current, 2.19)
+    weight_n: float = 0.0    # the unit's own mover weight, compensated by its agent (platform)
 
     def validate(self) -> None:
         if not (self.area_m2 > 0 and self.p_max_bar > self.p_min_bar and self.i_max_a >= 0):
@@ -118,7 +119,8 @@ def force_limits(x_mm: Sequence[float], ranges: Sequence[ActuatorRange],
     """Per-unit bounds (f_min, f_max) in N of the force ``f_i`` at the current positions.
 
     ``u_i = p A + K_motor(x) i`` (2.8), (2.15); the agent compensates F_magnetic,avg(x) (2.7),
-    so the force left for the platform is ``f_i = u_i - F_mag,avg(x_i)``. The guarded
+    and, in platform mode, its own mover weight ``m_i g`` (``ActuatorRange.weight_n``), so the
+    force left for the platform is ``f_i = u_i - F_mag,avg(x_i) - m_i g``. The guarded
     polynomials of :mod:`lau_platform.lau_model` are used (the printed ones are unsafe above
     4.5 mm). ``coil_ok[i] = False`` (coil fault) removes the coil's share.
     """
@@ -131,8 +133,8 @@ def force_limits(x_mm: Sequence[float], ranges: Sequence[ActuatorRange],
         fmag = lau_model.guarded_f_mag_avg(float(x))
         coil = 0.0 if (coil_ok is not None and not coil_ok[i]) else (
             lau_model.guarded_k_motor(float(x)) * r.i_max_a)
-        lo[i] = r.p_min_bar * 1e5 * r.area_m2 - coil - fmag
-        hi[i] = r.p_max_bar * 1e5 * r.area_m2 + coil - fmag
+        lo[i] = r.p_min_bar * 1e5 * r.area_m2 - coil - fmag - r.weight_n
+        hi[i] = r.p_max_bar * 1e5 * r.area_m2 + coil - fmag - r.weight_n
     return lo, hi
 
 

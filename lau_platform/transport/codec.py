@@ -42,6 +42,8 @@ HEADER_SIZE = _HEADER.size  # 20
 _SENSOR = struct.Struct("<2sBB8sQdddI")        # x_ifm_nm, x_enc_um, p_sensor_bar, flags
 _ACTUATOR = struct.Struct("<2sBB8sQdd")        # pressure_bar, current_ma
 FLAG_IFM_FAULT = 0x1
+FLAG_COIL_FAULT = 0x2
+_FLAGS = FLAG_IFM_FAULT | FLAG_COIL_FAULT
 
 #: ESTIMATE payload: every internal signal of the agent's last tick, in this order, as
 #: float64 (the names and units of ``agents.lau_agent.SIGNALS``; a test keeps them equal, and a
@@ -69,7 +71,7 @@ def _unit_bytes(unit: str) -> bytes:
 
 def encode_sensor(unit: str, f: SensorFrame) -> bytes:
     """SENSOR frame of one unit."""
-    flags = FLAG_IFM_FAULT if f.ifm_fault else 0
+    flags = (FLAG_IFM_FAULT if f.ifm_fault else 0) | (FLAG_COIL_FAULT if f.coil_fault else 0)
     return _SENSOR.pack(MAGIC, SCHEMA_VERSION, KIND_SENSOR, _unit_bytes(unit), f.tick,
                         f.x_ifm_nm, f.x_enc_um, f.p_sensor_bar, flags)
 
@@ -132,10 +134,11 @@ def decode_sensor(data: bytes, unit: str | None = None) -> tuple[str, SensorFram
     got_unit = _check_header(data, KIND_SENSOR, _SENSOR.size, unit)
     _, _, _, _, tick, x_ifm, x_enc, p, flags = _SENSOR.unpack(data)
     _check_finite("sensor", ("x_ifm_nm", "x_enc_um", "p_sensor_bar"), (x_ifm, x_enc, p))
-    if flags & ~FLAG_IFM_FAULT:
-        raise FrameError(f"sensor frame: expected flags within 0x{FLAG_IFM_FAULT:x}, "
+    if flags & ~_FLAGS:
+        raise FrameError(f"sensor frame: expected flags within 0x{_FLAGS:x}, "
                          f"got 0x{flags:x}")
-    return got_unit, SensorFrame(tick, x_ifm, bool(flags & FLAG_IFM_FAULT), x_enc, p)
+    return got_unit, SensorFrame(tick, x_ifm, bool(flags & FLAG_IFM_FAULT), x_enc, p,
+                                 bool(flags & FLAG_COIL_FAULT))
 
 
 def decode_actuator(data: bytes, unit: str | None = None) -> tuple[str, ActuatorCommand]:
