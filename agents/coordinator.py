@@ -176,6 +176,7 @@ class Coordinator:
                                          cfg.pneumatic.supply_bar), i_max,
                                      cfg.plant.weight_n)] * n
         self.in_service = np.array(cfg.units.in_service, dtype=bool)
+        self._oring_mm = cfg.control.oring_contact_mm
         self.coil_ok = np.ones(n, dtype=bool)
         model = self.model_full.with_mask(self.in_service, allow_deficient=True)
         self.allocator: QpAllocator | PseudoInverseAllocator
@@ -267,14 +268,22 @@ class Coordinator:
             if target is not None:
                 self.profile.target = target
             self._started = True
-        r, rd, rdd = self.profile.step()
         x_mm = np.array([rep.x_mm for rep in reports])
+        # Resting on the O-rings (any unit in service below the contact threshold): the
+        # agents ramp their force up (lift-off ramp); the reference waits at the pose and the
+        # integrators do not wind up, as for one unit (lau_agent, lift-off).
+        resting = bool(np.any(x_mm[self.in_service] < self._oring_mm))
+        if resting:
+            target = self.profile.target.copy()
+            self.profile.reset(q)
+            self.profile.target = target
+        r, rd, rdd = self.profile.step()
         v_units = np.array([rep.v_mm_s for rep in reports]) * 1e-3
         f_dist = np.array([rep.f_dist_n for rep in reports])
         # speed of the pose from every unit's speed (all still measure), least squares
         qd = np.linalg.lstsq(self.b_all.T, v_units, rcond=None)[0]
-        # integrators (anti-windup from the previous tick's allocation)
-        integ = self.integrating
+        # integrators (anti-windup from the previous tick's allocation, and while resting)
+        integ = (False, False, False) if resting else self.integrating
         self.xi = self.xi + self.ts * (r - q) * np.asarray(integ, dtype=float)
         s = LQR_SCALE
         v = rdd + self.a_damp * rd - (self.k[:, 0] * (q - r) * s + self.k[:, 1] * (qd - rd) * s

@@ -133,6 +133,8 @@ class LauAgent:
         self._hold_kp = cfg.plant.c_damp_n_s_m * w_h          # N/m
         self._hold_ki = self._hold_kp * w_h / 4.0             # N/(m s)
         self._hold_x_nm: float | None = None
+        self._report_pressure = cfg.control.platform_disturbance == "pressure"
+        self._p_dist_n = 0.0   # A (p_sensor - p_model) of the last tick, N
         self._hold_int = 0.0                                  # m s
         self._last: tuple[float, ...] = (0.0,) * len(SIGNALS)
 
@@ -192,9 +194,18 @@ class LauAgent:
 
     def report(self) -> tuple[float, float, float, bool]:
         """What the coordinator needs after the last tick: ``(x_hat mm, v_hat mm/s, F_d_hat N,
-        actuator fault)`` (fields of :class:`agents.coordinator.UnitReport`)."""
+        actuator fault)`` (fields of :class:`agents.coordinator.UnitReport`).
+
+        ``F_d_hat`` is ``control.platform_disturbance``: ``pressure`` (default) the unit's own
+        pneumatic force error ``A (p_sensor - p_model)`` (d_p of (2.18) as its pressure sensor
+        sees it, against the ZOH model (4.23) of what was sent), ``ekf`` the EKF's F_d. On the
+        platform the mover's motion is imposed by the rigid body, so the EKF's F_d carries the
+        mover's own inertia and damping and the actuator-model lag, not the unit's actuator
+        errors (docs/platform.md); the pressure sensor does see them.
+        """
         e = self.ekf
-        return e.x0 * 1e-6, e.x1 * 1e-6, e.x2, self._coil_fault
+        f_d = self._p_dist_n if self._report_pressure else e.x2
+        return e.x0 * 1e-6, e.x1 * 1e-6, f_d, self._coil_fault
 
     @property
     def mode(self) -> str:
@@ -320,6 +331,8 @@ class LauAgent:
         sat = False
         p_ideal = self.pneu_ideal.s1
         p_model = self.pneu_sent.s1                              # pressure at k, (4.23)
+        if platform and not contact and math.isfinite(frame.p_sensor_bar):
+            self._p_dist_n = (frame.p_sensor_bar - p_model) * self._n_per_bar
         if self._shaping:
             want = u_p + self._e_p
             p_cmd = _grid_round(want, self._p_lo, self._p_lsb)

@@ -321,6 +321,10 @@ class ControlConfig:
         lo_open=True)
     thesis: TuningConfig
     improved: TuningConfig
+    platform_disturbance: str = choice(
+        "pressure", "ekf", doc="platform mode: the F_d the agent reports; 'pressure': "
+        "A (p_sensor - p_model), the unit's own pressure disturbance; 'ekf': the EKF's F_d "
+        "with the commanded force as known load (docs/platform.md)", default="pressure")
     fault_hold_omega_rad_s: float = quantity(
         "rad/s", 0.1, 100.0, "platform mode, coil failed: bandwidth of the pneumatic-only hold "
         "of the unit's own height (docs/platform.md)", lo_open=True, default=5.0)

@@ -1,0 +1,265 @@
+"""``PlatformPlant``: the rigid z / tip / tilt platform on N simulated LAUs (issue 5).
+
+One :class:`sim.plant.LauPlant` per unit supplies everything that is the unit's own: DACs,
+pressure controller (2.16) with its seeded disturbance d_p (2.18), current controller (2.19),
+hysteretic F_magnetic and K_motor (Preisach, ``sim.magnetic``), O-ring and limiter contact,
+interferometer and encoder. Each unit gets a seeded parameter spread
+(:func:`lau_platform.platform_params.unit_spread`: mover mass, area, damping, K_motor,
+F_magnetic offset) and its own random streams (``child_rng(seed, "unit<i>", ...)``).
+
+The movers do not integrate themselves: they are rigidly attached to the plate at
+``(x_i, y_i)``, so their heights and speeds follow from the pose (``sim.platform_dynamics``,
+exact or small-angle kinematics). Per sample, for every unit: ``begin_sample`` latches its
+command and gives the exact actuator outputs at the RK4 stage times; the rigid body
+``M_q q'' = J^T f_units + G`` (movers' mass and weight included in ``M_q`` and ``G``) is
+integrated with ``substeps`` RK4 steps, ``f_i`` = :func:`sim.lau_dynamics.unit_force_n` at the
+unit's point (pressure, coil, magnetic, damping, contact); after every sub-step each unit's
+magnetic memory commits its height; ``end_sample`` advances its actuator states along the
+imposed trajectory. The hot loop is written over Python floats (3x3 inverse mass matrix
+unrolled, units in a list): numpy call overhead would dominate for N = 3.
+
+Sensors: each unit's own interferometer + encoder (``LauPlant.measure``) at every sample, and
+the triple-beam interferometer under the plate (``TripleBeamInterferometer``), read when the
+coordinator asks (:meth:`measure_pose`, at its own rate).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from lau_platform.errors import ModelError, UsageError
+from lau_platform.platform_params import PlatformConfig, unit_spread
+from lau_platform.signals import ActuatorCommand, SensorFrame
+from sim.lau_dynamics import unit_force_n
+from sim.magnetic import PreisachMagnet, build_curves
+from sim.plant import LauPlant
+from sim.platform_dynamics import RigidBody, TripleBeamInterferometer, platform_body
+
+
+@dataclass(frozen=True, slots=True)
+class PlatformTruth:
+    """True pose, speeds and per-unit quantities at time ``t_s`` (analysis only)."""
+
+    t_s: float
+    q: tuple[float, float, float]          # z m, rx rad, ry rad
+    qd: tuple[float, float, float]         # m/s, rad/s, rad/s
+    x_m: tuple[float, ...]                 # unit heights
+    v_m_s: tuple[float, ...]               # unit speeds
+    f_pneu_n: tuple[float, ...]            # p A per unit
+    f_coil_n: tuple[float, ...]            # K_motor(x) I per unit
+    f_mag_n: tuple[float, ...]             # magnetic force per unit (downward positive)
+    f_contact_n: tuple[float, ...]         # O-ring (>= 0) / limiter (<= 0) per unit
+    p_bar: tuple[float, ...]               # chamber pressure per unit
+    i_a: tuple[float, ...]                 # coil current per unit
+
+
+class PlatformPlant:
+    """The platform simulator (module doc). ``seed`` overrides ``meta.seed``."""
+
+    def __init__(self, cfg: PlatformConfig, *, seed: int | None = None) -> None:
+        self.cfg = cfg
+        self.seed = cfg.meta.seed if seed is None else int(seed)
+        if seed is not None:
+            import dataclasses
+
+            cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, seed=self.seed))
+            self.cfg = cfg
+        self.n = cfg.n_units
+        self.ts_s = cfg.simulation.ts_s
+        self.tick = 0
+        self._nsub = cfg.simulation.substeps
+        self._h = self.ts_s / self._nsub
+        self.exact = cfg.platform.kinematics == "exact"
+        self.x = np.asarray(cfg.units.x_m, dtype=float)
+        self.y = np.asarray(cfg.units.y_m, dtype=float)
+        self.spread = [unit_spread(cfg, i) for i in range(self.n)]
+        ucfgs = [cfg.unit_bench_config(i, with_spread=True) for i in range(self.n)]
+        self.body: RigidBody = platform_body(cfg, [u.plant.mass_kg for u in ucfgs])
+        q0 = self._initial_pose(ucfgs)
+        h0 = self._heights(q0)
+        self.units: list[LauPlant] = []
+        for i, ucfg in enumerate(ucfgs):
+            s = self.spread[i]
+            self.units.append(LauPlant(ucfg, unit=f"unit{i}", seed=self.seed,
+                                       x0_mm=float(h0[i]) * 1e3, k_motor_scale=s["k_motor"],
+                                       f_mag_offset_n=s["f_mag_offset_n"]))
+        self._q = [float(v) for v in q0]
+        self._qd = [0.0, 0.0, 0.0]
+        if cfg.units.x0_mm > 0:
+            # floating start: every chamber pre-filled to its static share of the body
+            from lau_platform.allocation.effectiveness import EffectivenessModel
+
+            model = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * self.n)
+            share = model.static_load_share(-self.body.gravity_wrench)
+            for u, f_i, hi in zip(self.units, share, h0, strict=True):
+                u.prefill(float(f_i) + float(u.mag_force(float(hi) * 1e3)[0]))
+        else:
+            for u in self.units:
+                u.prefill(0.0)
+        self.ifm = TripleBeamInterferometer(cfg, self.seed)
+        minv = self.body.m_q_inv
+        self._minv = tuple(float(v) for v in minv.ravel())
+        self._grav = tuple(float(v) for v in self.body.gravity_wrench)
+        self._unit_rows = [(float(self.x[i]), float(self.y[i]), u.mag_force, u.mech)
+                           for i, u in enumerate(self.units)]
+        self._frames: list[SensorFrame] | None = None
+
+    # ------------------------------------------------------------------------------ set-up
+    def _heights(self, q: np.ndarray) -> np.ndarray:
+        from sim.platform_dynamics import point_heights
+
+        return point_heights(q, self.x, self.y, self.exact)
+
+    def _initial_pose(self, ucfgs: list) -> np.ndarray:
+        """Floating at ``units.x0_mm`` (level), or at rest on the O-rings at 0 bar: the
+        linear-spring equilibrium ``k B B^T q = B (k s_free - F_mag) + G``, iterated on the
+        magnetic force of each unit's initial branch at its height."""
+        cfg = self.cfg
+        if cfg.units.x0_mm > 0:
+            return np.array([cfg.units.x0_mm * 1e-3, 0.0, 0.0])
+        c = cfg.contact
+        k = c.oring_stiffness_n_m
+        s_free = c.oring_free_mm * 1e-3
+        b = np.vstack([np.ones(self.n), self.y, -self.x])
+        curves = build_curves(cfg.magnetic)
+        g = self.body.gravity_wrench
+        q = np.zeros(3)
+        offs = np.array([s["f_mag_offset_n"] for s in self.spread])
+        for _ in range(30):
+            h = b.T @ q
+            fmag = np.array([PreisachMagnet(curves, cfg.magnetic, hi * 1e3).force(hi * 1e3)[0]
+                             for hi in h]) + offs
+            q_new = np.linalg.lstsq(k * b @ b.T, b @ (k * s_free - fmag) + g, rcond=None)[0]
+            if np.max(np.abs(q_new - q)) < 1e-15:
+                q = q_new
+                break
+            q = q_new
+        if np.any(b.T @ q >= s_free):
+            raise ModelError("platform: the body does not rest on the O-rings at 0 bar")
+        return q
+
+    # ----------------------------------------------------------------------------- sensors
+    def measure(self) -> list[SensorFrame]:
+        """Every unit's sensor frame at time tick * Ts."""
+        fr = self._frames
+        if fr is not None and fr[0].tick == self.tick:
+            return fr
+        fr = [u.measure() for u in self.units]
+        self._frames = fr
+        return fr
+
+    def measure_pose(self) -> tuple[float, float, float]:
+        """Triple-beam interferometer: (z m, rx rad, ry rad) reconstructed from the beams."""
+        q, _ = self.ifm.measure(np.array(self._q))
+        return float(q[0]), float(q[1]), float(q[2])
+
+    def set_coil_fault(self, i: int, fault: bool = True) -> None:
+        if not 0 <= i < self.n:
+            raise UsageError(f"unit: expected an index in [0, {self.n - 1}], got {i}")
+        self.units[i].set_coil_fault(fault)
+        self._frames = None
+
+    # -------------------------------------------------------------------------------- step
+    def _accel(self, z: float, rx: float, ry: float, vz: float, vrx: float, vry: float,
+               j: int, stages: list[tuple[list[float], list[float]]]
+               ) -> tuple[float, float, float]:
+        """q'' of the rigid body with the unit forces at stage ``j`` (module doc)."""
+        if self.exact:
+            srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
+        else:
+            srx, crx, sry, cry = rx, 1.0, ry, 1.0
+        gz, gx, gy = self._grav
+        for (xi, yi, mag, mp), (ps, cs) in zip(self._unit_rows, stages, strict=True):
+            jx = yi * crx + xi * sry * srx
+            jy = -xi * cry * crx
+            h = z + yi * srx - xi * sry * crx
+            hv = vz + jx * vrx + jy * vry
+            f = unit_force_n(h, hv, ps[j], cs[j], mag, mp)
+            gz += f
+            gx += jx * f
+            gy += jy * f
+        m = self._minv
+        return (m[0] * gz + m[1] * gx + m[2] * gy, m[3] * gz + m[4] * gx + m[5] * gy,
+                m[6] * gz + m[7] * gx + m[8] * gy)
+
+    def step(self, cmds: list[ActuatorCommand]) -> None:
+        """Apply one command per unit for one sample Ts and integrate the rigid body."""
+        if len(cmds) != self.n:
+            raise UsageError(f"platform plant: expected {self.n} actuator commands, got "
+                             f"{len(cmds)}")
+        stages = [u.begin_sample(c) for u, c in zip(self.units, cmds, strict=True)]
+        z, rx, ry = self._q
+        vz, vrx, vry = self._qd
+        h = self._h
+        hh = 0.5 * h
+        acc = self._accel
+        for s in range(self._nsub):
+            j = 2 * s
+            a1 = acc(z, rx, ry, vz, vrx, vry, j, stages)
+            z2, rx2, ry2 = z + hh * vz, rx + hh * vrx, ry + hh * vry
+            v2 = (vz + hh * a1[0], vrx + hh * a1[1], vry + hh * a1[2])
+            a2 = acc(z2, rx2, ry2, v2[0], v2[1], v2[2], j + 1, stages)
+            z3, rx3, ry3 = z + hh * v2[0], rx + hh * v2[1], ry + hh * v2[2]
+            v3 = (vz + hh * a2[0], vrx + hh * a2[1], vry + hh * a2[2])
+            a3 = acc(z3, rx3, ry3, v3[0], v3[1], v3[2], j + 1, stages)
+            z4, rx4, ry4 = z + h * v3[0], rx + h * v3[1], ry + h * v3[2]
+            v4 = (vz + h * a3[0], vrx + h * a3[1], vry + h * a3[2])
+            a4 = acc(z4, rx4, ry4, v4[0], v4[1], v4[2], j + 2, stages)
+            h6 = h / 6.0
+            z += h6 * (vz + 2.0 * (v2[0] + v3[0]) + v4[0])
+            rx += h6 * (vrx + 2.0 * (v2[1] + v3[1]) + v4[1])
+            ry += h6 * (vry + 2.0 * (v2[2] + v3[2]) + v4[2])
+            vz += h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0])
+            vrx += h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1])
+            vry += h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2])
+            for (xi, yi, _, _), u in zip(self._unit_rows, self.units, strict=True):
+                u.commit_position(self._height(z, rx, ry, xi, yi))
+        if not (abs(z) < 1.0 and abs(rx) < 1.0 and abs(ry) < 1.0):
+            raise ModelError(f"platform: integration diverged at tick {self.tick} "
+                             f"(q = {z!r}, {rx!r}, {ry!r})")
+        self._q = [z, rx, ry]
+        self._qd = [vz, vrx, vry]
+        for (xi, yi, _, _), u in zip(self._unit_rows, self.units, strict=True):
+            hi, vi = self._height_speed(xi, yi)
+            u.end_sample(hi, vi)
+        self.tick += 1
+
+    def _height(self, z: float, rx: float, ry: float, xi: float, yi: float) -> float:
+        if self.exact:
+            return z + yi * math.sin(rx) - xi * math.sin(ry) * math.cos(rx)
+        return z + yi * rx - xi * ry
+
+    def _height_speed(self, xi: float, yi: float) -> tuple[float, float]:
+        z, rx, ry = self._q
+        vz, vrx, vry = self._qd
+        if self.exact:
+            srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
+        else:
+            srx, crx, sry, cry = rx, 1.0, ry, 1.0
+        return (z + yi * srx - xi * sry * crx,
+                vz + (yi * crx + xi * sry * srx) * vrx - xi * cry * crx * vry)
+
+    # ------------------------------------------------------------------------------ truth
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """True pose (z m, rx rad, ry rad) now."""
+        return self._q[0], self._q[1], self._q[2]
+
+    def unit_heights_speeds(self) -> list[tuple[float, float]]:
+        """True (height m, speed m/s) of every unit's mover now."""
+        return [self._height_speed(xi, yi) for xi, yi, _, _ in self._unit_rows]
+
+    def truth(self) -> PlatformTruth:
+        hv = self.unit_heights_speeds()
+        ts = [u.truth() for u in self.units]
+        fa = [u.mech.area_m2 * 1e5 for u in self.units]
+        return PlatformTruth(
+            t_s=self.tick * self.ts_s, q=self.pose, qd=tuple(self._qd),  # type: ignore[arg-type]
+            x_m=tuple(h for h, _ in hv), v_m_s=tuple(v for _, v in hv),
+            f_pneu_n=tuple(t.p_bar * a for t, a in zip(ts, fa, strict=True)),
+            f_coil_n=tuple(t.f_coil_n for t in ts), f_mag_n=tuple(t.f_mag_n for t in ts),
+            f_contact_n=tuple(t.f_contact_n for t in ts), p_bar=tuple(t.p_bar for t in ts),
+            i_a=tuple(t.i_a for t in ts))
