@@ -133,8 +133,7 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
         row: list[float] = [z, rx, ry]
         for u, fr in zip(units, frames, strict=True):
             x, v = u.position_speed()
-            row += (fr.x_ifm_nm, x, v, u.pneumatic_force_n, u.coil_current_a,
-                    u.magnetic_force_n())
+            row += (fr.x_ifm_nm, x, v, u.pneumatic_force_n, u.coil_current_a)
         for a in agents:
             vals = a.signal_values()
             row += [vals[j] for j in sig_idx]
@@ -157,7 +156,7 @@ def _add_signals(record: Record, rows: list[tuple[float, ...]],
     record.add("ry_true_nrad", a[:, 2] * 1e9, "nrad")
     col = 3
     per_unit = (("x_ifm_nm", 1.0, "nm"), ("x_true_nm", 1e9, "nm"), ("v_true_mm_s", 1e3, "mm/s"),
-                ("f_pneu_n", 1.0, "N"), ("i_true_ma", 1e3, "mA"), ("f_mag_n", 1.0, "N"))
+                ("f_pneu_n", 1.0, "N"), ("i_true_ma", 1e3, "mA"))
     for i in range(n):
         for name, scale, unit in per_unit:
             record.add(f"u{i}_{name}", a[:, col] * scale, unit)

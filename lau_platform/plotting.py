@@ -17,7 +17,8 @@ from lau_platform.records import Record, load_record
 
 #: Modules that register figures; imported on first use.
 PLOT_MODULES: tuple[str, ...] = ("lau_platform.scenarios.open_loop",
-                                 "lau_platform.scenarios.closed_loop")
+                                 "lau_platform.scenarios.closed_loop",
+                                 "lau_platform.scenarios.platform")
 
 PlotFn = Callable[[Record, Any], None]
 _FIGS: dict[str, list[tuple[str, PlotFn]]] = {}

@@ -46,15 +46,18 @@ class MechParams:
 
 
 def unit_force_n(x_m: float, v_m_s: float, p_bar: float, i_a: float, mag: MagFn,
-                 mp: MechParams) -> float:
+                 mp: MechParams, k_scale: float = 1.0, f_mag_offset_n: float = 0.0) -> float:
     """Upward force (N) the LAU applies to whatever carries its mover, weight excluded:
-    ``p A + K_motor(x) I - F_magnetic - C_damp v + F_contact`` of (2.28).
+    ``p A + K_motor(x) I - F_magnetic - C_damp v + F_contact`` of (2.28), with K_motor scaled
+    by ``k_scale`` and F_magnetic offset by ``f_mag_offset_n`` (a unit's seeded spread).
 
     On the bench the mover is the whole load and (2.28) adds ``- m g``; on the platform the
     mover is part of the rigid body (``sim.platform_plant``), whose gravity includes it.
     """
     ofree, ok, oc, lim, lk, lc, fa, _w, cd, _inv_m = mp.hot
     fm, k = mag(x_m * 1e3)
+    fm += f_mag_offset_n
+    k *= k_scale
     fc = 0.0
     if x_m < ofree:
         fc = ok * (ofree - x_m) - oc * v_m_s

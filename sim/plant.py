@@ -113,6 +113,10 @@ class LauPlant:
 
             self.mag_force = _spread_force
         self.mech = self._mp
+        #: the raw (spread-free) magnet for hot loops that apply the spread themselves
+        self.mag_raw = self._mag.force
+        self.k_motor_scale = self._k_scale
+        self.f_mag_offset_n = self._f_off
         self._coil_fault = False
         self._frame: SensorFrame | None = None
         #: Pressure setpoint (bar) that holds the initial position (0 at rest on the O-ring).

@@ -103,7 +103,8 @@ class PlatformPlant:
         minv = self.body.m_q_inv
         self._minv = tuple(float(v) for v in minv.ravel())
         self._grav = tuple(float(v) for v in self.body.gravity_wrench)
-        self._unit_rows = [(float(self.x[i]), float(self.y[i]), u.mag_force, u.mech)
+        self._unit_rows = [(float(self.x[i]), float(self.y[i]), u.mag_raw, u.mech,
+                            u.k_motor_scale, u.f_mag_offset_n)
                            for i, u in enumerate(self.units)]
         self._frames: list[SensorFrame] | None = None
 
@@ -172,12 +173,12 @@ class PlatformPlant:
         else:
             srx, crx, sry, cry = rx, 1.0, ry, 1.0
         gz, gx, gy = self._grav
-        for (xi, yi, mag, mp), (ps, cs) in zip(self._unit_rows, stages, strict=True):
+        for (xi, yi, mag, mp, ks, fo), (ps, cs) in zip(self._unit_rows, stages, strict=True):
             jx = yi * crx + xi * sry * srx
             jy = -xi * cry * crx
             h = z + yi * srx - xi * sry * crx
             hv = vz + jx * vrx + jy * vry
-            f = unit_force_n(h, hv, ps[j], cs[j], mag, mp)
+            f = unit_force_n(h, hv, ps[j], cs[j], mag, mp, ks, fo)
             gz += f
             gx += jx * f
             gy += jy * f
@@ -215,14 +216,14 @@ class PlatformPlant:
             vz += h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0])
             vrx += h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1])
             vry += h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2])
-            for (xi, yi, _, _), u in zip(self._unit_rows, self.units, strict=True):
+            for (xi, yi, *_), u in zip(self._unit_rows, self.units, strict=True):
                 u.commit_position(self._height(z, rx, ry, xi, yi))
         if not (abs(z) < 1.0 and abs(rx) < 1.0 and abs(ry) < 1.0):
             raise ModelError(f"platform: integration diverged at tick {self.tick} "
                              f"(q = {z!r}, {rx!r}, {ry!r})")
         self._q = [z, rx, ry]
         self._qd = [vz, vrx, vry]
-        for (xi, yi, _, _), u in zip(self._unit_rows, self.units, strict=True):
+        for (xi, yi, *_), u in zip(self._unit_rows, self.units, strict=True):
             hi, vi = self._height_speed(xi, yi)
             u.end_sample(hi, vi)
         self.tick += 1
@@ -250,7 +251,7 @@ class PlatformPlant:
 
     def unit_heights_speeds(self) -> list[tuple[float, float]]:
         """True (height m, speed m/s) of every unit's mover now."""
-        return [self._height_speed(xi, yi) for xi, yi, _, _ in self._unit_rows]
+        return [self._height_speed(xi, yi) for xi, yi, *_ in self._unit_rows]
 
     def truth(self) -> PlatformTruth:
         hv = self.unit_heights_speeds()

@@ -15,7 +15,8 @@ from lau_platform.errors import UsageError
 from lau_platform.records import Record
 
 #: Modules that define scenarios; imported on first use of the registry.
-SCENARIO_MODULES = ("lau_platform.scenarios.open_loop", "lau_platform.scenarios.closed_loop")
+SCENARIO_MODULES = ("lau_platform.scenarios.open_loop", "lau_platform.scenarios.closed_loop",
+                    "lau_platform.scenarios.platform")
 
 
 @dataclass(frozen=True)
