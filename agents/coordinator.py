@@ -223,6 +223,18 @@ class Coordinator:
             raise UsageError(f"initial forces: expected {self.n} finite values (N), got {f_n}")
         self.f_prev = f.copy()
 
+    def bumpless_start(self, f_n: Sequence[float]) -> None:
+        """Take over a floating platform whose units already deliver ``f_n`` (N, e.g. from
+        their measured pressures): the rate limit counts from them and the integrators start
+        where the first tick's wrench equals ``B f`` (with the pose at its reference), so the
+        hand-over does not kick the platform."""
+        f = np.asarray(f_n, dtype=float)
+        if f.shape != (self.n,) or not np.all(np.isfinite(f)):
+            raise UsageError(f"initial forces: expected {self.n} finite values (N), got {f_n}")
+        self.f_prev = f.copy()
+        v = np.linalg.lstsq(self.body.m_q, self.b_all @ f + self.g_comp, rcond=None)[0]
+        self.xi = -v / (self.k[:, 2] * LQR_SCALE)
+
     def set_target(self, z_m: float | None = None, rx_rad: float | None = None,
                    ry_rad: float | None = None) -> None:
         """Set the pose target; refuses values outside the travel or the tilt limit."""

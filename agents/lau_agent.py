@@ -192,6 +192,14 @@ class LauAgent:
         self._mode = "platform"
         self._f_cmd_n = f
 
+    def platform_force_from_frame_n(self, frame: SensorFrame) -> float:
+        """The platform force this unit delivers according to ``frame`` (no coil current):
+        ``A p_sensor - m g - F_mag,avg(x)``, for a bumpless hand-over to the coordinator."""
+        x_mm = (frame.x_enc_um * 1e-3 if frame.ifm_fault or not math.isfinite(frame.x_ifm_nm)
+                else frame.x_ifm_nm * 1e-6)
+        return (frame.p_sensor_bar * self._n_per_bar - self._weight
+                - lau_model.guarded_f_mag_avg(x_mm))
+
     def report(self) -> tuple[float, float, float, bool]:
         """What the coordinator needs after the last tick: ``(x_hat mm, v_hat mm/s, F_d_hat N,
         actuator fault)`` (fields of :class:`agents.coordinator.UnitReport`).

@@ -83,9 +83,13 @@ def build_system(cfg: PlatformConfig, *, tuning: str = "improved") -> PlatformSy
         agents.append(a)
     coord = Coordinator(cfg)
     if cfg.units.x0_mm > 0:
-        coord.set_initial_forces()
-        for a, f in zip(agents, coord.f_prev, strict=True):
-            a.set_platform_command_n(float(f))
+        # Floating start: hand over bumplessly from what the units deliver now (their
+        # pressure sensors, the agents' own-weight and magnetic-force model).
+        f0 = [a.platform_force_from_frame_n(fr) for a, fr in zip(agents, plant.measure(),
+                                                                 strict=True)]
+        coord.bumpless_start(f0)
+        for a, f in zip(agents, f0, strict=True):
+            a.set_platform_command_n(f)
     return PlatformSystem(cfg, plant, agents, coord, ratio)
 
 
