@@ -153,6 +153,7 @@ class Coordinator:
         self.g_comp = platform_body(cfg, [0.0] * n).gravity_wrench
         self.model_full = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * n)
         self.b_all = self.model_full.b_full
+        self._qd_pinv = np.linalg.pinv(self.b_all.T)  # pose speed from unit speeds (LS)
         # damping in generalised coordinates, D = B C B^T, and the diagonal the LQR keeps
         self.d_gen = (self.b_all * cfg.plant.c_damp_n_s_m) @ self.b_all.T
         self.a_damp = np.diag(self.body.m_q_inv @ self.d_gen).copy()
@@ -199,6 +200,8 @@ class Coordinator:
         """Install an in-service mask; DoFs that cannot be held get zero weight in W, so they
         do not trade against the held ones (R keeps the QP strictly convex)."""
         self.model = model
+        # f_ref = static load share of a wrench: linear, so one matrix per in-service set
+        self._share = np.column_stack([model.static_load_share(e) for e in np.eye(3)])
         w = tuple(wk if k in model.held_dofs else 0.0 for k, wk in enumerate(self.weights.w))
         self.allocator.set_model(model, AllocationWeights(w, self.weights.r))  # type: ignore[arg-type]
 
@@ -293,7 +296,7 @@ class Coordinator:
         v_units = np.array([rep.v_mm_s for rep in reports]) * 1e-3
         f_dist = np.array([rep.f_dist_n for rep in reports])
         # speed of the pose from every unit's speed (all still measure), least squares
-        qd = np.linalg.lstsq(self.b_all.T, v_units, rcond=None)[0]
+        qd = self._qd_pinv @ v_units
         # integrators (anti-windup from the previous tick's allocation, and while resting)
         integ = (False, False, False) if resting else self.integrating
         self.xi = self.xi + self.ts * (r - q) * np.asarray(integ, dtype=float)
@@ -305,8 +308,7 @@ class Coordinator:
         out = ~self.in_service
         tau_alloc = tau_c - self.b_all[:, out] @ self.f_held[out]
         f_min, f_max = force_limits(x_mm, self.ranges, self.coil_ok)
-        f_ref = self.model.static_load_share(
-            -self.g_comp - self.b_all[:, out] @ self.f_held[out])
+        f_ref = self._share @ (-self.g_comp - self.b_all[:, out] @ self.f_held[out])
         res = self.allocator.allocate(tau_alloc, self.f_prev, f_min, f_max, f_ref)
         f_cmd = res.f.copy()
         f_cmd[out] = self.f_held[out]

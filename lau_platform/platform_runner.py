@@ -23,6 +23,8 @@ returned separately in :class:`PlatformRunStats` for the metrics.
 
 from __future__ import annotations
 
+import array
+import operator
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -101,12 +103,15 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
     plant, agents, coord, ratio = system.plant, system.agents, system.coordinator, system.ratio
     n = plant.n
     delay = system.cfg.simulation.actuation_delay_ticks
-    sig_idx = [[name for name, _ in SIGNALS].index(s) for s in AGENT_SIGNALS]
+    pick = operator.itemgetter(*[[name for name, _ in SIGNALS].index(s) for s in AGENT_SIGNALS])
     stats = PlatformRunStats()
-    rows: list[tuple[float, ...]] = []
+    # per-tick values go straight into a flat buffer of doubles (8 bytes each, no Python
+    # float objects kept): a 60 s hold is 600k rows
+    rows = array.array("d")
     coord_rows: list[tuple[float, ...]] = []
     prev: list[ActuatorCommand] | None = None
     units = plant.units
+    extend = rows.extend
     for k in range(n_ticks):
         frames = plant.measure()
         act = schedule.get(k)
@@ -133,17 +138,13 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
                 ActuatorCommand(fr.tick, fr.p_sensor_bar, 0.0) for fr in frames]
             prev = cmds
         # truth at k (before the step), as the single-unit runner records it
-        z, rx, ry = plant.pose
-        row: list[float] = [z, rx, ry]
+        extend(plant.pose)
         for u, fr in zip(units, frames, strict=True):
-            x, v = u.position_speed()
-            row += (fr.x_ifm_nm, x, v, u.pneumatic_force_n, u.coil_current_a)
+            extend((fr.x_ifm_nm, *u.state_row()))
         for a in agents:
-            vals = a.signal_values()
-            row += [vals[j] for j in sig_idx]
+            extend(pick(a.signal_values()))
         for c in applied:
-            row += (c.pressure_bar, c.current_ma)
-        rows.append(tuple(row))
+            extend((c.pressure_bar, c.current_ma))
         plant.step(applied)
         if progress is not None and k % 10000 == 0:
             progress(k)
@@ -151,10 +152,11 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
     return stats
 
 
-def _add_signals(record: Record, rows: list[tuple[float, ...]],
+def _add_signals(record: Record, rows: array.array,
                  coord_rows: list[tuple[float, ...]], n: int, ts: float) -> None:
-    a = np.array(rows, dtype=float).reshape(len(rows), -1)
-    record.add("t_s", np.arange(len(rows)) * ts, "s")
+    width = 3 + n * (5 + len(AGENT_SIGNALS) + 2)
+    a = np.frombuffer(rows, dtype=float).reshape(-1, width)
+    record.add("t_s", np.arange(a.shape[0]) * ts, "s")
     record.add("z_true_nm", a[:, 0] * 1e9, "nm")
     record.add("rx_true_nrad", a[:, 1] * 1e9, "nrad")
     record.add("ry_true_nrad", a[:, 2] * 1e9, "nrad")

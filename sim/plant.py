@@ -267,6 +267,11 @@ class LauPlant:
         """True (position m, speed m/s) now: a cheap subset of :meth:`truth` for loops."""
         return self._x, self._v
 
+    def state_row(self) -> tuple[float, float, float, float]:
+        """(position m, speed m/s, pneumatic force N, coil current A) now, for recording."""
+        return (self._x, self._v, (self._z1 + self._dp) * BAR_TO_PA * self._mp.area_m2,
+                self._i)
+
     @property
     def coil_current_a(self) -> float:
         """True coil current now (A)."""

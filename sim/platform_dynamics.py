@@ -161,11 +161,41 @@ class TripleBeamInterferometer:
         self.exact = cfg.platform.kinematics == "exact"
         s = cfg.meta.seed if seed is None else seed
         self._rng = [child_rng(s, "platform_ifm", j) for j in range(3)]
+        # hot path in floats: the beams and the inverse of the small-angle map h = B^T q
+        self._beams = tuple((float(bx), float(by)) for bx, by in zip(self.x, self.y,
+                                                                      strict=True))
+        inv = np.linalg.inv(np.column_stack([np.ones(3), self.y, -self.x]))
+        self._inv = tuple(float(v) for v in inv.ravel())
 
     def measure(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(pose [z m, rx rad, ry rad] reconstructed from the beams, beam readings m)."""
-        h = point_heights(q, self.x, self.y, self.exact)
-        noisy = np.array([h[j] + self.noise_m * float(self._rng[j].standard_normal())
-                          for j in range(3)])
-        read = np.round(noisy / self.res_m) * self.res_m
-        return pose_from_heights(read, self.x, self.y, self.exact), read
+        """(pose [z m, rx rad, ry rad] reconstructed from the beams, beam readings m).
+
+        The exact inversion uses chord iterations with the small-angle inverse (converging by
+        a factor ~|angle| per step: four steps reach round-off below 1 mrad) instead of
+        :func:`pose_from_heights`' Newton steps: the same pose to ~1e-18 m, without numpy
+        overhead at the coordinator rate.
+        """
+        z, rx, ry = float(q[0]), float(q[1]), float(q[2])
+        read = []
+        for (bx, by), rng in zip(self._beams, self._rng, strict=True):
+            h = self._height(z, rx, ry, bx, by)
+            noisy = h + self.noise_m * float(rng.standard_normal())
+            read.append(round(noisy / self.res_m) * self.res_m)
+        m = self._inv
+        h0, h1, h2 = read
+        qz = m[0] * h0 + m[1] * h1 + m[2] * h2
+        qx = m[3] * h0 + m[4] * h1 + m[5] * h2
+        qy = m[6] * h0 + m[7] * h1 + m[8] * h2
+        if self.exact:
+            for _ in range(4):
+                e0, e1, e2 = (self._height(qz, qx, qy, bx, by) - r
+                              for (bx, by), r in zip(self._beams, read, strict=True))
+                qz -= m[0] * e0 + m[1] * e1 + m[2] * e2
+                qx -= m[3] * e0 + m[4] * e1 + m[5] * e2
+                qy -= m[6] * e0 + m[7] * e1 + m[8] * e2
+        return np.array([qz, qx, qy]), np.array(read)
+
+    def _height(self, z: float, rx: float, ry: float, bx: float, by: float) -> float:
+        if self.exact:
+            return z + by * math.sin(rx) - bx * math.sin(ry) * math.cos(rx)
+        return z + by * rx - bx * ry

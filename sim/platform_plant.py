@@ -216,32 +216,29 @@ class PlatformPlant:
             vz += h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0])
             vrx += h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1])
             vry += h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2])
-            for (xi, yi, *_), u in zip(self._unit_rows, self.units, strict=True):
-                u.commit_position(self._height(z, rx, ry, xi, yi))
+            kin = self._kinematics(z, rx, ry, vz, vrx, vry)
+            for (hi, _), u in zip(kin, self.units, strict=True):
+                u.commit_position(hi)
         if not (abs(z) < 1.0 and abs(rx) < 1.0 and abs(ry) < 1.0):
             raise ModelError(f"platform: integration diverged at tick {self.tick} "
                              f"(q = {z!r}, {rx!r}, {ry!r})")
         self._q = [z, rx, ry]
         self._qd = [vz, vrx, vry]
-        for (xi, yi, *_), u in zip(self._unit_rows, self.units, strict=True):
-            hi, vi = self._height_speed(xi, yi)
+        for (hi, vi), u in zip(kin, self.units, strict=True):
             u.end_sample(hi, vi)
         self.tick += 1
 
-    def _height(self, z: float, rx: float, ry: float, xi: float, yi: float) -> float:
-        if self.exact:
-            return z + yi * math.sin(rx) - xi * math.sin(ry) * math.cos(rx)
-        return z + yi * rx - xi * ry
-
-    def _height_speed(self, xi: float, yi: float) -> tuple[float, float]:
-        z, rx, ry = self._q
-        vz, vrx, vry = self._qd
+    def _kinematics(self, z: float, rx: float, ry: float, vz: float, vrx: float, vry: float
+                    ) -> list[tuple[float, float]]:
+        """(height m, speed m/s) of every unit's attachment point at pose (q, q')."""
         if self.exact:
             srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
         else:
             srx, crx, sry, cry = rx, 1.0, ry, 1.0
-        return (z + yi * srx - xi * sry * crx,
-                vz + (yi * crx + xi * sry * srx) * vrx - xi * cry * crx * vry)
+        return [(z + yi * srx - xi * sry * crx,
+                 vz + (yi * crx + xi * sry * srx) * vrx - xi * cry * crx * vry)
+                for xi, yi, *_ in self._unit_rows]
+
 
     # ------------------------------------------------------------------------------ truth
     @property
@@ -251,7 +248,7 @@ class PlatformPlant:
 
     def unit_heights_speeds(self) -> list[tuple[float, float]]:
         """True (height m, speed m/s) of every unit's mover now."""
-        return [self._height_speed(xi, yi) for xi, yi, *_ in self._unit_rows]
+        return self._kinematics(*self._q, *self._qd)
 
     def truth(self) -> PlatformTruth:
         hv = self.unit_heights_speeds()

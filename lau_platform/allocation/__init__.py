@@ -122,9 +122,13 @@ def finish(model: EffectivenessModel, tau_c: np.ndarray, f_act: np.ndarray, lo: 
 def check_inputs(model: EffectivenessModel, tau_c: np.ndarray, f_prev: np.ndarray,
                  f_min: np.ndarray, f_max: np.ndarray, f_ref: np.ndarray) -> None:
     """One-line errors for wrongly shaped or non-finite allocation inputs."""
+    n = model.n_units
+    shapes_ok = (np.shape(tau_c) == (3,) and np.shape(f_prev) == np.shape(f_min)
+                 == np.shape(f_max) == np.shape(f_ref) == (n,))
+    if shapes_ok and np.isfinite(np.concatenate((tau_c, f_prev, f_min, f_max, f_ref))).all():
+        return  # the common case, one vectorised check (this runs every coordinator tick)
     if np.shape(tau_c) != (3,) or not np.all(np.isfinite(tau_c)):
         raise AllocationError(f"tau_c: expected 3 finite values [Fz, Mx, My], got {tau_c!r}")
-    n = model.n_units
     for name, v in (("f_prev", f_prev), ("f_min", f_min), ("f_max", f_max), ("f_ref", f_ref)):
         if np.shape(v) != (n,) or not np.all(np.isfinite(v)):
             raise AllocationError(f"{name}: expected {n} finite forces (N), got {v!r}")
