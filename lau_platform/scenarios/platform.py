@@ -83,6 +83,8 @@ def platform_metrics(rec: Record, stats: PlatformRunStats, i0: int, i1: int,
     sat = np.column_stack([rec[f"coord_u{i}_saturated"] for i in range(n_units)]) > 0.5
     sat_any = np.any(sat & in_service, axis=1)
     c0 = int(np.searchsorted(ct, i0 * ts - 1e-12))
+    c1 = int(np.searchsorted(ct, i1 * ts - 1e-12))
+    unalloc = unalloc[c0:c1]
     qp = np.asarray(stats.qp_solve_s) * 1e6
     return {
         "z_ss_p2p_nm": float(np.ptp(z)),
@@ -97,7 +99,7 @@ def platform_metrics(rec: Record, stats: PlatformRunStats, i0: int, i1: int,
                                       for i in range(n_units)],
         "unit_pressure_bar": [float(np.mean(rec[f"u{i}_applied_pressure_bar"][i0:i1]))
                               for i in range(n_units)],
-        "alloc_residual_max_n": float(np.max(unalloc[c0:])) if unalloc[c0:].size else 0.0,
+        "alloc_residual_max_n": float(np.max(unalloc)) if unalloc.size else 0.0,
         "alloc_saturated_fraction": float(np.mean(sat_any)) if sat_any.size else 0.0,
         "qp_solve_p50_us": float(np.percentile(qp, 50)) if qp.size else float("nan"),
         "qp_solve_p99_us": float(np.percentile(qp, 99)) if qp.size else float("nan"),
