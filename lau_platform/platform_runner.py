@@ -25,17 +25,17 @@ from __future__ import annotations
 
 import array
 import operator
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.coordinator import Coordinator, UnitReport
+from agents.coordinator import Coordinator, CoordinatorOutput, UnitReport
 from agents.lau_agent import SIGNALS, LauAgent
 from lau_platform.errors import ConfigError
 from lau_platform.platform_params import PlatformConfig
 from lau_platform.records import Record
-from lau_platform.signals import ActuatorCommand
+from lau_platform.signals import ActuatorCommand, SensorFrame
 from sim.platform_plant import PlatformPlant
 
 #: Agent signals recorded per unit (``u<i>_<name>``), a subset of :data:`SIGNALS`.
@@ -95,6 +95,25 @@ def build_system(cfg: PlatformConfig, *, tuning: str = "improved") -> PlatformSy
     return PlatformSystem(cfg, plant, agents, coord, ratio)
 
 
+def truth_row(plant: PlatformPlant, frames: Sequence[SensorFrame]) -> list[float]:
+    """The simulator's part of one tick's record row (pose; per unit: interferometer reading,
+    height, speed, pneumatic force, coil current); for a distributed runner's simulator."""
+    row = list(plant.pose)
+    for u, fr in zip(plant.units, frames, strict=True):
+        row += (fr.x_ifm_nm, *u.state_row())
+    return row
+
+
+def coordinator_row(k: int, ts_s: float, pose: Sequence[float], out: CoordinatorOutput,
+                    coord: Coordinator) -> tuple[float, ...]:
+    """One coordinator tick's record row (the ``coord_*`` signals); for a coordinator
+    process."""
+    res = out.allocation
+    return (k * ts_s, *pose, *out.reference, *out.tau_c, *res.unallocated, *out.f_cmd,
+            *res.saturated.astype(float), *(float(b) for b in out.integrating),
+            *coord.in_service.astype(float))
+
+
 def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
                  schedule: Mapping[int, Action] | None = None,
                  progress: Callable[[int], None] | None = None) -> PlatformRunStats:
@@ -110,7 +129,6 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
     rows = array.array("d")
     coord_rows: list[tuple[float, ...]] = []
     prev: list[ActuatorCommand] | None = None
-    units = plant.units
     extend = rows.extend
     for k in range(n_ticks):
         frames = plant.measure()
@@ -125,12 +143,8 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
             out = coord.tick(pose, reports)
             for a, f in zip(agents, out.f_cmd, strict=True):
                 a.set_platform_command_n(float(f))
-            res = out.allocation
-            stats.qp_solve_s.append(res.solve_time_s)
-            coord_rows.append((k * plant.ts_s, *pose, *out.reference, *out.tau_c,
-                               *res.unallocated, *out.f_cmd, *res.saturated.astype(float),
-                               *(float(b) for b in out.integrating),
-                               *coord.in_service.astype(float)))
+            stats.qp_solve_s.append(out.allocation.solve_time_s)
+            coord_rows.append(coordinator_row(k, plant.ts_s, pose, out, coord))
         if delay == 0:
             applied = cmds
         else:
@@ -138,9 +152,7 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
                 ActuatorCommand(fr.tick, fr.p_sensor_bar, 0.0) for fr in frames]
             prev = cmds
         # truth at k (before the step), as the single-unit runner records it
-        extend(plant.pose)
-        for u, fr in zip(units, frames, strict=True):
-            extend((fr.x_ifm_nm, *u.state_row()))
+        extend(truth_row(plant, frames))
         for a in agents:
             extend(pick(a.signal_values()))
         for c in applied:
@@ -152,10 +164,13 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
     return stats
 
 
-def _add_signals(record: Record, rows: array.array,
-                 coord_rows: list[tuple[float, ...]], n: int, ts: float) -> None:
+def _add_signals(record: Record, rows: array.array | Sequence[Sequence[float]],
+                 coord_rows: Sequence[Sequence[float]], n: int, ts: float) -> None:
+    """Name the columns of the per-tick rows (truth row, agent signals, applied commands;
+    a flat double buffer or a list of rows) and of the coordinator rows."""
     width = 3 + n * (5 + len(AGENT_SIGNALS) + 2)
-    a = np.frombuffer(rows, dtype=float).reshape(-1, width)
+    a = (np.frombuffer(rows, dtype=float) if isinstance(rows, array.array)
+         else np.asarray(rows, dtype=float)).reshape(-1, width)
     record.add("t_s", np.arange(a.shape[0]) * ts, "s")
     record.add("z_true_nm", a[:, 0] * 1e9, "nm")
     record.add("rx_true_nrad", a[:, 1] * 1e9, "nrad")
