@@ -106,6 +106,10 @@ class PlatformPlant:
         self._unit_rows = [(float(self.x[i]), float(self.y[i]), u.mag_raw, u.mech,
                             u.k_motor_scale, u.f_mag_offset_n)
                            for i, u in enumerate(self.units)]
+        # the same, flat, for the hot loop: (x, y, raw magnet, (O-ring free, k, c, limiter,
+        # k, c, A*1e5, C_damp), K_motor factor, F_mag offset)
+        self._hot_rows = [(xi, yi, mag, (*mp.hot[:7], mp.hot[8]), ks, fo)
+                          for xi, yi, mag, mp, ks, fo in self._unit_rows]
         self._frames: list[SensorFrame] | None = None
 
     # ------------------------------------------------------------------------------ set-up
@@ -167,24 +171,55 @@ class PlatformPlant:
     def _accel(self, z: float, rx: float, ry: float, vz: float, vrx: float, vry: float,
                j: int, stages: list[tuple[list[float], list[float]]]
                ) -> tuple[float, float, float]:
-        """q'' of the rigid body with the unit forces at stage ``j`` (module doc)."""
+        """q'' of the rigid body with the unit forces at stage ``j`` (module doc).
+
+        The unit force is :func:`sim.lau_dynamics.unit_force_n` written out in line (the
+        platform's hot loop, as ``rk4_substep`` is the bench plant's);
+        :meth:`accel_reference` builds the same from the function and the tests compare them.
+        """
         if self.exact:
             srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
         else:
             srx, crx, sry, cry = rx, 1.0, ry, 1.0
         gz, gx, gy = self._grav
-        for (xi, yi, mag, mp, ks, fo), (ps, cs) in zip(self._unit_rows, stages, strict=True):
+        for (xi, yi, mag, hot, ks, fo), (ps, cs) in zip(self._hot_rows, stages, strict=True):
             jx = yi * crx + xi * sry * srx
             jy = -xi * cry * crx
             h = z + yi * srx - xi * sry * crx
             hv = vz + jx * vrx + jy * vry
-            f = unit_force_n(h, hv, ps[j], cs[j], mag, mp, ks, fo)
+            ofree, ok, oc, lim, lk, lc, fa, cd = hot
+            fm, k = mag(h * 1e3)
+            fc = 0.0
+            if h < ofree:
+                fc = ok * (ofree - h) - oc * hv
+                fc = fc if fc > 0.0 else 0.0
+            elif h > lim:
+                fc = -lk * (h - lim) - lc * hv
+                fc = fc if fc < 0.0 else 0.0
+            f = ps[j] * fa + k * ks * cs[j] - fm - fo - cd * hv + fc
             gz += f
             gx += jx * f
             gy += jy * f
         m = self._minv
         return (m[0] * gz + m[1] * gx + m[2] * gy, m[3] * gz + m[4] * gx + m[5] * gy,
                 m[6] * gz + m[7] * gx + m[8] * gy)
+
+    def accel_reference(self, z: float, rx: float, ry: float, vz: float, vrx: float,
+                        vry: float, j: int, stages: list[tuple[list[float], list[float]]]
+                        ) -> tuple[float, float, float]:
+        """:meth:`_accel` from :func:`sim.lau_dynamics.unit_force_n` and
+        :func:`sim.platform_dynamics.accel` (readable reference for the tests)."""
+        from sim.platform_dynamics import accel, point_jacobian
+
+        q = np.array([z, rx, ry])
+        qd = np.array([vz, vrx, vry])
+        jac = point_jacobian(q, self.x, self.y, self.exact)
+        hts, hv = self._heights(q), jac @ qd
+        f = np.array([unit_force_n(float(hts[i]), float(hv[i]), ps[j], cs[j], mag, mp, ks, fo)
+                      for i, ((_, _, mag, mp, ks, fo), (ps, cs))
+                      in enumerate(zip(self._unit_rows, stages, strict=True))])
+        a = accel(q, f, self.body, self.x, self.y, self.exact)
+        return float(a[0]), float(a[1]), float(a[2])
 
     def step(self, cmds: list[ActuatorCommand]) -> None:
         """Apply one command per unit for one sample Ts and integrate the rigid body."""

@@ -110,6 +110,18 @@ def test_platform_open_loop_lift_balances_the_body(cfg3: PlatformConfig) -> None
     np.testing.assert_allclose(b @ f_units + plant.body.gravity_wrench, 0.0, atol=2e-3)
 
 
+def test_inlined_body_acceleration_matches_the_reference(cfg3: PlatformConfig) -> None:
+    plant = PlatformPlant(cfg3)
+    stages = [u.begin_sample(ActuatorCommand(0, p, i)) for u, p, i in
+              zip(plant.units, (0.45, 0.5, 0.1), (100.0, -50.0, 20.0), strict=True)]
+    for state in ((2.5e-3, 3e-5, -2e-5, 1e-3, 1e-3, -2e-3), (1e-5, 0.0, 0.0, -1e-4, 0.0, 0.0),
+                  (10.6e-3, -1e-4, 2e-4, 0.0, 1e-2, 0.0)):
+        for j in range(3):
+            fast = plant._accel(*state, j, stages)
+            ref = plant.accel_reference(*state, j, stages)
+            np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12)
+
+
 def test_one_rk4_step_per_sample_is_enough(cfg3: PlatformConfig) -> None:
     poses = []
     for ns in (1, 2):
