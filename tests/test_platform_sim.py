@@ -156,6 +156,12 @@ def test_agent_platform_mode_bookkeeping(cfg3: PlatformConfig) -> None:
     assert abs(f_d) < 0.01
     with pytest.raises(UsageError, match="platform force command: expected a finite"):
         a.set_platform_command_n(float("inf"))
+    # the EKF's own F_d stays selectable (control.platform_disturbance = "ekf")
+    cfg_ekf = dataclasses.replace(cfg3, control=dataclasses.replace(
+        cfg3.control, platform_disturbance="ekf"))
+    _, system_ekf, _ = _run(_floating(cfg_ekf), 0.05)
+    b = system_ekf.agents[0]
+    assert b.report()[2] == b.ekf.x2 and b.report()[2] != system.agents[0].report()[2]
 
 
 def test_coordinator_carries_plate_and_payload_only(cfg3: PlatformConfig) -> None:
