@@ -98,20 +98,25 @@ def finish(model: EffectivenessModel, tau_c: np.ndarray, f_act: np.ndarray, lo: 
     """
     f_act = np.minimum(np.maximum(f_act, lo), hi)
     n = model.n_units
-    f = np.zeros(n)
-    f[model.active] = f_act
+    a = model.active
     achieved = model.b @ f_act
-    sat_low = np.zeros(n, dtype=bool)
-    sat_high = np.zeros(n, dtype=bool)
-    rate = np.zeros(n, dtype=bool)
     at_lo = f_act <= lo + BOUND_TOL_N
     at_hi = f_act >= hi - BOUND_TOL_N
-    sat_low[model.active] = at_lo
-    sat_high[model.active] = at_hi
-    fmin_a = f_min[model.active]
-    fmax_a = f_max[model.active]
-    rate[model.active] = (at_lo & (lo > fmin_a + BOUND_TOL_N)) | (
-        at_hi & (hi < fmax_a - BOUND_TOL_N))
+    everyone = a.size == n  # all units in service (the usual case): no scatter needed
+    fmin_a = f_min if everyone else f_min[a]
+    fmax_a = f_max if everyone else f_max[a]
+    rate_a = (at_lo & (lo > fmin_a + BOUND_TOL_N)) | (at_hi & (hi < fmax_a - BOUND_TOL_N))
+    if everyone:
+        f, sat_low, sat_high, rate = f_act, at_lo, at_hi, rate_a
+    else:
+        f = np.zeros(n)
+        f[a] = f_act
+        sat_low = np.zeros(n, dtype=bool)
+        sat_high = np.zeros(n, dtype=bool)
+        rate = np.zeros(n, dtype=bool)
+        sat_low[a] = at_lo
+        sat_high[a] = at_hi
+        rate[a] = rate_a
     return AllocationResult(
         f=f, achieved=achieved, unallocated=np.asarray(tau_c, dtype=float) - achieved,
         sat_low=sat_low, sat_high=sat_high, rate_limited=rate, status=status,

@@ -235,7 +235,8 @@ def rate_window(f_prev: np.ndarray, df: np.ndarray, f_min: np.ndarray, f_max: np
     past the previous force) the force limits win: the window is clipped into them, so the
     box is never empty. Raises if a force limit is itself empty or not finite.
     """
-    if np.any(~np.isfinite(f_min)) or np.any(~np.isfinite(f_max)) or np.any(f_max < f_min):
+    width = f_max - f_min  # finite and >= 0 iff both limits are finite and ordered
+    if not (np.isfinite(width).all() and (width >= 0.0).all()):
         bad = [i for i in range(len(f_min)) if not f_min[i] <= f_max[i]]
         raise AllocationError(
             "force limits: expected finite f_min <= f_max per unit, got "

@@ -152,22 +152,27 @@ class QpAllocator:
         tau_c = np.asarray(tau_c, dtype=float)
         check_inputs(self.model, tau_c, f_prev, f_min, f_max, f_ref)
         a = self.model.active
-        lo, hi = rate_window(f_prev[a], self.df_n[a], f_min[a], f_max[a])
+        if a.size == self.model.n_units:  # all in service: no fancy-index copies
+            lo, hi = rate_window(f_prev, self.df_n, f_min, f_max)
+            f_ref_a = f_ref
+        else:
+            lo, hi = rate_window(f_prev[a], self.df_n[a], f_min[a], f_max[a])
+            f_ref_a = f_ref[a]
         if self._n == 0:
             return finish(self.model, tau_c, np.zeros(0), lo, hi, f_min, f_max,
                           "no units in service", 0, 0.0, self.method)
-        g = -2.0 * (self._bt_w2 @ tau_c + self._r2 * f_ref[a])
-        self._tau, self._f_ref = tau_c, f_ref[a]  # the lifted OSQP form needs them as such
+        g = -2.0 * (self._bt_w2 @ tau_c + self._r2 * f_ref_a)
+        self._tau, self._f_ref = tau_c, f_ref_a  # the lifted OSQP form needs them as such
         t0 = time.perf_counter()
         try:
             x, status, iters, active = self._solve(g, lo, hi)
         except Exception as exc:  # a solver crash must not stop the coordinator
             x, status, iters, active = None, f"{type(exc).__name__}: {exc}", 0, None
         if x is not None and np.all(np.isfinite(x)):
-            x = self._refine(x, lo, hi, tau_c, f_ref[a], active)
+            x = self._refine(x, lo, hi, tau_c, f_ref_a, active)
         dt = time.perf_counter() - t0
         if x is None or not np.all(np.isfinite(x)):
-            x, _ = redistributed_pinv(self.model.b, tau_c, f_ref[a], lo, hi,
+            x, _ = redistributed_pinv(self.model.b, tau_c, f_ref_a, lo, hi,
                                       np.asarray(self.weights.w))
             status = f"fallback: {status}"
         return finish(self.model, tau_c, x, lo, hi, f_min, f_max, status, iters, dt,
