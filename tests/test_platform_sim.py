@@ -110,6 +110,24 @@ def test_platform_open_loop_lift_balances_the_body(cfg3: PlatformConfig) -> None
     np.testing.assert_allclose(b @ f_units + plant.body.gravity_wrench, 0.0, atol=2e-3)
 
 
+def test_hard_stops_per_unit_and_independent_unit_disturbances(cfg3: PlatformConfig) -> None:
+    plant = PlatformPlant(cfg3)
+    full = [ActuatorCommand(0, 1.2, 0.0)] * 3  # far more than the body needs
+    dps = []
+    for _ in range(12000):
+        plant.step(full)
+        dps.append([u.truth().dp_bar for u in plant.units[:2]])
+    tr = plant.truth()
+    lim = cfg3.contact.limiter_mm * 1e-3
+    # every mover rests on its limiter cushion, pushed in by its contact force / stiffness
+    k_lim = cfg3.contact.limiter_stiffness_n_m
+    assert all(f < -1.0 for f in tr.f_contact_n) and max(abs(v) for v in tr.v_m_s) < 1e-5
+    for x, f in zip(tr.x_m, tr.f_contact_n, strict=True):
+        assert x - lim == pytest.approx(-f / k_lim, rel=1e-3)
+    d = np.array(dps)
+    assert np.std(d[:, 0]) > 0 and not np.allclose(d[:, 0], d[:, 1])  # own seeded d_p each
+
+
 def test_inlined_body_acceleration_matches_the_reference(cfg3: PlatformConfig) -> None:
     plant = PlatformPlant(cfg3)
     stages = [u.begin_sample(ActuatorCommand(0, p, i)) for u, p, i in
