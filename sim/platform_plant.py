@@ -25,18 +25,27 @@ coordinator asks (:meth:`measure_pose`, at its own rate).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from lau_platform.allocation.effectiveness import EffectivenessModel
 from lau_platform.errors import ModelError, UsageError
 from lau_platform.platform_params import PlatformConfig, unit_spread
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from sim.lau_dynamics import unit_force_n
 from sim.magnetic import PreisachMagnet, build_curves
 from sim.plant import LauPlant
-from sim.platform_dynamics import RigidBody, TripleBeamInterferometer, platform_body
+from sim.platform_dynamics import (
+    RigidBody,
+    TripleBeamInterferometer,
+    accel,
+    platform_body,
+    point_heights,
+    point_jacobian,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,8 +72,6 @@ class PlatformPlant:
         self.cfg = cfg
         self.seed = cfg.meta.seed if seed is None else int(seed)
         if seed is not None:
-            import dataclasses
-
             cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, seed=self.seed))
             self.cfg = cfg
         self.n = cfg.n_units
@@ -78,7 +85,7 @@ class PlatformPlant:
         self.spread = [unit_spread(cfg, i) for i in range(self.n)]
         ucfgs = [cfg.unit_bench_config(i, with_spread=True) for i in range(self.n)]
         self.body: RigidBody = platform_body(cfg, [u.plant.mass_kg for u in ucfgs])
-        q0 = self._initial_pose(ucfgs)
+        q0 = self._initial_pose()
         h0 = self._heights(q0)
         self.units: list[LauPlant] = []
         for i, ucfg in enumerate(ucfgs):
@@ -90,8 +97,6 @@ class PlatformPlant:
         self._qd = [0.0, 0.0, 0.0]
         if cfg.units.x0_mm > 0:
             # floating start: every chamber pre-filled to its static share of the body
-            from lau_platform.allocation.effectiveness import EffectivenessModel
-
             model = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * self.n)
             share = model.static_load_share(-self.body.gravity_wrench)
             for u, f_i, hi in zip(self.units, share, h0, strict=True):
@@ -114,11 +119,9 @@ class PlatformPlant:
 
     # ------------------------------------------------------------------------------ set-up
     def _heights(self, q: np.ndarray) -> np.ndarray:
-        from sim.platform_dynamics import point_heights
-
         return point_heights(q, self.x, self.y, self.exact)
 
-    def _initial_pose(self, ucfgs: list) -> np.ndarray:
+    def _initial_pose(self) -> np.ndarray:
         """Floating at ``units.x0_mm`` (level), or at rest on the O-rings at 0 bar: the
         linear-spring equilibrium ``k B B^T q = B (k s_free - F_mag) + G``, iterated on the
         magnetic force of each unit's initial branch at its height."""
@@ -209,8 +212,6 @@ class PlatformPlant:
                         ) -> tuple[float, float, float]:
         """:meth:`_accel` from :func:`sim.lau_dynamics.unit_force_n` and
         :func:`sim.platform_dynamics.accel` (readable reference for the tests)."""
-        from sim.platform_dynamics import accel, point_jacobian
-
         q = np.array([z, rx, ry])
         qd = np.array([vz, vrx, vry])
         jac = point_jacobian(q, self.x, self.y, self.exact)
