@@ -297,9 +297,10 @@ class LauAgent:
             v = self._f_cmd_n / self._mass
             f_lin = self._f_cmd_n
         platform = self._mode == "platform"
+        f_mag = lau_model.guarded_f_mag_avg(x_mm)                # (2.7) at x_hat
         if platform:
             # Own nonlinearity only (4.68 without F_d): F_d_hat goes to the coordinator.
-            tau = self._weight + lau_model.guarded_f_mag_avg(x_mm) + f_lin
+            tau = self._weight + f_mag + f_lin
             if self._coil_fault and self._hold_x_nm is not None:
                 # Coil gone: the coordinator froze this unit's force; hold the unit's own
                 # height with the pneumatic path (PI), so the DoF it alone drove does not
@@ -309,7 +310,7 @@ class LauAgent:
                     self._hold_int += e_m * self._ts
                 tau += self._hold_kp * e_m + self._hold_ki * self._hold_int
         else:
-            tau = (self._weight + lau_model.guarded_f_mag_avg(x_mm) - f_d) + f_lin   # (4.68)
+            tau = (self._weight + f_mag - f_d) + f_lin           # (4.68)
         if contact and ((self._mode == "position" and r > self._oring_nm) or platform):
             # Lift-off from the O-ring. Resting, the mover needs no fast force: while tau_c is
             # above what has been applied so far, it rises at most at liftoff_force_rate_n_s,
@@ -377,12 +378,13 @@ class LauAgent:
         # EKF prediction with the actuator models (4.22)-(4.24) of what was sent.
         self.pneu_sent.step(p_cmd)
         self.pneu_ideal.step(u_p)
+        # (x_hat is still the EKF's position: K_motor and F_mag,avg are reused)
         if platform:
             # The coordinator's force goes into the platform: a known load on the mover.
             ekf.predict(p_model - self._f_cmd_n / self._n_per_bar,
-                        0.0 if self._coil_fault else self._k_current * i_cmd)
+                        0.0 if self._coil_fault else self._k_current * i_cmd, k_m, f_mag)
         else:
-            ekf.predict(p_model, self._k_current * i_cmd)        # (4.14)-(4.15), (4.33)
+            ekf.predict(p_model, self._k_current * i_cmd, k_m, f_mag)  # (4.14)-(4.15), (4.33)
         self._last = (z, r, r0, x_hat, v_hat, f_d, ekf.x3, ekf.innovation, v, tau, f_low,
                       f_high, u_c_p, u_c_i, u_p, u_i, p_cmd, i_cmd, p_model, freeze, sat)
         return ActuatorCommand(frame.tick, p_cmd, i_cmd)

@@ -50,15 +50,20 @@ def design_ekf(e: EkfConfig, plant: PlantConfig, ts_s: float) -> EkfDesign:
 
 
 def lau_rhs_nm(x_nm: float, v_nm_s: float, f_d_n: float, p_bar: float, i_ma: float,
-               d: EkfDesign) -> float:
+               d: EkfDesign, k_motor_n_a: float | None = None,
+               f_mag_n: float | None = None) -> float:
     """Acceleration in nm/s^2 of the nominal model (2.28) in the scaled coordinates (4.30).
 
     ``m a = A p + K_motor(x) i - F_weight - F_mag,avg(x) - C v + F_d``, with the guarded
-    polynomials (2.7), (2.15) evaluated at x in mm.
+    polynomials (2.7), (2.15) evaluated at x in mm (or given, already evaluated at this x).
     """
     x_mm = x_nm * 1e-6
-    f = (d.area_pa_to_n * p_bar + lau_model.guarded_k_motor(x_mm) * i_ma * 1e-3
-         - d.weight_n - lau_model.guarded_f_mag_avg(x_mm) - d.c_damp * v_nm_s * 1e-9 + f_d_n)
+    if k_motor_n_a is None:
+        k_motor_n_a = lau_model.guarded_k_motor(x_mm)
+    if f_mag_n is None:
+        f_mag_n = lau_model.guarded_f_mag_avg(x_mm)
+    f = (d.area_pa_to_n * p_bar + k_motor_n_a * i_ma * 1e-3
+         - d.weight_n - f_mag_n - d.c_damp * v_nm_s * 1e-9 + f_d_n)
     return f * 1e9 / d.mass_kg
 
 
@@ -115,15 +120,18 @@ class DisturbanceObserver:
         self.p02 = p02 - k0 * p02
         self.p03 = p03 - k0 * p03
 
-    def predict(self, p_act_bar: float, i_act_ma: float) -> None:
+    def predict(self, p_act_bar: float, i_act_ma: float, k_motor_n_a: float | None = None,
+                f_mag_n: float | None = None) -> None:
         """Prediction (4.14)-(4.15): Euler step (4.33) and P- = A_k P A_k^T + Q, (4.32).
 
         ``p_act_bar`` and ``i_act_ma`` are the actuator-model outputs (4.22)-(4.24).
+        ``k_motor_n_a`` / ``f_mag_n``: the guarded (2.15) / (2.7) at the current estimate, if
+        the caller has them already (the agent does: it linearised at the same x_hat).
         """
         d = self._d
         ts = d.ts_s
         x0, x1, x2, x3 = self.x0, self.x1, self.x2, self.x3
-        acc = lau_rhs_nm(x0, x1, x2, p_act_bar, i_act_ma, d)
+        acc = lau_rhs_nm(x0, x1, x2, p_act_bar, i_act_ma, d, k_motor_n_a, f_mag_n)
         # Jacobian (4.25)-(4.29) at the corrected estimate, Euler-discretised (4.32):
         # A_k = [[1, Ts, 0, 0], [c, dd, e, 0], [0, 0, 1, Ts], [0, 0, 0, 1]].
         c = jacobian_a21(x0, i_act_ma, d) * ts
