@@ -100,8 +100,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
     if not args.quiet:
-        print(f"scenario {args.scenario}: {duration:g} s simulated in {wall:.1f} s wall "
-              f"({duration / wall:.2f}x real time)")
+        # Some scenarios (e.g. an adaptive staircase) simulate more or less than --duration.
+        simulated = float(result.metrics.get("simulated_s", duration))
+        print(f"scenario {args.scenario}: {simulated:g} s simulated in {wall:.1f} s wall "
+              f"({simulated / wall:.2f}x real time)")
         for k, v in result.metrics.items():
             print(f"  {k:<32} {_fmt(v)}")
         print("record: " + ", ".join(str(p) for p in paths))
