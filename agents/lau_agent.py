@@ -101,6 +101,8 @@ class LauAgent:
         self._coil_comp = tc.output.coil_quantisation_compensation
         self._feedforward = tc.output.reference_feedforward
         self._use_lqr = tc.controller == "lqr"
+        self._ff_pole, self._ff_gain = d.profile.pole, d.profile.gain
+        self._ff_acc = 0.0     # filtered profile acceleration (feedforward), nm/s^2
         # Blocks (state is (re)initialised on the first frame).
         self.profile = SetpointProfile(d.profile, 0.0)
         self.ekf = DisturbanceObserver(d.ekf, 0.0)
@@ -171,9 +173,25 @@ class LauAgent:
 
     # ---------------------------------------------------------------------------- the tick
     def _start(self, frame: SensorFrame, z_nm: float) -> None:
+        """Initial state from the first frame: the mover is taken to be at rest at ``z_nm``,
+        held by the measured pressure with no coil current.
+
+        Resting on the O-ring, F_d_hat starts at 0 (the contact force is not a disturbance).
+        Held in the air, F_d_hat starts at the force balance of (2.28) at rest,
+        ``F_d = F_weight + F_mag,avg(x) - A p0``: the model error (mostly the hysteresis
+        offset from the average polynomial (2.7)) the EKF would otherwise have to learn in a
+        start-up transient. With it, (4.68) returns ``tau_c = A p0`` on the first tick and the
+        split, KF compensation and actuator models start settled at p0: a bumpless start at
+        an operating point (``LauPlant(x0_mm=...)`` or a unit handed over in flight).
+        """
         p0 = frame.p_sensor_bar if math.isfinite(frame.p_sensor_bar) else 0.0
         p0 = min(max(p0, self._p_lo), self._p_hi)
-        self.ekf.reset(z_nm)
+        f_d0 = 0.0
+        if z_nm >= self._oring_nm and p0 > 0.0:
+            f_d0 = (self._weight + lau_model.guarded_f_mag_avg(z_nm * 1e-6)
+                    - p0 * self._n_per_bar)
+        self.ekf.reset(z_nm, f_d0)
+        self._f_d_hold = f_d0
         self.profile.reset(z_nm)
         if self._r_nm is None:
             self._r_nm = z_nm
@@ -223,7 +241,13 @@ class LauAgent:
             r0 = self.profile.step(r, self._ts)                  # (4.1)-(4.4)
             if self._feedforward:
                 sp = self.profile.speed_nm_s
-                ff = (self.profile.accel_nm_s2 + self._c_over_m * sp) * 1e-9
+                # r0'' of (4.4) jumps by w_c r_dot at every corner of the rate-limited ramp: a
+                # 100 nm step is a one-tick 0.18 m/s^2 pulse (80 mA of coil). Feed forward the
+                # acceleration passed once more through the profile filter (4.4) instead: the
+                # same velocity change, spread over 1/w_c, no pulse (docs/validation.md).
+                self._ff_acc = self._ff_pole * self._ff_acc + self._ff_gain * \
+                    self.profile.accel_nm_s2
+                ff = (self._ff_acc + self._c_over_m * sp) * 1e-9
             else:
                 sp = 0.0
                 ff = 0.0

@@ -276,6 +276,9 @@ class AllocationConfig:
     kf_q_act_dp: float = quantity("bar^2/s^2", 0.0, 1e6, "Q_act[1,1] (3.55): 1")
     kf_r: float = quantity("bar^2", 0.0, 1e6, "R of the command 'measurement' (3.57): 1e-3",
                            lo_open=True)
+    coil_desaturation_rad_s: float = quantity(
+        "rad/s", 0.0, 100.0, "integrator moving the coil's slow share to the pressure "
+        "(lau_platform/frequency_split.py); 0 = the thesis split (3.37)-(3.38)", default=0.0)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ interferometer reading (``*_ifm``).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -137,10 +138,23 @@ def _coil_peaks(rec: Record, r_ohm: float) -> dict[str, float]:
     return {"coil_current_peak_ma": peak, "coil_power_peak_mw": r_ohm * (peak * 1e-3) ** 2 * 1e3}
 
 
-#: Simulated seconds spent lifting off and moving to the operating point before the nm
-#: scenarios start: ``LauPlant(x0_mm=...)`` places the mover there with the chamber at 0 bar
-#: (it would fall), so these scenarios start from rest on the O-ring like the bench does.
-PREROLL_S = 6.0
+#: The nm scenarios (``hold``, ``nm-steps``) start at the operating point: ``LauPlant(x0_mm=X)``
+#: puts the mover at rest at X with the chamber filled to the holding pressure, and the agent
+#: starts in the matching equilibrium from the first frame (``LauAgent._start``). The magnetic
+#: memory is put on the ascending branch ("came up from the O-ring", as after the mm step that
+#: precedes the nm experiments in chapter 5; the same state a lift-off from rest leaves). The
+#: first ``SETTLE_S`` seconds (EKF covariance and integrator settling) are not evaluated.
+#: Before, these scenarios lifted off from the O-ring in a 6 s pre-roll; its transient leaked
+#: into the windows (docs/validation.md, "Start at the operating point").
+SETTLE_S = 1.0
+
+
+def _plant_config(cfg: BenchConfig, x0_mm: float | None) -> BenchConfig:
+    """The plant's config: at an operating point the magnetic memory starts ascending."""
+    if x0_mm is None or cfg.magnetic.initial_branch == "up":
+        return cfg
+    return dataclasses.replace(cfg, magnetic=dataclasses.replace(cfg.magnetic,
+                                                                 initial_branch="up"))
 
 
 def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
@@ -148,11 +162,13 @@ def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
                  ) -> tuple[Record, str, int]:
     cfg: BenchConfig = ctx.config
     tuning = _tuning(ctx)
-    plant = _make_plant(cfg, ctx.seed, None)
+    plant = _make_plant(_plant_config(cfg, x0_mm), ctx.seed, x0_mm)
     if n_ticks is None:
         n_ticks = round(ctx.duration_s / cfg.simulation.ts_s)
     n = max(n_ticks, 10)
     rec = _record(ctx, name, tuning)
+    rec.meta["plant_x0_mm"] = x0_mm
+    rec.meta["plant_initial_pressure_bar"] = plant.initial_pressure_bar
     if ctx.options.get("transport") == "zenoh":
         # Same loop, agent in its own process (issue 4): lau_platform.transport.distributed.
         from lau_platform.transport.distributed import run_closed_loop_zenoh
@@ -170,7 +186,7 @@ def _pneumatic_force(cfg: BenchConfig, rec: Record, i0: int, i1: int) -> float:
     return float(np.mean(rec["p_true_bar"][i0:i1]) * cfg.plant.area_m2 * BAR_TO_PA)
 
 
-@scenario("mm-step", "Fig. 5.1-5.5: from rest on the O-ring to 2.5 mm and hold", 8.0)
+@scenario("mm-step", "Fig. 5.1-5.5: from rest on the O-ring to 2.5 mm and hold", 12.0)
 def run_mm_step(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     target_nm = 2.5e6
@@ -181,8 +197,11 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
     outside = np.nonzero(err > 100.0)[0]
     settle_i = int(outside[-1]) + 1 if outside.size else 0
     settled = settle_i < n
-    win = min(2.0, 0.25 * ctx.duration_s)
-    i0 = n - round(win / ts)
+    # Steady state: from 1 s after settling (the desaturation and split tails have decayed)
+    # to the end, and at least the last quarter of the run.
+    i0 = 3 * n // 4
+    if settled:
+        i0 = min(i0, settle_i + round(1.0 / ts))
     m: dict[str, Any] = {
         "max_speed_mm_s": float(np.max(np.abs(rec["v_true_mm_s"]))),
         "overshoot_um": float(max(0.0, (np.max(x) - target_nm) * 1e-3)),
@@ -193,27 +212,30 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
     m["pressure_bar"] = ss.pop("pressure_bar")
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(ss)
-    notes = {"tuning": tuning, "steady_state_window_s": [(n - (n - i0)) * ts, n * ts],
+    notes = {"tuning": tuning, "steady_state_window_s": [i0 * ts, n * ts],
              "settling_band_nm": 100.0,
              "steady_state_reference": "true position (simulator) against the 2.5 mm setpoint; "
                                        "*_ifm: the same from the interferometer reading"}
     return ScenarioResult(rec, m, notes)
 
 
+_START_NOTE = ("at rest at 2.555 mm, chamber at the holding pressure, magnetic memory on the "
+               "ascending branch; the agent starts in the matching equilibrium")
+
+
 @scenario("nm-steps", "Fig. 5.6-5.8: at 2.555 mm, steps of +100 nm then +10 nm "
-          "(after a 6 s pre-roll from rest; duration = the part after it)", 6.0)
+          "(starts at rest at the operating point)", 6.0)
 def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     ts = cfg.simulation.ts_s
     base = 2.555
-    n_pre = round(PREROLL_S / ts)
-    n_meas = max(round(ctx.duration_s / ts), 30)
-    k1, k2 = n_pre + n_meas // 3, n_pre + 2 * n_meas // 3
+    n = max(round(ctx.duration_s / ts), 30)
+    k1, k2 = n // 3, 2 * n // 3
     schedule = {k1: lambda a: a.set_setpoint_mm(base + 100e-6),
                 k2: lambda a: a.set_setpoint_mm(base + 110e-6)}
-    rec, tuning, n = _closed_loop(ctx, "nm-steps", base, base, schedule, n_pre + n_meas)
+    rec, tuning, n = _closed_loop(ctx, "nm-steps", base, base, schedule, n)
     x = rec["x_true_nm"]
-    half = (n_meas // 3) // 2
+    half = k1 // 2
 
     def mean(a: int, b: int) -> float:
         return float(np.mean(x[a:b]))
@@ -225,28 +247,25 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     m["pressure_bar"] = ss.pop("pressure_bar")
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, k1 - half, k1)
     m.update(ss)
-    notes = {"tuning": tuning, "steps_at_s": [k1 * ts, k2 * ts], "preroll_s": PREROLL_S,
+    notes = {"tuning": tuning, "steps_at_s": [k1 * ts, k2 * ts], "start": _START_NOTE,
              "steady_state_window_s": [(k1 - half) * ts, k1 * ts],
              "step_levels": "means of the true position over the second half of each segment"}
     return ScenarioResult(rec, m, notes)
 
 
-@scenario("hold", "2.555 mm held for 60 s with every disturbance on (after a 6 s pre-roll "
-          "from rest)", 60.0)
+@scenario("hold", "2.555 mm held for 60 s with every disturbance on (starts at rest at the "
+          "operating point)", 60.0)
 def run_hold(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     ts = cfg.simulation.ts_s
     base = 2.555
-    n_pre = round(PREROLL_S / ts)
-    rec, tuning, n = _closed_loop(ctx, "hold", base, base, {},
-                                  n_pre + round(ctx.duration_s / ts))
-    i0 = n_pre + round(min(5.0, ctx.duration_s / 3) / ts)
+    rec, tuning, n = _closed_loop(ctx, "hold", base, base, {}, round(ctx.duration_s / ts))
+    i0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)
     m: dict[str, Any] = _ss_metrics(rec, i0, n, base * 1e6, ts, cfg.plant.coil_resistance_ohm)
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(_coil_peaks(rec, cfg.plant.coil_resistance_ohm))
     notes = {"tuning": tuning, "steady_state_window_s": [i0 * ts, n * ts],
-             "preroll_s": PREROLL_S,
-             "preroll": "lift-off from the O-ring and profile to 2.555 mm before the hold"}
+             "start": _START_NOTE}
     return ScenarioResult(rec, m, notes)
 
 
