@@ -21,10 +21,14 @@ def test_dca_open_loop_kf_beats_direct(bench) -> None:
 
 
 def test_hold_improved_p2p_and_versus_thesis(bench) -> None:
-    imp = _run(cl.run_hold, bench, "improved", 2.0).metrics
-    th = _run(cl.run_hold, bench, "thesis", 2.0).metrics
+    # 4 s from the operating point, window [1, 4] s (closed_loop.SETTLE_S).
+    imp = _run(cl.run_hold, bench, "improved", 4.0).metrics
+    th = _run(cl.run_hold, bench, "thesis", 4.0).metrics
     assert imp["ss_error_p2p_nm"] <= 5.0
     assert imp["ss_error_p2p_nm"] <= th["ss_error_p2p_nm"] / 3.0
+    assert abs(imp["coil_current_mean_ua"]) <= 5.0
+    # Held by the pressure: no lift-off in this scenario, the coil only trims.
+    assert imp["coil_current_peak_ma"] < 5.0
 
 
 def test_mm_step_improved_speed_and_overshoot(bench) -> None:

@@ -186,6 +186,10 @@ def _pneumatic_force(cfg: BenchConfig, rec: Record, i0: int, i1: int) -> float:
     return float(np.mean(rec["p_true_bar"][i0:i1]) * cfg.plant.area_m2 * BAR_TO_PA)
 
 
+#: Start of the mm-step steady-state window after settling to +-100 nm (s).
+SS_AFTER_SETTLING_S = 2.0
+
+
 @scenario("mm-step", "Fig. 5.1-5.5: from rest on the O-ring to 2.5 mm and hold", 12.0)
 def run_mm_step(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
@@ -197,11 +201,12 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
     outside = np.nonzero(err > 100.0)[0]
     settle_i = int(outside[-1]) + 1 if outside.size else 0
     settled = settle_i < n
-    # Steady state: from 1 s after settling (the desaturation and split tails have decayed)
-    # to the end, and at least the last quarter of the run.
+    # Steady state: from SS_AFTER_SETTLING_S after settling to the end, and at least the last
+    # quarter of the run. The position settles before the coil does: with the desaturation the
+    # coil share of the move decays as e^(-g t) (g = 5 rad/s: ~2 mA one second after settling).
     i0 = 3 * n // 4
     if settled:
-        i0 = min(i0, settle_i + round(1.0 / ts))
+        i0 = min(i0, settle_i + round(SS_AFTER_SETTLING_S / ts))
     m: dict[str, Any] = {
         "max_speed_mm_s": float(np.max(np.abs(rec["v_true_mm_s"]))),
         "overshoot_um": float(max(0.0, (np.max(x) - target_nm) * 1e-3)),
@@ -229,13 +234,16 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     ts = cfg.simulation.ts_s
     base = 2.555
-    n = max(round(ctx.duration_s / ts), 30)
-    k1, k2 = n // 3, 2 * n // 3
+    n = max(round(ctx.duration_s / ts), 40)
+    # The first min(SETTLE_S, duration/4) are not evaluated; the rest is split in thirds.
+    k0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)
+    seg = (n - k0) // 3
+    k1, k2 = k0 + seg, k0 + 2 * seg
     schedule = {k1: lambda a: a.set_setpoint_mm(base + 100e-6),
                 k2: lambda a: a.set_setpoint_mm(base + 110e-6)}
     rec, tuning, n = _closed_loop(ctx, "nm-steps", base, base, schedule, n)
     x = rec["x_true_nm"]
-    half = k1 // 2
+    half = seg // 2
 
     def mean(a: int, b: int) -> float:
         return float(np.mean(x[a:b]))
