@@ -116,11 +116,18 @@ def run_dca_open_loop(ctx: RunContext) -> ScenarioResult:
 
 # --------------------------------------------------------------------- closed-loop helpers
 def _ss_metrics(rec: Record, i0: int, i1: int, setpoint_nm: float, ts: float,
-                r_ohm: float) -> dict[str, float]:
-    x = rec["x_true_nm"][i0:i1] - setpoint_nm
-    xi = rec["x_ifm_nm"][i0:i1] - setpoint_nm
-    i_ma = rec["applied_current_ma"][i0:i1]
-    p = rec["applied_pressure_bar"][i0:i1]
+                r_ohm: float, idx: np.ndarray | None = None) -> dict[str, float]:
+    """Steady-state metrics on ticks [i0, i1) (or the index array ``idx``); the error is
+    taken against ``setpoint_nm`` (or, with ``idx``, against the recorded setpoint r)."""
+    if idx is None:
+        idx = np.arange(i0, i1)
+        ref: Any = setpoint_nm
+    else:
+        ref = rec["r_nm"][idx]
+    x = rec["x_true_nm"][idx] - ref
+    xi = rec["x_ifm_nm"][idx] - ref
+    i_ma = rec["applied_current_ma"][idx]
+    p = rec["applied_pressure_bar"][idx]
     return {
         "ss_error_std_nm": float(np.std(x)),
         "ss_error_p2p_nm": float(np.ptp(x)),
@@ -229,7 +236,7 @@ _START_NOTE = ("at rest at 2.555 mm, chamber at the holding pressure, magnetic m
 
 
 @scenario("nm-steps", "Fig. 5.6-5.8: at 2.555 mm, steps of +100 nm then +10 nm "
-          "(starts at rest at the operating point)", 6.0)
+          "(starts at rest at the operating point)", 16.0)
 def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     ts = cfg.simulation.ts_s
@@ -251,12 +258,16 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     lvl0, lvl1, lvl2 = mean(k1 - half, k1), mean(k2 - half, k2), mean(n - half, n)
     m: dict[str, Any] = {"step100_measured_nm": lvl1 - lvl0, "step10_measured_nm": lvl2 - lvl1}
     m.update(_coil_peaks(rec, cfg.plant.coil_resistance_ohm))
-    ss = _ss_metrics(rec, k1 - half, k1, base * 1e6, ts, cfg.plant.coil_resistance_ohm)
+    # Steady state: the second half of each of the three segments, error against its setpoint.
+    wins = [(k1 - half, k1), (k2 - half, k2), (n - half, n)]
+    idx = np.concatenate([np.arange(a, b) for a, b in wins])
+    ss = _ss_metrics(rec, 0, 0, base * 1e6, ts, cfg.plant.coil_resistance_ohm, idx=idx)
     m["pressure_bar"] = ss.pop("pressure_bar")
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, k1 - half, k1)
     m.update(ss)
     notes = {"tuning": tuning, "steps_at_s": [k1 * ts, k2 * ts], "start": _START_NOTE,
-             "steady_state_window_s": [(k1 - half) * ts, k1 * ts],
+             "steady_state_window_s": [[a * ts, b * ts] for a, b in wins],
+             "pneumatic_force_window_s": [(k1 - half) * ts, k1 * ts],
              "step_levels": "means of the true position over the second half of each segment"}
     return ScenarioResult(rec, m, notes)
 
