@@ -394,8 +394,9 @@ def _force_fig(rec: Record, fig: Any, title: str) -> None:
     ax1.plot(t, rec["f_low_n"], lw=0.8, label="pneumatic share")
     ax1.set_ylabel("force [N]")
     ax1.legend(fontsize=7)
-    ax2.plot(t, rec["f_high_n"] * 1e3, lw=0.5, label="coil share [mN]")
-    ax2.plot(t, rec["applied_current_ma"], lw=0.5, label="coil current [mA]")
+    ax2.plot(t, rec["f_high_n"] * 1e3, lw=0.5, label="coil share f_c,h [mN]")
+    ax2.plot(t, rec["applied_current_ma"], lw=0.5, label="coil current command [mA]")
+    ax2.set_ylabel("coil [mN] / [mA]")
     ax2.set_xlabel("t [s]")
     ax2.legend(fontsize=7)
     fig.suptitle(title)
@@ -414,8 +415,10 @@ def fig5_6(rec: Record, fig: Any) -> None:
     ax.plot(t, rec["x_ifm_nm"] - base, lw=0.3, label="interferometer")
     ax.plot(t, rec["x_true_nm"] - base, lw=0.5, label="true")
     w = 500
-    ma = np.convolve(rec["x_ifm_nm"] - base, np.ones(w) / w, mode="same")
-    ax.plot(t, ma, lw=1.0, label="moving average (50 ms)")
+    if t.size > w:
+        # Centred 50 ms average over full windows only (no zero-padded edges).
+        ma = np.convolve(rec["x_ifm_nm"] - base, np.ones(w) / w, mode="valid")
+        ax.plot(t[w // 2: w // 2 + ma.size], ma, lw=1.0, label="moving average (50 ms)")
     ax.plot(t, rec["r_nm"] - base, "k:", lw=0.8, label="r")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("position - 2.555 mm [nm]")
