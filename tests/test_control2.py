@@ -88,3 +88,22 @@ def test_nm_steps_improved_resolves_10_nm(bench) -> None:
     assert m["step10_measured_nm"] == pytest.approx(10.0, abs=2.0)
     assert m["ss_error_p2p_nm"] <= 5.0
     assert m["coil_current_peak_ma"] < 10.0      # no reference-acceleration pulse
+
+
+def test_plot_draws_every_closed_loop_figure(bench, tmp_path) -> None:
+    pytest.importorskip("matplotlib")
+    from lau_platform.plotting import plot_record
+
+    short = {cl.run_dca_open_loop: 0.2, cl.run_mm_step: 0.3, cl.run_nm_steps: 0.3,
+             cl.run_hold: 0.2}
+    names = set()
+    for fn, dur in short.items():
+        res = fn(RunContext(bench, "config/thesis_bench.toml", bench.meta.seed, dur,
+                            options={"tuning": "improved"}))
+        res.record.meta["metrics"] = res.metrics
+        paths = res.record.save(tmp_path / res.record.scenario, mat=False)
+        for p in plot_record(paths[0], tmp_path):
+            assert p.stat().st_size > 10_000          # a drawn PNG, not an empty canvas
+            names.add(p.name.split("_")[0] + "_" + p.name.split("_")[1])
+    expected = {"fig3_5", "fig3_6"} | {f"fig5_{i}" for i in range(1, 9)}
+    assert expected <= names
