@@ -18,7 +18,7 @@ from lau_platform.disturbance_observer import jacobian_a21, lau_rhs_nm
 from lau_platform.params import BenchConfig
 from lau_platform.records import Record
 from lau_platform.runner import run_lockstep
-from lau_platform.signals import SensorFrame
+from lau_platform.signals import ActuatorCommand, SensorFrame
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -82,18 +82,38 @@ def main() -> None:
     print(f"{'ratio filterpy EKF / whole agent tick':<52} {t_fp / t_agent:8.2f} x")
     print(f"{'budget (a quarter of the 100 us sample)':<52} {25.0:8.2f} us")
 
+    thesis_agent = LauAgent(cfg, tuning="thesis")
+    thesis_agent.set_setpoint_mm(2.555)
+    k[0] = 0
+
+    def tick_thesis() -> None:
+        i = k[0]
+        thesis_agent.tick(SensorFrame(i, 2.555e6 + noise[i], False, 2555.0, 0.47))
+        k[0] = i + 1
+
+    t_thesis = _median_ns(tick_thesis, n)
+    print(f"{'one agent tick, thesis tuning':<52} {t_thesis / 1e3:8.2f} us")
+
+    from lau_platform.scenarios.closed_loop import _plant_config
     from sim.plant import LauPlant
 
     plant = LauPlant(cfg)
-    ag = LauAgent(cfg, tuning="improved")
-    ag.set_setpoint_mm(2.5)
+    cmd = ActuatorCommand(0, 0.47, 0.0)
+    t_plant = _median_ns(lambda: plant.step(cmd), n)
+    print(f"{'one plant step (LauPlant, 2 RK4 sub-steps)':<52} {t_plant / 1e3:8.2f} us")
+
     ticks = 20000
-    t0 = time.perf_counter()
-    run_lockstep(plant, ag, ticks, Record("bench", cfg.meta.seed, {}))
-    wall = time.perf_counter() - t0
     sim_s = ticks * cfg.simulation.ts_s
-    print(f"{'in-process bench (plant + agent + record)':<52} {sim_s / wall:8.2f} x real time "
-          f"({wall / ticks * 1e6:.1f} us per tick)")
+    for label, x0, r in (("mm-step from the O-ring", None, 2.5),
+                         ("hold at the operating point", 2.555, 2.555)):
+        plant = LauPlant(_plant_config(cfg, x0), x0_mm=x0)
+        ag = LauAgent(cfg, tuning="improved")
+        ag.set_setpoint_mm(r)
+        t0 = time.perf_counter()
+        run_lockstep(plant, ag, ticks, Record("bench", cfg.meta.seed, {}))
+        wall = time.perf_counter() - t0
+        print(f"{'in-process bench, ' + label:<52} {sim_s / wall:8.2f} x real time "
+              f"({wall / ticks * 1e6:.1f} us per tick incl. recording)")
 
 
 if __name__ == "__main__":
