@@ -6,14 +6,19 @@
 2. setpoint profile (4.1)-(4.4) -> r0;
 3. high-level controller: PI-lead (4.78) or LQR (4.75) -> v, anti-windup while the estimate is
    on the O-ring or an actuator saturated on the previous tick; optional reference
-   feedforward; in *force mode* an external force command replaces ``m v``; while resting on
-   the O-ring below a higher setpoint, a lift-off ramp of the (pneumatic) force instead;
+   feedforward (profile speed and smoothed acceleration); in *force mode* an external force
+   command replaces ``m v``; while resting on the O-ring below a higher setpoint, a lift-off
+   ramp of the (pneumatic) force instead;
 4. feedback linearisation (4.68) -> tau_c;
-5. dynamic control allocation: frequency split (3.37)-(3.39), transformation (3.40)-(3.41), KF
+5. dynamic control allocation: frequency split (3.37)-(3.39) (optionally with the coil
+   desaturation of :mod:`lau_platform.frequency_split`), transformation (3.40)-(3.41), KF
    compensation (3.42)-(3.58), 1/K_current (3.59);
 6. output stage: range clipping, optional noise-shaped rounding to the DAC grid and coil
    compensation of the pressure rounding (improved tuning, docs/validation.md);
 7. EKF prediction with the actuator models (4.22)-(4.24) driven by the commands sent.
+
+On its first frame the agent takes the mover to be at rest, held by the measured pressure
+(:meth:`LauAgent._start`): on the O-ring or at an operating point, it starts in equilibrium.
 
 The agent only sees :class:`SensorFrame` and returns :class:`ActuatorCommand`: it does not know
 whether a simulator, a Zenoh link or hardware is on the other side. Design (gains, filters) is

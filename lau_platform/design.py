@@ -105,6 +105,7 @@ def design_json(d: ControlDesign) -> dict[str, Any]:
         "pi_lead_crossover_rad_s": d.pi_lead.crossover_rad_s,
         "profile_pole": d.profile.pole,
         "profile_gain": d.profile.gain,
+        "split_desaturation_rad_s": d.tuning.allocation.coil_desaturation_rad_s,
     }
 
 
@@ -162,6 +163,10 @@ def _cmd_design(args: argparse.Namespace) -> int:
           f"T = {pi.t_s:.6g} s, a = {pi.a:g}")
     print(f"   KF steady-state gain {_fmt(list(d.kf.gain))}; profile rate limit "
           f"{d.tuning.profile.rate_max_mm_s:g} mm/s, pole e^(-w_c Ts) = {d.profile.pole:.8f}")
+    g = d.tuning.allocation.coil_desaturation_rad_s
+    print(f"   split coil desaturation g = {g:g} rad/s"
+          + (" (thesis split (3.37)-(3.38))" if g == 0 else
+             f": coil share (1 - L) s/(s + {g:g}), no DC coil drift (frequency_split.py)"))
     printed_dc = 0.0198 / (1.0 - 0.9801)
     print(f"   profile DC gain: derived {d.profile.gain / (1.0 - d.profile.pole):.6f}, printed "
           f"0.0198/(1-0.9801) = {printed_dc:.5f} (offset {(1 - printed_dc) * 2.555e3:.1f} um at "

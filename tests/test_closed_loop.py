@@ -27,6 +27,9 @@ def test_hold_improved_p2p_and_versus_thesis(bench) -> None:
     assert imp["ss_error_p2p_nm"] <= 5.0
     assert imp["ss_error_p2p_nm"] <= th["ss_error_p2p_nm"] / 3.0
     assert abs(imp["coil_current_mean_ua"]) <= 5.0
+    # Chapter 5: 2.555 mm held by 0.4719 bar = 14.85 N (thesis tuning on the bench).
+    assert th["pressure_bar"] == pytest.approx(0.4719, rel=0.01)
+    assert th["pneumatic_force_n"] == pytest.approx(14.85, rel=0.01)
     # Held by the pressure: no lift-off in this scenario, the coil only trims.
     assert imp["coil_current_peak_ma"] < 5.0
 
