@@ -6,9 +6,8 @@
 2. setpoint profile (4.1)-(4.4) -> r0;
 3. high-level controller: PI-lead (4.78) or LQR (4.75) -> v, anti-windup while the estimate is
    on the O-ring or an actuator saturated on the previous tick; optional reference
-   feedforward (profile speed and smoothed acceleration); in *force mode* an external force
-   command replaces ``m v``; while resting on the O-ring below a higher setpoint, a lift-off
-   ramp of the (pneumatic) force instead;
+   feedforward; in *force mode* an external force command replaces ``m v``; while resting on
+   the O-ring below a higher setpoint, a lift-off ramp of the (pneumatic) force instead;
 4. feedback linearisation (4.68) -> tau_c;
 5. dynamic control allocation: frequency split (3.37)-(3.39) (optionally with the coil
    desaturation of :mod:`lau_platform.frequency_split`), transformation (3.40)-(3.41), KF
