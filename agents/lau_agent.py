@@ -227,6 +227,12 @@ class LauAgent:
             # Hold the estimate at its value from before the contact (0 from rest).
             ekf.x2 = self._f_d_hold
             ekf.x3 = 0.0
+            # Nor does the EKF model (2.28) know the O-ring: predicting the weight against a
+            # pressure still too low to lift, it drove the speed estimate to -11 mm/s at rest.
+            # Resting on the O-ring the mover cannot move down; it may rise (relaxation by
+            # 36 um, lift-off), so only the negative part is removed.
+            if ekf.x1 < 0.0:
+                ekf.x1 = 0.0
         else:
             self._f_d_hold = ekf.x2
             if self._contact_prev and self._mode == "position":
