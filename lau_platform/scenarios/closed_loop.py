@@ -9,6 +9,7 @@ interferometer reading (``*_ifm``).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -115,11 +116,18 @@ def run_dca_open_loop(ctx: RunContext) -> ScenarioResult:
 
 # --------------------------------------------------------------------- closed-loop helpers
 def _ss_metrics(rec: Record, i0: int, i1: int, setpoint_nm: float, ts: float,
-                r_ohm: float) -> dict[str, float]:
-    x = rec["x_true_nm"][i0:i1] - setpoint_nm
-    xi = rec["x_ifm_nm"][i0:i1] - setpoint_nm
-    i_ma = rec["applied_current_ma"][i0:i1]
-    p = rec["applied_pressure_bar"][i0:i1]
+                r_ohm: float, idx: np.ndarray | None = None) -> dict[str, float]:
+    """Steady-state metrics on ticks [i0, i1) (or the index array ``idx``); the error is
+    taken against ``setpoint_nm`` (or, with ``idx``, against the recorded setpoint r)."""
+    if idx is None:
+        idx = np.arange(i0, i1)
+        ref: Any = setpoint_nm
+    else:
+        ref = rec["r_nm"][idx]
+    x = rec["x_true_nm"][idx] - ref
+    xi = rec["x_ifm_nm"][idx] - ref
+    i_ma = rec["applied_current_ma"][idx]
+    p = rec["applied_pressure_bar"][idx]
     return {
         "ss_error_std_nm": float(np.std(x)),
         "ss_error_p2p_nm": float(np.ptp(x)),
@@ -137,10 +145,23 @@ def _coil_peaks(rec: Record, r_ohm: float) -> dict[str, float]:
     return {"coil_current_peak_ma": peak, "coil_power_peak_mw": r_ohm * (peak * 1e-3) ** 2 * 1e3}
 
 
-#: Simulated seconds spent lifting off and moving to the operating point before the nm
-#: scenarios start: ``LauPlant(x0_mm=...)`` places the mover there with the chamber at 0 bar
-#: (it would fall), so these scenarios start from rest on the O-ring like the bench does.
-PREROLL_S = 6.0
+#: The nm scenarios (``hold``, ``nm-steps``) start at the operating point: ``LauPlant(x0_mm=X)``
+#: puts the mover at rest at X with the chamber filled to the holding pressure, and the agent
+#: starts in the matching equilibrium from the first frame (``LauAgent._start``). The magnetic
+#: memory is put on the ascending branch ("came up from the O-ring", as after the mm step that
+#: precedes the nm experiments in chapter 5; the same state a lift-off from rest leaves). The
+#: first ``SETTLE_S`` seconds (EKF covariance and integrator settling) are not evaluated.
+#: Before, these scenarios lifted off from the O-ring in a 6 s pre-roll; its transient leaked
+#: into the windows (docs/validation.md, "Start at the operating point").
+SETTLE_S = 1.0
+
+
+def _plant_config(cfg: BenchConfig, x0_mm: float | None) -> BenchConfig:
+    """The plant's config: at an operating point the magnetic memory starts ascending."""
+    if x0_mm is None or cfg.magnetic.initial_branch == "up":
+        return cfg
+    return dataclasses.replace(cfg, magnetic=dataclasses.replace(cfg.magnetic,
+                                                                 initial_branch="up"))
 
 
 def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
@@ -148,11 +169,13 @@ def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
                  ) -> tuple[Record, str, int]:
     cfg: BenchConfig = ctx.config
     tuning = _tuning(ctx)
-    plant = _make_plant(cfg, ctx.seed, None)
+    plant = _make_plant(_plant_config(cfg, x0_mm), ctx.seed, x0_mm)
     if n_ticks is None:
         n_ticks = round(ctx.duration_s / cfg.simulation.ts_s)
     n = max(n_ticks, 10)
     rec = _record(ctx, name, tuning)
+    rec.meta["plant_x0_mm"] = x0_mm
+    rec.meta["plant_initial_pressure_bar"] = plant.initial_pressure_bar
     if ctx.options.get("transport") == "zenoh":
         # Same loop, agent in its own process (issue 4): lau_platform.transport.distributed.
         from lau_platform.transport.distributed import run_closed_loop_zenoh
@@ -170,7 +193,11 @@ def _pneumatic_force(cfg: BenchConfig, rec: Record, i0: int, i1: int) -> float:
     return float(np.mean(rec["p_true_bar"][i0:i1]) * cfg.plant.area_m2 * BAR_TO_PA)
 
 
-@scenario("mm-step", "Fig. 5.1-5.5: from rest on the O-ring to 2.5 mm and hold", 8.0)
+#: Start of the mm-step steady-state window after settling to +-100 nm (s).
+SS_AFTER_SETTLING_S = 2.0
+
+
+@scenario("mm-step", "Fig. 5.1-5.5: from rest on the O-ring to 2.5 mm and hold", 12.0)
 def run_mm_step(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     target_nm = 2.5e6
@@ -181,8 +208,12 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
     outside = np.nonzero(err > 100.0)[0]
     settle_i = int(outside[-1]) + 1 if outside.size else 0
     settled = settle_i < n
-    win = min(2.0, 0.25 * ctx.duration_s)
-    i0 = n - round(win / ts)
+    # Steady state: from SS_AFTER_SETTLING_S after settling to the end, and at least the last
+    # quarter of the run. The position settles before the coil does: with the desaturation the
+    # coil share of the move decays as e^(-g t) (g = 5 rad/s: ~2 mA one second after settling).
+    i0 = 3 * n // 4
+    if settled:
+        i0 = min(i0, settle_i + round(SS_AFTER_SETTLING_S / ts))
     m: dict[str, Any] = {
         "max_speed_mm_s": float(np.max(np.abs(rec["v_true_mm_s"]))),
         "overshoot_um": float(max(0.0, (np.max(x) - target_nm) * 1e-3)),
@@ -193,27 +224,33 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
     m["pressure_bar"] = ss.pop("pressure_bar")
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(ss)
-    notes = {"tuning": tuning, "steady_state_window_s": [(n - (n - i0)) * ts, n * ts],
+    notes = {"tuning": tuning, "steady_state_window_s": [i0 * ts, n * ts],
              "settling_band_nm": 100.0,
              "steady_state_reference": "true position (simulator) against the 2.5 mm setpoint; "
                                        "*_ifm: the same from the interferometer reading"}
     return ScenarioResult(rec, m, notes)
 
 
+_START_NOTE = ("at rest at 2.555 mm, chamber at the holding pressure, magnetic memory on the "
+               "ascending branch; the agent starts in the matching equilibrium")
+
+
 @scenario("nm-steps", "Fig. 5.6-5.8: at 2.555 mm, steps of +100 nm then +10 nm "
-          "(after a 6 s pre-roll from rest; duration = the part after it)", 6.0)
+          "(starts at rest at the operating point)", 16.0)
 def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     ts = cfg.simulation.ts_s
     base = 2.555
-    n_pre = round(PREROLL_S / ts)
-    n_meas = max(round(ctx.duration_s / ts), 30)
-    k1, k2 = n_pre + n_meas // 3, n_pre + 2 * n_meas // 3
+    n = max(round(ctx.duration_s / ts), 40)
+    # The first min(SETTLE_S, duration/4) are not evaluated; the rest is split in thirds.
+    k0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)
+    seg = (n - k0) // 3
+    k1, k2 = k0 + seg, k0 + 2 * seg
     schedule = {k1: lambda a: a.set_setpoint_mm(base + 100e-6),
                 k2: lambda a: a.set_setpoint_mm(base + 110e-6)}
-    rec, tuning, n = _closed_loop(ctx, "nm-steps", base, base, schedule, n_pre + n_meas)
+    rec, tuning, n = _closed_loop(ctx, "nm-steps", base, base, schedule, n)
     x = rec["x_true_nm"]
-    half = (n_meas // 3) // 2
+    half = seg // 2
 
     def mean(a: int, b: int) -> float:
         return float(np.mean(x[a:b]))
@@ -221,32 +258,33 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     lvl0, lvl1, lvl2 = mean(k1 - half, k1), mean(k2 - half, k2), mean(n - half, n)
     m: dict[str, Any] = {"step100_measured_nm": lvl1 - lvl0, "step10_measured_nm": lvl2 - lvl1}
     m.update(_coil_peaks(rec, cfg.plant.coil_resistance_ohm))
-    ss = _ss_metrics(rec, k1 - half, k1, base * 1e6, ts, cfg.plant.coil_resistance_ohm)
+    # Steady state: the second half of each of the three segments, error against its setpoint.
+    wins = [(k1 - half, k1), (k2 - half, k2), (n - half, n)]
+    idx = np.concatenate([np.arange(a, b) for a, b in wins])
+    ss = _ss_metrics(rec, 0, 0, base * 1e6, ts, cfg.plant.coil_resistance_ohm, idx=idx)
     m["pressure_bar"] = ss.pop("pressure_bar")
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, k1 - half, k1)
     m.update(ss)
-    notes = {"tuning": tuning, "steps_at_s": [k1 * ts, k2 * ts], "preroll_s": PREROLL_S,
-             "steady_state_window_s": [(k1 - half) * ts, k1 * ts],
+    notes = {"tuning": tuning, "steps_at_s": [k1 * ts, k2 * ts], "start": _START_NOTE,
+             "steady_state_window_s": [[a * ts, b * ts] for a, b in wins],
+             "pneumatic_force_window_s": [(k1 - half) * ts, k1 * ts],
              "step_levels": "means of the true position over the second half of each segment"}
     return ScenarioResult(rec, m, notes)
 
 
-@scenario("hold", "2.555 mm held for 60 s with every disturbance on (after a 6 s pre-roll "
-          "from rest)", 60.0)
+@scenario("hold", "2.555 mm held for 60 s with every disturbance on (starts at rest at the "
+          "operating point)", 60.0)
 def run_hold(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = ctx.config
     ts = cfg.simulation.ts_s
     base = 2.555
-    n_pre = round(PREROLL_S / ts)
-    rec, tuning, n = _closed_loop(ctx, "hold", base, base, {},
-                                  n_pre + round(ctx.duration_s / ts))
-    i0 = n_pre + round(min(5.0, ctx.duration_s / 3) / ts)
+    rec, tuning, n = _closed_loop(ctx, "hold", base, base, {}, round(ctx.duration_s / ts))
+    i0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)
     m: dict[str, Any] = _ss_metrics(rec, i0, n, base * 1e6, ts, cfg.plant.coil_resistance_ohm)
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(_coil_peaks(rec, cfg.plant.coil_resistance_ohm))
     notes = {"tuning": tuning, "steady_state_window_s": [i0 * ts, n * ts],
-             "preroll_s": PREROLL_S,
-             "preroll": "lift-off from the O-ring and profile to 2.555 mm before the hold"}
+             "start": _START_NOTE}
     return ScenarioResult(rec, m, notes)
 
 
@@ -356,8 +394,9 @@ def _force_fig(rec: Record, fig: Any, title: str) -> None:
     ax1.plot(t, rec["f_low_n"], lw=0.8, label="pneumatic share")
     ax1.set_ylabel("force [N]")
     ax1.legend(fontsize=7)
-    ax2.plot(t, rec["f_high_n"] * 1e3, lw=0.5, label="coil share [mN]")
-    ax2.plot(t, rec["applied_current_ma"], lw=0.5, label="coil current [mA]")
+    ax2.plot(t, rec["f_high_n"] * 1e3, lw=0.5, label="coil share f_c,h [mN]")
+    ax2.plot(t, rec["applied_current_ma"], lw=0.5, label="coil current command [mA]")
+    ax2.set_ylabel("coil [mN] / [mA]")
     ax2.set_xlabel("t [s]")
     ax2.legend(fontsize=7)
     fig.suptitle(title)
@@ -376,8 +415,10 @@ def fig5_6(rec: Record, fig: Any) -> None:
     ax.plot(t, rec["x_ifm_nm"] - base, lw=0.3, label="interferometer")
     ax.plot(t, rec["x_true_nm"] - base, lw=0.5, label="true")
     w = 500
-    ma = np.convolve(rec["x_ifm_nm"] - base, np.ones(w) / w, mode="same")
-    ax.plot(t, ma, lw=1.0, label="moving average (50 ms)")
+    if t.size > w:
+        # Centred 50 ms average over full windows only (no zero-padded edges).
+        ma = np.convolve(rec["x_ifm_nm"] - base, np.ones(w) / w, mode="valid")
+        ax.plot(t[w // 2: w // 2 + ma.size], ma, lw=1.0, label="moving average (50 ms)")
     ax.plot(t, rec["r_nm"] - base, "k:", lw=0.8, label="r")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("position - 2.555 mm [nm]")
