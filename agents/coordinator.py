@@ -154,6 +154,8 @@ class Coordinator:
         self.model_full = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * n)
         self.b_all = self.model_full.b_full
         self._qd_pinv = np.linalg.pinv(self.b_all.T)  # pose speed from unit speeds (LS)
+        self._speed_from_pose = cfg.coordinator.speed_source == "pose"
+        self._q_prev: np.ndarray | None = None
         # damping in generalised coordinates, D = B C B^T, and the diagonal the LQR keeps
         self.d_gen = (self.b_all * cfg.plant.c_damp_n_s_m) @ self.b_all.T
         self.a_damp = np.diag(self.body.m_q_inv @ self.d_gen).copy()
@@ -295,8 +297,14 @@ class Coordinator:
         r, rd, rdd = self.profile.step()
         v_units = np.array([rep.v_mm_s for rep in reports]) * 1e-3
         f_dist = np.array([rep.f_dist_n for rep in reports])
-        # speed of the pose from every unit's speed (all still measure), least squares
-        qd = self._qd_pinv @ v_units
+        # speed of the pose: from the pose itself, or from every unit's speed (LS)
+        if self._speed_from_pose:
+            # backward difference of the triple-beam pose: 0.45 um/s noise at 1 kHz, half a
+            # tick of delay; the units' EKF speeds are worse on the platform (docs/platform.md)
+            qd = np.zeros(3) if self._q_prev is None else (q - self._q_prev) / self.ts
+            self._q_prev = q.copy()
+        else:
+            qd = self._qd_pinv @ v_units
         # integrators (anti-windup from the previous tick's allocation, and while resting)
         integ = (False, False, False) if resting else self.integrating
         self.xi = self.xi + self.ts * (r - q) * np.asarray(integ, dtype=float)

@@ -182,6 +182,9 @@ class CoordinatorConfig:
     speed_share_rx: float = quantity("", 0.0, 1.0, "share for rx", lo_open=True)
     speed_share_ry: float = quantity("", 0.0, 1.0, "share for ry", lo_open=True)
     profile_omega_c_rad_s: float = quantity("rad/s", 0.1, 1e4, "setpoint filter corner (4.4)")
+    speed_source: str = choice("pose", "units", doc="pose speed for the LQR and the damping "
+                               "terms: backward difference of the triple-beam pose, or least "
+                               "squares over the units' reported EKF speeds")
     z: DofLqrConfig
     rx: DofLqrConfig
     ry: DofLqrConfig

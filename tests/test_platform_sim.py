@@ -241,6 +241,13 @@ def test_platform_hold_short_run_meets_the_targets(cfg3: PlatformConfig) -> None
     assert len(m["unit_coil_current_mean_ua"]) == 3 and len(m["unit_pressure_bar"]) == 3
     assert all(0.3 < p < 0.6 for p in m["unit_pressure_bar"])
     assert "qp_solve_s" not in res.record.signals  # wall-clock data stays out of the record
+    # the pose speed from the triple beam beats the units' EKF speeds (docs/platform.md)
+    units = dataclasses.replace(cfg3, coordinator=dataclasses.replace(
+        cfg3.coordinator, speed_source="units"))
+    m_units = _scenario("platform-hold", units, 1.5).metrics
+    assert m_units["z_ss_p2p_nm"] <= 10.0
+    assert m["z_ss_std_nm"] < 0.5 * m_units["z_ss_std_nm"]
+    assert m["rx_ss_std_nrad"] < 0.5 * m_units["rx_ss_std_nrad"]
 
 
 def test_unit_out_removes_the_column_in_one_tick_and_holds_z(cfg3: PlatformConfig) -> None:
