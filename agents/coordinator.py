@@ -54,6 +54,9 @@ from lau_platform.platform_params import DofLqrConfig, PlatformConfig
 
 #: State scaling of the LQR design (4.70): m -> nm, rad -> nrad.
 LQR_SCALE = 1e9
+#: Time constant (s) of the null-space hand-over after a bumpless start (N > 3): slow against
+#: the 3 Hz frequency split, so the pressures, not the coils, take it.
+NULL_HANDOVER_S = 1.0
 
 
 def design_lqr_integrator(a_damp: float, ts_s: float, w: DofLqrConfig,
@@ -155,6 +158,8 @@ class Coordinator:
         self.b_all = self.model_full.b_full
         self._qd_pinv = np.linalg.pinv(self.b_all.T)  # pose speed from unit speeds (LS)
         self._speed_from_pose = cfg.coordinator.speed_source == "pose"
+        self._ref_offset: np.ndarray | None = None   # null-space hand-over (bumpless_start)
+        self._handover_decay = math.exp(-self.ts / NULL_HANDOVER_S)
         self._q_prev: np.ndarray | None = None
         # damping in generalised coordinates, D = B C B^T, and the diagonal the LQR keeps
         self.d_gen = (self.b_all * cfg.plant.c_damp_n_s_m) @ self.b_all.T
@@ -239,6 +244,15 @@ class Coordinator:
         self.f_prev = f.copy()
         v = np.linalg.lstsq(self.body.m_q, self.b_all @ f + self.g_comp, rcond=None)[0]
         self.xi = -v / (self.k[:, 2] * LQR_SCALE)
+        # N > 3: the measured split may differ from the preferred one in B's null space; hand
+        # that part over slowly (time constant NULL_HANDOVER_S) so that the coils, which take
+        # every fast force change, do not carry a step in it
+        b = self.model.b
+        a = self.model.active
+        null = np.eye(a.size) - np.linalg.pinv(b) @ b
+        off = np.zeros(self.n)
+        off[a] = null @ (f[a] - (self._share @ (-self.g_comp))[a])
+        self._ref_offset = off if np.any(np.abs(off) > 1e-12) else None  # N = 3: no null space
 
     def set_target(self, z_m: float | None = None, rx_rad: float | None = None,
                    ry_rad: float | None = None) -> None:
@@ -317,6 +331,11 @@ class Coordinator:
         tau_alloc = tau_c - self.b_all[:, out] @ self.f_held[out]
         f_min, f_max = force_limits(x_mm, self.ranges, self.coil_ok)
         f_ref = self._share @ (-self.g_comp - self.b_all[:, out] @ self.f_held[out])
+        if self._ref_offset is not None:
+            f_ref = f_ref + self._ref_offset
+            self._ref_offset = self._ref_offset * self._handover_decay
+            if not np.any(np.abs(self._ref_offset) > 1e-12):
+                self._ref_offset = None
         res = self.allocator.allocate(tau_alloc, self.f_prev, f_min, f_max, f_ref)
         f_cmd = res.f.copy()
         f_cmd[out] = self.f_held[out]

@@ -269,3 +269,22 @@ def test_four_unit_platform_allocates_exactly() -> None:
     loop.run(2500)
     np.testing.assert_allclose(loop.log[-1][0], [2.5e-3, 10e-6, 0.0], atol=1e-9)
     assert np.max(np.abs(loop.log[-1][2].allocation.unallocated)) < 1e-6
+
+
+def test_bumpless_start_hands_the_null_space_split_over_slowly() -> None:
+    cfg4 = load_bench_config(str(CFG4))
+    c = Coordinator(cfg4)
+    b = c.b_all
+    null = np.eye(4) - np.linalg.pinv(b) @ b
+    f_ref = c.model.static_load_share(-c.g_comp)
+    f0 = f_ref + 0.05 * null @ np.array([1.0, -1.0, 1.0, -1.0])
+    assert np.max(np.abs(null @ (f0 - f_ref))) > 0.04
+    c.set_target(z_m=2.5e-3, rx_rad=0.0, ry_rad=0.0)
+    c.bumpless_start(f0)
+    reps = [UnitReport(2.5, 0.0, 0.0)] * 4
+    first = c.tick([2.5e-3, 0.0, 0.0], reps).f_cmd
+    # no step in the null space on the first tick (the wrench part is B f0 already)
+    assert np.max(np.abs(null @ (first - f0))) < 1e-3 * 0.05 + 1e-9
+    for _ in range(5000):  # 5 s = 5 time constants
+        last = c.tick([2.5e-3, 0.0, 0.0], reps).f_cmd
+    assert np.max(np.abs(null @ (last - f_ref))) < 0.01 * 0.05
