@@ -84,7 +84,7 @@ def ping(ep: str, how: str, prio: str, express: bool, cc: str, lowlat: bool, n: 
     _sub, q = _receiver(s, "bench/pong", how)
     ml: queue.SimpleQueue = queue.SimpleQueue()
     listener = pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
-    while not pub.matching_status:
+    while not pub.matching_status.matching:
         ml.get(timeout=10)
     lat = []
     payload = bytes(48)
@@ -163,32 +163,46 @@ def bench_queryable_drop(tmp: str) -> dict:
 
 
 def bench_put_after_subscribe(tmp: str, trials: int) -> dict:
-    a = _open([f"unixsock-stream/{tmp}/m.sock"], [])
-    b = _open([], [f"unixsock-stream/{tmp}/m.sock"])
+    """Publisher in session b, then a subscriber in peer session a, then one put.
+
+    ``put_at_once``: put right after ``declare_subscriber`` returned; ``wait_matching``: first
+    wait until the publisher's matching listener reports ``MatchingStatus.matching``. Note:
+    ``Publisher.matching_status`` is a ``MatchingStatus`` object, always truthy; the earlier
+    version of this probe tested ``while not pub.matching_status`` and so never waited.
+    """
     res = {}
-    for mode in ("put_at_once", "wait_matching"):
-        lost = 0
-        for i in range(trials):
-            key = f"bench/m/{mode}/{i}"
-            pub = b.declare_publisher(key)
-            ml: queue.SimpleQueue = queue.SimpleQueue()
-            lis = pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
-            got: queue.SimpleQueue = queue.SimpleQueue()
-            sub = a.declare_subscriber(key, zenoh.handlers.Callback(got.put))
-            if mode == "wait_matching":
-                while not pub.matching_status:
-                    ml.get(timeout=5)
-            pub.put(b"1")
-            try:
-                got.get(timeout=0.2)
-            except queue.Empty:
-                lost += 1
-            lis.undeclare()
-            sub.undeclare()
-            pub.undeclare()
-        res[mode] = f"{lost}/{trials} lost"
-    a.close()
-    b.close()
+    for lowlat in (False, True):
+        tr = "lowlatency" if lowlat else "qos"
+        ep = f"unixsock-stream/{tmp}/m{int(lowlat)}.sock"
+        a = _open([ep], [], lowlat)
+        b = _open([], [ep], lowlat)
+        for mode in ("put_at_once", "wait_matching"):
+            lost = 0
+            waits = []
+            for i in range(trials):
+                key = f"bench/m/{tr}/{mode}/{i}"
+                pub = b.declare_publisher(key)
+                ml: queue.SimpleQueue = queue.SimpleQueue()
+                lis = pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
+                got: queue.SimpleQueue = queue.SimpleQueue()
+                sub = a.declare_subscriber(key, zenoh.handlers.Callback(got.put))
+                t0 = time.perf_counter()
+                if mode == "wait_matching":
+                    while not pub.matching_status.matching:
+                        ml.get(timeout=5)
+                waits.append(time.perf_counter() - t0)
+                pub.put(b"1")
+                try:
+                    got.get(timeout=0.2)
+                except queue.Empty:
+                    lost += 1
+                lis.undeclare()
+                sub.undeclare()
+                pub.undeclare()
+            res[f"{tr} {mode}"] = (f"{lost}/{trials} lost, wait p50 "
+                                   f"{np.median(waits) * 1e3:.2f} ms max {max(waits) * 1e3:.2f} ms")
+        a.close()
+        b.close()
     return res
 
 
@@ -307,8 +321,8 @@ def main() -> None:
         print(f"  get latency, queryable with `with query:` {qd['with_query']:.2f} ms, "
               f"without dropping the query {qd['no_drop']:.1f} ms")
         pm = bench_put_after_subscribe(tmp, 50)
-        print(f"  put right after the peer's declare_subscriber: {pm['put_at_once']}; "
-              f"after waiting for matching: {pm['wait_matching']}")
+        for k, v in pm.items():
+            print(f"  put after the peer's declare_subscriber, {k}: {v}")
         lv = bench_liveliness(tmp)
         print(f"  liveliness DELETE after SIGKILL {lv['SIGKILL']}, after SIGSTOP {lv['SIGSTOP']}"
               " (lease 1000 ms)")

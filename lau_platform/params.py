@@ -355,6 +355,10 @@ class ZenohConfig:
     congestion_control: str = choice("block", "drop", doc="what a full queue does to a frame",
                                      default="block")
     lowlatency: bool = True   # Zenoh low-latency unicast transport (disables QoS/priorities)
+    estimate_every_ticks: int = quantity(
+        "ticks", 1, 100000, "an agent publishes an ESTIMATE frame on ticks k with k % this == 0 "
+        "(10 = 1 kHz at Ts = 0.1 ms, the coordinator rate); records use the agent's signal log",
+        default=10)
 
     def validate(self, prefix: str, source: str | None) -> None:
         from lau_platform.transport.session import check_endpoint

@@ -8,6 +8,7 @@ and in the ``meta_json`` / ``units`` variables (mat).
 
 from __future__ import annotations
 
+import io
 import json
 import re
 from collections.abc import Mapping
@@ -72,15 +73,32 @@ class Record:
             np.savez_compressed(out[0], __meta__=np.array(meta_json), **self.signals)
             if mat:
                 out.append(stem.with_suffix(".mat"))
-                scipy.io.savemat(
-                    out[1],
+                out[1].write_bytes(_mat_bytes(
                     {**self.signals, "meta_json": meta_json,
-                     "units": {k: v for k, v in self.units.items()}},
-                    do_compression=True,
-                )
+                     "units": {k: v for k, v in self.units.items()}}))
         except OSError as exc:
             raise RecordError(f"cannot write record {stem}: {exc}") from exc
         return out
+
+
+#: Fixed descriptive text of the 128-byte MAT v5 header (116 bytes, space-padded as MATLAB
+#: writes it). scipy puts ``time.asctime()`` there, which made identical runs differ.
+MAT_HEADER_TEXT = f"MATLAB 5.0 MAT-file, Platform: lau_platform {__version__}".encode("ascii")
+_MAT_TEXT_BYTES = 116
+
+
+def _mat_bytes(variables: Mapping[str, Any]) -> bytes:
+    """MATLAB v5 file contents, bit-reproducible: scipy's bytes with a fixed header text.
+
+    The rest of scipy's output is deterministic (variables in dict order, zlib compression),
+    so only the description field (bytes 0-115) is replaced; the version and endian fields
+    (bytes 124-127) and the subsystem offset (116-123) stay as scipy wrote them.
+    """
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, dict(variables), do_compression=True)
+    data = bytearray(buf.getvalue())
+    data[:_MAT_TEXT_BYTES] = MAT_HEADER_TEXT.ljust(_MAT_TEXT_BYTES, b" ")
+    return bytes(data)
 
 
 def load_record(path: str | Path) -> Record:

@@ -21,7 +21,7 @@ bit; nothing here depends on wall-clock time.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -54,13 +54,46 @@ TRUTH_FIELDS: tuple[tuple[str, str, float, str], ...] = (
 )
 
 
+def truth_fields_of(plant: PlantLike) -> list[tuple[str, str, float, str]]:
+    """The :data:`TRUTH_FIELDS` this plant's truth provides (recorded in that order)."""
+    probe = plant.truth()
+    return [f for f in TRUTH_FIELDS if hasattr(probe, f[1])]
+
+
+def add_lockstep_signals(record: Record, ts_s: float,
+                         truth_fields: Sequence[tuple[str, str, float, str]],
+                         frames: Sequence[tuple[float, bool, float, float]],
+                         truths: Sequence[tuple[float, ...]], sigs: Sequence[tuple[float, ...]],
+                         applied: Sequence[tuple[float, float]]) -> Record:
+    """Add the per-tick logs of a lockstep run to ``record`` (item 7 of the module doc).
+
+    Shared by the in-process and the distributed runner, so both write the same signals with
+    the same names, units, dtypes and order; ``len(frames)`` is the number of ticks.
+    """
+    n = len(frames)
+    record.add("t_s", np.arange(n) * ts_s, "s")
+    fr = np.array(frames, dtype=float).reshape(n, 4)
+    for j, (name, unit) in enumerate((("x_ifm_nm", "nm"), ("ifm_fault", "bool"),
+                                      ("x_enc_um", "um"), ("p_sensor_bar", "bar"))):
+        record.add(name, fr[:, j], unit)
+    tr_a = np.array(truths, dtype=float).reshape(n, len(truth_fields))
+    for j, (name, _, scale, unit) in enumerate(truth_fields):
+        record.add(name, tr_a[:, j] * scale, unit)
+    sg = np.array(sigs, dtype=float).reshape(n, len(SIGNALS))
+    for j, (name, unit) in enumerate(SIGNALS):
+        record.add(name, sg[:, j], unit)
+    ap = np.array(applied, dtype=float).reshape(n, 2)
+    record.add("applied_pressure_bar", ap[:, 0], "bar")
+    record.add("applied_current_ma", ap[:, 1], "mA")
+    return record
+
+
 def run_lockstep(plant: PlantLike, agent: LauAgent, n_ticks: int, record: Record, *,
                  delay_ticks: int = 0, schedule: Mapping[int, Action] | None = None,
                  progress: Callable[[int], None] | None = None) -> Record:
     """Run ``n_ticks`` ticks (see module doc) and add every signal to ``record``."""
     schedule = schedule or {}
-    probe = plant.truth()
-    truth_fields = [f for f in TRUTH_FIELDS if hasattr(probe, f[1])]
+    truth_fields = truth_fields_of(plant)
     frames: list[tuple[float, bool, float, float]] = []
     truths: list[tuple[float, ...]] = []
     sigs: list[tuple[float, ...]] = []
@@ -87,19 +120,5 @@ def run_lockstep(plant: PlantLike, agent: LauAgent, n_ticks: int, record: Record
         applied_log.append((applied.pressure_bar, applied.current_ma))
         if progress is not None and k % 10000 == 0:
             progress(k)
-    ts = plant.ts_s
-    record.add("t_s", np.arange(n_ticks) * ts, "s")
-    fr = np.array(frames, dtype=float).reshape(n_ticks, 4)
-    for j, (name, unit) in enumerate((("x_ifm_nm", "nm"), ("ifm_fault", "bool"),
-                                      ("x_enc_um", "um"), ("p_sensor_bar", "bar"))):
-        record.add(name, fr[:, j], unit)
-    tr_a = np.array(truths, dtype=float).reshape(n_ticks, len(truth_fields))
-    for j, (name, _, scale, unit) in enumerate(truth_fields):
-        record.add(name, tr_a[:, j] * scale, unit)
-    sg = np.array(sigs, dtype=float).reshape(n_ticks, len(SIGNALS))
-    for j, (name, unit) in enumerate(SIGNALS):
-        record.add(name, sg[:, j], unit)
-    ap = np.array(applied_log, dtype=float).reshape(n_ticks, 2)
-    record.add("applied_pressure_bar", ap[:, 0], "bar")
-    record.add("applied_current_ma", ap[:, 1], "mA")
-    return record
+    return add_lockstep_signals(record, plant.ts_s, truth_fields, frames, truths, sigs,
+                                applied_log)

@@ -280,3 +280,54 @@ def test_programs_refuse_bad_endpoints_in_one_line() -> None:
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "--zenoh-connect: expected an endpoint" in proc.stderr
     assert sys.executable
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_realtime_paces_to_the_wall_clock_and_reports_its_misses(bench: BenchConfig,
+                                                                 hub_dir: Path,
+                                                                 delay: int) -> None:
+    """``--realtime``: tick k starts no earlier than t0 + k Ts; a command that is not there by
+    the end of its tick is a deadline miss (the last command is applied), never a wait for the
+    lockstep timeout (5 s here); the counts reach the stats and the telemetry."""
+    cfg = _cfg(bench, hub_dir, delay)
+    n = 300                                  # 30 ms at 10 kHz
+    ts = cfg.simulation.ts_s
+    with distributed_sim(cfg, ["unit0"], tuning=TUNING) as sim:
+        remote = RemoteAgent(sim, "unit0")
+        remote.set_setpoint_mm(2.5)
+        rec = Record("t", cfg.meta.seed, {})
+        stats = run_lockstep_distributed(_plant(cfg), sim, remote, n, rec, delay_ticks=delay,
+                                         realtime=True)
+        tel = {t["role"]: t for t in query_telemetry(sim.session,
+                                                     Keys("bench").all_telemetry, 5.0)}
+    assert stats["realtime"] is True and stats["ticks"] == n
+    assert stats["wall_s"] >= (n - 1) * ts          # paced: never faster than the clock
+    # A miss costs at most the rest of its tick: far below one 5 s lockstep timeout.
+    assert stats["wall_s"] < 4.0, stats
+    assert 0 <= stats["deadline_misses"] <= n
+    assert stats["deadline_misses"] == sim.counters.deadline_misses
+    assert stats["deadline_misses"] == sim.deadline_misses_by_unit["unit0"]
+    assert tel["sim"]["realtime"] is True
+    assert tel["sim"]["counters"]["deadline_misses"] == stats["deadline_misses"]
+    # Late commands are rejected as stale, they never reach the plant out of order.
+    assert sim.counters.rejected <= stats["deadline_misses"]
+    assert rec["applied_pressure_bar"].shape == (n,)
+    assert np.isfinite(rec["x_hat_nm"]).all()        # the agent's log arrived complete
+    print(f"realtime delay={delay}: {stats['deadline_misses']} misses, "
+          f"{stats['overruns']} overruns in {n} ticks")
+
+
+def test_signal_log_requests_are_checked(bench: BenchConfig, hub_dir: Path) -> None:
+    """A fetch before start or an unknown op is refused with a reason (and counted)."""
+    from lau_platform.errors import UsageError
+    from lau_platform.transport.sim_node import _log_request
+
+    cfg = _cfg(bench, hub_dir)
+    keys = Keys(cfg.meta.platform)
+    with distributed_sim(cfg, ["unit0"], tuning=TUNING) as sim:
+        with pytest.raises(UsageError, match="expected a started log"):
+            _log_request(sim.session, keys, "unit0", {"op": "fetch"}, 5.0)
+        with pytest.raises(UsageError, match="expected op 'start' or 'fetch'"):
+            _log_request(sim.session, keys, "unit0", {"op": "erase"}, 5.0)
+        tel = {t["role"]: t for t in query_telemetry(sim.session, keys.all_telemetry, 5.0)}
+    assert tel["agent"]["counters"]["rejected_by_kind"] == {"log": 2}

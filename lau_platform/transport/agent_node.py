@@ -6,6 +6,14 @@ reply that says why nothing moved. Everything that reaches the controller passes
 single main-loop thread, in arrival order: sensor frames and setpoint requests share one queue,
 so a setpoint acknowledged before tick k's frame was sent is in force at tick k (this is what
 makes distributed runs with setpoint schedules deterministic).
+
+Per tick only the ACTUATOR frame is required; the ESTIMATE stream is decimated
+(``zenoh.estimate_every_ticks``, default every 10th tick = 1 kHz, what a coordinator or a
+monitor needs). A recording simulator asks for the agent's *signal log* instead: ``{"op":
+"start"}`` on ``proc/agent/<unit>/log`` before the clock starts, ``{"op": "fetch"}`` after the
+last tick; the agent keeps every tick's :data:`~lau_platform.transport.codec.ESTIMATE_FIELDS`
+in a compact float64 array and replies with LOG frames. This halves the per-tick messages of
+a recorded run (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -14,7 +22,9 @@ import contextlib
 import logging
 import queue
 import re
+import sys
 import threading
+from array import array
 from typing import Any, Protocol
 
 import zenoh
@@ -77,6 +87,10 @@ class AgentNode(Node):
         self.gaps = 0
         self.setpoints_accepted = 0
         self.setpoints_refused = 0
+        self._est_every = int(zc.estimate_every_ticks)
+        self._log: array | None = None      # float64 rows of ESTIMATE_FIELDS, from _log_first
+        self._log_first = 0
+        self._n_fields = len(codec.ESTIMATE_FIELDS)
         self._inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
                "congestion_control": congestion_of(zc.congestion_control)}
@@ -86,6 +100,8 @@ class AgentNode(Node):
             keys.estimate(unit), encoding=codec.ENCODING_FRAME, **qos)
         self._setpoint_q = session.declare_queryable(
             keys.setpoint(unit), zenoh.handlers.Callback(self._on_setpoint))
+        self._log_q = session.declare_queryable(
+            keys.signal_log("agent", unit), zenoh.handlers.Callback(self._on_log))
         self._sensor_sub = session.declare_subscriber(
             keys.sensor(unit), direct_callback(self._on_sensor))
         self.state = "waiting"
@@ -96,6 +112,9 @@ class AgentNode(Node):
 
     def _on_setpoint(self, query: zenoh.Query) -> None:
         self._inbox.put(("setpoint", query))
+
+    def _on_log(self, query: zenoh.Query) -> None:
+        self._inbox.put(("log", query))
 
     def extra_telemetry(self) -> dict[str, Any]:
         out: dict[str, Any] = {"unit": self.unit, "frame_gaps": self.gaps,
@@ -126,10 +145,63 @@ class AgentNode(Node):
         cmd = self.agent.tick(frame)
         if cmd.tick != frame.tick:  # the controller answers for the frame it was given
             cmd = ActuatorCommand(frame.tick, cmd.pressure_bar, cmd.current_ma)
+        values = self.agent.signal_values()
+        log_ = self._log
+        if log_ is not None:
+            # A skipped tick (gap) repeats the last values, as a sample-and-hold would.
+            missing = frame.tick - self._log_first - len(log_) // self._n_fields
+            if missing > 0 and len(log_):
+                log_.extend(log_[-self._n_fields:] * missing)
+            log_.extend(values)
         self._act_pub.put(codec.encode_actuator(self.unit, cmd))
-        self._est_pub.put(codec.encode_estimate(self.unit, frame.tick,
-                                                self.agent.signal_values()))
-        self.counters.published += 2
+        self.counters.published += 1
+        if frame.tick % self._est_every == 0:
+            self._est_pub.put(codec.encode_estimate(self.unit, frame.tick, values))
+            self.counters.published += 1
+
+    def handle_log(self, query: zenoh.Query) -> None:
+        """``{"op": "start"}``: log from the next tick on; ``{"op": "fetch"}``: reply with the
+        log as LOG frames (several replies of at most LOG_CHUNK_TICKS ticks), then drop it."""
+        key = self.keys.signal_log("agent", self.unit)
+        with query:
+            try:
+                req = codec.decode_json_object(query.payload.to_bytes() if query.payload
+                                               else None, "signal-log request")
+                op = req.get("op")
+                if op not in ("start", "fetch"):
+                    raise FrameError(f"signal-log request: expected op 'start' or 'fetch', "
+                                     f"got {op!r}")
+                if op == "fetch" and self._log is None:
+                    raise FrameError("signal-log fetch: expected a started log, got none "
+                                     "(send {\"op\": \"start\"} before the run)")
+            except FrameError as exc:
+                self.reject("log", exc)
+                query.reply_err(codec.encode_json({"ok": False, "unit": self.unit,
+                                                   "error": str(exc)}),
+                                encoding=codec.ENCODING_JSON)
+                return
+            if op == "start":
+                self._log = array("d")
+                self._log_first = self.last_tick + 1
+                query.reply(key, codec.encode_json({"ok": True, "unit": self.unit,
+                                                    "from_tick": self._log_first}),
+                            encoding=codec.ENCODING_JSON)
+                return
+            log_ = self._log or array("d")   # not None (checked above); may be empty
+            self._log = None
+            if sys.byteorder != "little":
+                log_.byteswap()
+            nf = self._n_fields
+            n = len(log_) // nf
+            step = codec.LOG_CHUNK_TICKS
+            for a in range(0, n, step):
+                b = min(n, a + step)
+                query.reply(key, codec.encode_log(self.unit, self._log_first + a,
+                                                  log_[a * nf:b * nf].tobytes()),
+                            encoding=codec.ENCODING_FRAME)
+            if n == 0:
+                query.reply(key, codec.encode_log(self.unit, self._log_first, b""),
+                            encoding=codec.ENCODING_FRAME)
 
     def handle_setpoint(self, query: zenoh.Query) -> None:
         with query:  # always finalised, whatever the outcome
@@ -172,11 +244,14 @@ class AgentNode(Node):
                 handled += 1
                 if max_ticks is not None and handled >= max_ticks:
                     return
-            else:
+            elif kind == "setpoint":
                 self.handle_setpoint(item)
+            else:
+                self.handle_log(item)
 
     def close(self) -> None:
-        for ent in (self._sensor_sub, self._setpoint_q, self._act_pub, self._est_pub):
+        for ent in (self._sensor_sub, self._setpoint_q, self._log_q, self._act_pub,
+                    self._est_pub):
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
         super().close()

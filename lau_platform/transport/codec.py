@@ -34,7 +34,9 @@ SCHEMA_VERSION = 1
 KIND_SENSOR = 1
 KIND_ACTUATOR = 2
 KIND_ESTIMATE = 3
-KIND_NAMES = {KIND_SENSOR: "sensor", KIND_ACTUATOR: "actuator", KIND_ESTIMATE: "estimate"}
+KIND_LOG = 4
+KIND_NAMES = {KIND_SENSOR: "sensor", KIND_ACTUATOR: "actuator", KIND_ESTIMATE: "estimate",
+              KIND_LOG: "log"}
 UNIT_ID_BYTES = 8
 
 _HEADER = struct.Struct("<2sBB8sQ")
@@ -99,7 +101,43 @@ def encode_estimate(unit: str, tick: int, values: tuple[float, ...] | list[float
     return _ESTIMATE.pack(MAGIC, SCHEMA_VERSION, KIND_ESTIMATE, _unit_bytes(unit), tick, *values)
 
 
+#: LOG frame: header (tick = first tick), uint32 count, then count rows of ESTIMATE_FIELDS.
+_LOG_HEAD = struct.Struct("<2sBB8sQI")
+_ROW_BYTES = 8 * len(ESTIMATE_FIELDS)
+#: Ticks per LOG reply (43 kB): Zenoh's low-latency transport does not fragment, so a message
+#: must fit one batch (64 kB); a long run's log travels as many replies.
+LOG_CHUNK_TICKS = 256
+
+
+def encode_log(unit: str, first_tick: int, rows: bytes) -> bytes:
+    """LOG frame: ``rows`` = float64 rows of :data:`ESTIMATE_FIELDS` (native little-endian)."""
+    if len(rows) % _ROW_BYTES:
+        raise FrameError(f"log: expected a multiple of {_ROW_BYTES} bytes, got {len(rows)}")
+    return _LOG_HEAD.pack(MAGIC, SCHEMA_VERSION, KIND_LOG, _unit_bytes(unit), first_tick,
+                          len(rows) // _ROW_BYTES) + rows
+
+
+def decode_log(data: bytes, unit: str | None = None) -> tuple[int, bytes]:
+    """``(first_tick, rows)`` of a LOG frame; FrameError if it is not a valid one."""
+    if len(data) < _LOG_HEAD.size:
+        raise FrameError(f"log frame: expected at least {_LOG_HEAD.size} bytes, got {len(data)}")
+    *_, tick, count = _LOG_HEAD.unpack_from(data)
+    _check_header(data, KIND_LOG, _LOG_HEAD.size + count * _ROW_BYTES, unit)
+    return tick, bytes(data[_LOG_HEAD.size:])
+
+
+_PREFIX_CACHE: dict[tuple[int, str], bytes] = {}
+
+
 def _check_header(data: bytes, kind: int, size: int, unit: str | None) -> str:
+    if unit is not None:
+        # Fast path (10 kHz): the first 12 bytes of a valid frame for a known unit are fixed.
+        prefix = _PREFIX_CACHE.get((kind, unit))
+        if prefix is None:
+            prefix = MAGIC + bytes((SCHEMA_VERSION, kind)) + _unit_bytes(unit)
+            _PREFIX_CACHE[(kind, unit)] = prefix
+        if len(data) == size and data[:12] == prefix:
+            return unit
     if len(data) < HEADER_SIZE:
         raise FrameError(f"frame: expected at least {HEADER_SIZE} header bytes, got {len(data)}")
     magic, version, got_kind, unit_raw, _tick = _HEADER.unpack_from(data)
@@ -131,7 +169,10 @@ def decode_sensor(data: bytes, unit: str | None = None) -> tuple[str, SensorFram
     """``(unit, SensorFrame)`` from a SENSOR frame; FrameError if it is not a valid one."""
     got_unit = _check_header(data, KIND_SENSOR, _SENSOR.size, unit)
     _, _, _, _, tick, x_ifm, x_enc, p, flags = _SENSOR.unpack(data)
-    _check_finite("sensor", ("x_ifm_nm", "x_enc_um", "p_sensor_bar"), (x_ifm, x_enc, p))
+    # Fast path (10 kHz): a sum of finite values is finite unless it overflows; NaN or inf
+    # anywhere makes it non-finite. Only then look at each value (exact check and message).
+    if not math.isfinite(x_ifm + x_enc + p):
+        _check_finite("sensor", ("x_ifm_nm", "x_enc_um", "p_sensor_bar"), (x_ifm, x_enc, p))
     if flags & ~FLAG_IFM_FAULT:
         raise FrameError(f"sensor frame: expected flags within 0x{FLAG_IFM_FAULT:x}, "
                          f"got 0x{flags:x}")
@@ -142,7 +183,8 @@ def decode_actuator(data: bytes, unit: str | None = None) -> tuple[str, Actuator
     """``(unit, ActuatorCommand)`` from an ACTUATOR frame; FrameError if not a valid one."""
     got_unit = _check_header(data, KIND_ACTUATOR, _ACTUATOR.size, unit)
     _, _, _, _, tick, p, i = _ACTUATOR.unpack(data)
-    _check_finite("actuator", ("pressure_bar", "current_ma"), (p, i))
+    if not math.isfinite(p + i):   # fast path, as in decode_sensor
+        _check_finite("actuator", ("pressure_bar", "current_ma"), (p, i))
     return got_unit, ActuatorCommand(tick, p, i)
 
 

@@ -31,7 +31,7 @@ from agents.lau_agent import SIGNALS
 from lau_platform.config import to_dict
 from lau_platform.errors import TransportError, UsageError
 from lau_platform.records import Record
-from lau_platform.runner import TRUTH_FIELDS, PlantLike
+from lau_platform.runner import PlantLike, add_lockstep_signals, truth_fields_of
 from lau_platform.signals import ActuatorCommand
 from lau_platform.transport import codec
 from lau_platform.transport.keys import Keys
@@ -39,9 +39,6 @@ from lau_platform.transport.session import Endpoints, ZenohSession, endpoints_fo
 from lau_platform.transport.sim_node import SimNode
 
 ROOT = Path(__file__).resolve().parents[2]
-#: How long the simulator waits for the ESTIMATE frame after the ACTUATOR frame of a tick (s);
-#: the agent sends it right after the command, so this is only reached if the agent died.
-_ESTIMATE_WAIT_S = 0.05
 
 
 class RemoteAgent:
@@ -65,19 +62,24 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
                              realtime: bool = False, stop: threading.Event | None = None,
                              progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run ``n_ticks`` over Zenoh with the results of :mod:`lau_platform.runner` and record them
-    (``record=None``: free run, nothing kept; returns transport statistics either way)."""
+    (``record=None``: free run, nothing kept; returns transport statistics either way).
+
+    Per tick only SENSOR and ACTUATOR frames cross the link; the agent's internal signals come
+    from its signal log, fetched once after the last tick (module doc of
+    :mod:`lau_platform.transport.agent_node`).
+    """
     schedule = schedule or {}
     unit = remote.unit
-    probe = plant.truth()
-    truth_fields = [f for f in TRUTH_FIELDS if hasattr(probe, f[1])]
+    truth_fields = truth_fields_of(plant)
     attrs = [f[1] for f in truth_fields]
     frames: list[tuple[float, bool, float, float]] = []
     truths: list[tuple[float, ...]] = []
-    sigs: list[tuple[float, ...]] = []
     applied_log: list[tuple[float, float]] = []
     prev_hold: dict[str, ActuatorCommand] = {}
     ts = plant.ts_s
     sim.realtime = realtime
+    if record is not None:
+        sim.start_signal_logs()
     sim.state = "running"
     t_wall0 = time.perf_counter()
     n_done = 0
@@ -102,20 +104,14 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
         hold = {unit: ActuatorCommand(frame.tick, frame.p_sensor_bar, 0.0)}
         if delay_ticks == 0:
             applied = sim.collect_commands(frame.tick, hold, deadline)[unit]
-            plant.step(applied)
-            sig: tuple[float, ...] | None = sim.collect_estimates(frame.tick,
-                                                                 _ESTIMATE_WAIT_S)[unit]
+        elif k == 0:
+            applied = hold[unit]
         else:
             # Frame k is already on its way while we wait for command k-1, which is all that
             # step k needs: the agent always has the next frame queued (pipeline depth 2).
-            if k == 0:
-                applied = hold[unit]
-                sig = None
-            else:
-                applied = sim.collect_commands(frame.tick - 1, prev_hold, deadline)[unit]
-                sig = sim.collect_estimates(frame.tick - 1, _ESTIMATE_WAIT_S)[unit]
-            prev_hold = hold
-            plant.step(applied)
+            applied = sim.collect_commands(frame.tick - 1, prev_hold, deadline)[unit]
+        prev_hold = hold
+        plant.step(applied)
         n_done += 1
         if progress is not None and k % 10000 == 0:
             progress(k)
@@ -123,19 +119,15 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
             continue
         frames.append((frame.x_ifm_nm, frame.ifm_fault, frame.x_enc_um, frame.p_sensor_bar))
         truths.append(tuple(getattr(tr, a) for a in attrs))
-        if sig is not None:
-            sigs.append(sig)
         applied_log.append((applied.pressure_bar, applied.current_ma))
     if delay_ticks and n_done:
-        # The last tick's command is never applied, but its signals belong to the record.
+        # The last tick's command is never applied; waiting for it means the agent has
+        # handled (and logged) every frame before the log is fetched.
         sim.collect_commands(n_done - 1, prev_hold)
-        last_sig = sim.collect_estimates(n_done - 1, _ESTIMATE_WAIT_S)[unit]
-        if record is not None:
-            sigs.append(last_sig)
     sim.tick = n_done
     sim.state = "finished"
     wall = time.perf_counter() - t_wall0
-    stats = {
+    stats: dict[str, Any] = {
         "kind": "zenoh", "ticks": n_done, "wall_s": wall,
         "real_time_factor": (n_done * ts / wall) if wall > 0 else None,
         "deadline_misses": sim.counters.deadline_misses,
@@ -144,21 +136,12 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
     }
     if record is None:
         return stats
-    n = n_done
-    record.add("t_s", np.arange(n) * ts, "s")
-    fr = np.array(frames, dtype=float).reshape(n, 4)
-    for j, (name, unit_s) in enumerate((("x_ifm_nm", "nm"), ("ifm_fault", "bool"),
-                                        ("x_enc_um", "um"), ("p_sensor_bar", "bar"))):
-        record.add(name, fr[:, j], unit_s)
-    tr_a = np.array(truths, dtype=float).reshape(n, len(truth_fields))
-    for j, (name, _, scale, unit_s) in enumerate(truth_fields):
-        record.add(name, tr_a[:, j] * scale, unit_s)
-    sg = np.array(sigs, dtype=float).reshape(n, len(SIGNALS))
-    for j, (name, unit_s) in enumerate(SIGNALS):
-        record.add(name, sg[:, j], unit_s)
-    ap = np.array(applied_log, dtype=float).reshape(n, 2)
-    record.add("applied_pressure_bar", ap[:, 0], "bar")
-    record.add("applied_current_ma", ap[:, 1], "mA")
+    sigs = sim.fetch_signal_log(unit, n_done)
+    if sigs is None:
+        # Keep what the simulator has (plant, frames, commands); the agent's part is unknown.
+        sigs = np.full((n_done, len(SIGNALS)), np.nan)
+        stats["signal_log"] = f"missing for {unit} (agent signals are NaN)"
+    add_lockstep_signals(record, ts, truth_fields, frames, truths, sigs, applied_log)
     record.meta["transport"] = stats
     return stats
 

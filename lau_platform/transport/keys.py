@@ -10,6 +10,7 @@ may write (a later issue enforces it)::
     lau/<platform>/unit/<unit>/force       coordinator -> agent        reserved (platform issue)
     lau/<platform>/proc/<role>/<id>/telemetry   queryable, JSON reply
     lau/<platform>/proc/<role>/<id>/alive       liveliness token
+    lau/<platform>/proc/<role>/<id>/log         queryable: the process's per-tick signal log
 
 Writers per key: the simulator writes ``unit/*/sensor``; the agent of unit U writes only
 ``unit/U/actuator`` and ``unit/U/estimate``; only the coordinator writes ``unit/*/force``;
@@ -84,6 +85,10 @@ class Keys:
     def telemetry(self, role: str, ident: str) -> str:
         """Telemetry queryable of one process."""
         return f"{self.proc(role, ident)}/telemetry"
+
+    def signal_log(self, role: str, ident: str) -> str:
+        """Signal-log queryable of one process (start / fetch; binary LOG replies)."""
+        return f"{self.proc(role, ident)}/log"
 
     def alive(self, role: str, ident: str) -> str:
         """Liveliness token of one process."""

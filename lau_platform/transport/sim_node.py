@@ -15,6 +15,7 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from lau_platform.errors import FrameError, TransportError, UsageError
@@ -48,13 +49,8 @@ class SimNode(Node):
                 zenoh.handlers.Callback(self._on_matching)))
             self._subs.append(session.declare_subscriber(
                 keys.actuator(u), direct_callback(self._on_frame(codec.KIND_ACTUATOR, u))))
-            self._subs.append(session.declare_subscriber(
-                keys.estimate(u), direct_callback(self._on_frame(codec.KIND_ESTIMATE, u))))
         self.last_cmd: dict[str, ActuatorCommand | None] = {u: None for u in self.units}
-        self.last_est: dict[str, tuple[float, ...]] = {
-            u: (0.0,) * len(codec.ESTIMATE_FIELDS) for u in self.units}
         self._cmd_at: dict[str, ActuatorCommand] = {}
-        self._est_at: dict[str, tuple[float, ...]] = {}
         self.deadline_misses_by_unit = {u: 0 for u in self.units}
         self.wait_s_total = 0.0
         self.realtime = False
@@ -93,8 +89,10 @@ class SimNode(Node):
         missing = self.wait_peers([f"agent/{u}" for u in self.units], timeout_s, stop)
         with self._match:
             while True:
-                unmatched = [u for u, p in self._pubs.items() if not p.matching_status
-                             or not self._setpoint_queriers[u].matching_status]
+                # matching_status is a MatchingStatus object (always truthy): test .matching
+                unmatched = [u for u, p in self._pubs.items()
+                             if not p.matching_status.matching
+                             or not self._setpoint_queriers[u].matching_status.matching]
                 left = deadline - time.monotonic()
                 if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
                     break
@@ -116,23 +114,15 @@ class SimNode(Node):
     def _book(self, kind: int, unit: str, data: bytes, k: int) -> None:
         self.counters.received += 1
         try:
-            if kind == codec.KIND_ACTUATOR:
-                _, cmd = codec.decode_actuator(data, unit)
-                tick = cmd.tick
-            else:
-                est = codec.decode_estimate(data, unit)
-                tick = est.tick
+            _, cmd = codec.decode_actuator(data, unit)
         except FrameError as exc:
             self.reject(codec.KIND_NAMES.get(kind, "frame"), exc)
             return
-        if tick != k:
-            self.reject(codec.KIND_NAMES[kind],
-                        f"{codec.KIND_NAMES[kind]} frame of {unit}: expected tick {k}, got {tick}")
+        if cmd.tick != k:
+            self.reject("actuator", f"actuator frame of {unit}: expected tick {k}, got "
+                                    f"{cmd.tick}")
             return
-        if kind == codec.KIND_ACTUATOR:
-            self._cmd_at[unit] = cmd
-        else:
-            self._est_at[unit] = est.values
+        self._cmd_at[unit] = cmd
 
     def _wait(self, k: int, have: dict[str, Any], deadline: float) -> list[str]:
         """Drain the inbox until every live unit is in ``have`` or ``deadline``; returns the
@@ -180,17 +170,6 @@ class SimNode(Node):
             self.state = "degraded"
         return out
 
-    def collect_estimates(self, k: int, wait_s: float) -> dict[str, tuple[float, ...]]:
-        """The ESTIMATE values of tick k (last known ones for units that sent none in time)."""
-        self._wait(k, self._est_at, time.perf_counter() + wait_s)
-        out = {}
-        for u in self.units:
-            est = self._est_at.pop(u, None)
-            if est is not None:
-                self.last_est[u] = est
-            out[u] = self.last_est[u]
-        return out
-
     def drain(self, k: int) -> None:
         """Book whatever is queued (e.g. late frames) without waiting."""
         while True:
@@ -205,12 +184,63 @@ class SimNode(Node):
         """Send a setpoint to ``unit``'s agent and wait for its reply; UsageError if refused."""
         return send_setpoint(self.session, self.keys, unit, {"r_mm": r_mm}, timeout_s)
 
+    # --- signal logs (records) ---------------------------------------------------------------
+    def start_signal_logs(self, timeout_s: float = 5.0) -> None:
+        """Ask every agent to log its signals from its next tick on (before the clock starts)."""
+        for u in self.units:
+            _log_request(self.session, self.keys, u, {"op": "start"}, timeout_s)
+
+    def fetch_signal_log(self, unit: str, n_ticks: int,
+                         timeout_s: float = 30.0) -> np.ndarray | None:
+        """The agent's signals of ticks 0..n_ticks-1 as an (n_ticks, 21) float64 array, or
+        None (logged) if the agent did not deliver a complete log."""
+        try:
+            replies = _log_request(self.session, self.keys, unit, {"op": "fetch"}, timeout_s)
+            nf = len(codec.ESTIMATE_FIELDS)
+            out = np.full((n_ticks, nf), np.nan)
+            covered = np.zeros(n_ticks, dtype=bool)
+            for data in replies:
+                first, rows = codec.decode_log(data, unit)
+                arr = np.frombuffer(rows, dtype="<f8").reshape(-1, nf)
+                lo, hi = max(first, 0), min(first + len(arr), n_ticks)
+                if hi > lo:
+                    out[lo:hi] = arr[lo - first:hi - first]
+                    covered[lo:hi] = True
+            if not covered.all():
+                raise TransportError(f"unit {unit}: signal log covers "
+                                     f"{int(covered.sum())} of {n_ticks} ticks")
+            return out
+        except (TransportError, UsageError, FrameError) as exc:
+            log.warning("sim: no complete signal log from %s: %s", unit, exc)
+            return None
+
     def close(self) -> None:
         for ent in (*self._matching, *self._subs, *self._pubs.values(),
                     *self._setpoint_queriers.values()):
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
         super().close()
+
+
+def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any],
+                 timeout_s: float) -> list[bytes]:
+    """Query ``unit``'s signal log; the binary replies (JSON ok replies are not returned)."""
+    out: list[bytes] = []
+    answered = False
+    for reply in session.get(keys.signal_log("agent", unit), payload=codec.encode_json(request),
+                             encoding=codec.ENCODING_JSON, timeout=timeout_s,
+                             target=zenoh.QueryTarget.ALL,
+                             consolidation=zenoh.ConsolidationMode.NONE):
+        answered = True
+        if reply.ok is None:
+            raise UsageError(f"unit {unit}: signal-log request refused: "
+                             + reply.err.payload.to_bytes().decode(errors="replace"))
+        if reply.ok.encoding != codec.ENCODING_JSON:
+            out.append(reply.ok.payload.to_bytes())
+    if not answered:
+        raise TransportError(f"unit {unit}: no agent answered on "
+                             f"{keys.signal_log('agent', unit)} within {timeout_s:g} s")
+    return out
 
 
 def send_setpoint(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any] | bytes,
