@@ -148,14 +148,22 @@ def bench_queryable_drop(tmp: str) -> dict:
                     held.append(q)          # never dropped: the querier waits its timeout
         th = threading.Thread(target=serve, daemon=True)
         th.start()
+        # A get sent before the queryable is known is lost too (pitfall 2): wait for matching.
+        querier = b.declare_querier(f"bench/{mode}", timeout=1.0)
+        ml: queue.SimpleQueue = queue.SimpleQueue()
+        lis = querier.declare_matching_listener(zenoh.handlers.Callback(ml.put))
+        while not querier.matching_status.matching:
+            ml.get(timeout=5)
         ts = []
         for _ in range(3):
             t0 = time.perf_counter()
-            r = list(b.get(f"bench/{mode}", timeout=1.0))
+            r = list(querier.get())
             ts.append(time.perf_counter() - t0)
             assert r and r[0].ok is not None
         stop.set()
         th.join()
+        lis.undeclare()
+        querier.undeclare()
         out[mode] = float(np.median(ts) * 1e3)
     a.close()
     b.close()
