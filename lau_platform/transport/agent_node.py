@@ -24,7 +24,9 @@ import queue
 import re
 import sys
 import threading
+import time
 from array import array
+from collections import deque
 from typing import Any, Protocol
 
 import zenoh
@@ -79,7 +81,8 @@ class AgentNode(Node):
     """Zenoh front end of one agent (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, unit: str, agent: AgentLike, *,
-                 zc: Any, ts_s: float) -> None:
+                 zc: Any, ts_s: float, platform_ratio: int | None = None,
+                 initial_force_n: float = 0.0) -> None:
         super().__init__(session, keys, "agent", unit, ts_s=ts_s)
         self.unit = unit
         self.agent = agent
@@ -91,6 +94,18 @@ class AgentNode(Node):
         self._log: array | None = None      # float64 rows of ESTIMATE_FIELDS, from _log_first
         self._log_first = 0
         self._n_fields = len(codec.ESTIMATE_FIELDS)
+        # Platform mode: the coordinator runs every `ratio` ticks; its force command of tick c
+        # (computed from this agent's report of tick c) is in force from tick c + 1 on, as in
+        # lau_platform/platform_runner.py. A frame that needs a command not yet here waits
+        # for it (lockstep), at most zenoh.lockstep_timeout_ms (then: last command, a miss).
+        self._ratio = platform_ratio
+        self._forces: dict[int, float] = {}
+        self._force_tick = -1                 # coordinator tick of the command in force
+        self.force_n = initial_force_n
+        self.force_misses = 0
+        self._backlog: deque[SensorFrame] = deque()   # frames waiting for their command
+        self._pending_deadline = 0.0
+        self._force_timeout_s = zc.lockstep_timeout_ms * 1e-3
         self._inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
                "congestion_control": congestion_of(zc.congestion_control)}
@@ -102,6 +117,13 @@ class AgentNode(Node):
             keys.setpoint(unit), zenoh.handlers.Callback(self._on_setpoint))
         self._log_q = session.declare_queryable(
             keys.signal_log("agent", unit), zenoh.handlers.Callback(self._on_log))
+        self._platform_ents: list[Any] = []
+        if platform_ratio is not None:
+            agent.set_platform_command_n(initial_force_n)  # type: ignore[attr-defined]
+            self._report_pub = session.declare_publisher(
+                keys.report(unit), encoding=codec.ENCODING_FRAME, **qos)
+            self._platform_ents = [self._report_pub, session.declare_subscriber(
+                keys.force(unit), direct_callback(self._on_force))]
         self._sensor_sub = session.declare_subscriber(
             keys.sensor(unit), direct_callback(self._on_sensor))
         self.state = "waiting"
@@ -116,8 +138,15 @@ class AgentNode(Node):
     def _on_log(self, query: zenoh.Query) -> None:
         self._inbox.put(("log", query))
 
+    def _on_force(self, sample: zenoh.Sample) -> None:
+        self._inbox.put(("force", sample.payload.to_bytes()))
+
     def extra_telemetry(self) -> dict[str, Any]:
         out: dict[str, Any] = {"unit": self.unit, "frame_gaps": self.gaps,
+                               "platform": None if self._ratio is None else {
+                                   "coordinator_every_ticks": self._ratio,
+                                   "force_n": self.force_n, "force_tick": self._force_tick,
+                                   "force_misses": self.force_misses},
                                "setpoints": {"accepted": self.setpoints_accepted,
                                              "refused": self.setpoints_refused}}
         try:
@@ -142,6 +171,74 @@ class AgentNode(Node):
         self.last_tick = frame.tick
         self.tick = frame.tick
         self.state = "running"
+        if self._ratio is None:
+            self._run(frame)
+            return
+        self._backlog.append(frame)
+        self._drain()
+
+    def _drain(self) -> None:
+        """Run the queued frames whose force command is here, in tick order."""
+        bl = self._backlog
+        while bl and self._force_ready(bl[0].tick):
+            self._run(bl.popleft())
+            self._pending_deadline = 0.0
+        if bl and not self._pending_deadline:
+            self._pending_deadline = time.perf_counter() + self._force_timeout_s
+
+    def _needed_force_tick(self, k: int) -> int:
+        """Coordinator tick whose command must be in force at agent tick ``k`` (-1: initial)."""
+        return -1 if k == 0 else ((k - 1) // self._ratio) * self._ratio  # type: ignore[operator]
+
+    def _force_ready(self, k: int) -> bool:
+        """Install the command needed at tick ``k`` if it is here; False if still missing."""
+        need = self._needed_force_tick(k)
+        if need <= self._force_tick:
+            return True
+        if need not in self._forces:
+            return False
+        for t in [t for t in self._forces if t <= need]:
+            f = self._forces.pop(t)
+            if t == need:
+                self.force_n = f
+        self._force_tick = need
+        self.agent.set_platform_command_n(self.force_n)  # type: ignore[attr-defined]
+        return True
+
+    def handle_force(self, data: bytes) -> None:
+        self.counters.received += 1
+        try:
+            tick, f = codec.decode_force(data, self.unit)
+        except FrameError as exc:
+            self.reject("force", exc)
+            return
+        if self._ratio is None or tick % self._ratio or tick <= self._force_tick:
+            self.reject("force", f"force frame: expected a new coordinator tick (multiple of "
+                                 f"{self._ratio}, > {self._force_tick}), got {tick}")
+            return
+        if not -100.0 <= f <= 100.0:
+            self.reject("force", f"force frame: expected |f| <= 100 N, got {f!r}")
+            return
+        self._forces[tick] = f
+        self._drain()
+
+    def _force_deadline(self) -> None:
+        """The pending frame's command did not come in time: tick with the last one."""
+        if not self._backlog:
+            return
+        frame = self._backlog.popleft()
+        self._pending_deadline = 0.0
+        self.force_misses += 1
+        self.counters.deadline_misses += 1
+        if self.force_misses <= 10 or self.force_misses % 1000 == 0:
+            log.warning("agent/%s: tick %d: no force command of coordinator tick %d; keeping "
+                        "%.6g N (miss #%d)", self.unit, frame.tick,
+                        self._needed_force_tick(frame.tick), self.force_n, self.force_misses)
+        self._force_tick = self._needed_force_tick(frame.tick)
+        self._run(frame)
+        self._drain()
+
+    def _run(self, frame: SensorFrame) -> None:
         cmd = self.agent.tick(frame)
         if cmd.tick != frame.tick:  # the controller answers for the frame it was given
             cmd = ActuatorCommand(frame.tick, cmd.pressure_bar, cmd.current_ma)
@@ -155,6 +252,10 @@ class AgentNode(Node):
             log_.extend(values)
         self._act_pub.put(codec.encode_actuator(self.unit, cmd))
         self.counters.published += 1
+        if self._ratio is not None and frame.tick % self._ratio == 0:
+            x, v, f_d, fault = self.agent.report()  # type: ignore[attr-defined]
+            self._report_pub.put(codec.encode_report(self.unit, frame.tick, x, v, f_d, fault))
+            self.counters.published += 1
         if frame.tick % self._est_every == 0:
             self._est_pub.put(codec.encode_estimate(self.unit, frame.tick, values))
             self.counters.published += 1
@@ -235,15 +336,23 @@ class AgentNode(Node):
         """Main loop until ``stop`` is set (or ``max_ticks`` frames were handled)."""
         handled = 0
         while not stop.is_set():
+            if self._backlog:
+                timeout = min(0.1, max(0.0, self._pending_deadline - time.perf_counter()))
+            else:
+                timeout = 0.1
             try:
-                kind, item = self._inbox.get(timeout=0.1)
+                kind, item = self._inbox.get(timeout=timeout)
             except queue.Empty:
+                if self._backlog and time.perf_counter() >= self._pending_deadline:
+                    self._force_deadline()
                 continue
             if kind == "sensor":
                 self.handle_sensor(item)
                 handled += 1
-                if max_ticks is not None and handled >= max_ticks:
+                if max_ticks is not None and handled >= max_ticks and not self._backlog:
                     return
+            elif kind == "force":
+                self.handle_force(item)
             elif kind == "setpoint":
                 self.handle_setpoint(item)
             else:
@@ -251,7 +360,7 @@ class AgentNode(Node):
 
     def close(self) -> None:
         for ent in (self._sensor_sub, self._setpoint_q, self._log_q, self._act_pub,
-                    self._est_pub):
+                    self._est_pub, *self._platform_ents):
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
         super().close()

@@ -35,8 +35,11 @@ KIND_SENSOR = 1
 KIND_ACTUATOR = 2
 KIND_ESTIMATE = 3
 KIND_LOG = 4
+KIND_POSE = 5
+KIND_REPORT = 6
+KIND_FORCE = 7
 KIND_NAMES = {KIND_SENSOR: "sensor", KIND_ACTUATOR: "actuator", KIND_ESTIMATE: "estimate",
-              KIND_LOG: "log"}
+              KIND_LOG: "log", KIND_POSE: "pose", KIND_REPORT: "report", KIND_FORCE: "force"}
 UNIT_ID_BYTES = 8
 
 _HEADER = struct.Struct("<2sBB8sQ")
@@ -103,6 +106,64 @@ def encode_estimate(unit: str, tick: int, values: tuple[float, ...] | list[float
     return _ESTIMATE.pack(MAGIC, SCHEMA_VERSION, KIND_ESTIMATE, _unit_bytes(unit), tick, *values)
 
 
+# --- platform frames (issue 5) -----------------------------------------------------------------
+#: POSE (simulator -> coordinator, id "platform"): z m, rx rad, ry rad (triple beam).
+_POSE = struct.Struct("<2sBB8sQddd")
+#: REPORT (agent -> coordinator): x_hat mm, v_hat mm/s, F_d_hat N, flags (bit 0 actuator fault).
+_REPORT = struct.Struct("<2sBB8sQdddI")
+#: FORCE (coordinator -> agent): the unit's force command f_i, N.
+_FORCE = struct.Struct("<2sBB8sQd")
+FLAG_ACTUATOR_FAULT = 0x1
+POSE_ID = "platform"
+
+
+def encode_pose(tick: int, pose: tuple[float, float, float]) -> bytes:
+    """POSE frame of tick ``tick``: ``(z m, rx rad, ry rad)``."""
+    return _POSE.pack(MAGIC, SCHEMA_VERSION, KIND_POSE, _unit_bytes(POSE_ID), tick, *pose)
+
+
+def decode_pose(data: bytes) -> tuple[int, tuple[float, float, float]]:
+    """``(tick, (z, rx, ry))`` of a POSE frame; FrameError if it is not a valid one."""
+    _check_header(data, KIND_POSE, _POSE.size, POSE_ID)
+    *_, tick, z, rx, ry = _POSE.unpack(data)
+    if not math.isfinite(z + rx + ry):
+        _check_finite("pose", ("z_m", "rx_rad", "ry_rad"), (z, rx, ry))
+    return tick, (z, rx, ry)
+
+
+def encode_report(unit: str, tick: int, x_mm: float, v_mm_s: float, f_d_n: float,
+                  fault: bool) -> bytes:
+    """REPORT frame: what the coordinator needs from a unit (agents.coordinator.UnitReport)."""
+    return _REPORT.pack(MAGIC, SCHEMA_VERSION, KIND_REPORT, _unit_bytes(unit), tick, x_mm,
+                        v_mm_s, f_d_n, FLAG_ACTUATOR_FAULT if fault else 0)
+
+
+def decode_report(data: bytes, unit: str) -> tuple[int, tuple[float, float, float, bool]]:
+    """``(tick, (x_mm, v_mm_s, f_d_n, fault))``; FrameError if it is not a valid one."""
+    _check_header(data, KIND_REPORT, _REPORT.size, unit)
+    *_, tick, x, v, f, flags = _REPORT.unpack(data)
+    if not math.isfinite(x + v + f):
+        _check_finite("report", ("x_mm", "v_mm_s", "f_d_n"), (x, v, f))
+    if flags & ~FLAG_ACTUATOR_FAULT:
+        raise FrameError(f"report frame: expected flags within 0x{FLAG_ACTUATOR_FAULT:x}, "
+                         f"got 0x{flags:x}")
+    return tick, (x, v, f, bool(flags & FLAG_ACTUATOR_FAULT))
+
+
+def encode_force(unit: str, tick: int, f_n: float) -> bytes:
+    """FORCE frame: the coordinator's force command of ``tick`` for ``unit`` (N)."""
+    return _FORCE.pack(MAGIC, SCHEMA_VERSION, KIND_FORCE, _unit_bytes(unit), tick, f_n)
+
+
+def decode_force(data: bytes, unit: str) -> tuple[int, float]:
+    """``(tick, f_n)`` of a FORCE frame; FrameError if it is not a valid one."""
+    _check_header(data, KIND_FORCE, _FORCE.size, unit)
+    *_, tick, f = _FORCE.unpack(data)
+    if not math.isfinite(f):
+        raise FrameError(f"force frame: expected a finite f_n, got {f!r}")
+    return tick, f
+
+
 #: LOG frame: header (tick = first tick), uint32 count, then count rows of ESTIMATE_FIELDS.
 _LOG_HEAD = struct.Struct("<2sBB8sQI")
 _ROW_BYTES = 8 * len(ESTIMATE_FIELDS)
@@ -111,20 +172,22 @@ _ROW_BYTES = 8 * len(ESTIMATE_FIELDS)
 LOG_CHUNK_TICKS = 256
 
 
-def encode_log(unit: str, first_tick: int, rows: bytes) -> bytes:
-    """LOG frame: ``rows`` = float64 rows of :data:`ESTIMATE_FIELDS` (native little-endian)."""
-    if len(rows) % _ROW_BYTES:
-        raise FrameError(f"log: expected a multiple of {_ROW_BYTES} bytes, got {len(rows)}")
+def encode_log(unit: str, first_tick: int, rows: bytes, row_bytes: int = _ROW_BYTES) -> bytes:
+    """LOG frame: ``rows`` = little-endian float64 rows of ``row_bytes`` bytes each (default:
+    one row of :data:`ESTIMATE_FIELDS`, an agent's log; the coordinator's rows are longer)."""
+    if len(rows) % row_bytes:
+        raise FrameError(f"log: expected a multiple of {row_bytes} bytes, got {len(rows)}")
     return _LOG_HEAD.pack(MAGIC, SCHEMA_VERSION, KIND_LOG, _unit_bytes(unit), first_tick,
-                          len(rows) // _ROW_BYTES) + rows
+                          len(rows) // row_bytes) + rows
 
 
-def decode_log(data: bytes, unit: str | None = None) -> tuple[int, bytes]:
+def decode_log(data: bytes, unit: str | None = None,
+               row_bytes: int = _ROW_BYTES) -> tuple[int, bytes]:
     """``(first_tick, rows)`` of a LOG frame; FrameError if it is not a valid one."""
     if len(data) < _LOG_HEAD.size:
         raise FrameError(f"log frame: expected at least {_LOG_HEAD.size} bytes, got {len(data)}")
     *_, tick, count = _LOG_HEAD.unpack_from(data)
-    _check_header(data, KIND_LOG, _LOG_HEAD.size + count * _ROW_BYTES, unit)
+    _check_header(data, KIND_LOG, _LOG_HEAD.size + count * row_bytes, unit)
     return tick, bytes(data[_LOG_HEAD.size:])
 
 

@@ -40,7 +40,12 @@ def load_config(path: str, seed: int | None = None) -> Any:
             data = json.loads(Path(path).read_text())
         except (OSError, ValueError) as exc:
             raise ConfigError("<file>", "a readable JSON config", f"{path}: {exc}") from exc
-        conf = build(BenchConfig, data, source=path)
+        schema: Any = BenchConfig
+        if isinstance(data, dict) and "units" in data and "coordinator" in data:
+            from lau_platform.platform_params import PlatformConfig
+
+            schema = PlatformConfig
+        conf = build(schema, data, source=path)
         if seed is not None:
             conf = replace_path(conf, "meta.seed", seed)
         return conf
@@ -106,18 +111,35 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from agents.lau_agent import LauAgent
     from lau_platform.transport.agent_node import AgentNode
     from lau_platform.transport.keys import Keys, check_chunk
+    from lau_platform.transport.platform_distributed import (
+        coordinator_ratio,
+        initial_force_n,
+        is_platform,
+        unit_ids,
+    )
     from lau_platform.transport.session import ZenohSession, endpoints_for
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
     check_chunk("--unit", args.unit)
     tuning = args.tuning or conf.control.default_tuning
-    agent = LauAgent(conf, tuning=tuning, unit=args.unit)
+    platform_kw: dict[str, Any] = {}
+    if is_platform(conf):
+        # Platform mode: unit<i> of the platform, force commands from the coordinator.
+        units = unit_ids(conf)
+        if args.unit not in units:
+            raise UsageError(f"--unit: expected one of {', '.join(units)}, got {args.unit!r}")
+        i = units.index(args.unit)
+        agent = LauAgent(conf.unit_bench_config(i), tuning=tuning, unit=args.unit)
+        platform_kw = {"platform_ratio": coordinator_ratio(conf),
+                       "initial_force_n": initial_force_n(conf, i)}
+    else:
+        agent = LauAgent(conf, tuning=tuning, unit=args.unit)
     ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
                        connect=args.zenoh_connect)
     with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
         node = AgentNode(session, Keys(conf.meta.platform), args.unit, agent, zc=conf.zenoh,
-                         ts_s=conf.simulation.ts_s)
+                         ts_s=conf.simulation.ts_s, **platform_kw)
         log.info("agent/%s: up (tuning %s), connecting to %s", args.unit, tuning,
                  ", ".join(ep.connect) or "-")
         try:
@@ -128,6 +150,43 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     print(f"agent/{args.unit}: {node.last_tick + 1} ticks, received {c.received}, rejected "
           f"{c.rejected}, setpoints {node.setpoints_accepted} accepted / "
           f"{node.setpoints_refused} refused", file=sys.stderr)
+    return 0
+
+
+# --- coordinator ------------------------------------------------------------------------------
+
+def _cmd_coordinator(args: argparse.Namespace) -> int:
+    from agents.coordinator import Coordinator
+    from lau_platform.transport.coordinator_node import CoordinatorNode
+    from lau_platform.transport.keys import Keys
+    from lau_platform.transport.platform_distributed import (
+        coordinator_ratio,
+        is_platform,
+        unit_ids,
+    )
+    from lau_platform.transport.session import ZenohSession, endpoints_for
+
+    _setup_logging(args.log_level)
+    conf = load_config(args.config, args.seed)
+    if not is_platform(conf):
+        raise UsageError(f"coordinator: expected a platform config (with [units] and "
+                         f"[coordinator]), got a single-unit config: {args.config}")
+    coord = Coordinator(conf)
+    ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
+                       connect=args.zenoh_connect)
+    with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
+        node = CoordinatorNode(session, Keys(conf.meta.platform), coord, unit_ids(conf),
+                               ratio=coordinator_ratio(conf), zc=conf.zenoh,
+                               ts_s=conf.simulation.ts_s)
+        log.info("coordinator: up, %d units, every %d ticks", conf.n_units, node.ratio)
+        try:
+            node.serve(stop)
+        finally:
+            node.close()
+    c = node.counters
+    print(f"coordinator: {node.coord_ticks} ticks, received {c.received}, rejected "
+          f"{c.rejected}, misses {c.deadline_misses}, moves {node.moves_accepted} accepted / "
+          f"{node.moves_refused} refused", file=sys.stderr)
     return 0
 
 
@@ -156,15 +215,46 @@ def _sim_scenario(args: argparse.Namespace, stop: threading.Event) -> int:
     return cli._cmd_run(ns)
 
 
+def _sim_platform_free_run(conf: Any, args: argparse.Namespace, stop: threading.Event) -> int:
+    """The platform simulator as the clock of agents + coordinator started elsewhere (or
+    spawned), running until stopped (or --duration)."""
+    from sim.platform_plant import PlatformPlant
+
+    from lau_platform.transport.platform_distributed import (
+        DistributedPlatformSystem,
+        RemoteCoordinator,
+        coordinator_ratio,
+        distributed_platform,
+        run_platform_distributed,
+    )
+
+    tuning = args.tuning or conf.control.default_tuning
+    n = round(args.duration / conf.simulation.ts_s) if args.duration else 2**62
+    with distributed_platform(conf, tuning=tuning, spawn=args.spawn_agents,
+                              listen=args.zenoh_listen, connect=args.zenoh_connect,
+                              stop=stop) as sim:
+        print(f"sim: platform {conf.meta.platform!r}, {conf.n_units} units, running on "
+              f"{', '.join(sim_endpoints(conf, args))}", file=sys.stderr, flush=True)
+        system = DistributedPlatformSystem(conf, PlatformPlant(conf), RemoteCoordinator(sim),
+                                           coordinator_ratio(conf))
+        stats = run_platform_distributed(system, sim, n, None, realtime=args.realtime,
+                                         stop=stop)
+    print(json.dumps({"sim": stats}))
+    return 0
+
+
 def _sim_free_run(args: argparse.Namespace, stop: threading.Event) -> int:
     from lau_platform.transport.distributed import (
         RemoteAgent,
         distributed_sim,
         run_lockstep_distributed,
     )
+    from lau_platform.transport.platform_distributed import is_platform
     from sim.plant import LauPlant
 
     conf = load_config(args.config or "config/thesis_bench.toml", args.seed)
+    if is_platform(conf):
+        return _sim_platform_free_run(conf, args, stop)
     tuning = args.tuning or conf.control.default_tuning
     unit = "unit0"
     plant = LauPlant(conf, unit=unit, seed=conf.meta.seed)
@@ -193,6 +283,11 @@ def sim_endpoints(conf: Any, args: argparse.Namespace) -> tuple[str, ...]:
 
 def _cmd_launch(args: argparse.Namespace) -> int:
     from lau_platform.transport.distributed import Children, agent_argv, cli_command
+    from lau_platform.transport.platform_distributed import (
+        coordinator_argv,
+        is_platform,
+        unit_ids,
+    )
     from lau_platform.transport.session import endpoints_for
 
     _setup_logging(args.log_level)
@@ -216,17 +311,21 @@ def _cmd_launch(args: argparse.Namespace) -> int:
         sim_argv += ["--realtime"]
     children = Children()
     t0 = time.monotonic()
+    platform = is_platform(conf)
     with stop_on_signals() as stop:
         try:
             children.start("sim", sim_argv)
-            units = ["unit0"]
+            units = unit_ids(conf) if platform else ["unit0"]
+            extra = ["--log-level", args.log_level]
+            if args.seed is not None:
+                extra += ["--seed", str(args.seed)]
             for u in units:
-                extra = ["--log-level", args.log_level]
-                if args.seed is not None:
-                    extra += ["--seed", str(args.seed)]
                 children.start(f"agent/{u}", agent_argv(args.config, u, tuning, hub, extra))
+            if platform:
+                children.start("coordinator", coordinator_argv(args.config, hub, extra))
             print(f"launch: platform {conf.meta.platform!r}: simulator + "
-                  f"{len(units)} agent(s); Zenoh endpoint: {', '.join(hub.listen)} "
+                  f"{len(units)} agent(s){' + coordinator' if platform else ''}; Zenoh "
+                  f"endpoint: {', '.join(hub.listen)} "
                   f"(clients: --zenoh-connect {hub.listen[0] if hub.listen else '?'})",
                   flush=True)
             reason = _supervise(children, stop)
@@ -310,6 +409,26 @@ def _cmd_move(args: argparse.Namespace) -> int:
     from lau_platform.transport.sim_node import send_setpoint
 
     _setup_logging(args.log_level)
+    pose = {k: v for k, v in (("z", args.z), ("rx", args.rx), ("ry", args.ry)) if v is not None}
+    if pose and (args.unit or args.to):
+        raise UsageError("move: expected either --unit ID --to LENGTH (one unit) or --z/--rx/"
+                         "--ry (the platform), got both")
+    if not pose and not (args.unit and args.to):
+        raise UsageError("move: expected --unit ID --to LENGTH or one of --z/--rx/--ry")
+    if pose:
+        from lau_platform.transport.coordinator_node import parse_move_request, send_move
+
+        # Checked here too, so a malformed value never leaves the client...
+        parse_move_request(codec_json(pose))
+        _conf, keys, session = _client_session(args)
+        try:
+            # ... and by the coordinator (travel, tilt limit, unit heights): its reply says
+            # why it refused; a refused request moves nothing.
+            reply = send_move(session, keys, pose, args.timeout)
+        finally:
+            session.close()
+        print(json.dumps(reply))
+        return 0
     check_chunk("--unit", args.unit)
     _conf, keys, session = _client_session(args)
     try:
@@ -322,6 +441,12 @@ def _cmd_move(args: argparse.Namespace) -> int:
     return 0
 
 
+def codec_json(obj: dict[str, Any]) -> bytes:
+    from lau_platform.transport import codec
+
+    return codec.encode_json(obj)
+
+
 def add_parser(sub: Any) -> None:
     """Register the runtime programs on the ``lau-platform`` parser."""
     p = sub.add_parser("agent", help="run one unit's agent as a Zenoh process")
@@ -331,6 +456,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--seed", type=int, help="override meta.seed")
     p.add_argument("--max-ticks", type=int, help="exit after this many sensor frames")
     p.set_defaults(func=_cmd_agent)
+
+    p = sub.add_parser("coordinator", help="run the platform coordinator as a Zenoh process")
+    _common(p)
+    p.add_argument("--seed", type=int, help="override meta.seed")
+    p.set_defaults(func=_cmd_coordinator)
 
     p = sub.add_parser("sim", help="run the simulator (the lockstep clock) as a Zenoh process")
     _common(p, config_required=False)
@@ -368,10 +498,14 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for replies")
     p.set_defaults(func=_cmd_telemetry)
 
-    p = sub.add_parser("move", help="send a setpoint to a unit's agent")
+    p = sub.add_parser("move", help="send a setpoint to a unit's agent or a pose to the "
+                       "platform's coordinator")
     _common(p, config_required=False)
-    p.add_argument("--unit", required=True, help="unit id, e.g. unit0")
-    p.add_argument("--to", required=True, help="target position, e.g. 2.555mm")
+    p.add_argument("--unit", help="unit id, e.g. unit0 (single unit)")
+    p.add_argument("--to", help="target position, e.g. 2.555mm (single unit)")
+    p.add_argument("--z", help="platform height, e.g. 2.5mm")
+    p.add_argument("--rx", help="platform tip, e.g. 20urad")
+    p.add_argument("--ry", help="platform tilt, e.g. -10urad")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the reply")
     p.set_defaults(func=_cmd_move)
 

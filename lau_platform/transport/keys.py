@@ -7,13 +7,17 @@ may write (a later issue enforces it)::
     lau/<platform>/unit/<unit>/actuator    agent -> simulator/bridge   binary ACTUATOR frames
     lau/<platform>/unit/<unit>/estimate    agent -> anyone             binary ESTIMATE frames
     lau/<platform>/unit/<unit>/setpoint    anyone -> agent (query)     JSON request / reply
-    lau/<platform>/unit/<unit>/force       coordinator -> agent        reserved (platform issue)
+    lau/<platform>/unit/<unit>/force       coordinator -> agent        binary FORCE frames
+    lau/<platform>/unit/<unit>/report      agent -> coordinator        binary REPORT frames
+    lau/<platform>/pose                    simulator/bridge -> coord.  binary POSE frames
+    lau/<platform>/move                    anyone -> coordinator (query) JSON pose request
     lau/<platform>/proc/<role>/<id>/telemetry   queryable, JSON reply
     lau/<platform>/proc/<role>/<id>/alive       liveliness token
     lau/<platform>/proc/<role>/<id>/log         queryable: the process's per-tick signal log
 
-Writers per key: the simulator writes ``unit/*/sensor``; the agent of unit U writes only
-``unit/U/actuator`` and ``unit/U/estimate``; only the coordinator writes ``unit/*/force``;
+Writers per key: the simulator writes ``unit/*/sensor`` and ``pose``; the agent of unit U
+writes only ``unit/U/actuator``, ``unit/U/estimate`` and ``unit/U/report``; only the
+coordinator writes ``unit/*/force`` (and answers ``move``);
 each process replies only under its own ``proc/<role>/<id>/``.
 """
 
@@ -73,8 +77,23 @@ class Keys:
         return f"{self.unit(unit)}/setpoint"
 
     def force(self, unit: str) -> str:
-        """Force-command stream coordinator -> agent (reserved for the platform issue)."""
+        """FORCE frames coordinator -> agent (platform mode)."""
         return f"{self.unit(unit)}/force"
+
+    def report(self, unit: str) -> str:
+        """REPORT frames agent -> coordinator (x_hat, v_hat, F_d_hat, fault) per coord. tick."""
+        return f"{self.unit(unit)}/report"
+
+    # --- platform ---------------------------------------------------------------------------
+    @property
+    def pose(self) -> str:
+        """POSE frames (triple-beam interferometer) simulator/bridge -> coordinator."""
+        return f"{self.prefix}/pose"
+
+    @property
+    def move(self) -> str:
+        """Pose-setpoint queryable of the coordinator (JSON request, JSON reply)."""
+        return f"{self.prefix}/move"
 
     # --- per process ------------------------------------------------------------------------
     def proc(self, role: str, ident: str) -> str:

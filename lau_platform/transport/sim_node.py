@@ -30,7 +30,7 @@ class SimNode(Node):
     """Zenoh front end of the simulator (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, units: list[str] | tuple[str, ...],
-                 *, zc: Any, ts_s: float) -> None:
+                 *, zc: Any, ts_s: float, platform: bool = False) -> None:
         super().__init__(session, keys, "sim", "sim", ts_s=ts_s)
         self.units = tuple(units)
         self.zc = zc
@@ -58,6 +58,17 @@ class SimNode(Node):
         self._setpoint_queriers = {
             u: session.declare_querier(keys.setpoint(u), target=zenoh.QueryTarget.ALL)
             for u in self.units}
+        # Platform: the coordinator reads the POSE stream and answers move requests.
+        self.platform = platform
+        self._pose_pub: Any = None
+        self._move_querier: Any = None
+        if platform:
+            self._pose_pub = session.declare_publisher(keys.pose, encoding=codec.ENCODING_FRAME,
+                                                       **qos)
+            self._matching.append(self._pose_pub.declare_matching_listener(
+                zenoh.handlers.Callback(self._on_matching)))
+            self._move_querier = session.declare_querier(keys.move,
+                                                         target=zenoh.QueryTarget.ALL)
         self.state = "waiting"
         self.announce()
 
@@ -86,13 +97,19 @@ class SimNode(Node):
         docs/protocol.md), so the clock does not start before every publisher matches.
         """
         deadline = time.monotonic() + timeout_s
-        missing = self.wait_peers([f"agent/{u}" for u in self.units], timeout_s, stop)
+        peers = [f"agent/{u}" for u in self.units]
+        if self.platform:
+            peers.append("coordinator/coord")
+        missing = self.wait_peers(peers, timeout_s, stop)
         with self._match:
             while True:
                 # matching_status is a MatchingStatus object (always truthy): test .matching
                 unmatched = [u for u, p in self._pubs.items()
                              if not p.matching_status.matching
                              or not self._setpoint_queriers[u].matching_status.matching]
+                if self.platform and not (self._pose_pub.matching_status.matching
+                                          and self._move_querier.matching_status.matching):
+                    unmatched.append("coordinator")
                 left = deadline - time.monotonic()
                 if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
                     break
@@ -110,6 +127,11 @@ class SimNode(Node):
             self._pubs[u].put(codec.encode_sensor(u, f))
         self.counters.published += len(frames)
         self.tick = next(iter(frames.values())).tick if frames else self.tick
+
+    def publish_pose(self, tick: int, pose: tuple[float, float, float]) -> None:
+        """POSE frame of coordinator tick ``tick`` (platform runs)."""
+        self._pose_pub.put(codec.encode_pose(tick, pose))
+        self.counters.published += 1
 
     def _book(self, kind: int, unit: str, data: bytes, k: int) -> None:
         self.counters.received += 1
@@ -190,17 +212,31 @@ class SimNode(Node):
         for u in self.units:
             _log_request(self.session, self.keys, u, {"op": "start"}, timeout_s)
 
-    def fetch_signal_log(self, unit: str, n_ticks: int,
-                         timeout_s: float = 30.0) -> np.ndarray | None:
+    def start_coordinator_log(self, timeout_s: float = 5.0) -> None:
+        """Ask the coordinator to log its rows from its next tick on."""
+        _log_request(self.session, self.keys, "coord", {"op": "start"}, timeout_s,
+                     role="coordinator")
+
+    def fetch_coordinator_log(self, n_rows: int, row_floats: int,
+                              timeout_s: float = 30.0) -> np.ndarray | None:
+        """The coordinator's rows 0..n_rows-1 as an (n_rows, row_floats) array, or None."""
+        return self.fetch_signal_log("coord", n_rows, timeout_s, role="coordinator",
+                                     nf=row_floats, rows=n_rows)
+
+    def fetch_signal_log(self, unit: str, n_ticks: int, timeout_s: float = 30.0, *,
+                         role: str = "agent", nf: int | None = None,
+                         rows: int | None = None) -> np.ndarray | None:
         """The agent's signals of ticks 0..n_ticks-1 as an (n_ticks, 21) float64 array, or
         None (logged) if the agent did not deliver a complete log."""
         try:
-            replies = _log_request(self.session, self.keys, unit, {"op": "fetch"}, timeout_s)
-            nf = len(codec.ESTIMATE_FIELDS)
+            req: dict[str, Any] = {"op": "fetch"} if rows is None else {"op": "fetch",
+                                                                        "rows": rows}
+            replies = _log_request(self.session, self.keys, unit, req, timeout_s, role=role)
+            nf = len(codec.ESTIMATE_FIELDS) if nf is None else nf
             out = np.full((n_ticks, nf), np.nan)
             covered = np.zeros(n_ticks, dtype=bool)
             for data in replies:
-                first, rows = codec.decode_log(data, unit)
+                first, rows = codec.decode_log(data, unit, 8 * nf)
                 arr = np.frombuffer(rows, dtype="<f8").reshape(-1, nf)
                 lo, hi = max(first, 0), min(first + len(arr), n_ticks)
                 if hi > lo:
@@ -215,19 +251,21 @@ class SimNode(Node):
             return None
 
     def close(self) -> None:
+        extra = [e for e in (self._pose_pub, self._move_querier) if e is not None]
         for ent in (*self._matching, *self._subs, *self._pubs.values(),
-                    *self._setpoint_queriers.values()):
+                    *self._setpoint_queriers.values(), *extra):
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
         super().close()
 
 
 def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any],
-                 timeout_s: float) -> list[bytes]:
-    """Query ``unit``'s signal log; the binary replies (JSON ok replies are not returned)."""
+                 timeout_s: float, role: str = "agent") -> list[bytes]:
+    """Query the signal log of process ``role/unit``; the binary replies (JSON ok replies are
+    not returned)."""
     out: list[bytes] = []
     answered = False
-    for reply in session.get(keys.signal_log("agent", unit), payload=codec.encode_json(request),
+    for reply in session.get(keys.signal_log(role, unit), payload=codec.encode_json(request),
                              encoding=codec.ENCODING_JSON, timeout=timeout_s,
                              target=zenoh.QueryTarget.ALL,
                              consolidation=zenoh.ConsolidationMode.NONE):
@@ -238,8 +276,8 @@ def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[st
         if reply.ok.encoding != codec.ENCODING_JSON:
             out.append(reply.ok.payload.to_bytes())
     if not answered:
-        raise TransportError(f"unit {unit}: no agent answered on "
-                             f"{keys.signal_log('agent', unit)} within {timeout_s:g} s")
+        raise TransportError(f"{role}/{unit}: no answer on "
+                             f"{keys.signal_log(role, unit)} within {timeout_s:g} s")
     return out
 
 
