@@ -23,17 +23,17 @@ returned separately in :class:`PlatformRunStats` for the metrics.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.coordinator import Coordinator, UnitReport
+from agents.coordinator import Coordinator, CoordinatorOutput, UnitReport
 from agents.lau_agent import SIGNALS, LauAgent
 from lau_platform.errors import ConfigError
 from lau_platform.platform_params import PlatformConfig
 from lau_platform.records import Record
-from lau_platform.signals import ActuatorCommand
+from lau_platform.signals import ActuatorCommand, SensorFrame
 from sim.platform_plant import PlatformPlant
 
 #: Agent signals recorded per unit (``u<i>_<name>``), a subset of :data:`SIGNALS`.
@@ -93,6 +93,27 @@ def build_system(cfg: PlatformConfig, *, tuning: str = "improved") -> PlatformSy
     return PlatformSystem(cfg, plant, agents, coord, ratio)
 
 
+def truth_row(plant: PlatformPlant, frames: Sequence[SensorFrame]) -> list[float]:
+    """The simulator's part of one tick's record row (pose, per unit: frame and truth); shared
+    with the distributed runner (lau_platform/transport/platform_distributed.py)."""
+    z, rx, ry = plant.pose
+    row: list[float] = [z, rx, ry]
+    for u, fr in zip(plant.units, frames, strict=True):
+        x, v = u.position_speed()
+        row += (fr.x_ifm_nm, x, v, u.pneumatic_force_n, u.coil_current_a)
+    return row
+
+
+def coordinator_row(k: int, ts_s: float, pose: Sequence[float], out: CoordinatorOutput,
+                    coord: Coordinator) -> tuple[float, ...]:
+    """One coordinator tick's record row (``coord_*`` signals); shared with the coordinator
+    process (lau_platform/transport/coordinator_node.py)."""
+    res = out.allocation
+    return (k * ts_s, *pose, *out.reference, *out.tau_c, *res.unallocated, *out.f_cmd,
+            *res.saturated.astype(float), *(float(b) for b in out.integrating),
+            *coord.in_service.astype(float))
+
+
 def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
                  schedule: Mapping[int, Action] | None = None,
                  progress: Callable[[int], None] | None = None) -> PlatformRunStats:
@@ -106,7 +127,6 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
     rows: list[tuple[float, ...]] = []
     coord_rows: list[tuple[float, ...]] = []
     prev: list[ActuatorCommand] | None = None
-    units = plant.units
     for k in range(n_ticks):
         frames = plant.measure()
         act = schedule.get(k)
@@ -122,10 +142,7 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
                 a.set_platform_command_n(float(f))
             res = out.allocation
             stats.qp_solve_s.append(res.solve_time_s)
-            coord_rows.append((k * plant.ts_s, *pose, *out.reference, *out.tau_c,
-                               *res.unallocated, *out.f_cmd, *res.saturated.astype(float),
-                               *(float(b) for b in out.integrating),
-                               *coord.in_service.astype(float)))
+            coord_rows.append(coordinator_row(k, plant.ts_s, pose, out, coord))
         if delay == 0:
             applied = cmds
         else:
@@ -133,11 +150,7 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
                 ActuatorCommand(fr.tick, fr.p_sensor_bar, 0.0) for fr in frames]
             prev = cmds
         # truth at k (before the step), as the single-unit runner records it
-        z, rx, ry = plant.pose
-        row: list[float] = [z, rx, ry]
-        for u, fr in zip(units, frames, strict=True):
-            x, v = u.position_speed()
-            row += (fr.x_ifm_nm, x, v, u.pneumatic_force_n, u.coil_current_a)
+        row = truth_row(plant, frames)
         for a in agents:
             vals = a.signal_values()
             row += [vals[j] for j in sig_idx]

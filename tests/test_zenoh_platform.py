@@ -68,8 +68,8 @@ def _wait_matching(ent: object) -> None:
 def test_platform_frames_round_trip_and_reject_bad_input() -> None:
     assert codec.decode_pose(codec.encode_pose(20, (2.5e-3, 1e-5, -2e-5))) == \
         (20, (2.5e-3, 1e-5, -2e-5))
-    assert codec.decode_report(codec.encode_report("unit1", 10, 2.5, -0.1, 0.03, True),
-                               "unit1") == (10, (2.5, -0.1, 0.03, True))
+    assert codec.decode_report(codec.encode_report("unit1", 10, 2.5, -0.1, 0.03, True, 4.5),
+                               "unit1") == (10, (2.5, -0.1, 0.03, True, 4.5))
     assert codec.decode_force(codec.encode_force("unit2", 30, 11.25), "unit2") == (30, 11.25)
     good = codec.encode_force("unit2", 30, 11.25)
     with pytest.raises(FrameError, match="expected unit 'unit1'"):
@@ -248,7 +248,7 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
                 (k, want.pressure_bar, want.current_ma)
             if k % ratio == 0:
                 tick, rep = codec.decode_report(reps.get(timeout=30), unit)
-                assert tick == k and rep == ref.report()
+                assert tick == k and rep[:4] == ref.report() and rep[4] == 0.0
                 f_cmd = 0.5 + 0.1 * k            # the "coordinator" answers for tick k
                 ref.set_platform_command_n(f_cmd)
                 if k == 0:
@@ -273,8 +273,6 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
 def test_distributed_platform_equals_in_process_bit_for_bit(hub_dir: Path, delay: int) -> None:
     runner = pytest.importorskip("lau_platform.platform_runner",
                                  reason="in-process platform runner (branch platform2)")
-    from sim.platform_plant import PlatformPlant
-
     from lau_platform.records import Record
     from lau_platform.transport.platform_distributed import (
         DistributedPlatformSystem,
@@ -282,6 +280,7 @@ def test_distributed_platform_equals_in_process_bit_for_bit(hub_dir: Path, delay
         distributed_platform,
         run_platform_distributed,
     )
+    from sim.platform_plant import PlatformPlant
 
     cfg = _pcfg(hub_dir, delay)
     n = 400                                   # 40 ms: 40 coordinator ticks

@@ -82,7 +82,7 @@ class AgentNode(Node):
 
     def __init__(self, session: zenoh.Session, keys: Keys, unit: str, agent: AgentLike, *,
                  zc: Any, ts_s: float, platform_ratio: int | None = None,
-                 initial_force_n: float = 0.0) -> None:
+                 floating_start: bool = False) -> None:
         super().__init__(session, keys, "agent", unit, ts_s=ts_s)
         self.unit = unit
         self.agent = agent
@@ -101,7 +101,11 @@ class AgentNode(Node):
         self._ratio = platform_ratio
         self._forces: dict[int, float] = {}
         self._force_tick = -1                 # coordinator tick of the command in force
-        self.force_n = initial_force_n
+        # Floating start (units.x0_mm > 0): the first command is what the unit delivers at
+        # tick 0 (platform_force_from_frame_n of frame 0), as platform_runner.build_system.
+        self._floating = floating_start
+        self.f_start_n = 0.0
+        self.force_n = 0.0
         self.force_misses = 0
         self._backlog: deque[SensorFrame] = deque()   # frames waiting for their command
         self._pending_deadline = 0.0
@@ -119,7 +123,7 @@ class AgentNode(Node):
             keys.signal_log("agent", unit), zenoh.handlers.Callback(self._on_log))
         self._platform_ents: list[Any] = []
         if platform_ratio is not None:
-            agent.set_platform_command_n(initial_force_n)  # type: ignore[attr-defined]
+            agent.set_platform_command_n(0.0)  # type: ignore[attr-defined]
             self._report_pub = session.declare_publisher(
                 keys.report(unit), encoding=codec.ENCODING_FRAME, **qos)
             self._platform_ents = [self._report_pub, session.declare_subscriber(
@@ -127,7 +131,10 @@ class AgentNode(Node):
         self._sensor_sub = session.declare_subscriber(
             keys.sensor(unit), direct_callback(self._on_sensor))
         self.state = "waiting"
-        self.announce()
+        if platform_ratio is None:
+            self.announce()
+        # platform mode: announced by serve() once the coordinator's report subscriber is
+        # linked (Node.announce_when_matched)
 
     def _on_sensor(self, sample: zenoh.Sample) -> None:
         self._inbox.put(("sensor", sample.payload.to_bytes()))
@@ -239,6 +246,10 @@ class AgentNode(Node):
         self._drain()
 
     def _run(self, frame: SensorFrame) -> None:
+        if self._floating and frame.tick == 0:
+            a: Any = self.agent
+            self.f_start_n = self.force_n = a.platform_force_from_frame_n(frame)
+            a.set_platform_command_n(self.force_n)
         cmd = self.agent.tick(frame)
         if cmd.tick != frame.tick:  # the controller answers for the frame it was given
             cmd = ActuatorCommand(frame.tick, cmd.pressure_bar, cmd.current_ma)
@@ -254,7 +265,8 @@ class AgentNode(Node):
         self.counters.published += 1
         if self._ratio is not None and frame.tick % self._ratio == 0:
             x, v, f_d, fault = self.agent.report()  # type: ignore[attr-defined]
-            self._report_pub.put(codec.encode_report(self.unit, frame.tick, x, v, f_d, fault))
+            self._report_pub.put(codec.encode_report(self.unit, frame.tick, x, v, f_d, fault,
+                                                     self.f_start_n))
             self.counters.published += 1
         if frame.tick % self._est_every == 0:
             self._est_pub.put(codec.encode_estimate(self.unit, frame.tick, values))
@@ -335,6 +347,9 @@ class AgentNode(Node):
     def serve(self, stop: threading.Event, max_ticks: int | None = None) -> None:
         """Main loop until ``stop`` is set (or ``max_ticks`` frames were handled)."""
         handled = 0
+        if (self._ratio is not None and self._token is None
+                and not self.announce_when_matched([self._report_pub], stop)):
+            return
         while not stop.is_set():
             if self._backlog:
                 timeout = min(0.1, max(0.0, self._pending_deadline - time.perf_counter()))

@@ -109,8 +109,10 @@ def encode_estimate(unit: str, tick: int, values: tuple[float, ...] | list[float
 # --- platform frames (issue 5) -----------------------------------------------------------------
 #: POSE (simulator -> coordinator, id "platform"): z m, rx rad, ry rad (triple beam).
 _POSE = struct.Struct("<2sBB8sQddd")
-#: REPORT (agent -> coordinator): x_hat mm, v_hat mm/s, F_d_hat N, flags (bit 0 actuator fault).
-_REPORT = struct.Struct("<2sBB8sQdddI")
+#: REPORT (agent -> coordinator): x_hat mm, v_hat mm/s, F_d_hat N, f_start N (the force the
+#: unit delivered at tick 0, for a bumpless floating start; 0 otherwise), flags (bit 0
+#: actuator fault).
+_REPORT = struct.Struct("<2sBB8sQddddI")
 #: FORCE (coordinator -> agent): the unit's force command f_i, N.
 _FORCE = struct.Struct("<2sBB8sQd")
 FLAG_ACTUATOR_FAULT = 0x1
@@ -132,22 +134,22 @@ def decode_pose(data: bytes) -> tuple[int, tuple[float, float, float]]:
 
 
 def encode_report(unit: str, tick: int, x_mm: float, v_mm_s: float, f_d_n: float,
-                  fault: bool) -> bytes:
+                  fault: bool, f_start_n: float = 0.0) -> bytes:
     """REPORT frame: what the coordinator needs from a unit (agents.coordinator.UnitReport)."""
     return _REPORT.pack(MAGIC, SCHEMA_VERSION, KIND_REPORT, _unit_bytes(unit), tick, x_mm,
-                        v_mm_s, f_d_n, FLAG_ACTUATOR_FAULT if fault else 0)
+                        v_mm_s, f_d_n, f_start_n, FLAG_ACTUATOR_FAULT if fault else 0)
 
 
-def decode_report(data: bytes, unit: str) -> tuple[int, tuple[float, float, float, bool]]:
-    """``(tick, (x_mm, v_mm_s, f_d_n, fault))``; FrameError if it is not a valid one."""
+def decode_report(data: bytes, unit: str) -> tuple[int, tuple[float, float, float, bool, float]]:
+    """``(tick, (x_mm, v_mm_s, f_d_n, fault, f_start_n))``; FrameError if not a valid one."""
     _check_header(data, KIND_REPORT, _REPORT.size, unit)
-    *_, tick, x, v, f, flags = _REPORT.unpack(data)
-    if not math.isfinite(x + v + f):
-        _check_finite("report", ("x_mm", "v_mm_s", "f_d_n"), (x, v, f))
+    *_, tick, x, v, f, f0, flags = _REPORT.unpack(data)
+    if not math.isfinite(x + v + f + f0):
+        _check_finite("report", ("x_mm", "v_mm_s", "f_d_n", "f_start_n"), (x, v, f, f0))
     if flags & ~FLAG_ACTUATOR_FAULT:
         raise FrameError(f"report frame: expected flags within 0x{FLAG_ACTUATOR_FAULT:x}, "
                          f"got 0x{flags:x}")
-    return tick, (x, v, f, bool(flags & FLAG_ACTUATOR_FAULT))
+    return tick, (x, v, f, bool(flags & FLAG_ACTUATOR_FAULT), f0)
 
 
 def encode_force(unit: str, tick: int, f_n: float) -> bytes:

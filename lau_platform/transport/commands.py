@@ -113,7 +113,6 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from lau_platform.transport.keys import Keys, check_chunk
     from lau_platform.transport.platform_distributed import (
         coordinator_ratio,
-        initial_force_n,
         is_platform,
         unit_ids,
     )
@@ -132,7 +131,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         i = units.index(args.unit)
         agent = LauAgent(conf.unit_bench_config(i), tuning=tuning, unit=args.unit)
         platform_kw = {"platform_ratio": coordinator_ratio(conf),
-                       "initial_force_n": initial_force_n(conf, i)}
+                       "floating_start": conf.units.x0_mm > 0}
     else:
         agent = LauAgent(conf, tuning=tuning, unit=args.unit)
     ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
@@ -177,7 +176,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
         node = CoordinatorNode(session, Keys(conf.meta.platform), coord, unit_ids(conf),
                                ratio=coordinator_ratio(conf), zc=conf.zenoh,
-                               ts_s=conf.simulation.ts_s)
+                               ts_s=conf.simulation.ts_s, floating_start=conf.units.x0_mm > 0)
         log.info("coordinator: up, %d units, every %d ticks", conf.n_units, node.ratio)
         try:
             node.serve(stop)
@@ -218,8 +217,6 @@ def _sim_scenario(args: argparse.Namespace, stop: threading.Event) -> int:
 def _sim_platform_free_run(conf: Any, args: argparse.Namespace, stop: threading.Event) -> int:
     """The platform simulator as the clock of agents + coordinator started elsewhere (or
     spawned), running until stopped (or --duration)."""
-    from sim.platform_plant import PlatformPlant
-
     from lau_platform.transport.platform_distributed import (
         DistributedPlatformSystem,
         RemoteCoordinator,
@@ -227,6 +224,7 @@ def _sim_platform_free_run(conf: Any, args: argparse.Namespace, stop: threading.
         distributed_platform,
         run_platform_distributed,
     )
+    from sim.platform_plant import PlatformPlant
 
     tuning = args.tuning or conf.control.default_tuning
     n = round(args.duration / conf.simulation.ts_s) if args.duration else 2**62

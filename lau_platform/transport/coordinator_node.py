@@ -94,18 +94,8 @@ def parse_move_request(payload: bytes | None) -> dict[str, float]:
     return out
 
 
-def coordinator_row(k: int, ts_s: float, pose: Sequence[float], out: Any,
-                    coord: Coordinator) -> tuple[float, ...]:
-    """One coordinator-tick row of the record, in the column order of
-    ``lau_platform.platform_runner`` (``coord_*`` signals)."""
-    res = out.allocation
-    return (k * ts_s, *pose, *out.reference, *out.tau_c, *res.unallocated, *out.f_cmd,
-            *res.saturated.astype(float), *(float(b) for b in out.integrating),
-            *coord.in_service.astype(float))
-
-
 def row_floats(n_units: int) -> int:
-    """Length of :func:`coordinator_row` for ``n_units`` units."""
+    """Length of ``platform_runner.coordinator_row`` for ``n_units`` units."""
     return 16 + 3 * n_units
 
 
@@ -113,7 +103,8 @@ class CoordinatorNode(Node):
     """Zenoh front end of the coordinator (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, coordinator: Coordinator,
-                 units: Sequence[str], *, ratio: int, zc: Any, ts_s: float) -> None:
+                 units: Sequence[str], *, ratio: int, zc: Any, ts_s: float,
+                 floating_start: bool = False) -> None:
         super().__init__(session, keys, "coordinator", COORDINATOR_ID, ts_s=ts_s)
         self.coord = coordinator
         self.units = tuple(units)
@@ -121,6 +112,10 @@ class CoordinatorNode(Node):
             raise UsageError(f"coordinator: expected {coordinator.n} units, got "
                              f"{list(self.units)}")
         self.ratio = ratio
+        # Floating start: before its first tick the coordinator takes over bumplessly from
+        # the forces the units report they deliver at tick 0 (platform_runner.build_system).
+        self._floating = floating_start
+        self._f_start: dict[str, float] = {}
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
         self._inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
         self._poses: dict[int, tuple[float, float, float]] = {}
@@ -151,7 +146,7 @@ class CoordinatorNode(Node):
             keys.signal_log("coordinator", COORDINATOR_ID),
             zenoh.handlers.Callback(self._on_query("log")))
         self.state = "waiting"
-        self.announce()
+        # announced by serve() once every agent's force subscriber is linked
 
     # --- callbacks: enqueue only ------------------------------------------------------------
     def _on_pose(self, sample: zenoh.Sample) -> None:
@@ -217,7 +212,7 @@ class CoordinatorNode(Node):
     def handle_report(self, unit: str, data: bytes) -> None:
         self.counters.received += 1
         try:
-            tick, (x, v, f, fault) = codec.decode_report(data, unit)
+            tick, (x, v, f, fault, f0) = codec.decode_report(data, unit)
         except FrameError as exc:
             self.reject("report", exc)
             return
@@ -227,6 +222,8 @@ class CoordinatorNode(Node):
                                   f"got {tick}")
             return
         self._reports[unit][tick] = UnitReport(x, v, f, fault)
+        if tick == 0:
+            self._f_start[unit] = f0
         self._try_run()
 
     def _try_run(self) -> None:
@@ -259,6 +256,8 @@ class CoordinatorNode(Node):
             for t in [t for t in self._reports[u] if t < k]:
                 del self._reports[u][t]
             reports.append(rep)
+        if self._floating and self.coord_ticks == 0:
+            self.coord.bumpless_start([self._f_start.get(u, 0.0) for u in self.units])
         t0 = time.perf_counter()
         out = self.coord.tick(pose, reports)
         self.tick_us.append((time.perf_counter() - t0) * 1e6)
@@ -269,6 +268,8 @@ class CoordinatorNode(Node):
             self._force_pubs[u].put(codec.encode_force(u, k, float(f)))
         self.counters.published += len(self.units)
         if self._log is not None:
+            from lau_platform.platform_runner import coordinator_row
+
             self._log.extend(coordinator_row(k, self.ts_s, pose, out, self.coord))
             self._answer_fetch()
         self.last_coord_tick = k
@@ -363,6 +364,9 @@ class CoordinatorNode(Node):
 
     # --- main loop ----------------------------------------------------------------------------
     def serve(self, stop: threading.Event) -> None:
+        if self._token is None and not self.announce_when_matched(
+                list(self._force_pubs.values()), stop):
+            return
         while not stop.is_set():
             try:
                 kind, unit, item = self._inbox.get(

@@ -101,6 +101,28 @@ class Node:
                                         daemon=True)
         self._thread.start()
 
+    def announce_when_matched(self, entities: list[Any], stop: threading.Event) -> bool:
+        """Declare the liveliness token once every publisher/querier in ``entities`` has a
+        matching peer (``MatchingStatus.matching``; the status object itself is always
+        truthy). Peers link up through gossip, so a process that talks to other non-hub
+        peers (coordinator <-> agents) must not look ready before those links exist.
+        Returns False if ``stop`` was set first."""
+        changed = threading.Event()
+        listeners = [e.declare_matching_listener(zenoh.handlers.Callback(
+            lambda _s: changed.set())) for e in entities]
+        try:
+            while not stop.is_set():
+                if all(e.matching_status.matching for e in entities):
+                    self.announce()
+                    return True
+                changed.wait(0.05)
+                changed.clear()
+            return False
+        finally:
+            for lis in listeners:
+                with contextlib.suppress(zenoh.ZError):
+                    lis.undeclare()
+
     def announce(self) -> None:
         """Declare the liveliness token: call it last, once everything the process offers is
         declared, so that a peer that sees the token can use all of it."""

@@ -89,18 +89,6 @@ def coordinator_ratio(cfg: Any) -> int:
     return ratio
 
 
-def initial_force_n(cfg: Any, i: int) -> float:
-    """Unit i's force command before the first coordinator tick, as ``build_system`` sets
-    it: the static load share when the platform starts floating, else 0."""
-    if cfg.units.x0_mm <= 0:
-        return 0.0
-    from agents.coordinator import Coordinator
-
-    c = Coordinator(cfg)
-    c.set_initial_forces()
-    return float(c.f_prev[i])
-
-
 def is_platform(cfg: Any) -> bool:
     """True for a PlatformConfig (it has units), False for a single-unit BenchConfig."""
     return hasattr(cfg, "units") and hasattr(cfg, "coordinator")
@@ -118,7 +106,7 @@ def run_platform_distributed(system: DistributedPlatformSystem, sim: SimNode, n_
                              progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run ``n_ticks`` agent ticks over Zenoh (module doc); returns transport statistics and,
     with a record, adds the in-process runner's signals to it."""
-    from lau_platform.platform_runner import AGENT_SIGNALS, _add_signals
+    from lau_platform.platform_runner import AGENT_SIGNALS, _add_signals, truth_row
 
     schedule = schedule or {}
     plant, ratio = system.plant, system.ratio
@@ -167,13 +155,7 @@ def run_platform_distributed(system: DistributedPlatformSystem, sim: SimNode, n_
         prev_hold = hold
         applied = [got[u] for u in units]
         if record is not None:
-            z, rx, ry = plant.pose
-            row: list[float] = [z, rx, ry]
-            for u, fr in zip(plant.units, frames, strict=True):
-                x, v = u.position_speed()
-                row += (fr.x_ifm_nm, x, v, u.pneumatic_force_n, u.coil_current_a,
-                        u.magnetic_force_n())
-            sim_rows.append(tuple(row))
+            sim_rows.append(tuple(truth_row(plant, frames)))
             applied_rows.append(tuple(v for c in applied
                                       for v in (c.pressure_bar, c.current_ma)))
         plant.step(applied)

@@ -51,6 +51,10 @@ class SimNode(Node):
                 keys.actuator(u), direct_callback(self._on_frame(codec.KIND_ACTUATOR, u))))
         self.last_cmd: dict[str, ActuatorCommand | None] = {u: None for u in self.units}
         self._cmd_at: dict[str, ActuatorCommand] = {}
+        # With several units and the one-tick delay, a fast agent's command k+1 can arrive
+        # while the simulator still waits for another unit's command k: kept for tick k+1.
+        self._cmd_next: dict[str, ActuatorCommand] = {}
+        self._waiting_tick = -1
         self.deadline_misses_by_unit = {u: 0 for u in self.units}
         self.wait_s_total = 0.0
         self.realtime = False
@@ -140,6 +144,9 @@ class SimNode(Node):
         except FrameError as exc:
             self.reject(codec.KIND_NAMES.get(kind, "frame"), exc)
             return
+        if cmd.tick == k + 1 and unit not in self._cmd_next:
+            self._cmd_next[unit] = cmd
+            return
         if cmd.tick != k:
             self.reject("actuator", f"actuator frame of {unit}: expected tick {k}, got "
                                     f"{cmd.tick}")
@@ -171,6 +178,12 @@ class SimNode(Node):
         """The ACTUATOR commands of tick k (see module doc for the timeout rule)."""
         t0 = time.perf_counter()
         end = t0 + self.timeout_s if deadline is None else deadline
+        if k != self._waiting_tick:
+            # commands of tick k that came early (while waiting for k - 1) count now
+            early = self._cmd_next if k == self._waiting_tick + 1 else {}
+            self._cmd_at = {u: c for u, c in early.items() if c.tick == k}
+            self._cmd_next = {}
+            self._waiting_tick = k
         missing = self._wait(k, self._cmd_at, end)
         self.wait_s_total += time.perf_counter() - t0
         out: dict[str, ActuatorCommand] = {}
