@@ -301,3 +301,77 @@ def test_distributed_platform_equals_in_process_bit_for_bit(hub_dir: Path, delay
     assert sorted(ref.signals) == sorted(rec.signals)
     differ = [k for k in ref.signals if not np.array_equal(ref[k], rec[k])]
     assert not differ, f"signals differ between in-process and Zenoh: {differ}"
+
+
+def test_launch_platform_move_telemetry_and_sigterm(hub_dir: Path) -> None:
+    """``launch --config npps100_6d.toml``: simulator, one agent per unit and the coordinator;
+    ``move --z --rx`` is validated (bad requests refused with the reason, nothing moves), the
+    coordinator's telemetry (wrench, allocation, residual, saturation) is queryable, and
+    SIGTERM stops every process with exit code 0."""
+    import json
+    import os
+    import signal
+    import subprocess
+
+    from lau_platform.transport.distributed import child_env, cli_command
+
+    hub = f"unixsock-stream/{hub_dir}/hub.sock"
+
+    def client(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(cli_command(*args, "--config", str(PLATFORM_TOML),
+                                          "--zenoh-connect", hub),
+                              env=child_env(), cwd=ROOT, capture_output=True, text=True,
+                              timeout=60)
+
+    def telemetry() -> dict[str, dict]:
+        for _ in range(60):
+            proc = client("telemetry", "--json", "--timeout", "1")
+            rows = json.loads(proc.stdout) if proc.stdout.strip() else []
+            tel = {f"{r['role']}/{r['id']}": r for r in rows}
+            if (tel.get("sim/sim", {}).get("state") == "running"
+                    and tel.get("coordinator/coord", {}).get("state") == "running"
+                    and sum(k.startswith("agent/") for k in tel) == 3):
+                return tel
+        raise AssertionError("launch: platform never reported running")
+
+    proc = subprocess.Popen(cli_command("launch", "--config", str(PLATFORM_TOML),
+                                        "--zenoh-listen", hub),
+                            env=child_env(), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        assert "3 agent(s) + coordinator" in first and "hub.sock" in first, first
+        tel = telemetry()
+        pids = [t["pid"] for t in tel.values()]
+        bad = client("move", "--z", "20mm")
+        assert bad.returncode != 0 and "inside the travel" in bad.stderr, bad.stderr
+        bad = client("move", "--z", "2.5mm", "--rx", "5mrad")
+        assert bad.returncode != 0 and "tilt_limit_urad" in bad.stderr, bad.stderr
+        bad = client("move", "--rx", "twenty")
+        assert bad.returncode != 0 and "expected an angle" in bad.stderr, bad.stderr
+        ok = client("move", "--z", "2.5mm", "--rx", "20urad")
+        assert ok.returncode == 0, ok.stderr
+        reply = json.loads(ok.stdout)
+        assert reply["ok"] and reply["z_mm"] == pytest.approx(2.5)
+        # ry was not given: it stays where it was (the start pose, well under 1 urad)
+        assert reply["rx_urad"] == pytest.approx(20.0) and abs(reply["ry_urad"]) < 1.0
+        coord = telemetry()["coordinator/coord"]
+        assert coord["moves"] == {"accepted": 1, "refused": 2}   # the angle never left
+        c = coord["coordinator"]
+        assert c["reference"] is not None and len(c["tau_c"]) == 3
+        assert len(c["unallocated"]) == 3 and len(c["saturated"]) == 3
+        assert coord["residual_norm"] >= 0.0 and coord["counters"]["deadline_misses"] == 0
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "stopped by signal" in out and "coordinator=0" in out and "agent/unit2=0" in out, out
+
+    def gone(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split()[2] == "Z"
+    assert all(gone(p) for p in pids)
