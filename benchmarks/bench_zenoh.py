@@ -311,6 +311,48 @@ def bench_runs(tmp: str, seconds: float) -> list[tuple[str, dict]]:
     return rows
 
 
+def bench_platform(tmp: str, seconds: float) -> list[tuple[str, dict]]:
+    """Distributed platform (3 units, 10 kHz agents, 1 kHz coordinator): simulator here, 3
+    agent processes and the coordinator process, against the in-process platform runner."""
+    from lau_platform import cli
+    from lau_platform.platform_runner import build_system, run_platform
+    from lau_platform.records import Record
+    from lau_platform.transport.platform_distributed import (
+        DistributedPlatformSystem,
+        RemoteCoordinator,
+        coordinator_ratio,
+        distributed_platform,
+        run_platform_distributed,
+    )
+    from sim.platform_plant import PlatformPlant
+
+    base = cli.load_bench_config(str(ROOT / "config" / "npps100_6d.toml"))
+    zc = dataclasses.replace(base.zenoh, listen=(f"unixsock-stream/{tmp}/plat.sock",))
+    rows = []
+    for delay in (0, 1):
+        cfg = dataclasses.replace(base, zenoh=zc, simulation=dataclasses.replace(
+            base.simulation, actuation_delay_ticks=delay))
+        n = round(seconds / cfg.simulation.ts_s)
+
+        def lift(system) -> None:  # type: ignore[no-untyped-def]
+            system.coordinator.set_target(z_m=2.5e-3)
+        t0 = time.perf_counter()
+        run_platform(build_system(cfg), n, Record("b", 0, {}), schedule={0: lift})
+        wall_in = time.perf_counter() - t0
+        with distributed_platform(cfg, tuning="improved") as sim:
+            dsys = DistributedPlatformSystem(cfg, PlatformPlant(cfg), RemoteCoordinator(sim),
+                                             coordinator_ratio(cfg))
+            st = run_platform_distributed(dsys, sim, n, Record("b", 0, {}), schedule={0: lift})
+        row = {"rtf_inprocess": n * cfg.simulation.ts_s / wall_in,
+               "rtf_zenoh": st["real_time_factor"], "us_per_tick_zenoh": st["wall_s"] / n * 1e6,
+               "deadline_misses": st["deadline_misses"]}
+        rows.append((f"platform delay={delay}", row))
+        print(f"  platform delay={delay}: " + "  ".join(
+            f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+            flush=True)
+    return rows
+
+
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--pong":
         ep, how, prio, ex, cc, ll = sys.argv[2:8]
@@ -320,8 +362,15 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=5000, help="round trips per case")
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated s per run")
     ap.add_argument("--quick", action="store_true", help="fewer cases")
+    ap.add_argument("--only", choices=("runs", "platform"), help="only this part")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="lzb", dir="/tmp") as tmp:
+        if args.only == "runs":
+            print(json.dumps({"runs": dict(bench_runs(tmp, args.seconds))}))
+            return
+        if args.only == "platform":
+            print(json.dumps({"platform": dict(bench_platform(tmp, args.seconds))}))
+            return
         print("1. round trip, two Python processes (us)")
         rt = bench_round_trip(tmp, args.n, args.quick)
         print("2. pitfalls")
@@ -336,8 +385,11 @@ def main() -> None:
               " (lease 1000 ms)")
         print(f"3. distributed single-unit mm-step at 10 kHz, {args.seconds:g} s simulated")
         runs = bench_runs(tmp, args.seconds)
+        print(f"4. distributed platform (3 units), {args.seconds:g} s simulated")
+        plat = bench_platform(tmp, args.seconds)
     print(json.dumps({"round_trip": dict(rt), "queryable_drop_ms": qd,
-                      "put_after_subscribe": pm, "liveliness": lv, "runs": dict(runs)}))
+                      "put_after_subscribe": pm, "liveliness": lv, "runs": dict(runs),
+                      "platform": dict(plat)}))
 
 
 if __name__ == "__main__":
