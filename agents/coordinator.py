@@ -54,6 +54,9 @@ from lau_platform.platform_params import DofLqrConfig, PlatformConfig
 
 #: State scaling of the LQR design (4.70): m -> nm, rad -> nrad.
 LQR_SCALE = 1e9
+#: Time constant (s) of the null-space hand-over after a bumpless start (N > 3): slow against
+#: the 3 Hz frequency split, so the pressures, not the coils, take it.
+NULL_HANDOVER_S = 1.0
 
 
 def design_lqr_integrator(a_damp: float, ts_s: float, w: DofLqrConfig,
@@ -153,6 +156,11 @@ class Coordinator:
         self.g_comp = platform_body(cfg, [0.0] * n).gravity_wrench
         self.model_full = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * n)
         self.b_all = self.model_full.b_full
+        self._qd_pinv = np.linalg.pinv(self.b_all.T)  # pose speed from unit speeds (LS)
+        self._speed_from_pose = cfg.coordinator.speed_source == "pose"
+        self._ref_offset: np.ndarray | None = None   # null-space hand-over (bumpless_start)
+        self._handover_decay = math.exp(-self.ts / NULL_HANDOVER_S)
+        self._q_prev: np.ndarray | None = None
         # damping in generalised coordinates, D = B C B^T, and the diagonal the LQR keeps
         self.d_gen = (self.b_all * cfg.plant.c_damp_n_s_m) @ self.b_all.T
         self.a_damp = np.diag(self.body.m_q_inv @ self.d_gen).copy()
@@ -199,6 +207,8 @@ class Coordinator:
         """Install an in-service mask; DoFs that cannot be held get zero weight in W, so they
         do not trade against the held ones (R keeps the QP strictly convex)."""
         self.model = model
+        # f_ref = static load share of a wrench: linear, so one matrix per in-service set
+        self._share = np.column_stack([model.static_load_share(e) for e in np.eye(3)])
         w = tuple(wk if k in model.held_dofs else 0.0 for k, wk in enumerate(self.weights.w))
         self.allocator.set_model(model, AllocationWeights(w, self.weights.r))  # type: ignore[arg-type]
 
@@ -234,6 +244,15 @@ class Coordinator:
         self.f_prev = f.copy()
         v = np.linalg.lstsq(self.body.m_q, self.b_all @ f + self.g_comp, rcond=None)[0]
         self.xi = -v / (self.k[:, 2] * LQR_SCALE)
+        # N > 3: the measured split may differ from the preferred one in B's null space; hand
+        # that part over slowly (time constant NULL_HANDOVER_S) so that the coils, which take
+        # every fast force change, do not carry a step in it
+        b = self.model.b
+        a = self.model.active
+        null = np.eye(a.size) - np.linalg.pinv(b) @ b
+        off = np.zeros(self.n)
+        off[a] = null @ (f[a] - (self._share @ (-self.g_comp))[a])
+        self._ref_offset = off if np.any(np.abs(off) > 1e-12) else None  # N = 3: no null space
 
     def set_target(self, z_m: float | None = None, rx_rad: float | None = None,
                    ry_rad: float | None = None) -> None:
@@ -292,8 +311,14 @@ class Coordinator:
         r, rd, rdd = self.profile.step()
         v_units = np.array([rep.v_mm_s for rep in reports]) * 1e-3
         f_dist = np.array([rep.f_dist_n for rep in reports])
-        # speed of the pose from every unit's speed (all still measure), least squares
-        qd = np.linalg.lstsq(self.b_all.T, v_units, rcond=None)[0]
+        # speed of the pose: from the pose itself, or from every unit's speed (LS)
+        if self._speed_from_pose:
+            # backward difference of the triple-beam pose: 0.45 um/s noise at 1 kHz, half a
+            # tick of delay; the units' EKF speeds are worse on the platform (docs/platform.md)
+            qd = np.zeros(3) if self._q_prev is None else (q - self._q_prev) / self.ts
+            self._q_prev = q.copy()
+        else:
+            qd = self._qd_pinv @ v_units
         # integrators (anti-windup from the previous tick's allocation, and while resting)
         integ = (False, False, False) if resting else self.integrating
         self.xi = self.xi + self.ts * (r - q) * np.asarray(integ, dtype=float)
@@ -305,8 +330,12 @@ class Coordinator:
         out = ~self.in_service
         tau_alloc = tau_c - self.b_all[:, out] @ self.f_held[out]
         f_min, f_max = force_limits(x_mm, self.ranges, self.coil_ok)
-        f_ref = self.model.static_load_share(
-            -self.g_comp - self.b_all[:, out] @ self.f_held[out])
+        f_ref = self._share @ (-self.g_comp - self.b_all[:, out] @ self.f_held[out])
+        if self._ref_offset is not None:
+            f_ref = f_ref + self._ref_offset
+            self._ref_offset = self._ref_offset * self._handover_decay
+            if not np.any(np.abs(self._ref_offset) > 1e-12):
+                self._ref_offset = None
         res = self.allocator.allocate(tau_alloc, self.f_prev, f_min, f_max, f_ref)
         f_cmd = res.f.copy()
         f_cmd[out] = self.f_held[out]

@@ -12,11 +12,15 @@
    platform.md) only the unit's own nonlinearity is compensated, ``tau_c = m g +
    F_mag,avg(x_hat) + f_cmd``: the disturbance estimate is reported, not applied (the
    coordinator maps it through the geometry), and the EKF takes ``f_cmd`` as a known load;
-5. dynamic control allocation: frequency split (3.37)-(3.39), transformation (3.40)-(3.41), KF
+5. dynamic control allocation: frequency split (3.37)-(3.39) (optionally with the coil
+   desaturation of :mod:`lau_platform.frequency_split`), transformation (3.40)-(3.41), KF
    compensation (3.42)-(3.58), 1/K_current (3.59);
 6. output stage: range clipping, optional noise-shaped rounding to the DAC grid and coil
    compensation of the pressure rounding (improved tuning, docs/validation.md);
 7. EKF prediction with the actuator models (4.22)-(4.24) driven by the commands sent.
+
+On its first frame the agent takes the mover to be at rest, held by the measured pressure
+(:meth:`LauAgent._start`): on the O-ring or at an operating point, it starts in equilibrium.
 
 The agent only sees :class:`SensorFrame` and returns :class:`ActuatorCommand`: it does not know
 whether a simulator, a Zenoh link or hardware is on the other side. Design (gains, filters) is
@@ -104,6 +108,8 @@ class LauAgent:
         self._coil_comp = tc.output.coil_quantisation_compensation
         self._feedforward = tc.output.reference_feedforward
         self._use_lqr = tc.controller == "lqr"
+        self._ff_pole, self._ff_gain = d.profile.pole, d.profile.gain
+        self._ff_acc = 0.0     # filtered profile acceleration (feedforward), nm/s^2
         # Blocks (state is (re)initialised on the first frame).
         self.profile = SetpointProfile(d.profile, 0.0)
         self.ekf = DisturbanceObserver(d.ekf, 0.0)
@@ -227,9 +233,27 @@ class LauAgent:
 
     # ---------------------------------------------------------------------------- the tick
     def _start(self, frame: SensorFrame, z_nm: float) -> None:
+        """Initial state from the first frame: the mover is taken to be at rest at ``z_nm``,
+        held by the measured pressure with no coil current.
+
+        Resting on the O-ring, F_d_hat starts at 0 (the contact force is not a disturbance).
+        Held in the air, F_d_hat starts at the force balance of (2.28) at rest,
+        ``F_d = F_weight + F_mag,avg(x) - A p0``: the model error (mostly the hysteresis
+        offset from the average polynomial (2.7)) the EKF would otherwise have to learn in a
+        start-up transient. With it, (4.68) returns ``tau_c = A p0`` on the first tick and the
+        split, KF compensation and actuator models start settled at p0: a bumpless start at
+        an operating point (``LauPlant(x0_mm=...)`` or a unit handed over in flight).
+        """
         p0 = frame.p_sensor_bar if math.isfinite(frame.p_sensor_bar) else 0.0
         p0 = min(max(p0, self._p_lo), self._p_hi)
-        self.ekf.reset(z_nm)
+        f_d0 = 0.0
+        if z_nm >= self._oring_nm and p0 > 0.0:
+            f_d0 = (self._weight + lau_model.guarded_f_mag_avg(z_nm * 1e-6)
+                    - p0 * self._n_per_bar)
+            if self._mode == "platform":
+                f_d0 += self._f_cmd_n  # the EKF's known load: the force into the platform
+        self.ekf.reset(z_nm, f_d0)
+        self._f_d_hold = f_d0
         self.profile.reset(z_nm)
         if self._r_nm is None:
             self._r_nm = z_nm
@@ -264,6 +288,12 @@ class LauAgent:
             # Hold the estimate at its value from before the contact (0 from rest).
             ekf.x2 = self._f_d_hold
             ekf.x3 = 0.0
+            # Nor does the EKF model (2.28) know the O-ring: predicting the weight against a
+            # pressure still too low to lift, it drove the speed estimate to -11 mm/s at rest.
+            # Resting on the O-ring the mover cannot move down; it may rise (relaxation by
+            # 36 um, lift-off), so only the negative part is removed.
+            if ekf.x1 < 0.0:
+                ekf.x1 = 0.0
         else:
             self._f_d_hold = ekf.x2
             if self._contact_prev and self._mode == "position":
@@ -282,7 +312,13 @@ class LauAgent:
             r0 = self.profile.step(r, self._ts)                  # (4.1)-(4.4)
             if self._feedforward:
                 sp = self.profile.speed_nm_s
-                ff = (self.profile.accel_nm_s2 + self._c_over_m * sp) * 1e-9
+                # r0'' of (4.4) jumps by w_c r_dot at every corner of the rate-limited ramp: a
+                # 100 nm step is a one-tick 0.18 m/s^2 pulse (80 mA of coil). Feed forward the
+                # acceleration passed once more through the profile filter (4.4) instead: the
+                # same velocity change, spread over 1/w_c, no pulse (docs/validation.md).
+                self._ff_acc = self._ff_pole * self._ff_acc + self._ff_gain * \
+                    self.profile.accel_nm_s2
+                ff = (self._ff_acc + self._c_over_m * sp) * 1e-9
             else:
                 sp = 0.0
                 ff = 0.0
@@ -297,9 +333,10 @@ class LauAgent:
             v = self._f_cmd_n / self._mass
             f_lin = self._f_cmd_n
         platform = self._mode == "platform"
+        f_mag = lau_model.guarded_f_mag_avg(x_mm)                # (2.7) at x_hat
         if platform:
             # Own nonlinearity only (4.68 without F_d): F_d_hat goes to the coordinator.
-            tau = self._weight + lau_model.guarded_f_mag_avg(x_mm) + f_lin
+            tau = self._weight + f_mag + f_lin
             if self._coil_fault and self._hold_x_nm is not None:
                 # Coil gone: the coordinator froze this unit's force; hold the unit's own
                 # height with the pneumatic path (PI), so the DoF it alone drove does not
@@ -309,7 +346,7 @@ class LauAgent:
                     self._hold_int += e_m * self._ts
                 tau += self._hold_kp * e_m + self._hold_ki * self._hold_int
         else:
-            tau = (self._weight + lau_model.guarded_f_mag_avg(x_mm) - f_d) + f_lin   # (4.68)
+            tau = (self._weight + f_mag - f_d) + f_lin           # (4.68)
         if contact and ((self._mode == "position" and r > self._oring_nm) or platform):
             # Lift-off from the O-ring. Resting, the mover needs no fast force: while tau_c is
             # above what has been applied so far, it rises at most at liftoff_force_rate_n_s,
@@ -377,12 +414,13 @@ class LauAgent:
         # EKF prediction with the actuator models (4.22)-(4.24) of what was sent.
         self.pneu_sent.step(p_cmd)
         self.pneu_ideal.step(u_p)
+        # (x_hat is still the EKF's position: K_motor and F_mag,avg are reused)
         if platform:
             # The coordinator's force goes into the platform: a known load on the mover.
             ekf.predict(p_model - self._f_cmd_n / self._n_per_bar,
-                        0.0 if self._coil_fault else self._k_current * i_cmd)
+                        0.0 if self._coil_fault else self._k_current * i_cmd, k_m, f_mag)
         else:
-            ekf.predict(p_model, self._k_current * i_cmd)        # (4.14)-(4.15), (4.33)
+            ekf.predict(p_model, self._k_current * i_cmd, k_m, f_mag)  # (4.14)-(4.15), (4.33)
         self._last = (z, r, r0, x_hat, v_hat, f_d, ekf.x3, ekf.innovation, v, tau, f_low,
                       f_high, u_c_p, u_c_i, u_p, u_i, p_cmd, i_cmd, p_model, freeze, sat)
         return ActuatorCommand(frame.tick, p_cmd, i_cmd)

@@ -23,6 +23,8 @@ returned separately in :class:`PlatformRunStats` for the metrics.
 
 from __future__ import annotations
 
+import array
+import operator
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -94,20 +96,18 @@ def build_system(cfg: PlatformConfig, *, tuning: str = "improved") -> PlatformSy
 
 
 def truth_row(plant: PlatformPlant, frames: Sequence[SensorFrame]) -> list[float]:
-    """The simulator's part of one tick's record row (pose, per unit: frame and truth); shared
-    with the distributed runner (lau_platform/transport/platform_distributed.py)."""
-    z, rx, ry = plant.pose
-    row: list[float] = [z, rx, ry]
+    """The simulator's part of one tick's record row (pose; per unit: interferometer reading,
+    height, speed, pneumatic force, coil current); for a distributed runner's simulator."""
+    row = list(plant.pose)
     for u, fr in zip(plant.units, frames, strict=True):
-        x, v = u.position_speed()
-        row += (fr.x_ifm_nm, x, v, u.pneumatic_force_n, u.coil_current_a)
+        row += (fr.x_ifm_nm, *u.state_row())
     return row
 
 
 def coordinator_row(k: int, ts_s: float, pose: Sequence[float], out: CoordinatorOutput,
                     coord: Coordinator) -> tuple[float, ...]:
-    """One coordinator tick's record row (``coord_*`` signals); shared with the coordinator
-    process (lau_platform/transport/coordinator_node.py)."""
+    """One coordinator tick's record row (the ``coord_*`` signals); for a coordinator
+    process."""
     res = out.allocation
     return (k * ts_s, *pose, *out.reference, *out.tau_c, *res.unallocated, *out.f_cmd,
             *res.saturated.astype(float), *(float(b) for b in out.integrating),
@@ -122,11 +122,14 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
     plant, agents, coord, ratio = system.plant, system.agents, system.coordinator, system.ratio
     n = plant.n
     delay = system.cfg.simulation.actuation_delay_ticks
-    sig_idx = [[name for name, _ in SIGNALS].index(s) for s in AGENT_SIGNALS]
+    pick = operator.itemgetter(*[[name for name, _ in SIGNALS].index(s) for s in AGENT_SIGNALS])
     stats = PlatformRunStats()
-    rows: list[tuple[float, ...]] = []
+    # per-tick values go straight into a flat buffer of doubles (8 bytes each, no Python
+    # float objects kept): a 60 s hold is 600k rows
+    rows = array.array("d")
     coord_rows: list[tuple[float, ...]] = []
     prev: list[ActuatorCommand] | None = None
+    extend = rows.extend
     for k in range(n_ticks):
         frames = plant.measure()
         act = schedule.get(k)
@@ -140,8 +143,7 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
             out = coord.tick(pose, reports)
             for a, f in zip(agents, out.f_cmd, strict=True):
                 a.set_platform_command_n(float(f))
-            res = out.allocation
-            stats.qp_solve_s.append(res.solve_time_s)
+            stats.qp_solve_s.append(out.allocation.solve_time_s)
             coord_rows.append(coordinator_row(k, plant.ts_s, pose, out, coord))
         if delay == 0:
             applied = cmds
@@ -150,13 +152,11 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
                 ActuatorCommand(fr.tick, fr.p_sensor_bar, 0.0) for fr in frames]
             prev = cmds
         # truth at k (before the step), as the single-unit runner records it
-        row = truth_row(plant, frames)
+        extend(truth_row(plant, frames))
         for a in agents:
-            vals = a.signal_values()
-            row += [vals[j] for j in sig_idx]
+            extend(pick(a.signal_values()))
         for c in applied:
-            row += (c.pressure_bar, c.current_ma)
-        rows.append(tuple(row))
+            extend((c.pressure_bar, c.current_ma))
         plant.step(applied)
         if progress is not None and k % 10000 == 0:
             progress(k)
@@ -164,10 +164,14 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
     return stats
 
 
-def _add_signals(record: Record, rows: list[tuple[float, ...]],
-                 coord_rows: list[tuple[float, ...]], n: int, ts: float) -> None:
-    a = np.array(rows, dtype=float).reshape(len(rows), -1)
-    record.add("t_s", np.arange(len(rows)) * ts, "s")
+def _add_signals(record: Record, rows: array.array | Sequence[Sequence[float]],
+                 coord_rows: Sequence[Sequence[float]], n: int, ts: float) -> None:
+    """Name the columns of the per-tick rows (truth row, agent signals, applied commands;
+    a flat double buffer or a list of rows) and of the coordinator rows."""
+    width = 3 + n * (5 + len(AGENT_SIGNALS) + 2)
+    a = (np.frombuffer(rows, dtype=float) if isinstance(rows, array.array)
+         else np.asarray(rows, dtype=float)).reshape(-1, width)
+    record.add("t_s", np.arange(a.shape[0]) * ts, "s")
     record.add("z_true_nm", a[:, 0] * 1e9, "nm")
     record.add("rx_true_nrad", a[:, 1] * 1e9, "nrad")
     record.add("ry_true_nrad", a[:, 2] * 1e9, "nrad")

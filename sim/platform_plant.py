@@ -25,18 +25,27 @@ coordinator asks (:meth:`measure_pose`, at its own rate).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from lau_platform.allocation.effectiveness import EffectivenessModel
 from lau_platform.errors import ModelError, UsageError
 from lau_platform.platform_params import PlatformConfig, unit_spread
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from sim.lau_dynamics import unit_force_n
 from sim.magnetic import PreisachMagnet, build_curves
 from sim.plant import LauPlant
-from sim.platform_dynamics import RigidBody, TripleBeamInterferometer, platform_body
+from sim.platform_dynamics import (
+    RigidBody,
+    TripleBeamInterferometer,
+    accel,
+    platform_body,
+    point_heights,
+    point_jacobian,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,8 +72,6 @@ class PlatformPlant:
         self.cfg = cfg
         self.seed = cfg.meta.seed if seed is None else int(seed)
         if seed is not None:
-            import dataclasses
-
             cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, seed=self.seed))
             self.cfg = cfg
         self.n = cfg.n_units
@@ -78,7 +85,7 @@ class PlatformPlant:
         self.spread = [unit_spread(cfg, i) for i in range(self.n)]
         ucfgs = [cfg.unit_bench_config(i, with_spread=True) for i in range(self.n)]
         self.body: RigidBody = platform_body(cfg, [u.plant.mass_kg for u in ucfgs])
-        q0 = self._initial_pose(ucfgs)
+        q0 = self._initial_pose()
         h0 = self._heights(q0)
         self.units: list[LauPlant] = []
         for i, ucfg in enumerate(ucfgs):
@@ -90,8 +97,6 @@ class PlatformPlant:
         self._qd = [0.0, 0.0, 0.0]
         if cfg.units.x0_mm > 0:
             # floating start: every chamber pre-filled to its static share of the body
-            from lau_platform.allocation.effectiveness import EffectivenessModel
-
             model = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * self.n)
             share = model.static_load_share(-self.body.gravity_wrench)
             for u, f_i, hi in zip(self.units, share, h0, strict=True):
@@ -106,15 +111,17 @@ class PlatformPlant:
         self._unit_rows = [(float(self.x[i]), float(self.y[i]), u.mag_raw, u.mech,
                             u.k_motor_scale, u.f_mag_offset_n)
                            for i, u in enumerate(self.units)]
+        # the same, flat, for the hot loop: (x, y, raw magnet, (O-ring free, k, c, limiter,
+        # k, c, A*1e5, C_damp), K_motor factor, F_mag offset)
+        self._hot_rows = [(xi, yi, mag, (*mp.hot[:7], mp.hot[8]), ks, fo)
+                          for xi, yi, mag, mp, ks, fo in self._unit_rows]
         self._frames: list[SensorFrame] | None = None
 
     # ------------------------------------------------------------------------------ set-up
     def _heights(self, q: np.ndarray) -> np.ndarray:
-        from sim.platform_dynamics import point_heights
-
         return point_heights(q, self.x, self.y, self.exact)
 
-    def _initial_pose(self, ucfgs: list) -> np.ndarray:
+    def _initial_pose(self) -> np.ndarray:
         """Floating at ``units.x0_mm`` (level), or at rest on the O-rings at 0 bar: the
         linear-spring equilibrium ``k B B^T q = B (k s_free - F_mag) + G``, iterated on the
         magnetic force of each unit's initial branch at its height."""
@@ -167,24 +174,53 @@ class PlatformPlant:
     def _accel(self, z: float, rx: float, ry: float, vz: float, vrx: float, vry: float,
                j: int, stages: list[tuple[list[float], list[float]]]
                ) -> tuple[float, float, float]:
-        """q'' of the rigid body with the unit forces at stage ``j`` (module doc)."""
+        """q'' of the rigid body with the unit forces at stage ``j`` (module doc).
+
+        The unit force is :func:`sim.lau_dynamics.unit_force_n` written out in line (the
+        platform's hot loop, as ``rk4_substep`` is the bench plant's);
+        :meth:`accel_reference` builds the same from the function and the tests compare them.
+        """
         if self.exact:
             srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
         else:
             srx, crx, sry, cry = rx, 1.0, ry, 1.0
         gz, gx, gy = self._grav
-        for (xi, yi, mag, mp, ks, fo), (ps, cs) in zip(self._unit_rows, stages, strict=True):
+        for (xi, yi, mag, hot, ks, fo), (ps, cs) in zip(self._hot_rows, stages, strict=True):
             jx = yi * crx + xi * sry * srx
             jy = -xi * cry * crx
             h = z + yi * srx - xi * sry * crx
             hv = vz + jx * vrx + jy * vry
-            f = unit_force_n(h, hv, ps[j], cs[j], mag, mp, ks, fo)
+            ofree, ok, oc, lim, lk, lc, fa, cd = hot
+            fm, k = mag(h * 1e3)
+            fc = 0.0
+            if h < ofree:
+                fc = ok * (ofree - h) - oc * hv
+                fc = fc if fc > 0.0 else 0.0
+            elif h > lim:
+                fc = -lk * (h - lim) - lc * hv
+                fc = fc if fc < 0.0 else 0.0
+            f = ps[j] * fa + k * ks * cs[j] - fm - fo - cd * hv + fc
             gz += f
             gx += jx * f
             gy += jy * f
         m = self._minv
         return (m[0] * gz + m[1] * gx + m[2] * gy, m[3] * gz + m[4] * gx + m[5] * gy,
                 m[6] * gz + m[7] * gx + m[8] * gy)
+
+    def accel_reference(self, z: float, rx: float, ry: float, vz: float, vrx: float,
+                        vry: float, j: int, stages: list[tuple[list[float], list[float]]]
+                        ) -> tuple[float, float, float]:
+        """:meth:`_accel` from :func:`sim.lau_dynamics.unit_force_n` and
+        :func:`sim.platform_dynamics.accel` (readable reference for the tests)."""
+        q = np.array([z, rx, ry])
+        qd = np.array([vz, vrx, vry])
+        jac = point_jacobian(q, self.x, self.y, self.exact)
+        hts, hv = self._heights(q), jac @ qd
+        f = np.array([unit_force_n(float(hts[i]), float(hv[i]), ps[j], cs[j], mag, mp, ks, fo)
+                      for i, ((_, _, mag, mp, ks, fo), (ps, cs))
+                      in enumerate(zip(self._unit_rows, stages, strict=True))])
+        a = accel(q, f, self.body, self.x, self.y, self.exact)
+        return float(a[0]), float(a[1]), float(a[2])
 
     def step(self, cmds: list[ActuatorCommand]) -> None:
         """Apply one command per unit for one sample Ts and integrate the rigid body."""
@@ -216,32 +252,29 @@ class PlatformPlant:
             vz += h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0])
             vrx += h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1])
             vry += h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2])
-            for (xi, yi, *_), u in zip(self._unit_rows, self.units, strict=True):
-                u.commit_position(self._height(z, rx, ry, xi, yi))
+            kin = self._kinematics(z, rx, ry, vz, vrx, vry)
+            for (hi, _), u in zip(kin, self.units, strict=True):
+                u.commit_position(hi)
         if not (abs(z) < 1.0 and abs(rx) < 1.0 and abs(ry) < 1.0):
             raise ModelError(f"platform: integration diverged at tick {self.tick} "
                              f"(q = {z!r}, {rx!r}, {ry!r})")
         self._q = [z, rx, ry]
         self._qd = [vz, vrx, vry]
-        for (xi, yi, *_), u in zip(self._unit_rows, self.units, strict=True):
-            hi, vi = self._height_speed(xi, yi)
+        for (hi, vi), u in zip(kin, self.units, strict=True):
             u.end_sample(hi, vi)
         self.tick += 1
 
-    def _height(self, z: float, rx: float, ry: float, xi: float, yi: float) -> float:
-        if self.exact:
-            return z + yi * math.sin(rx) - xi * math.sin(ry) * math.cos(rx)
-        return z + yi * rx - xi * ry
-
-    def _height_speed(self, xi: float, yi: float) -> tuple[float, float]:
-        z, rx, ry = self._q
-        vz, vrx, vry = self._qd
+    def _kinematics(self, z: float, rx: float, ry: float, vz: float, vrx: float, vry: float
+                    ) -> list[tuple[float, float]]:
+        """(height m, speed m/s) of every unit's attachment point at pose (q, q')."""
         if self.exact:
             srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
         else:
             srx, crx, sry, cry = rx, 1.0, ry, 1.0
-        return (z + yi * srx - xi * sry * crx,
-                vz + (yi * crx + xi * sry * srx) * vrx - xi * cry * crx * vry)
+        return [(z + yi * srx - xi * sry * crx,
+                 vz + (yi * crx + xi * sry * srx) * vrx - xi * cry * crx * vry)
+                for xi, yi, *_ in self._unit_rows]
+
 
     # ------------------------------------------------------------------------------ truth
     @property
@@ -251,7 +284,7 @@ class PlatformPlant:
 
     def unit_heights_speeds(self) -> list[tuple[float, float]]:
         """True (height m, speed m/s) of every unit's mover now."""
-        return [self._height_speed(xi, yi) for xi, yi, *_ in self._unit_rows]
+        return self._kinematics(*self._q, *self._qd)
 
     def truth(self) -> PlatformTruth:
         hv = self.unit_heights_speeds()

@@ -110,6 +110,36 @@ def test_platform_open_loop_lift_balances_the_body(cfg3: PlatformConfig) -> None
     np.testing.assert_allclose(b @ f_units + plant.body.gravity_wrench, 0.0, atol=2e-3)
 
 
+def test_hard_stops_per_unit_and_independent_unit_disturbances(cfg3: PlatformConfig) -> None:
+    plant = PlatformPlant(cfg3)
+    full = [ActuatorCommand(0, 1.2, 0.0)] * 3  # far more than the body needs
+    dps = []
+    for _ in range(12000):
+        plant.step(full)
+        dps.append([u.truth().dp_bar for u in plant.units[:2]])
+    tr = plant.truth()
+    lim = cfg3.contact.limiter_mm * 1e-3
+    # every mover rests on its limiter cushion, pushed in by its contact force / stiffness
+    k_lim = cfg3.contact.limiter_stiffness_n_m
+    assert all(f < -1.0 for f in tr.f_contact_n) and max(abs(v) for v in tr.v_m_s) < 1e-5
+    for x, f in zip(tr.x_m, tr.f_contact_n, strict=True):
+        assert x - lim == pytest.approx(-f / k_lim, rel=1e-3)
+    d = np.array(dps)
+    assert np.std(d[:, 0]) > 0 and not np.allclose(d[:, 0], d[:, 1])  # own seeded d_p each
+
+
+def test_inlined_body_acceleration_matches_the_reference(cfg3: PlatformConfig) -> None:
+    plant = PlatformPlant(cfg3)
+    stages = [u.begin_sample(ActuatorCommand(0, p, i)) for u, p, i in
+              zip(plant.units, (0.45, 0.5, 0.1), (100.0, -50.0, 20.0), strict=True)]
+    for state in ((2.5e-3, 3e-5, -2e-5, 1e-3, 1e-3, -2e-3), (1e-5, 0.0, 0.0, -1e-4, 0.0, 0.0),
+                  (10.6e-3, -1e-4, 2e-4, 0.0, 1e-2, 0.0)):
+        for j in range(3):
+            fast = plant._accel(*state, j, stages)
+            ref = plant.accel_reference(*state, j, stages)
+            np.testing.assert_allclose(fast, ref, rtol=1e-12, atol=1e-12)
+
+
 def test_one_rk4_step_per_sample_is_enough(cfg3: PlatformConfig) -> None:
     poses = []
     for ns in (1, 2):
@@ -144,6 +174,12 @@ def test_agent_platform_mode_bookkeeping(cfg3: PlatformConfig) -> None:
     assert abs(f_d) < 0.01
     with pytest.raises(UsageError, match="platform force command: expected a finite"):
         a.set_platform_command_n(float("inf"))
+    # the EKF's own F_d stays selectable (control.platform_disturbance = "ekf")
+    cfg_ekf = dataclasses.replace(cfg3, control=dataclasses.replace(
+        cfg3.control, platform_disturbance="ekf"))
+    _, system_ekf, _ = _run(_floating(cfg_ekf), 0.05)
+    b = system_ekf.agents[0]
+    assert b.report()[2] == b.ekf.x2 and b.report()[2] != system.agents[0].report()[2]
 
 
 def test_coordinator_carries_plate_and_payload_only(cfg3: PlatformConfig) -> None:
@@ -205,6 +241,13 @@ def test_platform_hold_short_run_meets_the_targets(cfg3: PlatformConfig) -> None
     assert len(m["unit_coil_current_mean_ua"]) == 3 and len(m["unit_pressure_bar"]) == 3
     assert all(0.3 < p < 0.6 for p in m["unit_pressure_bar"])
     assert "qp_solve_s" not in res.record.signals  # wall-clock data stays out of the record
+    # the pose speed from the triple beam beats the units' EKF speeds (docs/platform.md)
+    units = dataclasses.replace(cfg3, coordinator=dataclasses.replace(
+        cfg3.coordinator, speed_source="units"))
+    m_units = _scenario("platform-hold", units, 1.5).metrics
+    assert m_units["z_ss_p2p_nm"] <= 10.0
+    assert m["z_ss_std_nm"] < 0.5 * m_units["z_ss_std_nm"]
+    assert m["rx_ss_std_nrad"] < 0.5 * m_units["rx_ss_std_nrad"]
 
 
 def test_unit_out_removes_the_column_in_one_tick_and_holds_z(cfg3: PlatformConfig) -> None:

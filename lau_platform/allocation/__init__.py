@@ -98,20 +98,25 @@ def finish(model: EffectivenessModel, tau_c: np.ndarray, f_act: np.ndarray, lo: 
     """
     f_act = np.minimum(np.maximum(f_act, lo), hi)
     n = model.n_units
-    f = np.zeros(n)
-    f[model.active] = f_act
+    a = model.active
     achieved = model.b @ f_act
-    sat_low = np.zeros(n, dtype=bool)
-    sat_high = np.zeros(n, dtype=bool)
-    rate = np.zeros(n, dtype=bool)
     at_lo = f_act <= lo + BOUND_TOL_N
     at_hi = f_act >= hi - BOUND_TOL_N
-    sat_low[model.active] = at_lo
-    sat_high[model.active] = at_hi
-    fmin_a = f_min[model.active]
-    fmax_a = f_max[model.active]
-    rate[model.active] = (at_lo & (lo > fmin_a + BOUND_TOL_N)) | (
-        at_hi & (hi < fmax_a - BOUND_TOL_N))
+    everyone = a.size == n  # all units in service (the usual case): no scatter needed
+    fmin_a = f_min if everyone else f_min[a]
+    fmax_a = f_max if everyone else f_max[a]
+    rate_a = (at_lo & (lo > fmin_a + BOUND_TOL_N)) | (at_hi & (hi < fmax_a - BOUND_TOL_N))
+    if everyone:
+        f, sat_low, sat_high, rate = f_act, at_lo, at_hi, rate_a
+    else:
+        f = np.zeros(n)
+        f[a] = f_act
+        sat_low = np.zeros(n, dtype=bool)
+        sat_high = np.zeros(n, dtype=bool)
+        rate = np.zeros(n, dtype=bool)
+        sat_low[a] = at_lo
+        sat_high[a] = at_hi
+        rate[a] = rate_a
     return AllocationResult(
         f=f, achieved=achieved, unallocated=np.asarray(tau_c, dtype=float) - achieved,
         sat_low=sat_low, sat_high=sat_high, rate_limited=rate, status=status,
@@ -122,9 +127,13 @@ def finish(model: EffectivenessModel, tau_c: np.ndarray, f_act: np.ndarray, lo: 
 def check_inputs(model: EffectivenessModel, tau_c: np.ndarray, f_prev: np.ndarray,
                  f_min: np.ndarray, f_max: np.ndarray, f_ref: np.ndarray) -> None:
     """One-line errors for wrongly shaped or non-finite allocation inputs."""
+    n = model.n_units
+    shapes_ok = (np.shape(tau_c) == (3,) and np.shape(f_prev) == np.shape(f_min)
+                 == np.shape(f_max) == np.shape(f_ref) == (n,))
+    if shapes_ok and np.isfinite(np.concatenate((tau_c, f_prev, f_min, f_max, f_ref))).all():
+        return  # the common case, one vectorised check (this runs every coordinator tick)
     if np.shape(tau_c) != (3,) or not np.all(np.isfinite(tau_c)):
         raise AllocationError(f"tau_c: expected 3 finite values [Fz, Mx, My], got {tau_c!r}")
-    n = model.n_units
     for name, v in (("f_prev", f_prev), ("f_min", f_min), ("f_max", f_max), ("f_ref", f_ref)):
         if np.shape(v) != (n,) or not np.all(np.isfinite(v)):
             raise AllocationError(f"{name}: expected {n} finite forces (N), got {v!r}")

@@ -191,7 +191,7 @@ def run_platform_distributed(system: DistributedPlatformSystem, sim: SimNode, n_
         stats["coordinator_log_missing"] = True
     rows = np.hstack([np.array(sim_rows, dtype=float).reshape(n_done, -1), *agent_cols,
                       np.array(applied_rows, dtype=float).reshape(n_done, 2 * n)])
-    _add_signals(record, [tuple(r) for r in rows], [tuple(r) for r in coord], n, ts)
+    _add_signals(record, rows, coord, n, ts)
     record.meta["transport"] = stats
     return stats
 
