@@ -375,3 +375,75 @@ def test_launch_platform_move_telemetry_and_sigterm(hub_dir: Path) -> None:
         with open(f"/proc/{pid}/stat") as fh:
             return fh.read().split()[2] == "Z"
     assert all(gone(p) for p in pids)
+
+
+def test_run_platform_scenario_over_zenoh_equals_in_process(tmp_path: Path,
+                                                            hub_dir: Path) -> None:
+    """``lau-platform sim --scenario platform-unit-out`` (= ``run --transport zenoh``):
+    the coil of unit0 fails during the run (a simulator event; the agent reports the fault,
+    the coordinator takes the unit out and redistributes). The record equals the in-process
+    run's, and so do the metrics except the wall-clock QP solve times."""
+    import json
+    import subprocess
+
+    from lau_platform.records import load_record
+    from lau_platform.transport.distributed import child_env, cli_command
+
+    out = {}
+    for tr in ("inprocess", "zenoh"):
+        common = ["--config", str(PLATFORM_TOML), "--duration", "0.05", "--out",
+                  str(tmp_path / tr), "--summary-json", str(tmp_path / f"{tr}.json")]
+        if tr == "zenoh":   # `sim --scenario` = `run --transport zenoh` with endpoint options
+            argv = cli_command("sim", "--scenario", "platform-unit-out", *common,
+                               "--zenoh-listen", f"unixsock-stream/{hub_dir}/hub.sock")
+        else:
+            argv = cli_command("run", "platform-unit-out", *common)
+        proc = subprocess.run(argv, env=child_env(), cwd=ROOT, capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        out[tr] = (load_record(tmp_path / tr / "platform-unit-out.npz"),
+                   json.loads((tmp_path / f"{tr}.json").read_text())["metrics"])
+    (ra, ma), (rb, mb) = out["inprocess"], out["zenoh"]
+    assert sorted(ra.signals) == sorted(rb.signals)
+    assert [k for k in ra.signals if not np.array_equal(ra[k], rb[k])] == []
+    assert rb.meta["transport"]["kind"] == "zenoh"
+    assert mb["held_dofs_after_fault"] == ma["held_dofs_after_fault"] == ["z", "ry"]
+    wall_clock = {"qp_solve_p50_us", "qp_solve_p99_us"}
+    assert {k: v for k, v in ma.items() if k not in wall_clock} == \
+        {k: v for k, v in mb.items() if k not in wall_clock}
+    assert mb["qp_solve_p50_us"] > 0
+
+
+def test_four_unit_platform_distributed_equals_in_process(hub_dir: Path) -> None:
+    """N is not hard-coded: config/npps100_4unit.toml, four agent processes."""
+    from lau_platform.platform_runner import build_system, run_platform
+    from lau_platform.records import Record
+    from lau_platform.transport.platform_distributed import (
+        DistributedPlatformSystem,
+        RemoteCoordinator,
+        distributed_platform,
+        run_platform_distributed,
+    )
+    from sim.platform_plant import PlatformPlant
+
+    cfg = cli.load_bench_config(str(ROOT / "config" / "npps100_4unit.toml"))
+    cfg = dataclasses.replace(cfg, zenoh=dataclasses.replace(
+        cfg.zenoh, listen=(f"unixsock-stream/{hub_dir}/hub.sock",), startup_timeout_s=60.0,
+        lockstep_timeout_ms=5000.0))
+    assert cfg.n_units == 4
+    n = 200
+
+    def target(system) -> None:  # type: ignore[no-untyped-def]
+        system.coordinator.set_target(z_m=2.5e-3, ry_rad=-10e-6)
+
+    ref = Record("t", cfg.meta.seed, {})
+    run_platform(build_system(cfg), n, ref, schedule={0: target})
+    rec = Record("t", cfg.meta.seed, {})
+    with distributed_platform(cfg, tuning="improved") as sim:
+        assert sim.units == ("unit0", "unit1", "unit2", "unit3")
+        dsys = DistributedPlatformSystem(cfg, PlatformPlant(cfg), RemoteCoordinator(sim),
+                                         coordinator_ratio(cfg))
+        stats = run_platform_distributed(dsys, sim, n, rec, schedule={0: target})
+    assert stats["deadline_misses"] == 0 and stats["units"] == 4
+    assert [k for k in ref.signals if not np.array_equal(ref[k], rec[k])] == []
+    assert "coord_u3_f_cmd_n" in rec.signals

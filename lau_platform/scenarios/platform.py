@@ -59,9 +59,15 @@ def _record(ctx: RunContext, name: str, cfg: PlatformConfig) -> Record:
 def _run(ctx: RunContext, name: str, cfg: PlatformConfig, schedule: dict[int, Any]
          ) -> tuple[Record, PlatformSystem, PlatformRunStats, int]:
     n = max(round(ctx.duration_s / cfg.simulation.ts_s), 20)
+    rec = _record(ctx, name, cfg)
+    if ctx.options.get("transport") == "zenoh":
+        # Same loop, agents and coordinator in their own processes (issue 5).
+        from lau_platform.transport.platform_distributed import run_platform_scenario_zenoh
+
+        dsys, stats = run_platform_scenario_zenoh(ctx, cfg, schedule, rec, n, (Z_OP_M, 0.0, 0.0))
+        return rec, dsys, stats, n  # type: ignore[return-value]
     system = build_system(cfg)
     system.coordinator.set_target(z_m=Z_OP_M, rx_rad=0.0, ry_rad=0.0)
-    rec = _record(ctx, name, cfg)
     stats = run_platform(system, n, rec, schedule=schedule)
     return rec, system, stats, n
 

@@ -131,6 +131,7 @@ class CoordinatorNode(Node):
         self._log: array | None = None
         self._log_first = 0
         self._pending_fetch: tuple[zenoh.Query, int, float] | None = None
+        self._qp_log: array | None = None     # QP solve times (s) of the logged ticks
         self._nrow = row_floats(coordinator.n)
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
                "congestion_control": congestion_of(zc.congestion_control)}
@@ -271,6 +272,8 @@ class CoordinatorNode(Node):
             from lau_platform.platform_runner import coordinator_row
 
             self._log.extend(coordinator_row(k, self.ts_s, pose, out, self.coord))
+            if self._qp_log is not None:
+                self._qp_log.append(out.allocation.solve_time_s)
             self._answer_fetch()
         self.last_coord_tick = k
         self.tick = k
@@ -314,9 +317,9 @@ class CoordinatorNode(Node):
             req = codec.decode_json_object(query.payload.to_bytes() if query.payload
                                            else None, "signal-log request")
             op = req.get("op")
-            if op not in ("start", "fetch"):
-                raise FrameError(f"signal-log request: expected op 'start' or 'fetch', "
-                                 f"got {op!r}")
+            if op not in ("start", "fetch", "qp_times"):
+                raise FrameError(f"signal-log request: expected op 'start', 'fetch' or "
+                                 f"'qp_times', got {op!r}")
             if op == "fetch" and self._log is None:
                 raise FrameError("signal-log fetch: expected a started log, got none")
         except FrameError as exc:
@@ -325,8 +328,15 @@ class CoordinatorNode(Node):
                 query.reply_err(codec.encode_json({"ok": False, "error": str(exc)}),
                                 encoding=codec.ENCODING_JSON)
             return
+        if op == "qp_times":
+            # wall-clock solve times of the logged run: for metrics, never for the record
+            with query:
+                query.reply(key, codec.encode_json({"ok": True, "qp_solve_s": list(
+                    self._qp_log or ())}), encoding=codec.ENCODING_JSON)
+            return
         if op == "start":
             self._log = array("d")
+            self._qp_log = array("d")
             self._log_first = self.coord_ticks
             with query:
                 query.reply(key, codec.encode_json({"ok": True}), encoding=codec.ENCODING_JSON)

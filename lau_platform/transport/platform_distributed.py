@@ -55,6 +55,36 @@ class RemoteCoordinator:
     def __init__(self, sim: SimNode, timeout_s: float = 5.0) -> None:
         self.sim = sim
         self.timeout_s = timeout_s
+        self.last_telemetry: dict[str, Any] = {}
+
+    def telemetry(self) -> dict[str, Any]:
+        """The coordinator process's telemetry (kept in ``last_telemetry``)."""
+        from lau_platform.transport.commands import query_telemetry
+
+        rows = query_telemetry(self.sim.session, self.sim.keys.telemetry("coordinator",
+                                                                           "coord"),
+                               self.timeout_s)
+        if not rows:
+            raise TransportError("coordinator: no telemetry reply")
+        self.last_telemetry = rows[0]
+        return rows[0]
+
+    def held_dof_names(self) -> tuple[str, ...]:
+        """DoFs the coordinator holds, from its last telemetry (as Coordinator's)."""
+        t = self.last_telemetry or self.telemetry()
+        return tuple(t.get("coordinator", {}).get("held_dofs", ()))
+
+    def qp_solve_times_s(self) -> list[float]:
+        """Solve times of every QP of the logged run (wall clock; metrics only)."""
+        from lau_platform.transport.codec import decode_json_object, encode_json
+
+        for reply in self.sim.session.get(
+                self.sim.keys.signal_log("coordinator", "coord"),
+                payload=encode_json({"op": "qp_times"}), timeout=self.timeout_s):
+            if reply.ok is not None:
+                return [float(v) for v in decode_json_object(
+                    reply.ok.payload.to_bytes(), "qp times").get("qp_solve_s", [])]
+        raise TransportError("coordinator: no reply with the QP solve times")
 
     def set_target(self, z_m: float | None = None, rx_rad: float | None = None,
                    ry_rad: float | None = None) -> dict[str, Any]:
@@ -241,6 +271,33 @@ def distributed_platform(cfg: Any, *, tuning: str, spawn: bool = True,
         finally:
             sim.close()
             children.stop()
+
+
+def run_platform_scenario_zenoh(ctx: Any, cfg: Any, schedule: Mapping[int, Any],
+                                record: Record, n: int,
+                                target: tuple[float, float, float]) -> tuple[Any, Any]:
+    """What ``lau_platform.scenarios.platform`` runs for ``--transport zenoh``: the same
+    system as ``build_system`` (improved tuning), ``target`` set before tick 0, the run, then
+    ``(system, PlatformRunStats)`` for the scenario's metrics. ``ctx.options`` as for the
+    single-unit runner (``spawn_agents``, ``zenoh_listen``/``zenoh_connect``, ``realtime``,
+    ``stop``)."""
+    from lau_platform.platform_runner import PlatformRunStats
+    from sim.platform_plant import PlatformPlant
+
+    opts = ctx.options
+    stop = opts.get("stop")
+    with distributed_platform(cfg, tuning="improved", spawn=opts.get("spawn_agents", True),
+                              listen=opts.get("zenoh_listen"), connect=opts.get("zenoh_connect"),
+                              stop=stop) as sim:
+        remote = RemoteCoordinator(sim)
+        system = DistributedPlatformSystem(cfg, PlatformPlant(cfg), remote,
+                                           coordinator_ratio(cfg))
+        remote.set_target(z_m=target[0], rx_rad=target[1], ry_rad=target[2])
+        run_platform_distributed(system, sim, n, record, schedule=schedule,
+                                 realtime=bool(opts.get("realtime")), stop=stop)
+        stats = PlatformRunStats(qp_solve_s=remote.qp_solve_times_s())
+        remote.telemetry()
+    return system, stats
 
 
 __all__ = ["DistributedPlatformSystem", "RemoteCoordinator", "distributed_platform",
