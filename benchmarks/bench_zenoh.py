@@ -84,7 +84,7 @@ def ping(ep: str, how: str, prio: str, express: bool, cc: str, lowlat: bool, n: 
     _sub, q = _receiver(s, "bench/pong", how)
     ml: queue.SimpleQueue = queue.SimpleQueue()
     listener = pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
-    while not pub.matching_status:
+    while not pub.matching_status.matching:
         ml.get(timeout=10)
     lat = []
     payload = bytes(48)
@@ -148,14 +148,22 @@ def bench_queryable_drop(tmp: str) -> dict:
                     held.append(q)          # never dropped: the querier waits its timeout
         th = threading.Thread(target=serve, daemon=True)
         th.start()
+        # A get sent before the queryable is known is lost too (pitfall 2): wait for matching.
+        querier = b.declare_querier(f"bench/{mode}", timeout=1.0)
+        ml: queue.SimpleQueue = queue.SimpleQueue()
+        lis = querier.declare_matching_listener(zenoh.handlers.Callback(ml.put))
+        while not querier.matching_status.matching:
+            ml.get(timeout=5)
         ts = []
         for _ in range(3):
             t0 = time.perf_counter()
-            r = list(b.get(f"bench/{mode}", timeout=1.0))
+            r = list(querier.get())
             ts.append(time.perf_counter() - t0)
             assert r and r[0].ok is not None
         stop.set()
         th.join()
+        lis.undeclare()
+        querier.undeclare()
         out[mode] = float(np.median(ts) * 1e3)
     a.close()
     b.close()
@@ -163,32 +171,46 @@ def bench_queryable_drop(tmp: str) -> dict:
 
 
 def bench_put_after_subscribe(tmp: str, trials: int) -> dict:
-    a = _open([f"unixsock-stream/{tmp}/m.sock"], [])
-    b = _open([], [f"unixsock-stream/{tmp}/m.sock"])
+    """Publisher in session b, then a subscriber in peer session a, then one put.
+
+    ``put_at_once``: put right after ``declare_subscriber`` returned; ``wait_matching``: first
+    wait until the publisher's matching listener reports ``MatchingStatus.matching``. Note:
+    ``Publisher.matching_status`` is a ``MatchingStatus`` object, always truthy; the earlier
+    version of this probe tested ``while not pub.matching_status`` and so never waited.
+    """
     res = {}
-    for mode in ("put_at_once", "wait_matching"):
-        lost = 0
-        for i in range(trials):
-            key = f"bench/m/{mode}/{i}"
-            pub = b.declare_publisher(key)
-            ml: queue.SimpleQueue = queue.SimpleQueue()
-            lis = pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
-            got: queue.SimpleQueue = queue.SimpleQueue()
-            sub = a.declare_subscriber(key, zenoh.handlers.Callback(got.put))
-            if mode == "wait_matching":
-                while not pub.matching_status:
-                    ml.get(timeout=5)
-            pub.put(b"1")
-            try:
-                got.get(timeout=0.2)
-            except queue.Empty:
-                lost += 1
-            lis.undeclare()
-            sub.undeclare()
-            pub.undeclare()
-        res[mode] = f"{lost}/{trials} lost"
-    a.close()
-    b.close()
+    for lowlat in (False, True):
+        tr = "lowlatency" if lowlat else "qos"
+        ep = f"unixsock-stream/{tmp}/m{int(lowlat)}.sock"
+        a = _open([ep], [], lowlat)
+        b = _open([], [ep], lowlat)
+        for mode in ("put_at_once", "wait_matching"):
+            lost = 0
+            waits = []
+            for i in range(trials):
+                key = f"bench/m/{tr}/{mode}/{i}"
+                pub = b.declare_publisher(key)
+                ml: queue.SimpleQueue = queue.SimpleQueue()
+                lis = pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
+                got: queue.SimpleQueue = queue.SimpleQueue()
+                sub = a.declare_subscriber(key, zenoh.handlers.Callback(got.put))
+                t0 = time.perf_counter()
+                if mode == "wait_matching":
+                    while not pub.matching_status.matching:
+                        ml.get(timeout=5)
+                waits.append(time.perf_counter() - t0)
+                pub.put(b"1")
+                try:
+                    got.get(timeout=0.2)
+                except queue.Empty:
+                    lost += 1
+                lis.undeclare()
+                sub.undeclare()
+                pub.undeclare()
+            res[f"{tr} {mode}"] = (f"{lost}/{trials} lost, wait p50 "
+                                   f"{np.median(waits) * 1e3:.2f} ms max {max(waits) * 1e3:.2f} ms")
+        a.close()
+        b.close()
     return res
 
 
@@ -289,6 +311,48 @@ def bench_runs(tmp: str, seconds: float) -> list[tuple[str, dict]]:
     return rows
 
 
+def bench_platform(tmp: str, seconds: float) -> list[tuple[str, dict]]:
+    """Distributed platform (3 units, 10 kHz agents, 1 kHz coordinator): simulator here, 3
+    agent processes and the coordinator process, against the in-process platform runner."""
+    from lau_platform import cli
+    from lau_platform.platform_runner import build_system, run_platform
+    from lau_platform.records import Record
+    from lau_platform.transport.platform_distributed import (
+        DistributedPlatformSystem,
+        RemoteCoordinator,
+        coordinator_ratio,
+        distributed_platform,
+        run_platform_distributed,
+    )
+    from sim.platform_plant import PlatformPlant
+
+    base = cli.load_bench_config(str(ROOT / "config" / "npps100_6d.toml"))
+    zc = dataclasses.replace(base.zenoh, listen=(f"unixsock-stream/{tmp}/plat.sock",))
+    rows = []
+    for delay in (0, 1):
+        cfg = dataclasses.replace(base, zenoh=zc, simulation=dataclasses.replace(
+            base.simulation, actuation_delay_ticks=delay))
+        n = round(seconds / cfg.simulation.ts_s)
+
+        def lift(system) -> None:  # type: ignore[no-untyped-def]
+            system.coordinator.set_target(z_m=2.5e-3)
+        t0 = time.perf_counter()
+        run_platform(build_system(cfg), n, Record("b", 0, {}), schedule={0: lift})
+        wall_in = time.perf_counter() - t0
+        with distributed_platform(cfg, tuning="improved") as sim:
+            dsys = DistributedPlatformSystem(cfg, PlatformPlant(cfg), RemoteCoordinator(sim),
+                                             coordinator_ratio(cfg))
+            st = run_platform_distributed(dsys, sim, n, Record("b", 0, {}), schedule={0: lift})
+        row = {"rtf_inprocess": n * cfg.simulation.ts_s / wall_in,
+               "rtf_zenoh": st["real_time_factor"], "us_per_tick_zenoh": st["wall_s"] / n * 1e6,
+               "deadline_misses": st["deadline_misses"]}
+        rows.append((f"platform delay={delay}", row))
+        print(f"  platform delay={delay}: " + "  ".join(
+            f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+            flush=True)
+    return rows
+
+
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--pong":
         ep, how, prio, ex, cc, ll = sys.argv[2:8]
@@ -298,8 +362,15 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=5000, help="round trips per case")
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated s per run")
     ap.add_argument("--quick", action="store_true", help="fewer cases")
+    ap.add_argument("--only", choices=("runs", "platform"), help="only this part")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="lzb", dir="/tmp") as tmp:
+        if args.only == "runs":
+            print(json.dumps({"runs": dict(bench_runs(tmp, args.seconds))}))
+            return
+        if args.only == "platform":
+            print(json.dumps({"platform": dict(bench_platform(tmp, args.seconds))}))
+            return
         print("1. round trip, two Python processes (us)")
         rt = bench_round_trip(tmp, args.n, args.quick)
         print("2. pitfalls")
@@ -307,15 +378,18 @@ def main() -> None:
         print(f"  get latency, queryable with `with query:` {qd['with_query']:.2f} ms, "
               f"without dropping the query {qd['no_drop']:.1f} ms")
         pm = bench_put_after_subscribe(tmp, 50)
-        print(f"  put right after the peer's declare_subscriber: {pm['put_at_once']}; "
-              f"after waiting for matching: {pm['wait_matching']}")
+        for k, v in pm.items():
+            print(f"  put after the peer's declare_subscriber, {k}: {v}")
         lv = bench_liveliness(tmp)
         print(f"  liveliness DELETE after SIGKILL {lv['SIGKILL']}, after SIGSTOP {lv['SIGSTOP']}"
               " (lease 1000 ms)")
         print(f"3. distributed single-unit mm-step at 10 kHz, {args.seconds:g} s simulated")
         runs = bench_runs(tmp, args.seconds)
+        print(f"4. distributed platform (3 units), {args.seconds:g} s simulated")
+        plat = bench_platform(tmp, args.seconds)
     print(json.dumps({"round_trip": dict(rt), "queryable_drop_ms": qd,
-                      "put_after_subscribe": pm, "liveliness": lv, "runs": dict(runs)}))
+                      "put_after_subscribe": pm, "liveliness": lv, "runs": dict(runs),
+                      "platform": dict(plat)}))
 
 
 if __name__ == "__main__":

@@ -34,7 +34,12 @@ SCHEMA_VERSION = 1
 KIND_SENSOR = 1
 KIND_ACTUATOR = 2
 KIND_ESTIMATE = 3
-KIND_NAMES = {KIND_SENSOR: "sensor", KIND_ACTUATOR: "actuator", KIND_ESTIMATE: "estimate"}
+KIND_LOG = 4
+KIND_POSE = 5
+KIND_REPORT = 6
+KIND_FORCE = 7
+KIND_NAMES = {KIND_SENSOR: "sensor", KIND_ACTUATOR: "actuator", KIND_ESTIMATE: "estimate",
+              KIND_LOG: "log", KIND_POSE: "pose", KIND_REPORT: "report", KIND_FORCE: "force"}
 UNIT_ID_BYTES = 8
 
 _HEADER = struct.Struct("<2sBB8sQ")
@@ -101,7 +106,105 @@ def encode_estimate(unit: str, tick: int, values: tuple[float, ...] | list[float
     return _ESTIMATE.pack(MAGIC, SCHEMA_VERSION, KIND_ESTIMATE, _unit_bytes(unit), tick, *values)
 
 
+# --- platform frames (issue 5) -----------------------------------------------------------------
+#: POSE (simulator -> coordinator, id "platform"): z m, rx rad, ry rad (triple beam).
+_POSE = struct.Struct("<2sBB8sQddd")
+#: REPORT (agent -> coordinator): x_hat mm, v_hat mm/s, F_d_hat N, f_start N (the force the
+#: unit delivered at tick 0, for a bumpless floating start; 0 otherwise), flags (bit 0
+#: actuator fault).
+_REPORT = struct.Struct("<2sBB8sQddddI")
+#: FORCE (coordinator -> agent): the unit's force command f_i, N.
+_FORCE = struct.Struct("<2sBB8sQd")
+FLAG_ACTUATOR_FAULT = 0x1
+POSE_ID = "platform"
+
+
+def encode_pose(tick: int, pose: tuple[float, float, float]) -> bytes:
+    """POSE frame of tick ``tick``: ``(z m, rx rad, ry rad)``."""
+    return _POSE.pack(MAGIC, SCHEMA_VERSION, KIND_POSE, _unit_bytes(POSE_ID), tick, *pose)
+
+
+def decode_pose(data: bytes) -> tuple[int, tuple[float, float, float]]:
+    """``(tick, (z, rx, ry))`` of a POSE frame; FrameError if it is not a valid one."""
+    _check_header(data, KIND_POSE, _POSE.size, POSE_ID)
+    *_, tick, z, rx, ry = _POSE.unpack(data)
+    if not math.isfinite(z + rx + ry):
+        _check_finite("pose", ("z_m", "rx_rad", "ry_rad"), (z, rx, ry))
+    return tick, (z, rx, ry)
+
+
+def encode_report(unit: str, tick: int, x_mm: float, v_mm_s: float, f_d_n: float,
+                  fault: bool, f_start_n: float = 0.0) -> bytes:
+    """REPORT frame: what the coordinator needs from a unit (agents.coordinator.UnitReport)."""
+    return _REPORT.pack(MAGIC, SCHEMA_VERSION, KIND_REPORT, _unit_bytes(unit), tick, x_mm,
+                        v_mm_s, f_d_n, f_start_n, FLAG_ACTUATOR_FAULT if fault else 0)
+
+
+def decode_report(data: bytes, unit: str) -> tuple[int, tuple[float, float, float, bool, float]]:
+    """``(tick, (x_mm, v_mm_s, f_d_n, fault, f_start_n))``; FrameError if not a valid one."""
+    _check_header(data, KIND_REPORT, _REPORT.size, unit)
+    *_, tick, x, v, f, f0, flags = _REPORT.unpack(data)
+    if not math.isfinite(x + v + f + f0):
+        _check_finite("report", ("x_mm", "v_mm_s", "f_d_n", "f_start_n"), (x, v, f, f0))
+    if flags & ~FLAG_ACTUATOR_FAULT:
+        raise FrameError(f"report frame: expected flags within 0x{FLAG_ACTUATOR_FAULT:x}, "
+                         f"got 0x{flags:x}")
+    return tick, (x, v, f, bool(flags & FLAG_ACTUATOR_FAULT), f0)
+
+
+def encode_force(unit: str, tick: int, f_n: float) -> bytes:
+    """FORCE frame: the coordinator's force command of ``tick`` for ``unit`` (N)."""
+    return _FORCE.pack(MAGIC, SCHEMA_VERSION, KIND_FORCE, _unit_bytes(unit), tick, f_n)
+
+
+def decode_force(data: bytes, unit: str) -> tuple[int, float]:
+    """``(tick, f_n)`` of a FORCE frame; FrameError if it is not a valid one."""
+    _check_header(data, KIND_FORCE, _FORCE.size, unit)
+    *_, tick, f = _FORCE.unpack(data)
+    if not math.isfinite(f):
+        raise FrameError(f"force frame: expected a finite f_n, got {f!r}")
+    return tick, f
+
+
+#: LOG frame: header (tick = first tick), uint32 count, then count rows of ESTIMATE_FIELDS.
+_LOG_HEAD = struct.Struct("<2sBB8sQI")
+_ROW_BYTES = 8 * len(ESTIMATE_FIELDS)
+#: Ticks per LOG reply (43 kB): Zenoh's low-latency transport does not fragment, so a message
+#: must fit one batch (64 kB); a long run's log travels as many replies.
+LOG_CHUNK_TICKS = 256
+
+
+def encode_log(unit: str, first_tick: int, rows: bytes, row_bytes: int = _ROW_BYTES) -> bytes:
+    """LOG frame: ``rows`` = little-endian float64 rows of ``row_bytes`` bytes each (default:
+    one row of :data:`ESTIMATE_FIELDS`, an agent's log; the coordinator's rows are longer)."""
+    if len(rows) % row_bytes:
+        raise FrameError(f"log: expected a multiple of {row_bytes} bytes, got {len(rows)}")
+    return _LOG_HEAD.pack(MAGIC, SCHEMA_VERSION, KIND_LOG, _unit_bytes(unit), first_tick,
+                          len(rows) // row_bytes) + rows
+
+
+def decode_log(data: bytes, unit: str | None = None,
+               row_bytes: int = _ROW_BYTES) -> tuple[int, bytes]:
+    """``(first_tick, rows)`` of a LOG frame; FrameError if it is not a valid one."""
+    if len(data) < _LOG_HEAD.size:
+        raise FrameError(f"log frame: expected at least {_LOG_HEAD.size} bytes, got {len(data)}")
+    *_, tick, count = _LOG_HEAD.unpack_from(data)
+    _check_header(data, KIND_LOG, _LOG_HEAD.size + count * row_bytes, unit)
+    return tick, bytes(data[_LOG_HEAD.size:])
+
+
+_PREFIX_CACHE: dict[tuple[int, str], bytes] = {}
+
+
 def _check_header(data: bytes, kind: int, size: int, unit: str | None) -> str:
+    if unit is not None:
+        # Fast path (10 kHz): the first 12 bytes of a valid frame for a known unit are fixed.
+        prefix = _PREFIX_CACHE.get((kind, unit))
+        if prefix is None:
+            prefix = MAGIC + bytes((SCHEMA_VERSION, kind)) + _unit_bytes(unit)
+            _PREFIX_CACHE[(kind, unit)] = prefix
+        if len(data) == size and data[:12] == prefix:
+            return unit
     if len(data) < HEADER_SIZE:
         raise FrameError(f"frame: expected at least {HEADER_SIZE} header bytes, got {len(data)}")
     magic, version, got_kind, unit_raw, _tick = _HEADER.unpack_from(data)
@@ -133,7 +236,10 @@ def decode_sensor(data: bytes, unit: str | None = None) -> tuple[str, SensorFram
     """``(unit, SensorFrame)`` from a SENSOR frame; FrameError if it is not a valid one."""
     got_unit = _check_header(data, KIND_SENSOR, _SENSOR.size, unit)
     _, _, _, _, tick, x_ifm, x_enc, p, flags = _SENSOR.unpack(data)
-    _check_finite("sensor", ("x_ifm_nm", "x_enc_um", "p_sensor_bar"), (x_ifm, x_enc, p))
+    # Fast path (10 kHz): a sum of finite values is finite unless it overflows; NaN or inf
+    # anywhere makes it non-finite. Only then look at each value (exact check and message).
+    if not math.isfinite(x_ifm + x_enc + p):
+        _check_finite("sensor", ("x_ifm_nm", "x_enc_um", "p_sensor_bar"), (x_ifm, x_enc, p))
     if flags & ~_FLAGS:
         raise FrameError(f"sensor frame: expected flags within 0x{_FLAGS:x}, "
                          f"got 0x{flags:x}")
@@ -145,7 +251,8 @@ def decode_actuator(data: bytes, unit: str | None = None) -> tuple[str, Actuator
     """``(unit, ActuatorCommand)`` from an ACTUATOR frame; FrameError if not a valid one."""
     got_unit = _check_header(data, KIND_ACTUATOR, _ACTUATOR.size, unit)
     _, _, _, _, tick, p, i = _ACTUATOR.unpack(data)
-    _check_finite("actuator", ("pressure_bar", "current_ma"), (p, i))
+    if not math.isfinite(p + i):   # fast path, as in decode_sensor
+        _check_finite("actuator", ("pressure_bar", "current_ma"), (p, i))
     return got_unit, ActuatorCommand(tick, p, i)
 
 

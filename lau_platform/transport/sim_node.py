@@ -15,6 +15,7 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from lau_platform.errors import FrameError, TransportError, UsageError
@@ -29,7 +30,7 @@ class SimNode(Node):
     """Zenoh front end of the simulator (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, units: list[str] | tuple[str, ...],
-                 *, zc: Any, ts_s: float) -> None:
+                 *, zc: Any, ts_s: float, platform: bool = False) -> None:
         super().__init__(session, keys, "sim", "sim", ts_s=ts_s)
         self.units = tuple(units)
         self.zc = zc
@@ -48,13 +49,12 @@ class SimNode(Node):
                 zenoh.handlers.Callback(self._on_matching)))
             self._subs.append(session.declare_subscriber(
                 keys.actuator(u), direct_callback(self._on_frame(codec.KIND_ACTUATOR, u))))
-            self._subs.append(session.declare_subscriber(
-                keys.estimate(u), direct_callback(self._on_frame(codec.KIND_ESTIMATE, u))))
         self.last_cmd: dict[str, ActuatorCommand | None] = {u: None for u in self.units}
-        self.last_est: dict[str, tuple[float, ...]] = {
-            u: (0.0,) * len(codec.ESTIMATE_FIELDS) for u in self.units}
         self._cmd_at: dict[str, ActuatorCommand] = {}
-        self._est_at: dict[str, tuple[float, ...]] = {}
+        # With several units and the one-tick delay, a fast agent's command k+1 can arrive
+        # while the simulator still waits for another unit's command k: kept for tick k+1.
+        self._cmd_next: dict[str, ActuatorCommand] = {}
+        self._waiting_tick = -1
         self.deadline_misses_by_unit = {u: 0 for u in self.units}
         self.wait_s_total = 0.0
         self.realtime = False
@@ -62,6 +62,17 @@ class SimNode(Node):
         self._setpoint_queriers = {
             u: session.declare_querier(keys.setpoint(u), target=zenoh.QueryTarget.ALL)
             for u in self.units}
+        # Platform: the coordinator reads the POSE stream and answers move requests.
+        self.platform = platform
+        self._pose_pub: Any = None
+        self._move_querier: Any = None
+        if platform:
+            self._pose_pub = session.declare_publisher(keys.pose, encoding=codec.ENCODING_FRAME,
+                                                       **qos)
+            self._matching.append(self._pose_pub.declare_matching_listener(
+                zenoh.handlers.Callback(self._on_matching)))
+            self._move_querier = session.declare_querier(keys.move,
+                                                         target=zenoh.QueryTarget.ALL)
         self.state = "waiting"
         self.announce()
 
@@ -90,11 +101,19 @@ class SimNode(Node):
         docs/protocol.md), so the clock does not start before every publisher matches.
         """
         deadline = time.monotonic() + timeout_s
-        missing = self.wait_peers([f"agent/{u}" for u in self.units], timeout_s, stop)
+        peers = [f"agent/{u}" for u in self.units]
+        if self.platform:
+            peers.append("coordinator/coord")
+        missing = self.wait_peers(peers, timeout_s, stop)
         with self._match:
             while True:
-                unmatched = [u for u, p in self._pubs.items() if not p.matching_status
-                             or not self._setpoint_queriers[u].matching_status]
+                # matching_status is a MatchingStatus object (always truthy): test .matching
+                unmatched = [u for u, p in self._pubs.items()
+                             if not p.matching_status.matching
+                             or not self._setpoint_queriers[u].matching_status.matching]
+                if self.platform and not (self._pose_pub.matching_status.matching
+                                          and self._move_querier.matching_status.matching):
+                    unmatched.append("coordinator")
                 left = deadline - time.monotonic()
                 if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
                     break
@@ -113,26 +132,26 @@ class SimNode(Node):
         self.counters.published += len(frames)
         self.tick = next(iter(frames.values())).tick if frames else self.tick
 
+    def publish_pose(self, tick: int, pose: tuple[float, float, float]) -> None:
+        """POSE frame of coordinator tick ``tick`` (platform runs)."""
+        self._pose_pub.put(codec.encode_pose(tick, pose))
+        self.counters.published += 1
+
     def _book(self, kind: int, unit: str, data: bytes, k: int) -> None:
         self.counters.received += 1
         try:
-            if kind == codec.KIND_ACTUATOR:
-                _, cmd = codec.decode_actuator(data, unit)
-                tick = cmd.tick
-            else:
-                est = codec.decode_estimate(data, unit)
-                tick = est.tick
+            _, cmd = codec.decode_actuator(data, unit)
         except FrameError as exc:
             self.reject(codec.KIND_NAMES.get(kind, "frame"), exc)
             return
-        if tick != k:
-            self.reject(codec.KIND_NAMES[kind],
-                        f"{codec.KIND_NAMES[kind]} frame of {unit}: expected tick {k}, got {tick}")
+        if cmd.tick == k + 1 and unit not in self._cmd_next:
+            self._cmd_next[unit] = cmd
             return
-        if kind == codec.KIND_ACTUATOR:
-            self._cmd_at[unit] = cmd
-        else:
-            self._est_at[unit] = est.values
+        if cmd.tick != k:
+            self.reject("actuator", f"actuator frame of {unit}: expected tick {k}, got "
+                                    f"{cmd.tick}")
+            return
+        self._cmd_at[unit] = cmd
 
     def _wait(self, k: int, have: dict[str, Any], deadline: float) -> list[str]:
         """Drain the inbox until every live unit is in ``have`` or ``deadline``; returns the
@@ -159,6 +178,12 @@ class SimNode(Node):
         """The ACTUATOR commands of tick k (see module doc for the timeout rule)."""
         t0 = time.perf_counter()
         end = t0 + self.timeout_s if deadline is None else deadline
+        if k != self._waiting_tick:
+            # commands of tick k that came early (while waiting for k - 1) count now
+            early = self._cmd_next if k == self._waiting_tick + 1 else {}
+            self._cmd_at = {u: c for u, c in early.items() if c.tick == k}
+            self._cmd_next = {}
+            self._waiting_tick = k
         missing = self._wait(k, self._cmd_at, end)
         self.wait_s_total += time.perf_counter() - t0
         out: dict[str, ActuatorCommand] = {}
@@ -180,17 +205,6 @@ class SimNode(Node):
             self.state = "degraded"
         return out
 
-    def collect_estimates(self, k: int, wait_s: float) -> dict[str, tuple[float, ...]]:
-        """The ESTIMATE values of tick k (last known ones for units that sent none in time)."""
-        self._wait(k, self._est_at, time.perf_counter() + wait_s)
-        out = {}
-        for u in self.units:
-            est = self._est_at.pop(u, None)
-            if est is not None:
-                self.last_est[u] = est
-            out[u] = self.last_est[u]
-        return out
-
     def drain(self, k: int) -> None:
         """Book whatever is queued (e.g. late frames) without waiting."""
         while True:
@@ -205,12 +219,79 @@ class SimNode(Node):
         """Send a setpoint to ``unit``'s agent and wait for its reply; UsageError if refused."""
         return send_setpoint(self.session, self.keys, unit, {"r_mm": r_mm}, timeout_s)
 
+    # --- signal logs (records) ---------------------------------------------------------------
+    def start_signal_logs(self, timeout_s: float = 5.0) -> None:
+        """Ask every agent to log its signals from its next tick on (before the clock starts)."""
+        for u in self.units:
+            _log_request(self.session, self.keys, u, {"op": "start"}, timeout_s)
+
+    def start_coordinator_log(self, timeout_s: float = 5.0) -> None:
+        """Ask the coordinator to log its rows from its next tick on."""
+        _log_request(self.session, self.keys, "coord", {"op": "start"}, timeout_s,
+                     role="coordinator")
+
+    def fetch_coordinator_log(self, n_rows: int, row_floats: int,
+                              timeout_s: float = 30.0) -> np.ndarray | None:
+        """The coordinator's rows 0..n_rows-1 as an (n_rows, row_floats) array, or None."""
+        return self.fetch_signal_log("coord", n_rows, timeout_s, role="coordinator",
+                                     nf=row_floats, rows=n_rows)
+
+    def fetch_signal_log(self, unit: str, n_ticks: int, timeout_s: float = 30.0, *,
+                         role: str = "agent", nf: int | None = None,
+                         rows: int | None = None) -> np.ndarray | None:
+        """The agent's signals of ticks 0..n_ticks-1 as an (n_ticks, 21) float64 array, or
+        None (logged) if the agent did not deliver a complete log."""
+        try:
+            req: dict[str, Any] = {"op": "fetch"} if rows is None else {"op": "fetch",
+                                                                        "rows": rows}
+            replies = _log_request(self.session, self.keys, unit, req, timeout_s, role=role)
+            nf = len(codec.ESTIMATE_FIELDS) if nf is None else nf
+            out = np.full((n_ticks, nf), np.nan)
+            covered = np.zeros(n_ticks, dtype=bool)
+            for data in replies:
+                first, rows = codec.decode_log(data, unit, 8 * nf)
+                arr = np.frombuffer(rows, dtype="<f8").reshape(-1, nf)
+                lo, hi = max(first, 0), min(first + len(arr), n_ticks)
+                if hi > lo:
+                    out[lo:hi] = arr[lo - first:hi - first]
+                    covered[lo:hi] = True
+            if not covered.all():
+                raise TransportError(f"unit {unit}: signal log covers "
+                                     f"{int(covered.sum())} of {n_ticks} ticks")
+            return out
+        except (TransportError, UsageError, FrameError) as exc:
+            log.warning("sim: no complete signal log from %s: %s", unit, exc)
+            return None
+
     def close(self) -> None:
+        extra = [e for e in (self._pose_pub, self._move_querier) if e is not None]
         for ent in (*self._matching, *self._subs, *self._pubs.values(),
-                    *self._setpoint_queriers.values()):
+                    *self._setpoint_queriers.values(), *extra):
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
         super().close()
+
+
+def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any],
+                 timeout_s: float, role: str = "agent") -> list[bytes]:
+    """Query the signal log of process ``role/unit``; the binary replies (JSON ok replies are
+    not returned)."""
+    out: list[bytes] = []
+    answered = False
+    for reply in session.get(keys.signal_log(role, unit), payload=codec.encode_json(request),
+                             encoding=codec.ENCODING_JSON, timeout=timeout_s,
+                             target=zenoh.QueryTarget.ALL,
+                             consolidation=zenoh.ConsolidationMode.NONE):
+        answered = True
+        if reply.ok is None:
+            raise UsageError(f"unit {unit}: signal-log request refused: "
+                             + reply.err.payload.to_bytes().decode(errors="replace"))
+        if reply.ok.encoding != codec.ENCODING_JSON:
+            out.append(reply.ok.payload.to_bytes())
+    if not answered:
+        raise TransportError(f"{role}/{unit}: no answer on "
+                             f"{keys.signal_log(role, unit)} within {timeout_s:g} s")
+    return out
 
 
 def send_setpoint(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any] | bytes,
