@@ -9,8 +9,10 @@ with code 2, other failures with 1. No traceback is shown for them.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -32,11 +34,44 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+#: The repository's config folder; default config paths fall back to it when they are not
+#: found relative to the working directory (so commands work from any directory).
+_REPO_CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+
+
+def resolve_config_path(path: str) -> str:
+    """``path`` if it exists; else, for a relative ``config/...`` path, the repository's copy."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return path
+    candidate = _REPO_CONFIG_DIR / (p.relative_to("config") if p.parts[:1] == ("config",) else p)
+    return str(candidate) if candidate.exists() else path
+
+
+def override_seed(conf: Any, seed: int | None) -> Any:
+    """Return ``conf`` with ``meta.seed`` replaced, validated against the field's own range."""
+    if seed is None:
+        return conf
+    from lau_platform import config as cfg
+    from lau_platform.params import MetaConfig
+
+    meta = {f.name: f.metadata for f in dataclasses.fields(MetaConfig)}["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise UsageError(f"--seed: expected an integer, got {seed!r}")
+    try:
+        cfg.check_range("--seed", float(seed), meta, None)
+    except ConfigError as exc:
+        raise UsageError(f"--seed: expected an integer in [{meta['lo']:.0f}, "
+                         f"{int(meta['hi'])}], got {seed}") from exc
+    return cfg.replace_path(conf, "meta.seed", seed)
+
+
 def load_bench_config(path: str, seed: int | None = None) -> Any:
     """Load and validate a config file (schema chosen by its tables), overriding the seed."""
     from lau_platform import config as cfg
     from lau_platform.params import BenchConfig
 
+    path = resolve_config_path(path)
     data = cfg.read_toml(path)
     schema: Any = BenchConfig
     if "platform" in data or "units" in data:
@@ -49,12 +84,7 @@ def load_bench_config(path: str, seed: int | None = None) -> Any:
 
             schema = PlatformConfig
             data = resolve_platform_data(data, path)
-    conf = cfg.build(schema, data, source=path)
-    if seed is not None:
-        if seed < 0:
-            raise UsageError(f"--seed: expected a non-negative integer, got {seed}")
-        conf = cfg.replace_path(conf, "meta.seed", seed)
-    return conf
+    return override_seed(cfg.build(schema, data, source=path), seed)
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
@@ -67,56 +97,77 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Longest simulated duration accepted on the command line (a day).
+MAX_DURATION_S = 86400.0
+
+
+def check_duration(duration: float, ts_s: float) -> float:
+    """A finite duration of at least 100 samples and at most a day, or a UsageError."""
+    lo = 100 * ts_s
+    if not (math.isfinite(duration) and lo <= duration <= MAX_DURATION_S):
+        raise UsageError(f"--duration: expected a number of seconds in [{lo:g}, "
+                         f"{MAX_DURATION_S:g}] (at least 100 samples), got {duration}")
+    return duration
+
+
+def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: bool = False,
+                 indent: str = "") -> dict[str, Any]:
+    """Run a scenario, write its record (+ figures), print its metrics; return the summary.
+
+    The summary is ``{"scenario", "config", "seed", "duration_s", "metrics"}`` (+ ``notes``,
+    ``timing``). Wall-clock figures (``record.timing``) go into the summary, never into the
+    record, so the same scenario and seed always give the same record file.
+    """
+    t0 = time.perf_counter()
+    result = spec.run(ctx)
+    wall = time.perf_counter() - t0
+    rec = result.record
+    rec.meta.setdefault("duration_s", ctx.duration_s)
+    rec.meta["metrics"] = {k: v for k, v in result.metrics.items() if k not in rec.timing}
+    rec.meta["notes"] = result.notes
+    paths = rec.save(out / spec.name)
+    summary: dict[str, Any] = {
+        "scenario": spec.name, "config": ctx.config_path, "seed": ctx.seed,
+        "duration_s": ctx.duration_s, "metrics": result.metrics,
+    }
+    if result.notes:
+        summary["notes"] = result.notes
+    # Some scenarios (e.g. an adaptive staircase) simulate more or less than --duration.
+    simulated = float(result.metrics.get("simulated_s", ctx.duration_s))
+    summary["timing"] = {**rec.timing, "wall_s": wall, "simulated_s": simulated}
+    if not quiet:
+        print(f"{indent}scenario {spec.name}: {simulated:g} s simulated in {wall:.1f} s wall "
+              f"({simulated / wall:.2f}x real time)")
+        for k, v in result.metrics.items():
+            print(f"{indent}  {k:<32} {_fmt(v)}")
+        print(f"{indent}record: " + ", ".join(str(p) for p in paths))
+    if plot:
+        from lau_platform.plotting import plot_record
+
+        for p in plot_record(paths[0], out):
+            if not quiet:
+                print(f"{indent}figure: {p}")
+    return summary
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from lau_platform.scenarios import RunContext, get
 
     spec = get(args.scenario)
-    config_path = args.config or spec.default_config
+    config_path = resolve_config_path(args.config or spec.default_config)
     conf = load_bench_config(config_path, args.seed)
     duration = spec.default_duration_s if args.duration is None else args.duration
-    if not duration > 0:
-        raise UsageError(f"--duration: expected a positive number of seconds, got {duration}")
+    check_duration(duration, conf.simulation.ts_s)
     options = {k: v for k, v in vars(args).items() if k.startswith("opt_") and v is not None}
     options = {k.removeprefix("opt_"): v for k, v in options.items()}
     ctx = RunContext(
         config=conf, config_path=config_path, seed=conf.meta.seed, duration_s=duration,
         progress=not args.quiet and sys.stderr.isatty(), options=options,
     )
-    t0 = time.perf_counter()
-    result = spec.run(ctx)
-    wall = time.perf_counter() - t0
-    out = Path(args.out)
-    stem = out / args.scenario
-    result.record.meta.setdefault("duration_s", duration)
-    result.record.meta["metrics"] = result.metrics
-    result.record.meta["notes"] = result.notes
-    paths = result.record.save(stem)
-    summary = {
-        "scenario": args.scenario,
-        "config": config_path,
-        "seed": conf.meta.seed,
-        "duration_s": duration,
-        "metrics": result.metrics,
-    }
-    if result.notes:
-        summary["notes"] = result.notes
+    summary = run_and_save(spec, ctx, Path(args.out), plot=args.plot, quiet=args.quiet)
     if args.summary_json:
         Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
-    if not args.quiet:
-        # Some scenarios (e.g. an adaptive staircase) simulate more or less than --duration.
-        simulated = float(result.metrics.get("simulated_s", duration))
-        print(f"scenario {args.scenario}: {simulated:g} s simulated in {wall:.1f} s wall "
-              f"({simulated / wall:.2f}x real time)")
-        for k, v in result.metrics.items():
-            print(f"  {k:<32} {_fmt(v)}")
-        print("record: " + ", ".join(str(p) for p in paths))
-    if args.plot:
-        from lau_platform.plotting import plot_record
-
-        for p in plot_record(paths[0], out):
-            if not args.quiet:
-                print(f"figure: {p}")
     return 0
 
 
@@ -131,6 +182,10 @@ def _fmt(v: Any) -> str:
 def _cmd_plot(args: argparse.Namespace) -> int:
     from lau_platform.plotting import plot_record
 
+    rec = Path(args.record)
+    if rec.suffix != ".npz" or not rec.is_file():
+        raise UsageError(f"record: expected an existing .npz record written by 'run', "
+                         f"got {args.record!r}")
     out = Path(args.out) if args.out else Path(args.record).parent
     for p in plot_record(args.record, out):
         print(p)

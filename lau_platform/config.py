@@ -79,7 +79,7 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def _check_range(key: str, value: float, meta: Mapping[str, Any], source: str | None) -> None:
+def check_range(key: str, value: float, meta: Mapping[str, Any], source: str | None) -> None:
     lo, hi = meta.get("lo"), meta.get("hi")
     bad = False
     if not math.isfinite(value):
@@ -120,13 +120,13 @@ def _convert(key: str, tp: Any, meta: Mapping[str, Any], raw: Any, source: str |
     if tp is int:
         if isinstance(raw, bool) or not isinstance(raw, int):
             raise ConfigError(key, "an integer" + _unit_suffix(meta), raw, source)
-        _check_range(key, float(raw), meta, source)
+        check_range(key, float(raw), meta, source)
         return raw
     if tp is float:
         if isinstance(raw, bool) or not isinstance(raw, int | float):
             raise ConfigError(key, describe_range(meta), raw, source)
         value = float(raw)
-        _check_range(key, value, meta, source)
+        check_range(key, value, meta, source)
         return value
     if tp is str:
         if not isinstance(raw, str):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -33,37 +33,25 @@ def add_parser(sub: Any) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from lau_platform.cli import _fmt, load_bench_config
+    from lau_platform.cli import (
+        check_duration,
+        load_bench_config,
+        resolve_config_path,
+        run_and_save,
+    )
     from lau_platform.scenarios import RunContext, get
 
     if not args.scale > 0:
         raise UsageError(f"--scale: expected a positive number, got {args.scale}")
-    conf = load_bench_config(args.config, args.seed)
+    config_path = resolve_config_path(args.config)
+    conf = load_bench_config(config_path, args.seed)
     out = Path(args.out)
     summary: dict[str, Any] = {}
     for name, dur in DEMO_STEPS:
-        spec = get(name)
-        duration = dur * args.scale
-        ctx = RunContext(config=conf, config_path=args.config, seed=conf.meta.seed,
-                         duration_s=duration)
-        t0 = time.perf_counter()
-        result = spec.run(ctx)
-        wall = time.perf_counter() - t0
-        result.record.meta["duration_s"] = duration
-        result.record.meta["metrics"] = result.metrics
-        result.record.meta["notes"] = result.notes
-        paths = result.record.save(out / name)
-        print(f"{name}: {duration:g} s simulated in {wall:.1f} s wall "
-              f"({duration / wall:.2f}x real time)")
-        for k, v in result.metrics.items():
-            print(f"  {k:<32} {_fmt(v)}")
-        print("  record: " + ", ".join(str(p) for p in paths))
-        if not args.no_plot:
-            from lau_platform.plotting import plot_record
-
-            for p in plot_record(paths[0], out):
-                print(f"  figure: {p}")
-        summary[name] = {"duration_s": duration, "metrics": result.metrics}
+        duration = check_duration(dur * args.scale, conf.simulation.ts_s)
+        ctx = RunContext(config=conf, config_path=config_path, seed=conf.meta.seed,
+                         duration_s=duration, progress=sys.stderr.isatty())
+        summary[name] = run_and_save(get(name), ctx, out, plot=not args.no_plot)
     (out / "demo_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"summary: {out / 'demo_summary.json'}")
     return 0

@@ -141,6 +141,12 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from lau_platform.cli import load_bench_config
 
     cfg = load_bench_config(args.config)
+    from lau_platform.params import BenchConfig
+
+    if not isinstance(cfg, BenchConfig):
+        raise UsageError(f"design reports one LAU: expected a single-LAU bench config (e.g. "
+                         f"config/thesis_bench.toml), got a {type(cfg).__name__} from "
+                         f"{args.config}")
     d = derive_design(cfg, args.tuning)
     rows = comparison_rows(d)
     if args.json:

@@ -35,6 +35,9 @@ class Record:
     signals: dict[str, np.ndarray] = field(default_factory=dict)
     units: dict[str, str] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
+    #: Wall-clock figures of the run (solve times, real-time factor). Reported in the summary
+    #: and printed, never written into the record, so that records stay bit-reproducible.
+    timing: dict[str, Any] = field(default_factory=dict)
 
     def add(self, name: str, values: Any, unit: str) -> None:
         """Add signal ``name`` (a MATLAB-safe identifier) with its unit."""

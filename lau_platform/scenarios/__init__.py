@@ -66,6 +66,16 @@ def scenario(
     return deco
 
 
+def require_bench(ctx: RunContext, what: str) -> Any:
+    """The context's config if it is a single-LAU bench config, else a one-line UsageError."""
+    from lau_platform.params import BenchConfig
+
+    if not isinstance(ctx.config, BenchConfig):
+        raise UsageError(f"{what} need a single-LAU bench config (e.g. config/thesis_bench.toml),"
+                         f" got a {type(ctx.config).__name__} from {ctx.config_path}")
+    return ctx.config
+
+
 def _load() -> None:
     global _loaded
     if not _loaded:

@@ -26,7 +26,7 @@ from lau_platform.plotting import figure
 from lau_platform.records import Record
 from lau_platform.rng import child_rng
 from lau_platform.runner import run_lockstep
-from lau_platform.scenarios import RunContext, ScenarioResult, scenario
+from lau_platform.scenarios import RunContext, ScenarioResult, require_bench, scenario
 
 
 def _tuning(ctx: RunContext) -> str:
@@ -63,7 +63,7 @@ def run_dca_open_loop(ctx: RunContext) -> ScenarioResult:
     command; ``kf``: command from the KF compensation (3.58), ``direct``: the transformation
     output (3.40) fed straight to the DAC (what Fig. 3.6 compares).
     """
-    cfg: BenchConfig = ctx.config
+    cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
     tuning = _tuning(ctx)
     d = derive_design(cfg, tuning)
     ts = cfg.simulation.ts_s
@@ -167,7 +167,7 @@ def _plant_config(cfg: BenchConfig, x0_mm: float | None) -> BenchConfig:
 def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
                  schedule: dict[int, Any], n_ticks: int | None = None
                  ) -> tuple[Record, str, int]:
-    cfg: BenchConfig = ctx.config
+    cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
     tuning = _tuning(ctx)
     plant = _make_plant(_plant_config(cfg, x0_mm), ctx.seed, x0_mm)
     if n_ticks is None:
@@ -199,7 +199,7 @@ SS_AFTER_SETTLING_S = 2.0
 
 @scenario("mm-step", "Fig. 5.1-5.5: from rest on the O-ring to 2.5 mm and hold", 12.0)
 def run_mm_step(ctx: RunContext) -> ScenarioResult:
-    cfg: BenchConfig = ctx.config
+    cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
     target_nm = 2.5e6
     rec, tuning, n = _closed_loop(ctx, "mm-step", None, 2.5, {})
     ts = cfg.simulation.ts_s
@@ -238,7 +238,7 @@ _START_NOTE = ("at rest at 2.555 mm, chamber at the holding pressure, magnetic m
 @scenario("nm-steps", "Fig. 5.6-5.8: at 2.555 mm, steps of +100 nm then +10 nm "
           "(starts at rest at the operating point)", 16.0)
 def run_nm_steps(ctx: RunContext) -> ScenarioResult:
-    cfg: BenchConfig = ctx.config
+    cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
     ts = cfg.simulation.ts_s
     base = 2.555
     n = max(round(ctx.duration_s / ts), 40)
@@ -275,7 +275,7 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
 @scenario("hold", "2.555 mm held for 60 s with every disturbance on (starts at rest at the "
           "operating point)", 60.0)
 def run_hold(ctx: RunContext) -> ScenarioResult:
-    cfg: BenchConfig = ctx.config
+    cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
     ts = cfg.simulation.ts_s
     base = 2.555
     rec, tuning, n = _closed_loop(ctx, "hold", base, base, {}, round(ctx.duration_s / ts))

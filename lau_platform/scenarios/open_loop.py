@@ -12,11 +12,10 @@ from typing import Any
 import numpy as np
 
 from lau_platform.config import replace_path, to_dict
-from lau_platform.errors import UsageError
 from lau_platform.params import BAR_TO_PA, BenchConfig
 from lau_platform.plotting import figure
 from lau_platform.records import Record
-from lau_platform.scenarios import RunContext, ScenarioResult, scenario
+from lau_platform.scenarios import RunContext, ScenarioResult, require_bench, scenario
 from lau_platform.signals import ActuatorCommand
 from sim.magnetic import build_curves
 from sim.plant import LauPlant
@@ -44,11 +43,7 @@ def _new_record(ctx: RunContext, name: str, cfg: BenchConfig | None = None) -> R
 
 
 def _bench(ctx: RunContext) -> BenchConfig:
-    cfg = ctx.config
-    if not isinstance(cfg, BenchConfig):
-        raise UsageError("open-loop scenarios need a single-LAU bench config "
-                         f"(config/thesis_bench.toml), got {type(cfg).__name__}")
-    return cfg
+    return require_bench(ctx, "open-loop scenarios")
 
 
 def drive(

@@ -83,15 +83,18 @@ def platform_metrics(rec: Record, stats: PlatformRunStats, i0: int, i1: int,
     ry = rec["ry_true_nrad"][i0:i1] - target[2] * 1e9
     speed = max(float(np.max(np.abs(rec[f"u{i}_v_true_mm_s"]))) for i in range(n_units))
     ct = rec["coord_t_s"]
-    unalloc = np.abs(np.column_stack([rec["coord_unalloc_fz_n"], rec["coord_unalloc_mx_nm"],
-                                      rec["coord_unalloc_my_nm"]]))
+    unalloc_f = np.abs(rec["coord_unalloc_fz_n"])
+    unalloc_m = np.abs(np.column_stack([rec["coord_unalloc_mx_nm"], rec["coord_unalloc_my_nm"]]))
     in_service = np.column_stack([rec[f"coord_u{i}_in_service"] for i in range(n_units)]) > 0.5
     sat = np.column_stack([rec[f"coord_u{i}_saturated"] for i in range(n_units)]) > 0.5
     sat_any = np.any(sat & in_service, axis=1)
     c0 = int(np.searchsorted(ct, i0 * ts - 1e-12))
     c1 = int(np.searchsorted(ct, i1 * ts - 1e-12))
-    unalloc = unalloc[c0:c1]
+    unalloc_f, unalloc_m = unalloc_f[c0:c1], unalloc_m[c0:c1]
     qp = np.asarray(stats.qp_solve_s) * 1e6
+    # Solve times are wall clock: metrics (summary) yes, record no (records stay reproducible).
+    rec.timing["qp_solve_p50_us"] = float(np.percentile(qp, 50)) if qp.size else float("nan")
+    rec.timing["qp_solve_p99_us"] = float(np.percentile(qp, 99)) if qp.size else float("nan")
     return {
         "z_ss_p2p_nm": float(np.ptp(z)),
         "rx_ss_p2p_nrad": float(np.ptp(rx)),
@@ -105,10 +108,11 @@ def platform_metrics(rec: Record, stats: PlatformRunStats, i0: int, i1: int,
                                       for i in range(n_units)],
         "unit_pressure_bar": [float(np.mean(rec[f"u{i}_applied_pressure_bar"][i0:i1]))
                               for i in range(n_units)],
-        "alloc_residual_max_n": float(np.max(unalloc)) if unalloc.size else 0.0,
+        "alloc_residual_max_n": float(np.max(unalloc_f)) if unalloc_f.size else 0.0,
+        "alloc_residual_moment_max_nm": float(np.max(unalloc_m)) if unalloc_m.size else 0.0,
         "alloc_saturated_fraction": float(np.mean(sat_any)) if sat_any.size else 0.0,
-        "qp_solve_p50_us": float(np.percentile(qp, 50)) if qp.size else float("nan"),
-        "qp_solve_p99_us": float(np.percentile(qp, 99)) if qp.size else float("nan"),
+        "qp_solve_p50_us": rec.timing["qp_solve_p50_us"],
+        "qp_solve_p99_us": rec.timing["qp_solve_p99_us"],
     }
 
 

@@ -31,7 +31,7 @@ log = logging.getLogger("lau_platform.transport")
 def load_config(path: str, seed: int | None = None) -> Any:
     """Bench config from TOML (validated) or from the JSON written by a parent process."""
     from lau_platform import cli
-    from lau_platform.config import build, replace_path
+    from lau_platform.config import build
     from lau_platform.errors import ConfigError
     from lau_platform.params import BenchConfig
 
@@ -45,10 +45,7 @@ def load_config(path: str, seed: int | None = None) -> Any:
             from lau_platform.platform_params import PlatformConfig
 
             schema = PlatformConfig
-        conf = build(schema, data, source=path)
-        if seed is not None:
-            conf = replace_path(conf, "meta.seed", seed)
-        return conf
+        return cli.override_seed(build(schema, data, source=path), seed)
     return cli.load_bench_config(path, seed)
 
 

@@ -56,6 +56,9 @@ class RemoteAgent:
 Action = Callable[[Any], None]
 
 
+#: Stats that depend on the wall clock: reported, never stored in the record.
+_WALL_CLOCK = ("wall_s", "real_time_factor", "overruns")
+
 def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent, n_ticks: int,
                              record: Record | None, *, delay_ticks: int = 0,
                              schedule: Mapping[int, Action] | None = None,
@@ -142,7 +145,8 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
         sigs = np.full((n_done, len(SIGNALS)), np.nan)
         stats["signal_log"] = f"missing for {unit} (agent signals are NaN)"
     add_lockstep_signals(record, ts, truth_fields, frames, truths, sigs, applied_log)
-    record.meta["transport"] = stats
+    record.meta["transport"] = {k: v for k, v in stats.items() if k not in _WALL_CLOCK}
+    record.timing.update({k: stats[k] for k in _WALL_CLOCK if k in stats})
     return stats
 
 

@@ -106,6 +106,9 @@ class DistributedPlatformSystem:
     agents: tuple[()] = ()
 
 
+#: Stats that depend on the wall clock: reported, never stored in the record.
+_WALL_CLOCK = ("wall_s", "real_time_factor", "overruns")
+
 def coordinator_ratio(cfg: Any) -> int:
     """Agent ticks per coordinator tick (the rule of ``platform_runner.coordinator_ratio``:
     the coordinator period must be a whole number of samples)."""
@@ -222,7 +225,8 @@ def run_platform_distributed(system: DistributedPlatformSystem, sim: SimNode, n_
     rows = np.hstack([np.array(sim_rows, dtype=float).reshape(n_done, -1), *agent_cols,
                       np.array(applied_rows, dtype=float).reshape(n_done, 2 * n)])
     _add_signals(record, rows, coord, n, ts)
-    record.meta["transport"] = stats
+    record.meta["transport"] = {k: v for k, v in stats.items() if k not in _WALL_CLOCK}
+    record.timing.update({k: stats[k] for k in _WALL_CLOCK if k in stats})
     return stats
 
 
