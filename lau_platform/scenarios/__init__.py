@@ -66,6 +66,14 @@ def scenario(
     return deco
 
 
+def progress_bar(ctx: RunContext, total: int, desc: str) -> Any:
+    """A tqdm bar over ``total`` ticks, shown only when ``ctx.progress`` (a terminal)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="tick", disable=not ctx.progress, leave=False,
+                mininterval=0.5)
+
+
 def require_bench(ctx: RunContext, what: str) -> Any:
     """The context's config if it is a single-LAU bench config, else a one-line UsageError."""
     from lau_platform.params import BenchConfig

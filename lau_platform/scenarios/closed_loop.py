@@ -26,7 +26,13 @@ from lau_platform.plotting import figure
 from lau_platform.records import Record
 from lau_platform.rng import child_rng
 from lau_platform.runner import run_lockstep
-from lau_platform.scenarios import RunContext, ScenarioResult, require_bench, scenario
+from lau_platform.scenarios import (
+    RunContext,
+    ScenarioResult,
+    progress_bar,
+    require_bench,
+    scenario,
+)
 
 
 def _tuning(ctx: RunContext) -> str:
@@ -184,8 +190,9 @@ def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
         return rec, tuning, n
     agent = LauAgent(cfg, tuning=tuning)
     agent.set_setpoint_mm(r_mm)
-    run_lockstep(plant, agent, n, rec, delay_ticks=cfg.simulation.actuation_delay_ticks,
-                 schedule=schedule)
+    with progress_bar(ctx, n, name) as bar:
+        run_lockstep(plant, agent, n, rec, delay_ticks=cfg.simulation.actuation_delay_ticks,
+                     schedule=schedule, progress=lambda k: bar.update(k - bar.n))
     return rec, tuning, n
 
 

@@ -15,7 +15,13 @@ from lau_platform.config import replace_path, to_dict
 from lau_platform.params import BAR_TO_PA, BenchConfig
 from lau_platform.plotting import figure
 from lau_platform.records import Record
-from lau_platform.scenarios import RunContext, ScenarioResult, require_bench, scenario
+from lau_platform.scenarios import (
+    RunContext,
+    ScenarioResult,
+    progress_bar,
+    require_bench,
+    scenario,
+)
 from lau_platform.signals import ActuatorCommand
 from sim.magnetic import build_curves
 from sim.plant import LauPlant
@@ -32,10 +38,7 @@ CC_CHUNK_S = 0.02
 
 
 def _progress(ctx: RunContext, total: int, desc: str) -> Any:
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="tick", disable=not ctx.progress, leave=False,
-                mininterval=0.5)
+    return progress_bar(ctx, total, desc)
 
 
 def _new_record(ctx: RunContext, name: str, cfg: BenchConfig | None = None) -> Record:

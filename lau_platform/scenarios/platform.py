@@ -24,7 +24,7 @@ from lau_platform.platform_runner import (
 )
 from lau_platform.plotting import figure
 from lau_platform.records import Record
-from lau_platform.scenarios import RunContext, ScenarioResult, scenario
+from lau_platform.scenarios import RunContext, ScenarioResult, progress_bar, scenario
 
 DEFAULT_CONFIG = "config/npps100_6d.toml"
 Z_OP_M = 2.5e-3          # operating height of every scenario (issue 5)
@@ -68,7 +68,9 @@ def _run(ctx: RunContext, name: str, cfg: PlatformConfig, schedule: dict[int, An
         return rec, dsys, stats, n  # type: ignore[return-value]
     system = build_system(cfg)
     system.coordinator.set_target(z_m=Z_OP_M, rx_rad=0.0, ry_rad=0.0)
-    stats = run_platform(system, n, rec, schedule=schedule)
+    with progress_bar(ctx, n, name) as bar:
+        stats = run_platform(system, n, rec, schedule=schedule,
+                             progress=lambda k: bar.update(k - bar.n))
     return rec, system, stats, n
 
 
