@@ -115,8 +115,8 @@ def run_dca_open_loop(ctx: RunContext) -> ScenarioResult:
 
 
 # --------------------------------------------------------------------- closed-loop helpers
-def _ss_metrics(rec: Record, i0: int, i1: int, setpoint_nm: float, ts: float,
-                r_ohm: float, idx: np.ndarray | None = None) -> dict[str, float]:
+def _ss_metrics(rec: Record, i0: int, i1: int, setpoint_nm: float,
+                idx: np.ndarray | None = None) -> dict[str, float]:
     """Steady-state metrics on ticks [i0, i1) (or the index array ``idx``); the error is
     taken against ``setpoint_nm`` (or, with ``idx``, against the recorded setpoint r)."""
     if idx is None:
@@ -220,7 +220,7 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
         "settling_time_s": float(settle_i * ts) if settled else float("nan"),
     }
     m.update(_coil_peaks(rec, cfg.plant.coil_resistance_ohm))
-    ss = _ss_metrics(rec, i0, n, target_nm, ts, cfg.plant.coil_resistance_ohm)
+    ss = _ss_metrics(rec, i0, n, target_nm)
     m["pressure_bar"] = ss.pop("pressure_bar")
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(ss)
@@ -261,7 +261,7 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     # Steady state: the second half of each of the three segments, error against its setpoint.
     wins = [(k1 - half, k1), (k2 - half, k2), (n - half, n)]
     idx = np.concatenate([np.arange(a, b) for a, b in wins])
-    ss = _ss_metrics(rec, 0, 0, base * 1e6, ts, cfg.plant.coil_resistance_ohm, idx=idx)
+    ss = _ss_metrics(rec, 0, 0, base * 1e6, idx=idx)
     m["pressure_bar"] = ss.pop("pressure_bar")
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, k1 - half, k1)
     m.update(ss)
@@ -280,7 +280,7 @@ def run_hold(ctx: RunContext) -> ScenarioResult:
     base = 2.555
     rec, tuning, n = _closed_loop(ctx, "hold", base, base, {}, round(ctx.duration_s / ts))
     i0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)
-    m: dict[str, Any] = _ss_metrics(rec, i0, n, base * 1e6, ts, cfg.plant.coil_resistance_ohm)
+    m: dict[str, Any] = _ss_metrics(rec, i0, n, base * 1e6)
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(_coil_peaks(rec, cfg.plant.coil_resistance_ohm))
     notes = {"tuning": tuning, "steady_state_window_s": [i0 * ts, n * ts],
