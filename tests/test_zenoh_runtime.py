@@ -12,7 +12,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -279,7 +278,7 @@ def test_programs_refuse_bad_endpoints_in_one_line() -> None:
         env=child_env(), cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "--zenoh-connect: expected an endpoint" in proc.stderr
-    assert sys.executable
+    assert proc.stdout == ""          # refused before any telemetry was printed
 
 
 @pytest.mark.parametrize("delay", [0, 1])
