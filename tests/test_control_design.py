@@ -11,7 +11,7 @@ from scipy import signal
 from agents.lau_agent import LauAgent
 from lau_platform import lau_model
 from lau_platform.design import derive_design
-from lau_platform.disturbance_observer import DisturbanceObserver, jacobian_a21, lau_rhs_nm
+from lau_platform.disturbance_observer import DisturbanceObserver
 from lau_platform.errors import UsageError
 from lau_platform.frequency_split import FrequencySplit
 from lau_platform.kf_compensation import KfCompensation
@@ -100,28 +100,64 @@ def test_pi_lead_matches_lfilter_of_tustin_c(thesis, bench) -> None:
 
 
 def test_ekf_unrolled_matches_numpy_reference(bench) -> None:
+    """The unrolled EKF against a numpy EKF whose model is written here from the thesis:
+    Table 2.1 constants, the (2.7)/(2.15) polynomials (printed coefficients), the (2.28)
+    right-hand side and the (4.25) Jacobian entry, scaled to nm (4.30-4.31)."""
     d = derive_design(bench, "thesis").ekf
+    m_kg, c_damp, area_m2, g = 1.3174, 27.365, 3.1466e-4, 9.81          # Table 2.1
+    f_avg = np.poly1d(lau_model.F_AVG_COEFFS)                           # (2.7), x in mm
+    k_mot = np.poly1d(lau_model.K_MOTOR_COEFFS)                         # (2.15), x in mm
+    df_avg, dk_mot = f_avg.deriv(), k_mot.deriv()
+
+    def rhs_nm(x_nm: float, v_nm_s: float, f_d: float, p_bar: float, i_ma: float) -> float:
+        # (2.28): m a = A p + K_motor(x) i - m g - F_mag,avg(x) - C v + F_d, a in nm/s^2
+        x_mm = x_nm * 1e-6
+        f = (area_m2 * p_bar * 1e5 + k_mot(x_mm) * i_ma * 1e-3 - m_kg * g - f_avg(x_mm)
+             - c_damp * v_nm_s * 1e-9 + f_d)
+        return f * 1e9 / m_kg
+
+    def a21(x_nm: float, i_ma: float) -> float:
+        # (4.25): (dK_motor/dx_mm K_current u2[mA] - 1e3 dF_mag/dx_mm) / m; i_ma = K_current u2
+        x_mm = x_nm * 1e-6
+        return (dk_mot(x_mm) * i_ma - 1e3 * df_avg(x_mm)) / m_kg
+
+    q = np.diag([1e9, 1e11, 1e3, 1e2])                                  # (4.34)
+    r = 1e-3                                                            # (4.35)
+    ts = 1e-4
+
+    def a_k(x_nm: float, i_ma: float) -> np.ndarray:                    # (4.32)
+        a = np.array([[0, 1, 0, 0], [a21(x_nm, i_ma), -c_damp / m_kg, 1e9 / m_kg, 0],
+                      [0, 0, 0, 1], [0, 0, 0, 0]])
+        return np.eye(4) + a * ts
+
+    # One prediction from P0 = Q: P00 = 1e9 makes the (4.25) entry visible in P- (after a
+    # correction P00 ~ R and the entry drops below the tolerance of the loop below).
+    obs = DisturbanceObserver(d, 2.0e6)
+    obs.predict(0.45, 50.0)
+    ak = a_k(2.0e6, 50.0)
+    assert np.allclose(np.array(obs.covariance()), ak @ q @ ak.T + q, rtol=1e-9, atol=1e-6)
+    assert obs.x1 == pytest.approx(rhs_nm(2.0e6, 0.0, 0.0, 0.45, 50.0) * ts, rel=1e-12)
+
     obs = DisturbanceObserver(d, 2.5e6)
     x = np.array([2.5e6, 0.0, 0.0, 0.0])
-    p = np.diag(d.q)
+    p = q.copy()
     rng = np.random.default_rng(3)
-    ts = d.ts_s
     for _ in range(200):
         z = 2.5e6 + rng.normal() * 0.3
         pb, ima = 0.46 + 1e-4 * rng.normal(), 0.5 * rng.normal()
         obs.correct(z)
-        s = p[0, 0] + d.r
+        s = p[0, 0] + r
         k = p[:, 0] / s
         x = x + k * (z - x[0])
         p = (np.eye(4) - np.outer(k, [1, 0, 0, 0])) @ p
         assert np.allclose([obs.x0, obs.x1, obs.x2, obs.x3], x, rtol=1e-9, atol=1e-9)
-        a = np.array([[0, 1, 0, 0], [jacobian_a21(x[0], ima, d), -d.c_damp / d.mass_kg,
-                                     1e9 / d.mass_kg, 0], [0, 0, 0, 1], [0, 0, 0, 0]])
-        ak = np.eye(4) + a * ts                                              # (4.32)
-        f = np.array([x[1], lau_rhs_nm(x[0], x[1], x[2], pb, ima, d), x[3], 0.0])
+        # the polynomials are used as printed: the state must stay inside their valid band
+        assert lau_model.POLY_VALID_LO_MM < x[0] * 1e-6 < lau_model.POLY_VALID_HI_MM
+        ak = a_k(x[0], ima)
+        f = np.array([x[1], rhs_nm(x[0], x[1], x[2], pb, ima), x[3], 0.0])
         obs.predict(pb, ima)
         x = x + f * ts                                                       # (4.33)
-        p = ak @ p @ ak.T + np.diag(d.q)
+        p = ak @ p @ ak.T + q
         assert np.allclose(np.array(obs.covariance()), p, rtol=1e-9, atol=1e-6)
 
 
