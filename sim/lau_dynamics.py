@@ -54,18 +54,11 @@ def unit_force_n(x_m: float, v_m_s: float, p_bar: float, i_a: float, mag: MagFn,
     On the bench the mover is the whole load and (2.28) adds ``- m g``; on the platform the
     mover is part of the rigid body (``sim.platform_plant``), whose gravity includes it.
     """
-    ofree, ok, oc, lim, lk, lc, fa, _w, cd, _inv_m = mp.hot
     fm, k = mag(x_m * 1e3)
     fm += f_mag_offset_n
     k *= k_scale
-    fc = 0.0
-    if x_m < ofree:
-        fc = ok * (ofree - x_m) - oc * v_m_s
-        fc = fc if fc > 0.0 else 0.0
-    elif x_m > lim:
-        fc = -lk * (x_m - lim) - lc * v_m_s
-        fc = fc if fc < 0.0 else 0.0
-    return p_bar * fa + k * i_a - fm - cd * v_m_s + fc
+    return (p_bar * BAR_TO_PA * mp.area_m2 + k * i_a - fm - mp.c_damp_n_s_m * v_m_s
+            + contact_force_n(x_m, v_m_s, mp.contact))
 
 
 def accel(x_m: float, v_m_s: float, p_bar: float, i_a: float, mag: MagFn,
@@ -90,15 +83,19 @@ def rk4_substep(x_m: float, v_m_s: float, h_s: float,
 
     ``p0, pm, p1`` / ``i0, im, i1`` are the chamber pressure (bar) and coil current (A) at the
     start, middle and end of the step (exact actuator outputs at the stage times). The four
-    stage accelerations are :func:`accel` written out in line (this is the plant's hot loop;
-    ``tests/test_plant_dynamics.py`` checks it against :func:`accel`).
+    stage accelerations are :func:`accel` written out in line (this is the plant's hot loop):
+    each ``fc`` block is an inlined copy of :func:`sim.contact.contact_force_n`, the single
+    definition of the contact force. ``tests/test_plant_integration.py``
+    (``test_inlined_rk4_equals_the_reference_built_from_accel``) checks the step bit for bit
+    against :func:`rk4_substep_reference`, built from :func:`accel` and ``contact_force_n``, in
+    free flight and in every contact branch.
     """
     ofree, ok, oc, lim, lk, lc, fa, w, cd, inv_m = mp.hot
     hh = 0.5 * h_s
 
     x, v, p, i = x_m, v_m_s, p0, i0
     fm, k = mag(x * 1e3)
-    fc = 0.0
+    fc = 0.0  # inlined sim.contact.contact_force_n (here and in the three stages below)
     if x < ofree:
         fc = ok * (ofree - x) - oc * v
         fc = fc if fc > 0.0 else 0.0

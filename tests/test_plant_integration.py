@@ -91,7 +91,9 @@ def test_halving_the_sample_time_changes_1s_by_less_than_1nm(bench: BenchConfig)
 def test_inlined_rk4_equals_the_reference_built_from_accel(bench: BenchConfig) -> None:
     mp = MechParams.from_config(bench)
     mag = PreisachMagnet(build_curves(bench.magnetic), bench.magnetic, 3.0)
-    for x, v in ((3.0e-3, 1e-3), (1e-5, -2e-3), (10.51e-3, 5e-3)):
+    # free flight; O-ring pushing and (receding fast) clipped to 0; limiter likewise
+    for x, v in ((3.0e-3, 1e-3), (1e-5, -2e-3), (1e-5, 5.0), (10.51e-3, 5e-3),
+                 (10.51e-3, -5.0)):
         a = rk4_substep(x, v, 5e-5, 0.5, 0.51, 0.52, 0.01, 0.02, 0.03, mag.force, mp)
         b = rk4_substep_reference(x, v, 5e-5, 0.5, 0.51, 0.52, 0.01, 0.02, 0.03, mag.force, mp)
         assert a == b

@@ -132,8 +132,10 @@ def test_inlined_body_acceleration_matches_the_reference(cfg3: PlatformConfig) -
     plant = PlatformPlant(cfg3)
     stages = [u.begin_sample(ActuatorCommand(0, p, i)) for u, p, i in
               zip(plant.units, (0.45, 0.5, 0.1), (100.0, -50.0, 20.0), strict=True)]
+    # free; O-ring and limiter pushing; O-ring and limiter receding fast (contact clipped to 0)
     for state in ((2.5e-3, 3e-5, -2e-5, 1e-3, 1e-3, -2e-3), (1e-5, 0.0, 0.0, -1e-4, 0.0, 0.0),
-                  (10.6e-3, -1e-4, 2e-4, 0.0, 1e-2, 0.0)):
+                  (10.6e-3, -1e-4, 2e-4, 0.0, 1e-2, 0.0), (1e-5, 0.0, 0.0, 5.0, 0.0, 0.0),
+                  (10.6e-3, 0.0, 0.0, -5.0, 0.0, 0.0)):
         for j in range(3):
             fast = plant._accel(*state, j, stages)
             ref = plant.accel_reference(*state, j, stages)
