@@ -96,8 +96,8 @@ def test_random_square_fig_2_11_and_2_12(tmp_path: Path) -> None:
     for f in ("fig2_11_random_square.png", "fig2_12_stationary_points.png"):
         assert (tmp_path / f).exists()
     assert m["n_stationary_points"] == 8
-    if m["n_valid_points"]:
-        assert m["fraction_inside_loop"] >= 0.8      # section 2.3.3: most points inside
+    assert m["n_valid_points"] > 0                   # else the fraction below is NaN, untested
+    assert m["fraction_inside_loop"] >= 0.8          # section 2.3.3: most points inside
 
 
 def test_constant_pressure_and_characteristic_curve_cli_short(tmp_path: Path) -> None:
