@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -100,10 +101,34 @@ def test_random_square_fig_2_11_and_2_12(tmp_path: Path) -> None:
     assert m["fraction_inside_loop"] >= 0.8          # section 2.3.3: most points inside
 
 
-def test_constant_pressure_and_characteristic_curve_cli_short(tmp_path: Path) -> None:
-    m = _cli(tmp_path, "constant-pressure", 0.5)
+#: Fig. 2.16: open loop at 0.45 bar, position variance 14e3 nm^2 over 100 s.
+THESIS_VAR_100S_NM2 = 14e3
+CP_SHORT_S = 5.0
+
+
+def _ou_window_variance_factor(t_s: float, tau_s: float) -> float:
+    """E[sample variance over a window t_s] / stationary variance, for an Ornstein-Uhlenbeck
+    process with correlation time tau_s (autocorrelation e^(-|t|/tau)):
+    1 - (2 tau / T) (1 - (tau / T)(1 - e^(-T / tau)))."""
+    r = t_s / tau_s
+    return 1.0 - 2.0 / r * (1.0 - (1.0 - math.exp(-r)) / r)
+
+
+def test_constant_pressure_and_characteristic_curve_cli_short(tmp_path: Path,
+                                                              bench: BenchConfig) -> None:
+    m = _cli(tmp_path, "constant-pressure", CP_SHORT_S)
     assert (tmp_path / "fig2_16_constant_pressure.png").exists()
-    assert m["position_variance_nm2"] >= 0.0
+    # The d_p disturbance is OU (tau = corr_time_s) and the position follows it quasi-statically
+    # (mechanical and pneumatic poles >= 55 rad/s vs 1/tau = 2 rad/s), so the variance seen in a
+    # short window is the thesis 100 s value scaled by the OU window factor. Band: the 0.1 %
+    # and 99.9 % quantiles of the window variance of an OU process with T = 10 tau (Monte Carlo,
+    # 20 000 windows: 0.235 / 2.55 of the stationary variance, mean 0.82). A calibration off
+    # by 2x in std_bar (4x in variance) lands outside.
+    tau = bench.pressure_disturbance.corr_time_s
+    assert CP_SHORT_S / tau == pytest.approx(10.0)           # the quantiles are for T = 10 tau
+    stationary = THESIS_VAR_100S_NM2 / _ou_window_variance_factor(100.0, tau)
+    var = m["position_variance_nm2"]
+    assert 0.235 * stationary < var < 2.55 * stationary, var
     m = _cli(tmp_path, "characteristic-curve", 140.1)
     assert (tmp_path / "fig2_4_characteristic_curve.png").exists()
     assert m["liftoff_pressure_bar"] == pytest.approx(0.375, abs=0.002)
