@@ -30,7 +30,10 @@ class MetaConfig:
 class SimulationConfig:
     """Fixed-step simulation settings."""
 
-    ts_s: float = quantity("s", 1e-6, 1e-2, "controller/plant sample time, Ts (Table 2.1: 1e-4)")
+    # Range: what is tested to work. The controllers are derived for the configured Ts (thesis
+    # 1e-4 s); mm-step settles in 3.4-3.5 s from 1e-5 to 2e-3 s and never at 5e-3 s, and the
+    # plant is checked at 5e-5, 1e-4 and 1e-3 s (the characteristic curve runs at 1 ms).
+    ts_s: float = quantity("s", 1e-5, 1e-3, "controller/plant sample time, Ts (Table 2.1: 1e-4)")
     substeps: int = quantity("", 1, 64, "mechanical integration sub-steps per sample")
     actuation_delay_ticks: int = quantity(
         "ticks", 0, 1, "0: command k acts during [k, k+1); 1: command k acts from k+1"

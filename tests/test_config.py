@@ -58,6 +58,18 @@ def test_each_kind_of_mistake_names_key_and_range(
     assert "\n" not in msg
 
 
+@pytest.mark.parametrize(("ts", "ok"), [("1.0e-5", True), ("1.0e-3", True), ("2.0e-3", False),
+                                         ("5.0e-6", False)])
+def test_sample_time_range_is_what_the_controllers_are_tested_at(tmp_path: Path, ts: str,
+                                                                 ok: bool) -> None:
+    cfg = _mutated(tmp_path, "ts_s = 1.0e-4", f"ts_s = {ts}")
+    if ok:
+        assert build(BenchConfig, read_toml(cfg), source=str(cfg)).simulation.ts_s == float(ts)
+    else:
+        with pytest.raises(ConfigError, match=r"simulation\.ts_s: .*\[1e-05, 0\.001\] s"):
+            build(BenchConfig, read_toml(cfg), source=str(cfg))
+
+
 def test_cross_field_check_dac_range(tmp_path: Path) -> None:
     bad = _mutated(tmp_path, "max_value = 2.0", "max_value = -1.0")
     with pytest.raises(ConfigError, match=r"dac\.pressure_bar\.max_value: expected a number > "):
@@ -74,7 +86,7 @@ def test_cli_reports_config_error_in_one_line_with_exit_2(tmp_path: Path) -> Non
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
-    assert "simulation.ts_s" in lines[0] and "[1e-06, 0.01] s" in lines[0]
+    assert "simulation.ts_s" in lines[0] and "[1e-05, 0.001] s" in lines[0]
     assert "Traceback" not in proc.stderr
 
 
