@@ -186,6 +186,38 @@ class MagneticConfig:
             if any(b <= a for a, b in itertools.pairwise(x)):
                 raise ConfigError(f"{prefix}.{xs}", "strictly increasing positions", list(x),
                                   source)
+        lo, hi = self.poly_lo_mm, self.poly_hi_mm
+        for xs in ANCHOR_LISTS:
+            x = getattr(self, xs)
+            if not x or x[0] > lo or x[-1] < hi:
+                raise ConfigError(f"{prefix}.{xs}", f"anchors on both sides of the polynomial "
+                                  f"band [{lo:g}, {hi:g}] mm", list(x), source)
+            inside = [v for v in x if lo < v < hi]
+            if inside:
+                raise ConfigError(f"{prefix}.{xs}", f"positions outside the polynomial band "
+                                  f"({lo:g}, {hi:g}) mm (inside: {inside})", list(x), source)
+            if x[0] != TRAVEL_START_MM:
+                raise ConfigError(f"{prefix}.{xs}", f"a first anchor at the travel start "
+                                  f"{TRAVEL_START_MM:g} mm (rest on the O-ring)", list(x), source)
+
+
+#: The three anchor lists of ``MagneticConfig`` (positions, mm).
+ANCHOR_LISTS = ("up_anchor_x_mm", "down_anchor_x_mm", "kmotor_anchor_x_mm")
+#: Lower travel end: the mover rests on the base O-ring at 0 mm (Table 2.1, section 2.3.1).
+TRAVEL_START_MM = 0.0
+
+
+def check_travel_ends(mag: MagneticConfig, contact: ContactConfig, prefix: str,
+                      source: str | None) -> None:
+    """Cross-check of the ``magnetic`` and ``contact`` tables: every anchor list ends at the
+    upper travel end, the limiter ``contact.limiter_mm`` (the branches merge there)."""
+    pre = f"{prefix}." if prefix else ""
+    for xs in ANCHOR_LISTS:
+        x = getattr(mag, xs)
+        if x[-1] != contact.limiter_mm:
+            raise ConfigError(f"{pre}magnetic.{xs}", f"a last anchor at the travel end "
+                              f"{pre}contact.limiter_mm = {contact.limiter_mm:g} mm", list(x),
+                              source)
 
 
 @dataclass(frozen=True)
@@ -217,6 +249,9 @@ class BenchConfig:
     pressure_disturbance: PressureDisturbanceConfig
     control: ControlConfig
     zenoh: ZenohConfig = field(default_factory=lambda: ZenohConfig())
+
+    def validate(self, prefix: str, source: str | None) -> None:
+        check_travel_ends(self.magnetic, self.contact, prefix, source)
 
 
 # --------------------------------------------------------------------------------------------

@@ -48,6 +48,7 @@ from lau_platform.params import (
     PressureDisturbanceConfig,
     SimulationConfig,
     ZenohConfig,
+    check_travel_ends,
 )
 from lau_platform.rng import child_rng
 
@@ -223,6 +224,9 @@ class PlatformConfig:
     pressure_disturbance: PressureDisturbanceConfig
     control: ControlConfig
     zenoh: ZenohConfig = dataclasses.field(default_factory=lambda: ZenohConfig())
+
+    def validate(self, prefix: str, source: str | None) -> None:
+        check_travel_ends(self.magnetic, self.contact, prefix, source)
 
     @property
     def n_units(self) -> int:

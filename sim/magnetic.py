@@ -41,7 +41,7 @@ from scipy.interpolate import CubicHermiteSpline, PchipInterpolator
 
 from lau_platform import lau_model
 from lau_platform.errors import ConfigError, ModelError
-from lau_platform.params import MagneticConfig
+from lau_platform.params import ANCHOR_LISTS, MagneticConfig
 
 #: Uniform table step (mm) for the pure-Python curve evaluation.
 TABLE_STEP_MM = 0.005
@@ -53,14 +53,10 @@ MAX_PAIRS = 64
 
 def _hermite_extension(
     coeffs: tuple[float, ...], lo: float, hi: float,
-    ax: tuple[float, ...], af: tuple[float, ...], name: str,
+    ax: tuple[float, ...], af: tuple[float, ...],
 ) -> CubicHermiteSpline:
-    """Polynomial on [lo, hi] joined C1 to PCHIP-sloped cubics through the anchors outside."""
-    for x in ax:
-        if lo < x < hi:
-            raise ConfigError(f"magnetic.{name}_anchor_x_mm",
-                              f"positions outside the polynomial band ({lo:g}, {hi:g}) mm",
-                              list(ax))
+    """Polynomial on [lo, hi] joined C1 to PCHIP-sloped cubics through the anchors outside
+    (``MagneticConfig.validate`` has checked that none lies inside the band)."""
     n = max(2, round((hi - lo) / POLY_SAMPLE_MM) + 1)
     xb = np.linspace(lo, hi, n)
     poly = np.array(coeffs)
@@ -154,33 +150,50 @@ class MagneticCurves:
 
 def _validate_branches(mc: MagneticConfig, up: CubicHermiteSpline,
                        down: CubicHermiteSpline, km: CubicHermiteSpline) -> tuple[float, float]:
-    lo = min(mc.up_anchor_x_mm[0], mc.down_anchor_x_mm[0])
-    hi = max(mc.up_anchor_x_mm[-1], mc.down_anchor_x_mm[-1])
-    for name, xs in (("up", mc.up_anchor_x_mm), ("down", mc.down_anchor_x_mm),
-                     ("kmotor", mc.kmotor_anchor_x_mm)):
-        if not xs or xs[0] > mc.poly_lo_mm or xs[-1] < mc.poly_hi_mm:
-            raise ConfigError(f"magnetic.{name}_anchor_x_mm",
-                              "anchors on both sides of the polynomial band", list(xs))
-        if xs[0] != lo or xs[-1] != hi:
-            raise ConfigError(f"magnetic.{name}_anchor_x_mm",
-                              f"first/last anchor at the travel ends {lo:g} and {hi:g} mm",
-                              list(xs))
+    """Curve-shape checks on the built branches; returns the travel (lo, hi) in mm.
+
+    The structural anchor checks (band sides, travel ends, limiter) are config validation
+    (``MagneticConfig.validate``, ``params.check_travel_ends``); :func:`build_curves` re-runs
+    the former for configs changed in code (``replace_path``), the end check below covers the
+    latter without the contact table. A shape violation inside the polynomial band is the
+    band's fault (the printed polynomials cross at 5.0 mm, PARAMETERS.md), outside it the
+    anchors'.
+    """
+    lo = mc.up_anchor_x_mm[0]
+    hi = mc.up_anchor_x_mm[-1]
+    ends = {k: getattr(mc, k)[-1] for k in ANCHOR_LISTS}
+    if len(set(ends.values())) != 1:
+        raise ConfigError("magnetic.*_anchor_x_mm", "the same last anchor (the travel end "
+                          "contact.limiter_mm) in all three lists", ends)
+
+    xs_band = np.linspace(lo, hi, 21001)
+    in_band = (xs_band >= mc.poly_lo_mm) & (xs_band <= mc.poly_hi_mm)
+
+    def blame(bad: np.ndarray, score: np.ndarray, outside_key: str) -> tuple[str, float]:
+        """Key and position of a violation: inside the band the band edge nearer to it is
+        named (the polynomials are fixed), outside it the anchors."""
+        if (bad & in_band).any():
+            x = float(xs_band[bad & in_band][np.argmin(score[bad & in_band])])
+            mid = 0.5 * (mc.poly_lo_mm + mc.poly_hi_mm)
+            return ("magnetic.poly_hi_mm" if x > mid else "magnetic.poly_lo_mm"), x
+        return outside_key, float(xs_band[np.argmin(score)])
+
     for end in (lo, hi):
-        if abs(float(up(end)) - float(down(end))) > 1e-9:
-            raise ConfigError("magnetic.down_anchor_f_n",
-                              f"branches that merge at {end:g} mm (F_up = {float(up(end)):g} N)",
-                              float(down(end)))
-    xs = np.linspace(lo, hi, 21001)
-    gap = up(xs) - down(xs)
+        fu, fd = float(up(end)), float(down(end))
+        if abs(fu - fd) > 1e-9:
+            raise ConfigError("magnetic.up_anchor_f_n / magnetic.down_anchor_f_n",
+                              f"branches that merge at the travel end {end:g} mm (F_up = "
+                              f"{fu:g} N there)", fd)
+    gap = up(xs_band) - down(xs_band)
     if gap.min() < -1e-9:
-        x_bad = float(xs[np.argmin(gap)])
-        raise ConfigError("magnetic.up_anchor_f_n",
-                          f"anchors with F_up >= F_down everywhere (violated at {x_bad:.3f} mm)",
-                          f"F_up - F_down = {gap.min():.4f} N")
-    kv = km(xs)
+        key, x_bad = blame(gap < -1e-9, gap, "magnetic.up_anchor_f_n / magnetic.down_anchor_f_n")
+        raise ConfigError(key, f"branches with F_up >= F_down everywhere (violated at "
+                          f"{x_bad:.3f} mm)", f"F_up - F_down = {gap.min():.4f} N")
+    kv = km(xs_band)
     if kv.min() <= 0.0:
-        raise ConfigError("magnetic.kmotor_anchor_n_a", "anchors keeping K_motor > 0",
-                          f"min {kv.min():.4f} N/A at {float(xs[np.argmin(kv)]):.3f} mm")
+        key, x_bad = blame(kv <= 0.0, kv, "magnetic.kmotor_anchor_n_a")
+        raise ConfigError(key, "K_motor > 0 everywhere",
+                          f"min {kv.min():.4f} N/A at {x_bad:.3f} mm")
     return lo, hi
 
 
@@ -195,13 +208,14 @@ def _hermite_rows(f: np.ndarray, df: np.ndarray, h: float) -> np.ndarray:
 @functools.lru_cache(maxsize=8)
 def build_curves(mc: MagneticConfig) -> MagneticCurves:
     """Build (and cache) the branch splines and the Preisach tables for ``mc``."""
+    mc.validate("magnetic", None)   # again: a config changed in code skipped the load checks
     lo_b, hi_b = mc.poly_lo_mm, mc.poly_hi_mm
     up = _hermite_extension(lau_model.F_UP_COEFFS, lo_b, hi_b, mc.up_anchor_x_mm,
-                            mc.up_anchor_f_n, "up")
+                            mc.up_anchor_f_n)
     down = _hermite_extension(lau_model.F_DOWN_COEFFS, lo_b, hi_b, mc.down_anchor_x_mm,
-                              mc.down_anchor_f_n, "down")
+                              mc.down_anchor_f_n)
     km = _hermite_extension(lau_model.K_MOTOR_COEFFS, lo_b, hi_b, mc.kmotor_anchor_x_mm,
-                            mc.kmotor_anchor_n_a, "kmotor")
+                            mc.kmotor_anchor_n_a)
     lo, hi = _validate_branches(mc, up, down, km)
     n = max(1, round((hi - lo) / TABLE_STEP_MM))
     h = (hi - lo) / n

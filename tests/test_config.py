@@ -70,6 +70,38 @@ def test_sample_time_range_is_what_the_controllers_are_tested_at(tmp_path: Path,
             build(BenchConfig, read_toml(cfg), source=str(cfg))
 
 
+UP_X = "up_anchor_x_mm = [0.0, 0.2, 0.374, 5.4, 6.0, 6.345, 7.0, 8.0, 9.0, 10.11, 10.5]"
+KM_X = "kmotor_anchor_x_mm = [0.0, 0.2, 6.0, 7.0, 8.5, 10.5]"
+
+
+@pytest.mark.parametrize(("old", "new", "key", "fragment"), [
+    (UP_X, UP_X.replace("10.5]", "10.6]"), "magnetic.up_anchor_x_mm",
+     "last anchor at the travel end contact.limiter_mm = 10.5 mm"),
+    ("limiter_mm = 10.5 ", "limiter_mm = 10.4 ", "magnetic.up_anchor_x_mm",
+     "contact.limiter_mm = 10.4 mm"),
+    (KM_X, KM_X.replace("[0.0, 0.2,", "[0.1, 0.2,"), "magnetic.kmotor_anchor_x_mm",
+     "first anchor at the travel start 0 mm"),
+    (KM_X, KM_X.replace("0.2, 6.0", "0.2, 3.0"), "magnetic.kmotor_anchor_x_mm",
+     "positions outside the polynomial band (0.4, 4.5) mm"),
+    ("poly_hi_mm = 4.5 ", "poly_hi_mm = 5.3 ", "magnetic.down_anchor_x_mm",
+     "positions outside the polynomial band (0.4, 5.3) mm"),
+])
+def test_magnetic_anchor_structure_is_config_validation(tmp_path: Path, old: str, new: str,
+                                                        key: str, fragment: str) -> None:
+    bad = _mutated(tmp_path, old, new)
+    with pytest.raises(ConfigError) as info:
+        build(BenchConfig, read_toml(bad), source=str(bad))
+    assert info.value.key == key and fragment in str(info.value), str(info.value)
+
+
+def test_design_refuses_a_bad_travel_end_in_one_line_with_exit_2(tmp_path: Path) -> None:
+    bad = _mutated(tmp_path, UP_X, UP_X.replace("10.5]", "10.6]"))
+    proc = subprocess.run([sys.executable, "-m", "lau_platform.cli", "design", "--config",
+                           str(bad)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert f"{bad}: magnetic.up_anchor_x_mm: expected a last anchor" in proc.stderr
+
+
 def test_cross_field_check_dac_range(tmp_path: Path) -> None:
     bad = _mutated(tmp_path, "max_value = 2.0", "max_value = -1.0")
     with pytest.raises(ConfigError, match=r"dac\.pressure_bar\.max_value: expected a number > "):

@@ -239,9 +239,24 @@ def test_anchors_inside_band_or_crossing_branches_are_config_errors(
     bad = dataclasses.replace(mc, up_anchor_f_n=tuple(f - 2.0 if 5 < x < 10 else f for x, f in
                                                        zip(mc.up_anchor_x_mm, mc.up_anchor_f_n,
                                                            strict=True)))
-    with pytest.raises(ConfigError, match="F_up >= F_down"):
+    with pytest.raises(ConfigError, match="F_up >= F_down") as info:
         build_curves(bad)
+    assert info.value.key == "magnetic.up_anchor_f_n / magnetic.down_anchor_f_n"  # outside band
+    # K_motor <= 0 outside the band: the K_motor anchors are named
+    neg = dataclasses.replace(mc, kmotor_anchor_n_a=(*mc.kmotor_anchor_n_a[:-1], -0.5))
+    with pytest.raises(ConfigError, match="K_motor > 0") as info:
+        build_curves(neg)
+    assert info.value.key == "magnetic.kmotor_anchor_n_a"
+    # the printed (2.5)/(2.6) cross at 5.0 mm: a band reaching past it is the band's fault
+    keep = [i for i, x in enumerate(mc.down_anchor_x_mm) if not 4.5 < x < 5.4]
+    wide = dataclasses.replace(mc, poly_hi_mm=5.4,
+                               down_anchor_x_mm=tuple(mc.down_anchor_x_mm[i] for i in keep),
+                               down_anchor_f_n=tuple(mc.down_anchor_f_n[i] for i in keep))
+    with pytest.raises(ConfigError, match="F_up >= F_down") as info:
+        build_curves(wide)
+    assert info.value.key == "magnetic.poly_hi_mm"
     xs = (*mc.kmotor_anchor_x_mm[:2], 3.0, *mc.kmotor_anchor_x_mm[2:])
     fs = (*mc.kmotor_anchor_n_a[:2], 3.2, *mc.kmotor_anchor_n_a[2:])
-    with pytest.raises(ConfigError, match="outside the polynomial band"):
+    with pytest.raises(ConfigError, match="outside the polynomial band") as info:
         build_curves(dataclasses.replace(mc, kmotor_anchor_x_mm=xs, kmotor_anchor_n_a=fs))
+    assert info.value.key == "magnetic.kmotor_anchor_x_mm"
