@@ -359,27 +359,51 @@ def step_metrics(t: np.ndarray, y: np.ndarray, t_step: float) -> dict[str, float
 
 
 # ------------------------------------------------------------------------------------------
-# pressure-step (Fig. 2.17)
+# step experiments: pressure-step (Fig. 2.17) and current-step (Fig. 2.20)
 # ------------------------------------------------------------------------------------------
+PRE_STEP_S = 0.2
+
+
+def _step_experiment(
+    ctx: RunContext, name: str, approach_bar: float, pressure_bar: tuple[float, float],
+    current_ma: tuple[float, float], every: int,
+) -> tuple[BenchConfig, dict[str, np.ndarray], np.ndarray]:
+    """Approach ``approach_bar`` from rest, then hold the (pressure, current) setpoints
+    ``[0]`` for ``PRE_STEP_S`` and ``[1]`` for ``duration``; the readings are sampled every
+    ``every`` ticks. Returns the config, the sampled series and the time since the hold."""
+    cfg = _bench(ctx)
+    plant = LauPlant(cfg, seed=ctx.seed)
+    pre = approach_profile(cfg, approach_bar)
+    n0, n1 = _ticks(cfg, PRE_STEP_S), _ticks(cfg, ctx.duration_s)
+    prof = np.concatenate([np.full(n0, pressure_bar[0]), np.full(n1, pressure_bar[1])])
+    cur = np.concatenate([np.full(n0, current_ma[0]), np.full(n1, current_ma[1])])
+    with _progress(ctx, len(pre) + len(prof), name) as bar:
+        drive(plant, pre, every=len(pre), progress=bar)
+        s = drive(plant, prof, cur, every=every, progress=bar)
+    return cfg, s, s["t_s"] - s["t_s"][0]
+
+
+def _step_result(ctx: RunContext, name: str, s: dict[str, np.ndarray],
+                 metrics: dict[str, float], every: int) -> ScenarioResult:
+    """Record of a step experiment: the series (every ``every``-th sample) + the step time."""
+    rec = _new_record(ctx, name)
+    _add_series(rec, {key: v[::every] for key, v in s.items()})
+    rec.meta["step_time_s"] = float(s["t_s"][0] + PRE_STEP_S)
+    return ScenarioResult(rec, metrics)
+
+
 PSTEP_AT_MM = 2.4
 PSTEP_BAR = 0.05
-PRE_STEP_S = 0.2
 
 
 @scenario("pressure-step", "Fig. 2.17: 0.05 bar pressure step at 2.4 mm, open loop",
           default_duration_s=2.0)
 def pressure_step(ctx: RunContext) -> ScenarioResult:
     cfg = _bench(ctx)
-    plant = LauPlant(cfg, seed=ctx.seed)
     p0 = holding_pressure_bar(cfg, PSTEP_AT_MM, "up")
-    pre = approach_profile(cfg, p0)
-    n0, n1 = _ticks(cfg, PRE_STEP_S), _ticks(cfg, ctx.duration_s)
-    prof = np.concatenate([np.full(n0, p0), np.full(n1, p0 + PSTEP_BAR)])
-    every = max(1, _ticks(cfg, 2e-4))
-    with _progress(ctx, len(pre) + len(prof), "pressure-step") as bar:
-        drive(plant, pre, every=len(pre), progress=bar)
-        s = drive(plant, prof, every=every, progress=bar)
-    t = s["t_s"] - s["t_s"][0]
+    # sampled at 0.2 ms while driving: the metrics are taken on these samples
+    cfg, s, t = _step_experiment(ctx, "pressure-step", p0, (p0, p0 + PSTEP_BAR), (0.0, 0.0),
+                                 max(1, _ticks(cfg, 2e-4)))
     pos = step_metrics(t, s["x_m"] * 1e3, PRE_STEP_S)
     prs = step_metrics(t, s["p_bar"], PRE_STEP_S)
     metrics = {
@@ -392,35 +416,9 @@ def pressure_step(ctx: RunContext) -> ScenarioResult:
         "pressure_rise_time_s": prs["rise_time_s"],
         "pressure_overshoot_pct": prs["overshoot_pct"],
     }
-    rec = _new_record(ctx, "pressure-step")
-    _add_series(rec, s)
-    rec.meta["step_time_s"] = float(s["t_s"][0] + PRE_STEP_S)
-    return ScenarioResult(rec, metrics)
+    return _step_result(ctx, "pressure-step", s, metrics, 1)
 
 
-@figure("pressure-step", "fig2_17_pressure_step.png")
-def _fig_ps(rec: Record, fig: Any) -> None:
-    t = rec["t_s"] - rec.meta["step_time_s"]
-    x = rec["x_m"] * 1e3
-    p = rec["p_bar"]
-    pre = t < 0
-    ax1 = fig.add_subplot(211)
-    ax1.plot(t, rec["p_set_bar"], "k--", lw=0.8, label="setpoint")
-    ax1.plot(t, p, lw=0.8, label="chamber pressure (G_pneumatic + d_p)")
-    ax1.set_ylabel("pressure [bar]")
-    ax1.set_title("Pressure step 0.05 bar at 2.4 mm (cf. thesis Fig. 2.17)")
-    ax1.legend(fontsize=8)
-    ax1.grid(True, alpha=0.3)
-    ax2 = fig.add_subplot(212, sharex=ax1)
-    ax2.plot(t, x - x[pre].mean(), lw=0.8)
-    ax2.set_ylabel("position change [mm]")
-    ax2.set_xlabel("time after the step [s]")
-    ax2.grid(True, alpha=0.3)
-
-
-# ------------------------------------------------------------------------------------------
-# current-step (Fig. 2.20)
-# ------------------------------------------------------------------------------------------
 CSTEP_PRESSURE_BAR = 0.5
 CSTEP_MA = 100.0
 
@@ -428,16 +426,10 @@ CSTEP_MA = 100.0
 @scenario("current-step", "Fig. 2.20: 100 mA coil-current step at 0.5 bar, open loop",
           default_duration_s=1.0)
 def current_step(ctx: RunContext) -> ScenarioResult:
-    cfg = _bench(ctx)
-    plant = LauPlant(cfg, seed=ctx.seed)
-    pre = approach_profile(cfg, CSTEP_PRESSURE_BAR)
-    n0, n1 = _ticks(cfg, PRE_STEP_S), _ticks(cfg, ctx.duration_s)
-    prof = np.full(n0 + n1, CSTEP_PRESSURE_BAR)
-    cur = np.concatenate([np.zeros(n0), np.full(n1, CSTEP_MA)])
-    with _progress(ctx, len(pre) + len(prof), "current-step") as bar:
-        drive(plant, pre, every=len(pre), progress=bar)
-        s = drive(plant, prof, cur, every=1, progress=bar)
-    t = s["t_s"] - s["t_s"][0]
+    # every tick: the current time constant (1/26465 s) is read from the first sample after
+    # the step; the record keeps every 0.2 ms
+    cfg, s, t = _step_experiment(ctx, "current-step", CSTEP_PRESSURE_BAR,
+                                 (CSTEP_PRESSURE_BAR, CSTEP_PRESSURE_BAR), (0.0, CSTEP_MA), 1)
     pos = step_metrics(t, s["x_m"] * 1e6, PRE_STEP_S)
     i_a = s["i_a"]
     after = t >= PRE_STEP_S
@@ -458,24 +450,29 @@ def current_step(ctx: RunContext) -> ScenarioResult:
         "current_time_constant_s": tau,
         "coil_force_change_n": k * i_final,
     }
-    rec = _new_record(ctx, "current-step")
-    every = max(1, _ticks(cfg, 2e-4))
-    dec = {key: v[::every] for key, v in s.items()}
-    _add_series(rec, dec)
-    rec.meta["step_time_s"] = float(s["t_s"][0] + PRE_STEP_S)
-    return ScenarioResult(rec, metrics)
+    return _step_result(ctx, "current-step", s, metrics, max(1, _ticks(cfg, 2e-4)))
 
 
-@figure("current-step", "fig2_20_current_step.png")
-def _fig_cs(rec: Record, fig: Any) -> None:
+#: Per step experiment: (setpoint key, reading key, reading scale, reading label, unit, title).
+_STEP_FIGURES = {
+    "pressure-step": ("p_set_bar", "p_bar", 1.0, "chamber pressure (G_pneumatic + d_p)",
+                      "pressure [bar]", "Pressure step 0.05 bar at 2.4 mm (cf. thesis Fig. 2.17)"),
+    "current-step": ("i_set_ma", "i_a", 1e3, "coil current (G_current)", "current [mA]",
+                     "Current step 100 mA at 0.5 bar (cf. thesis Fig. 2.20)"),
+}
+
+
+def _fig_step(rec: Record, fig: Any) -> None:
+    """Input (setpoint and actuator output) above, position change below, t = 0 at the step."""
+    set_key, out_key, scale, out_label, ylabel, title = _STEP_FIGURES[rec.scenario]
     t = rec["t_s"] - rec.meta["step_time_s"]
     x = rec["x_m"] * 1e3
     pre = t < 0
     ax1 = fig.add_subplot(211)
-    ax1.plot(t, rec["i_set_ma"], "k--", lw=0.8, label="setpoint")
-    ax1.plot(t, rec["i_a"] * 1e3, lw=0.8, label="coil current (G_current)")
-    ax1.set_ylabel("current [mA]")
-    ax1.set_title("Current step 100 mA at 0.5 bar (cf. thesis Fig. 2.20)")
+    ax1.plot(t, rec[set_key], "k--", lw=0.8, label="setpoint")
+    ax1.plot(t, rec[out_key] * scale, lw=0.8, label=out_label)
+    ax1.set_ylabel(ylabel)
+    ax1.set_title(title)
     ax1.legend(fontsize=8)
     ax1.grid(True, alpha=0.3)
     ax2 = fig.add_subplot(212, sharex=ax1)
@@ -483,6 +480,10 @@ def _fig_cs(rec: Record, fig: Any) -> None:
     ax2.set_ylabel("position change [mm]")
     ax2.set_xlabel("time after the step [s]")
     ax2.grid(True, alpha=0.3)
+
+
+figure("pressure-step", "fig2_17_pressure_step.png")(_fig_step)
+figure("current-step", "fig2_20_current_step.png")(_fig_step)
 
 
 # ------------------------------------------------------------------------------------------
