@@ -17,7 +17,10 @@
    compensation (3.42)-(3.58), 1/K_current (3.59);
 6. output stage: range clipping, optional noise-shaped rounding to the DAC grid and coil
    compensation of the pressure rounding (improved tuning, docs/validation.md);
-7. EKF prediction with the actuator models (4.22)-(4.24) driven by the commands sent.
+7. EKF prediction with the actuator models (4.22)-(4.24) driven by the command the plant
+   applies during [k, k+1): the one computed now, or with ``simulation.actuation_delay_ticks =
+   1`` the one of tick k-1 (a one-slot FIFO; the runner's hold command
+   ``(p_sensor_bar, 0 mA)`` of the first frame at k = 0).
 
 On its first frame the agent takes the mover to be at rest, held by the measured pressure
 (:meth:`LauAgent._start`): on the O-ring or at an operating point, it starts in equilibrium.
@@ -35,7 +38,7 @@ from typing import Any
 from lau_platform import lau_model
 from lau_platform.design import ControlDesign, derive_design
 from lau_platform.disturbance_observer import DisturbanceObserver, PneumaticModel
-from lau_platform.errors import UsageError
+from lau_platform.errors import ConfigError, UsageError
 from lau_platform.frequency_split import FrequencySplit
 from lau_platform.kf_compensation import KfCompensation
 from lau_platform.lqr import LqrController
@@ -143,6 +146,17 @@ class LauAgent:
         self._p_dist_n = 0.0   # A (p_sensor - p_model) of the last tick, N
         self._hold_int = 0.0                                  # m s
         self._last: tuple[float, ...] = (0.0,) * len(SIGNALS)
+        delay = cfg.simulation.actuation_delay_ticks
+        if delay not in (0, 1):
+            raise ConfigError("simulation.actuation_delay_ticks", "0 or 1 ticks", delay)
+        self._delayed = delay == 1
+        # One-slot FIFO (delay 1): what the plant applies during [k, k+1) - the pressure and
+        # current sent at k-1, the unrounded pressure u_p behind it (for pneu_ideal) and the
+        # platform force it was computed for (the EKF's known load). Filled by _start.
+        self._q_p_bar = 0.0
+        self._q_i_ma = 0.0
+        self._q_u_bar = 0.0
+        self._q_f_n = 0.0
 
     # ---------------------------------------------------------------- commands from outside
     def set_setpoint_mm(self, r_mm: float) -> None:
@@ -263,6 +277,12 @@ class LauAgent:
         self.kf.reset(p0)
         self.pneu_sent = PneumaticModel(self.cfg.pneumatic, self._ts, p0)
         self.pneu_ideal = PneumaticModel(self.cfg.pneumatic, self._ts, p0)
+        # Delay 1: during [0, 1) the plant applies the runner's hold command
+        # (frame pressure, no current), not anything computed here.
+        p_hold = frame.p_sensor_bar if math.isfinite(frame.p_sensor_bar) else p0
+        self._q_p_bar = self._q_u_bar = p_hold
+        self._q_i_ma = 0.0
+        self._q_f_n = self._f_cmd_n
         self._started = True
 
     def tick(self, frame: SensorFrame) -> ActuatorCommand:
@@ -374,8 +394,17 @@ class LauAgent:
         u_i = u_c_i * self._inv_k_current                        # (3.59)
         # Output stage.
         sat = False
-        p_ideal = self.pneu_ideal.s1
         p_model = self.pneu_sent.s1                              # pressure at k, (4.23)
+        if self._delayed:
+            # The models advance now with the command applied during [k, k+1) (sent at k-1);
+            # the coil command of this tick acts during [k+1, k+2), so it compensates the
+            # rounding as the models have it at k+1.
+            i_applied, f_load = self._q_i_ma, self._q_f_n
+            p_model_c = self.pneu_sent.step(self._q_p_bar)
+            p_ideal = self.pneu_ideal.step(self._q_u_bar)
+        else:
+            p_model_c = p_model
+            p_ideal = self.pneu_ideal.s1
         if platform and not contact and math.isfinite(frame.p_sensor_bar):
             self._p_dist_n = (frame.p_sensor_bar - p_model) * self._n_per_bar
         if self._shaping:
@@ -396,7 +425,7 @@ class LauAgent:
         if self._coil_comp:
             # Cancel with the coil the force the pneumatic model says the rounding/clipping
             # of the pressure command causes now: A (p_sent_model - p_ideal_model).
-            i_cmd -= 1e3 * self._n_per_bar * (p_model - p_ideal) / k_m * self._inv_k_current
+            i_cmd -= 1e3 * self._n_per_bar * (p_model_c - p_ideal) / k_m * self._inv_k_current
         if self._shaping:
             want = i_cmd + self._e_i
             i_q = _grid_round(want, self._i_lo, self._i_lsb)
@@ -411,16 +440,22 @@ class LauAgent:
             i_cmd = self._i_lo if i_cmd < self._i_lo else self._i_hi
             sat = True
         self._saturated = sat
-        # EKF prediction with the actuator models (4.22)-(4.24) of what was sent.
-        self.pneu_sent.step(p_cmd)
-        self.pneu_ideal.step(u_p)
+        # EKF prediction with the actuator models (4.22)-(4.24) of what the plant applies
+        # during [k, k+1).
+        if self._delayed:
+            self._q_p_bar, self._q_i_ma, self._q_u_bar = p_cmd, i_cmd, u_p
+            self._q_f_n = self._f_cmd_n
+        else:
+            self.pneu_sent.step(p_cmd)
+            self.pneu_ideal.step(u_p)
+            i_applied, f_load = i_cmd, self._f_cmd_n
         # (x_hat is still the EKF's position: K_motor and F_mag,avg are reused)
         if platform:
             # The coordinator's force goes into the platform: a known load on the mover.
-            ekf.predict(p_model - self._f_cmd_n / self._n_per_bar,
-                        0.0 if self._coil_fault else self._k_current * i_cmd, k_m, f_mag)
+            ekf.predict(p_model - f_load / self._n_per_bar,
+                        0.0 if self._coil_fault else self._k_current * i_applied, k_m, f_mag)
         else:
-            ekf.predict(p_model, self._k_current * i_cmd, k_m, f_mag)  # (4.14)-(4.15), (4.33)
+            ekf.predict(p_model, self._k_current * i_applied, k_m, f_mag)  # (4.14)-(4.15), (4.33)
         self._last = (z, r, r0, x_hat, v_hat, f_d, ekf.x3, ekf.innovation, v, tau, f_low,
                       f_high, u_c_p, u_c_i, u_p, u_i, p_cmd, i_cmd, p_model, freeze, sat)
         return ActuatorCommand(frame.tick, p_cmd, i_cmd)

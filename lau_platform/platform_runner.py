@@ -122,6 +122,8 @@ def run_platform(system: PlatformSystem, n_ticks: int, record: Record, *,
     plant, agents, coord, ratio = system.plant, system.agents, system.coordinator, system.ratio
     n = plant.n
     delay = system.cfg.simulation.actuation_delay_ticks
+    if delay not in (0, 1):
+        raise ConfigError("simulation.actuation_delay_ticks", "0 or 1 ticks", delay)
     pick = operator.itemgetter(*[[name for name, _ in SIGNALS].index(s) for s in AGENT_SIGNALS])
     stats = PlatformRunStats()
     # per-tick values go straight into a flat buffer of doubles (8 bytes each, no Python

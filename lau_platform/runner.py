@@ -27,6 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from agents.lau_agent import SIGNALS, LauAgent
+from lau_platform.errors import UsageError
 from lau_platform.records import Record
 from lau_platform.signals import ActuatorCommand, SensorFrame
 
@@ -91,7 +92,17 @@ def add_lockstep_signals(record: Record, ts_s: float,
 def run_lockstep(plant: PlantLike, agent: LauAgent, n_ticks: int, record: Record, *,
                  delay_ticks: int = 0, schedule: Mapping[int, Action] | None = None,
                  progress: Callable[[int], None] | None = None) -> Record:
-    """Run ``n_ticks`` ticks (see module doc) and add every signal to ``record``."""
+    """Run ``n_ticks`` ticks (see module doc) and add every signal to ``record``.
+
+    Raises :class:`UsageError` for a ``delay_ticks`` other than 0 or 1, or one that differs from
+    the agent's ``simulation.actuation_delay_ticks`` (its observer would run a tick off).
+    """
+    if delay_ticks not in (0, 1):
+        raise UsageError(f"actuation delay: expected 0 or 1 ticks, got {delay_ticks!r}")
+    agent_delay = agent.cfg.simulation.actuation_delay_ticks
+    if delay_ticks != agent_delay:
+        raise UsageError(f"actuation delay: expected the agent's {agent_delay} ticks "
+                         f"(simulation.actuation_delay_ticks), got {delay_ticks!r}")
     schedule = schedule or {}
     truth_fields = truth_fields_of(plant)
     frames: list[tuple[float, bool, float, float]] = []
