@@ -13,6 +13,7 @@ import json
 import logging
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -280,6 +281,7 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     from lau_platform.transport.distributed import Children, agent_argv, cli_command
     from lau_platform.transport.platform_distributed import (
         coordinator_argv,
+        direct_links,
         is_platform,
         unit_ids,
     )
@@ -307,17 +309,21 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     children = Children()
     t0 = time.monotonic()
     platform = is_platform(conf)
-    with stop_on_signals() as stop:
+    with stop_on_signals() as stop, tempfile.TemporaryDirectory(prefix="lau-launch-") as socket_dir:
         try:
             children.start("sim", sim_argv)
             units = unit_ids(conf) if platform else ["unit0"]
             extra = ["--log-level", args.log_level]
             if args.seed is not None:
                 extra += ["--seed", str(args.seed)]
+            agent_extra, coord_extra = (direct_links(socket_dir, units) if platform
+                                        else ({u: [] for u in units}, []))
             for u in units:
-                children.start(f"agent/{u}", agent_argv(args.config, u, tuning, hub, extra))
+                children.start(f"agent/{u}",
+                               agent_argv(args.config, u, tuning, hub, extra + agent_extra[u]))
             if platform:
-                children.start("coordinator", coordinator_argv(args.config, hub, extra))
+                children.start("coordinator",
+                               coordinator_argv(args.config, hub, extra + coord_extra))
             print(f"launch: platform {conf.meta.platform!r}: simulator + "
                   f"{len(units)} agent(s){' + coordinator' if platform else ''}; Zenoh "
                   f"endpoint: {', '.join(hub.listen)} "

@@ -265,6 +265,12 @@ class CoordinatorNode(Node):
         self.qp_solve_us.append(out.allocation.solve_time_s * 1e6)
         if len(self.tick_us) > 20000:
             del self.tick_us[:10000], self.qp_solve_us[:10000]
+        # State first, then the forces: whoever has received tick k's forces and then queries
+        # telemetry must see tick k counted.
+        self.last_coord_tick = k
+        self.tick = k
+        self.coord_ticks += 1
+        self.state = "running"
         for u, f in zip(self.units, out.f_cmd, strict=True):
             self._force_pubs[u].put(codec.encode_force(u, k, float(f)))
         self.counters.published += len(self.units)
@@ -275,10 +281,6 @@ class CoordinatorNode(Node):
             if self._qp_log is not None:
                 self._qp_log.append(out.allocation.solve_time_s)
             self._answer_fetch()
-        self.last_coord_tick = k
-        self.tick = k
-        self.coord_ticks += 1
-        self.state = "running"
         self._waiting_since = time.perf_counter() if self._poses else 0.0
 
     # --- requests -----------------------------------------------------------------------------

@@ -238,6 +238,20 @@ def coordinator_argv(config_path: str, hub: Endpoints, extra: Sequence[str] = ()
     return [*argv, *extra]
 
 
+def direct_links(socket_dir: str, units: Sequence[str]) -> tuple[dict[str, list[str]], list[str]]:
+    """Explicit agent <-> coordinator links: each agent listens on its own unix socket in
+    ``socket_dir`` and the coordinator connects to all of them (and to the hub).
+
+    Peers do not route for each other, so the coordinator needs a direct link to every agent.
+    Learning the agents' locators by gossip through the simulator works, but under load a
+    locator could arrive too late and a start-up then timed out; explicit links make the
+    topology deterministic. Returns (extra agent argv per unit, extra coordinator argv).
+    """
+    eps = {u: f"unixsock-stream/{socket_dir}/agent-{u}.sock" for u in units}
+    return ({u: ["--zenoh-listen", ep] for u, ep in eps.items()},
+            [arg for ep in eps.values() for arg in ("--zenoh-connect", ep)])
+
+
 def platform_agent_argv(config_path: str, unit: str, tuning: str, hub: Endpoints,
                         extra: Sequence[str] = ()) -> list[str]:
     argv = cli_command("agent", "--config", str(config_path), "--unit", unit, "--tuning", tuning)
@@ -263,9 +277,11 @@ def distributed_platform(cfg: Any, *, tuning: str, spawn: bool = True,
         try:
             if spawn:
                 path = str(write_config_json(cfg, tmp))
+                agent_extra, coord_extra = direct_links(tmp, units)
                 for u in units:
-                    children.start(f"agent/{u}", platform_agent_argv(path, u, tuning, ep))
-                children.start("coordinator", coordinator_argv(path, ep))
+                    children.start(f"agent/{u}",
+                                   platform_agent_argv(path, u, tuning, ep, agent_extra[u]))
+                children.start("coordinator", coordinator_argv(path, ep, coord_extra))
             _wait_ready(sim, children, cfg.zenoh.startup_timeout_s, stop)
             yield sim
             crashed = children.crashed()
