@@ -94,15 +94,7 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
         act = schedule.get(k)
         if act is not None:
             act(remote)   # acknowledged by the agent before frame k leaves: in force at tick k
-        deadline = None
-        if realtime:
-            t_k = t_wall0 + k * ts
-            now = time.perf_counter()
-            if now < t_k:
-                _pace_until(t_k)
-            elif now > t_k + ts:
-                sim.overruns += 1
-            deadline = max(t_k + ts, time.perf_counter())
+        deadline = realtime_deadline(sim, t_wall0, k, ts) if realtime else None
         sim.publish({unit: frame})
         hold = {unit: ActuatorCommand(frame.tick, frame.p_sensor_bar, 0.0)}
         if delay_ticks == 0:
@@ -148,6 +140,18 @@ def run_lockstep_distributed(plant: PlantLike, sim: SimNode, remote: RemoteAgent
     record.meta["transport"] = {k: v for k, v in stats.items() if k not in _WALL_CLOCK}
     record.timing.update({k: stats[k] for k in _WALL_CLOCK if k in stats})
     return stats
+
+
+def realtime_deadline(sim: SimNode, t0: float, k: int, ts: float) -> float:
+    """``--realtime``: pace tick ``k`` to the wall clock (``t0 + k ts``), count an overrun if
+    its slot is already over, and return the deadline for this tick's commands."""
+    t_k = t0 + k * ts
+    now = time.perf_counter()
+    if now < t_k:
+        _pace_until(t_k)
+    elif now > t_k + ts:
+        sim.overruns += 1
+    return max(t_k + ts, time.perf_counter())
 
 
 def _pace_until(t: float) -> None:

@@ -39,9 +39,9 @@ from lau_platform.transport.coordinator_node import row_floats, send_move
 from lau_platform.transport.distributed import (
     Children,
     _connectable,
-    _pace_until,
     _wait_ready,
     cli_command,
+    realtime_deadline,
     write_config_json,
 )
 from lau_platform.transport.keys import Keys
@@ -165,15 +165,7 @@ def run_platform_distributed(system: DistributedPlatformSystem, sim: SimNode, n_
         if act is not None:
             act(system)
             frames = plant.measure()
-        deadline = None
-        if realtime:
-            t_k = t0 + k * ts
-            now = time.perf_counter()
-            if now < t_k:
-                _pace_until(t_k)
-            elif now > t_k + ts:
-                sim.overruns += 1
-            deadline = max(t_k + ts, time.perf_counter())
+        deadline = realtime_deadline(sim, t0, k, ts) if realtime else None
         sim.publish(dict(zip(units, frames, strict=True)))
         if k % ratio == 0:
             sim.publish_pose(k, plant.measure_pose())
