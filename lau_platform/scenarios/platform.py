@@ -235,12 +235,17 @@ def _n_units(rec: Record) -> int:
 
 
 def fig_pose(rec: Record, fig: Any) -> None:
-    ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
+    ax1, ax_e, ax2, ax3 = fig.subplots(4, 1, sharex=True)
     t = rec["t_s"]
     ax1.plot(t, rec["z_true_nm"] * 1e-6, label="z (true)")
     ax1.plot(rec["coord_t_s"], rec["coord_ref_z_nm"] * 1e-6, "--", lw=0.8, label="reference")
     ax1.set_ylabel("z [mm]")
+    ax1.ticklabel_format(axis="y", useOffset=False)
     ax1.legend(fontsize=7)
+    # At the nanometre scale only the error is readable (the reference is held between ticks).
+    ref_z = np.interp(t, rec["coord_t_s"], rec["coord_ref_z_nm"])
+    ax_e.plot(t, rec["z_true_nm"] - ref_z, lw=0.7)
+    ax_e.set_ylabel("z - ref [nm]")
     for name, ax in (("rx", ax2), ("ry", ax3)):
         ax.plot(t, rec[f"{name}_true_nrad"] * 1e-3, label=f"{name} (true)")
         ax.plot(rec["coord_t_s"], rec[f"coord_ref_{name}_nrad"] * 1e-3, "--", lw=0.8,
