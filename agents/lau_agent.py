@@ -320,7 +320,7 @@ class LauAgent:
                 # Just lifted off: from now on F_d_hat carries the model error that the
                 # position error carried while the estimate was held. Re-anchor the profile at
                 # the estimate (keeping its speed) so that the two do not add up to a kick.
-                self.profile.shift(ekf.x0 - self.profile.output_nm)
+                self.profile.shift(ekf.x0 - self.profile.output)
                 self.pi.reset()
                 self.lqr.reset()
         self._contact_prev = contact
@@ -331,13 +331,13 @@ class LauAgent:
         if self._mode == "position":
             r0 = self.profile.step(r, self._ts)                  # (4.1)-(4.4)
             if self._feedforward:
-                sp = self.profile.speed_nm_s
+                sp = self.profile.speed
                 # r0'' of (4.4) jumps by w_c r_dot at every corner of the rate-limited ramp: a
                 # 100 nm step is a one-tick 0.18 m/s^2 pulse (80 mA of coil). Feed forward the
                 # acceleration passed once more through the profile filter (4.4) instead: the
                 # same velocity change, spread over 1/w_c, no pulse (docs/validation.md).
                 self._ff_acc = self._ff_pole * self._ff_acc + self._ff_gain * \
-                    self.profile.accel_nm_s2
+                    self.profile.accel
                 ff = (self._ff_acc + self._c_over_m * sp) * 1e-9
             else:
                 sp = 0.0

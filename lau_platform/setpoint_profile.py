@@ -62,17 +62,17 @@ class SetpointProfile:
         self._m += delta_nm
 
     @property
-    def output_nm(self) -> float:
-        """r0: the internal position setpoint of the last :meth:`step`."""
+    def output(self) -> float:
+        """r0: the internal setpoint of the last :meth:`step` (the setpoint's unit)."""
         return self._m
 
     @property
-    def speed_nm_s(self) -> float:
-        """dr0/dt of the filter output, exact for (4.4): (g/Ts)(q - m)."""
+    def speed(self) -> float:
+        """dr0/dt of the filter output, exact for (4.4): (g/Ts)(q - m), per second."""
         return self._speed
 
     @property
-    def accel_nm_s2(self) -> float:
+    def accel(self) -> float:
         """d^2 r0/dt^2 estimated from the filter state, used by the reference feedforward."""
         return self._acc
 
