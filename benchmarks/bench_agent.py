@@ -17,8 +17,9 @@ from lau_platform.design import derive_design
 from lau_platform.disturbance_observer import jacobian_a21, lau_rhs_nm
 from lau_platform.params import BenchConfig
 from lau_platform.records import Record
-from lau_platform.runner import run_lockstep
+from lau_platform.runtime import InProcessLink, run
 from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.system import system_of
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -95,7 +96,7 @@ def main() -> None:
     print(f"{'one agent tick, thesis tuning':<52} {t_thesis / 1e3:8.2f} us")
 
     from lau_platform.scenarios.closed_loop import _plant_config
-    from sim.plant import LauPlant
+    from sim.plant import BenchPlant, LauPlant
 
     plant = LauPlant(cfg)
     cmd = ActuatorCommand(0, 0.47, 0.0)
@@ -104,13 +105,14 @@ def main() -> None:
 
     ticks = 20000
     sim_s = ticks * cfg.simulation.ts_s
+    system = system_of(cfg)
     for label, x0, r in (("mm-step from the O-ring", None, 2.5),
                          ("hold at the operating point", 2.555, 2.555)):
-        plant = LauPlant(_plant_config(cfg, x0), x0_mm=x0)
-        ag = LauAgent(cfg, tuning="improved")
-        ag.set_setpoint_mm(r)
+        plant = BenchPlant(LauPlant(_plant_config(cfg, x0), x0_mm=x0))
+        link = InProcessLink(system, "improved")
         t0 = time.perf_counter()
-        run_lockstep(plant, ag, ticks, Record("bench", cfg.meta.seed, {}))
+        run(system, plant, link, ticks, Record("bench", cfg.meta.seed, {}),
+            setup=lambda c, r=r: c.units[0].set_setpoint_mm(r))
         wall = time.perf_counter() - t0
         print(f"{'in-process bench, ' + label:<52} {sim_s / wall:8.2f} x real time "
               f"({wall / ticks * 1e6:.1f} us per tick incl. recording)")

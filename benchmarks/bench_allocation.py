@@ -24,7 +24,7 @@ from lau_platform.allocation import AllocationWeights
 from lau_platform.allocation.effectiveness import EffectivenessModel, rate_window
 from lau_platform.allocation.pseudo_inverse import PseudoInverseAllocator
 from lau_platform.allocation.qp import QpAllocator
-from lau_platform.cli import load_bench_config
+from lau_platform.system import load_config
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -61,7 +61,7 @@ def part1(calls: int) -> list[str]:
     import warnings
 
     warnings.filterwarnings("ignore")
-    cfg = load_bench_config(str(ROOT / "config" / "npps100_6d.toml"))
+    cfg = load_config(str(ROOT / "config" / "npps100_6d.toml"))
     a = cfg.coordinator.allocation
     w = AllocationWeights((a.w_fz_1_n, a.w_mx_1_nm, a.w_my_1_nm), a.r_1_n)
     model = EffectivenessModel(cfg.units.x_m, cfg.units.y_m, (True,) * 3)
@@ -118,7 +118,7 @@ def ring_cfg(cfg, n: int):
 
 
 def part2(ticks: int) -> list[str]:
-    cfg = load_bench_config(str(ROOT / "config" / "npps100_6d.toml"))
+    cfg = load_config(str(ROOT / "config" / "npps100_6d.toml"))
     rows = [f"{'units':>5} {'tick p50 us':>12} {'tick p99 us':>12} {'QP p50 us':>10} "
             f"{'x N=3':>6}"]
     base = None

@@ -1,12 +1,12 @@
-"""In-process platform: real-time factor and where the time goes (issue 5).
+"""In-process platform: real-time factor and where the time goes.
 
 Run:  PYTHONPATH=$PWD python benchmarks/bench_platform.py [--seconds 3] [--config FILE]
 
 3 units (config/npps100_6d.toml), agents at 10 kHz in platform mode, coordinator at 1 kHz,
-floating hold at 2.5 mm, full recording: the runner of lau_platform/platform_runner.py as the
-scenarios use it. Prints the real-time factor (simulated / wall seconds; target >= 1) and, from
-a separate pass, the cost per 10 kHz tick of each part side by side (plant step, the N agent
-ticks, the coordinator tick amortised over its ratio, sensors), so a slow part shows.
+floating hold at 2.5 mm, full recording: the runtime's lockstep loop as the scenarios use it.
+Prints the real-time factor (simulated / wall seconds; target >= 1) and, from a separate
+pass, the cost per 10 kHz tick of each part side by side (plant step, the N agent ticks, the
+coordinator tick amortised over its ratio, sensors, the loop itself), so a slow part shows.
 """
 
 from __future__ import annotations
@@ -14,63 +14,74 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from agents.coordinator import UnitReport
-from lau_platform.cli import load_bench_config
-from lau_platform.platform_runner import build_system, run_platform
 from lau_platform.records import Record
+from lau_platform.runtime import Controls, InProcessLink, run
+from lau_platform.system import load_config, system_of
+from sim.platform_plant import PlatformPlant
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _cfg(path: str):
-    cfg = load_bench_config(path)
+    cfg = load_config(path)
     return dataclasses.replace(cfg, units=dataclasses.replace(cfg.units, x0_mm=2.5))
 
 
-def real_time_factor(path: str, seconds: float) -> tuple[float, float, float]:
+def _system(path: str):  # type: ignore[no-untyped-def]
     cfg = _cfg(path)
-    system = build_system(cfg)
-    system.coordinator.set_target(2.5e-3, 0.0, 0.0)
+    system = system_of(cfg)
+    return cfg, system, PlatformPlant(cfg), InProcessLink(system, "improved")
+
+
+def _target(c: Controls) -> None:
+    c.coordinator.set_target(2.5e-3, 0.0, 0.0)
+
+
+def real_time_factor(path: str, seconds: float) -> tuple[float, float, float]:
+    cfg, system, plant, link = _system(path)
     n = round(seconds / cfg.simulation.ts_s)
     rec = Record("bench", cfg.meta.seed, {})
     t0, c0 = time.perf_counter(), time.process_time()
-    stats = run_platform(system, n, rec)
+    result = run(system, plant, link, n, rec, setup=_target)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    qp = np.percentile(np.asarray(stats.qp_solve_s) * 1e6, 50)
+    qp = np.percentile(np.asarray(result.qp_solve_s) * 1e6, 50)
     return seconds / wall, seconds / cpu, float(qp)
 
 
-def breakdown(path: str, seconds: float) -> dict[str, float]:
-    """us per 10 kHz tick of each part (the same loop as the runner, timed piecewise)."""
-    cfg = _cfg(path)
-    s = build_system(cfg)
-    s.coordinator.set_target(2.5e-3, 0.0, 0.0)
-    n = round(seconds / cfg.simulation.ts_s)
+def _timed(acc: dict[str, float], key: str, fn: Callable[..., Any]) -> Callable[..., Any]:
     pc = time.perf_counter
+
+    def wrapper(*args: Any) -> Any:
+        t0 = pc()
+        out = fn(*args)
+        acc[key] += pc() - t0
+        return out
+    return wrapper
+
+
+def breakdown(path: str, seconds: float) -> dict[str, float]:
+    """us per 10 kHz tick of each part: the runtime's own loop (no recording), with its
+    calls into the plant, the agents and the coordinator timed."""
+    cfg, system, plant, link = _system(path)
+    n = round(seconds / cfg.simulation.ts_s)
     acc = {"sensors (units)": 0.0, "agents (all N)": 0.0, "coordinator (amortised)": 0.0,
            "plant step": 0.0}
-    plant, agents, coord = s.plant, s.agents, s.coordinator
-    for k in range(n):
-        t0 = pc()
-        frames = plant.measure()
-        t1 = pc()
-        cmds = [a.tick(fr) for a, fr in zip(agents, frames, strict=True)]
-        t2 = pc()
-        if k % s.ratio == 0:
-            out = coord.tick(plant.measure_pose(), [UnitReport(*a.report()) for a in agents])
-            for a, f in zip(agents, out.f_cmd, strict=True):
-                a.set_platform_command_n(float(f))
-        t3 = pc()
-        plant.step(cmds)
-        t4 = pc()
-        acc["sensors (units)"] += t1 - t0
-        acc["agents (all N)"] += t2 - t1
-        acc["coordinator (amortised)"] += t3 - t2
-        acc["plant step"] += t4 - t3
+    plant.measure = _timed(acc, "sensors (units)", plant.measure)  # type: ignore[method-assign]
+    plant.step = _timed(acc, "plant step", plant.step)  # type: ignore[method-assign]
+    for h in link.hosts:
+        h.tick = _timed(acc, "agents (all N)", h.tick)  # type: ignore[method-assign]
+    assert link.coordinator is not None
+    c = link.coordinator
+    c.tick = _timed(acc, "coordinator (amortised)", c.tick)  # type: ignore[method-assign]
+    t0 = time.perf_counter()
+    run(system, plant, link, n, None, setup=_target)
+    acc["loop overhead"] = time.perf_counter() - t0 - sum(acc.values())
     return {k: v / n * 1e6 for k, v in acc.items()}
 
 

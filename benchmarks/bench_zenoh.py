@@ -247,20 +247,16 @@ def bench_liveliness(tmp: str) -> dict:
 
 
 def bench_runs(tmp: str, seconds: float) -> list[tuple[str, dict]]:
-    from agents.lau_agent import LauAgent
     from lau_platform.config import load, replace_path
     from lau_platform.params import BenchConfig
     from lau_platform.records import Record
-    from lau_platform.runner import run_lockstep
-    from lau_platform.transport.commands import query_telemetry
-    from lau_platform.transport.distributed import (
-        RemoteAgent,
-        distributed_sim,
-        run_lockstep_distributed,
-    )
+    from lau_platform.runtime import InProcessLink, run
+    from lau_platform.system import system_of
     from lau_platform.transport.keys import Keys
+    from lau_platform.transport.requests import query_telemetry
     from lau_platform.transport.session import endpoints_for, open_session
-    from sim.plant import LauPlant
+    from lau_platform.transport.zenoh_link import zenoh_link
+    from sim.plant import BenchPlant, LauPlant
 
     base = load(BenchConfig, ROOT / "config" / "thesis_bench.toml")
     zc = dataclasses.replace(base.zenoh, listen=(f"unixsock-stream/{tmp}/run.sock",))
@@ -269,17 +265,17 @@ def bench_runs(tmp: str, seconds: float) -> list[tuple[str, dict]]:
     rows = []
     for delay in (0, 1):
         cfg = replace_path(base, "simulation.actuation_delay_ticks", delay)
-        agent = LauAgent(cfg, tuning="improved")
-        agent.set_setpoint_mm(2.5)
+        system = system_of(cfg)
+
+        def setpoint(c) -> None:  # type: ignore[no-untyped-def]
+            c.units[0].set_setpoint_mm(2.5)
         t0 = time.perf_counter()
-        run_lockstep(LauPlant(cfg, seed=cfg.meta.seed), agent, n, Record("b", 0, {}),
-                     delay_ticks=delay)
+        run(system, BenchPlant(LauPlant(cfg, seed=cfg.meta.seed)),
+            InProcessLink(system, "improved"), n, Record("b", 0, {}), setup=setpoint)
         wall_in = time.perf_counter() - t0
         lat: list[float] = []
         stop = threading.Event()
-        with distributed_sim(cfg, ["unit0"], tuning="improved") as sim:
-            remote = RemoteAgent(sim, "unit0")
-            remote.set_setpoint_mm(2.5)
+        with zenoh_link(system, tuning="improved") as link:
             client = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=False,
                                                            listen=["none"]), mode="client")
 
@@ -291,8 +287,8 @@ def bench_runs(tmp: str, seconds: float) -> list[tuple[str, dict]]:
                         lat.append(time.perf_counter() - t)
             th = threading.Thread(target=poll, daemon=True)
             th.start()
-            stats = run_lockstep_distributed(LauPlant(cfg, seed=cfg.meta.seed), sim, remote,
-                                             n, Record("b", 0, {}), delay_ticks=delay)
+            stats = run(system, BenchPlant(LauPlant(cfg, seed=cfg.meta.seed)), link, n,
+                        Record("b", 0, {}), setup=setpoint).stats
             stop.set()
             th.join()
             client.close()
@@ -313,20 +309,14 @@ def bench_runs(tmp: str, seconds: float) -> list[tuple[str, dict]]:
 
 def bench_platform(tmp: str, seconds: float) -> list[tuple[str, dict]]:
     """Distributed platform (3 units, 10 kHz agents, 1 kHz coordinator): simulator here, 3
-    agent processes and the coordinator process, against the in-process platform runner."""
-    from lau_platform import cli
-    from lau_platform.platform_runner import build_system, run_platform
+    agent processes and the coordinator process, against the same system in one process."""
     from lau_platform.records import Record
-    from lau_platform.transport.platform_distributed import (
-        DistributedPlatformSystem,
-        RemoteCoordinator,
-        coordinator_ratio,
-        distributed_platform,
-        run_platform_distributed,
-    )
+    from lau_platform.runtime import InProcessLink, run
+    from lau_platform.system import load_config, system_of
+    from lau_platform.transport.zenoh_link import zenoh_link
     from sim.platform_plant import PlatformPlant
 
-    base = cli.load_bench_config(str(ROOT / "config" / "npps100_6d.toml"))
+    base = load_config(str(ROOT / "config" / "npps100_6d.toml"))
     zc = dataclasses.replace(base.zenoh, listen=(f"unixsock-stream/{tmp}/plat.sock",))
     rows = []
     for delay in (0, 1):
@@ -334,15 +324,15 @@ def bench_platform(tmp: str, seconds: float) -> list[tuple[str, dict]]:
             base.simulation, actuation_delay_ticks=delay))
         n = round(seconds / cfg.simulation.ts_s)
 
-        def lift(system) -> None:  # type: ignore[no-untyped-def]
-            system.coordinator.set_target(z_m=2.5e-3)
+        def lift(c) -> None:  # type: ignore[no-untyped-def]
+            c.coordinator.set_target(z_m=2.5e-3)
+        system = system_of(cfg)
         t0 = time.perf_counter()
-        run_platform(build_system(cfg), n, Record("b", 0, {}), schedule={0: lift})
+        run(system, PlatformPlant(cfg), InProcessLink(system, "improved"), n,
+            Record("b", 0, {}), setup=lift)
         wall_in = time.perf_counter() - t0
-        with distributed_platform(cfg, tuning="improved") as sim:
-            dsys = DistributedPlatformSystem(cfg, PlatformPlant(cfg), RemoteCoordinator(sim),
-                                             coordinator_ratio(cfg))
-            st = run_platform_distributed(dsys, sim, n, Record("b", 0, {}), schedule={0: lift})
+        with zenoh_link(system, tuning="improved") as link:
+            st = run(system, PlatformPlant(cfg), link, n, Record("b", 0, {}), setup=lift).stats
         row = {"rtf_inprocess": n * cfg.simulation.ts_s / wall_in,
                "rtf_zenoh": st["real_time_factor"], "us_per_tick_zenoh": st["wall_s"] / n * 1e6,
                "deadline_misses": st["deadline_misses"]}

@@ -9,15 +9,10 @@ with code 2, other failures with 1. No traceback is shown for them.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib
-import json
-import math
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 from lau_platform import __version__
 from lau_platform.errors import ConfigError, LauError, UsageError
@@ -34,59 +29,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-#: The repository's config folder; default config paths fall back to it when they are not
-#: found relative to the working directory (so commands work from any directory).
-_REPO_CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
-
-
-def resolve_config_path(path: str) -> str:
-    """``path`` if it exists; else, for a relative ``config/...`` path, the repository's copy."""
-    p = Path(path)
-    if p.exists() or p.is_absolute():
-        return path
-    candidate = _REPO_CONFIG_DIR / (p.relative_to("config") if p.parts[:1] == ("config",) else p)
-    return str(candidate) if candidate.exists() else path
-
-
-def override_seed(conf: Any, seed: int | None) -> Any:
-    """Return ``conf`` with ``meta.seed`` replaced, validated against the field's own range."""
-    if seed is None:
-        return conf
-    from lau_platform import config as cfg
-    from lau_platform.params import MetaConfig
-
-    meta = {f.name: f.metadata for f in dataclasses.fields(MetaConfig)}["seed"]
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise UsageError(f"--seed: expected an integer, got {seed!r}")
-    try:
-        cfg.check_range("--seed", float(seed), meta, None)
-    except ConfigError as exc:
-        raise UsageError(f"--seed: expected an integer in [{meta['lo']:.0f}, "
-                         f"{int(meta['hi'])}], got {seed}") from exc
-    return cfg.replace_path(conf, "meta.seed", seed)
-
-
-def load_bench_config(path: str, seed: int | None = None) -> Any:
-    """Load and validate a config file (schema chosen by its tables), overriding the seed."""
-    from lau_platform import config as cfg
-    from lau_platform.params import BenchConfig
-
-    path = resolve_config_path(path)
-    data = cfg.read_toml(path)
-    schema: Any = BenchConfig
-    if "platform" in data or "units" in data:
-        try:
-            from lau_platform.platform_params import PlatformConfig  # type: ignore[import-not-found]
-        except ImportError:  # platform support not installed in this build
-            pass
-        else:
-            from lau_platform.platform_params import resolve_platform_data
-
-            schema = PlatformConfig
-            data = resolve_platform_data(data, path)
-    return override_seed(cfg.build(schema, data, source=path), seed)
-
-
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     from lau_platform.scenarios import all_scenarios
 
@@ -97,86 +39,15 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-#: Longest simulated duration accepted on the command line (a day).
-MAX_DURATION_S = 86400.0
-
-
-def check_duration(duration: float, ts_s: float) -> float:
-    """A finite duration of at least 100 samples and at most a day, or a UsageError."""
-    lo = 100 * ts_s
-    if not (math.isfinite(duration) and lo <= duration <= MAX_DURATION_S):
-        raise UsageError(f"--duration: expected a number of seconds in [{lo:g}, "
-                         f"{MAX_DURATION_S:g}] (at least 100 samples), got {duration}")
-    return duration
-
-
-def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: bool = False,
-                 indent: str = "") -> dict[str, Any]:
-    """Run a scenario, write its record (+ figures), print its metrics; return the summary.
-
-    The summary is ``{"scenario", "config", "seed", "duration_s", "metrics"}`` (+ ``notes``,
-    ``timing``). Wall-clock figures (``record.timing``) go into the summary, never into the
-    record, so the same scenario and seed always give the same record file.
-    """
-    t0 = time.perf_counter()
-    result = spec.run(ctx)
-    wall = time.perf_counter() - t0
-    rec = result.record
-    rec.meta.setdefault("duration_s", ctx.duration_s)
-    rec.meta["metrics"] = {k: v for k, v in result.metrics.items() if k not in rec.timing}
-    rec.meta["notes"] = result.notes
-    paths = rec.save(out / spec.name)
-    summary: dict[str, Any] = {
-        "scenario": spec.name, "config": ctx.config_path, "seed": ctx.seed,
-        "duration_s": ctx.duration_s, "metrics": result.metrics,
-    }
-    if result.notes:
-        summary["notes"] = result.notes
-    # Some scenarios (e.g. an adaptive staircase) simulate more or less than --duration.
-    simulated = float(result.metrics.get("simulated_s", ctx.duration_s))
-    summary["timing"] = {**rec.timing, "wall_s": wall, "simulated_s": simulated}
-    if not quiet:
-        print(f"{indent}scenario {spec.name}: {simulated:g} s simulated in {wall:.1f} s wall "
-              f"({simulated / wall:.2f}x real time)")
-        for k, v in result.metrics.items():
-            print(f"{indent}  {k:<32} {_fmt(v)}")
-        print(f"{indent}record: " + ", ".join(str(p) for p in paths))
-    if plot:
-        from lau_platform.plotting import plot_record
-
-        for p in plot_record(paths[0], out):
-            if not quiet:
-                print(f"{indent}figure: {p}")
-    return summary
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
-    from lau_platform.scenarios import RunContext, get
+    from lau_platform.scenarios import run_named
 
-    spec = get(args.scenario)
-    config_path = resolve_config_path(args.config or spec.default_config)
-    conf = load_bench_config(config_path, args.seed)
-    duration = spec.default_duration_s if args.duration is None else args.duration
-    check_duration(duration, conf.simulation.ts_s)
-    options = {k: v for k, v in vars(args).items() if k.startswith("opt_") and v is not None}
-    options = {k.removeprefix("opt_"): v for k, v in options.items()}
-    ctx = RunContext(
-        config=conf, config_path=config_path, seed=conf.meta.seed, duration_s=duration,
-        progress=not args.quiet and sys.stderr.isatty(), options=options,
-    )
-    summary = run_and_save(spec, ctx, Path(args.out), plot=args.plot, quiet=args.quiet)
-    if args.summary_json:
-        Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    options = {k.removeprefix("opt_"): v for k, v in vars(args).items()
+               if k.startswith("opt_") and v is not None}
+    run_named(args.scenario, config=args.config, seed=args.seed, duration=args.duration,
+              out=Path(args.out), plot=args.plot, quiet=args.quiet,
+              summary_json=args.summary_json, options=options)
     return 0
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    return str(v)
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:

@@ -33,18 +33,13 @@ def add_parser(sub: Any) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from lau_platform.cli import (
-        check_duration,
-        load_bench_config,
-        resolve_config_path,
-        run_and_save,
-    )
-    from lau_platform.scenarios import RunContext, get
+    from lau_platform.scenarios import RunContext, check_duration, get, run_and_save
+    from lau_platform.system import load_config, resolve_config_path
 
     if not args.scale > 0:
         raise UsageError(f"--scale: expected a positive number, got {args.scale}")
     config_path = resolve_config_path(args.config)
-    conf = load_bench_config(config_path, args.seed)
+    conf = load_config(config_path, args.seed)
     out = Path(args.out)
     summary: dict[str, Any] = {}
     for name, dur in DEMO_STEPS:

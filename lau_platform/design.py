@@ -138,9 +138,9 @@ def _fmt(vals: list[float]) -> str:
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
-    from lau_platform.cli import load_bench_config
+    from lau_platform.system import load_config
 
-    cfg = load_bench_config(args.config)
+    cfg = load_config(args.config)
     from lau_platform.params import BenchConfig
 
     if not isinstance(cfg, BenchConfig):

@@ -1,7 +1,7 @@
 """Parameters of the LAU platform (issue 5): rigid z / tip / tilt stage on N LAUs.
 
 ``PlatformConfig`` is the schema of ``config/npps100_6d.toml`` (three units at 120 deg) and
-``config/npps100_4unit.toml``; :func:`lau_platform.cli.load_bench_config` picks it for a TOML
+``config/npps100_4unit.toml``; :func:`lau_platform.system.load_config` picks it for a TOML
 that has a ``[platform]`` or ``[units]`` table and loads it with :func:`load_platform_config`.
 
 One unit of the platform is described exactly like the thesis bench, and not by a copy: the

@@ -175,21 +175,21 @@ BENCH_TRUTH = Schema([
     Signal("f_coil_n", "N", "plant", "true coil force K_motor(x) I"),
 ])
 
-#: The platform simulator's true pose (attributes of the plant), for analysis only.
+#: The platform simulator's true pose (z m, rx rad, ry rad), for analysis only.
 POSE_TRUTH = Schema([
-    Signal("z_true_nm", "nm", "plant", "true platform height", attr="z_m", scale=1e9),
-    Signal("rx_true_nrad", "nrad", "plant", "true tip", attr="rx_rad", scale=1e9),
-    Signal("ry_true_nrad", "nrad", "plant", "true tilt", attr="ry_rad", scale=1e9),
+    Signal("z_true_nm", "nm", "plant", "true platform height", scale=1e9),
+    Signal("rx_true_nrad", "nrad", "plant", "true tip", scale=1e9),
+    Signal("ry_true_nrad", "nrad", "plant", "true tilt", scale=1e9),
 ])
 
-#: One unit of the platform in the simulator: its interferometer reading and true state
-#: (attributes of sim.plant.LauPlant), recorded per unit as ``u<i>_<name>``.
+#: One unit of the platform in the simulator: its interferometer reading and its true state
+#: (position m, speed m/s, pneumatic force N, coil current A), recorded per unit.
 UNIT_TRUTH = Schema([
-    Signal("x_ifm_nm", "nm", "sensor", "unit interferometer reading", attr="x_ifm_nm"),
-    Signal("x_true_nm", "nm", "plant", "true mover height", attr="x_m", scale=1e9),
-    Signal("v_true_mm_s", "mm/s", "plant", "true mover speed", attr="v_m_s", scale=1e3),
-    Signal("f_pneu_n", "N", "plant", "true pneumatic force p A", attr="pneumatic_force_n"),
-    Signal("i_true_ma", "mA", "plant", "true coil current", attr="coil_current_a", scale=1e3),
+    Signal("x_ifm_nm", "nm", "sensor", "unit interferometer reading"),
+    Signal("x_true_nm", "nm", "plant", "true mover height", scale=1e9),
+    Signal("v_true_mm_s", "mm/s", "plant", "true mover speed", scale=1e3),
+    Signal("f_pneu_n", "N", "plant", "true pneumatic force p A"),
+    Signal("i_true_ma", "mA", "plant", "true coil current", scale=1e3),
 ])
 
 #: The command a unit's actuators apply during [k, k+1) (attributes of ActuatorCommand).

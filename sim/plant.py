@@ -16,12 +16,19 @@ the plant, implements ``simulation.actuation_delay_ticks``). It imports nothing 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from lau_platform.errors import ModelError, UsageError
 from lau_platform.params import BAR_TO_PA, BenchConfig
 from lau_platform.rng import child_rng
-from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.signals import (
+    BENCH_TRUTH,
+    SENSOR_SIGNALS,
+    ActuatorCommand,
+    Schema,
+    SensorFrame,
+)
 from sim.contact import contact_force_n
 from sim.current import current_zoh
 from sim.dac import Dac
@@ -285,3 +292,39 @@ class LauPlant:
     def pneumatic_force_n(self) -> float:
         """Current pneumatic force p A in N (convenience for analysis)."""
         return (self._z1 + self._dp) * BAR_TO_PA * self._mp.area_m2
+
+
+class BenchPlant:
+    """The thesis test bench as the runtime sees a plant: one :class:`LauPlant`, lists of one
+    frame and one command per tick, and the bench record's part of a tick's row."""
+
+    #: No system-level truth: the single unit's part is all of it.
+    truth_signals = Schema([])
+    unit_truth_signals = SENSOR_SIGNALS + BENCH_TRUTH
+
+    def __init__(self, unit: LauPlant) -> None:
+        self.unit = unit
+        self.units = [unit]
+        self.ts_s = unit.ts_s
+        self._frame = SENSOR_SIGNALS.getter()
+        self._truth = BENCH_TRUTH.getter()
+
+    def measure(self) -> list[SensorFrame]:
+        return [self.unit.measure()]
+
+    def measure_pose(self) -> tuple[float, float, float]:
+        raise UsageError("the single-unit bench has no platform pose")
+
+    def step(self, cmds: Sequence[ActuatorCommand]) -> None:
+        if len(cmds) != 1:
+            raise UsageError(f"bench plant: expected 1 actuator command, got {len(cmds)}")
+        self.unit.step(cmds[0])
+
+    def truth_row(self, frames: Sequence[SensorFrame]) -> tuple[float, ...]:
+        """Sensor frame and true state at this tick (:data:`unit_truth_signals`)."""
+        return self._frame(frames[0]) + self._truth(self.unit.truth())
+
+    def set_coil_fault(self, i: int, fault: bool = True) -> None:
+        if i != 0:
+            raise UsageError(f"unit: expected 0 on the single-unit bench, got {i}")
+        self.unit.set_coil_fault(fault)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +35,7 @@ import numpy as np
 from lau_platform.allocation.effectiveness import EffectivenessModel
 from lau_platform.errors import ModelError, UsageError
 from lau_platform.platform_params import PlatformConfig, unit_spread
-from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.signals import POSE_TRUTH, UNIT_TRUTH, ActuatorCommand, SensorFrame
 from sim.lau_dynamics import unit_force_n
 from sim.magnetic import PreisachMagnet, build_curves
 from sim.plant import LauPlant
@@ -278,6 +279,19 @@ class PlatformPlant:
 
 
     # ------------------------------------------------------------------------------ truth
+    #: The platform's part of a tick's row, then each unit's (:meth:`truth_row`).
+    truth_signals = POSE_TRUTH
+    unit_truth_signals = UNIT_TRUTH
+
+    def truth_row(self, frames: Sequence[SensorFrame]) -> list[float]:
+        """True pose, then per unit its interferometer reading and true state (position,
+        speed, pneumatic force, coil current), at this tick."""
+        row = list(self._q)
+        for u, fr in zip(self.units, frames, strict=True):
+            row.append(fr.x_ifm_nm)
+            row.extend(u.state_row())
+        return row
+
     @property
     def pose(self) -> tuple[float, float, float]:
         """True pose (z m, rx rad, ry rad) now."""

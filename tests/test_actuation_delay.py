@@ -13,15 +13,14 @@ import scipy.linalg
 from agents.lau_agent import LauAgent
 from lau_platform.config import replace_path
 from lau_platform.disturbance_observer import DisturbanceObserver
-from lau_platform.errors import ConfigError, LauError, UsageError
+from lau_platform.errors import ConfigError, LauError
 from lau_platform.params import BenchConfig
 from lau_platform.records import Record
-from lau_platform.runner import run_lockstep
+from lau_platform.runtime import InProcessLink, run
 from lau_platform.scenarios import RunContext
 from lau_platform.scenarios import closed_loop as cl
-
-pytest.importorskip("sim.plant")
-from sim.plant import LauPlant
+from lau_platform.system import load_config, system_of
+from sim.plant import BenchPlant, LauPlant
 
 X0_MM = 2.555        # the nm scenarios' operating point (closed_loop.run_nm_steps)
 N_TICKS = 600
@@ -46,14 +45,16 @@ class _RecordingObserver(DisturbanceObserver):
 def _run(bench: BenchConfig, delay: int) -> tuple[Record, LauAgent, list[tuple[float, float]]]:
     cfg = replace_path(bench, "simulation.actuation_delay_ticks", delay)
     cfg = replace_path(cfg, "magnetic.initial_branch", "up")
-    agent = LauAgent(cfg, tuning="improved")
+    system = system_of(cfg)
+    link = InProcessLink(system, "improved")
+    agent = link.hosts[0].agent
+    assert isinstance(agent, LauAgent)
     ekf = _RecordingObserver(agent.design.ekf, 0.0)
     agent.ekf = ekf
-    agent.set_setpoint_mm(X0_MM)
     rec = Record("delay", cfg.meta.seed, {})
-    run_lockstep(LauPlant(cfg, seed=cfg.meta.seed, x0_mm=X0_MM), agent, N_TICKS, rec,
-                 delay_ticks=delay,
-                 schedule={STEP_AT: lambda a: a.set_setpoint_mm(X0_MM + 100e-6)})
+    run(system, BenchPlant(LauPlant(cfg, seed=cfg.meta.seed, x0_mm=X0_MM)), link, N_TICKS,
+        rec, setup=lambda c: c.units[0].set_setpoint_mm(X0_MM),
+        schedule={STEP_AT: lambda c: c.units[0].set_setpoint_mm(X0_MM + 100e-6)})
     return rec, agent, ekf.inputs
 
 
@@ -127,23 +128,14 @@ def test_delay_other_than_0_or_1_is_refused(bench: BenchConfig) -> None:
                                                                     actuation_delay_ticks=2))
     with pytest.raises(ConfigError, match="actuation_delay_ticks: expected 0 or 1"):
         LauAgent(bad)
-    agent = LauAgent(bench)
-    plant = LauPlant(bench, seed=bench.meta.seed, x0_mm=X0_MM)
-    with pytest.raises(UsageError, match="expected 0 or 1 ticks, got 2"):
-        run_lockstep(plant, agent, 5, Record("x", 0, {}), delay_ticks=2)
-    # The runner's delay must be the one the agent's observer assumes.
-    with pytest.raises(UsageError, match="expected the agent's 0 ticks"):
-        run_lockstep(plant, agent, 5, Record("x", 0, {}), delay_ticks=1)
+    with pytest.raises(ConfigError, match="actuation_delay_ticks: expected 0 or 1"):
+        system_of(bad)
 
 
-def test_platform_runner_refuses_delay_other_than_0_or_1() -> None:
-    from lau_platform.cli import load_bench_config
-    from lau_platform.platform_runner import build_system, run_platform
-
-    cfg = load_bench_config(str(Path(__file__).resolve().parent.parent / "config"
-                                / "npps100_4unit.toml"))
-    system = build_system(cfg)
-    system.cfg = dataclasses.replace(cfg, simulation=dataclasses.replace(
-        cfg.simulation, actuation_delay_ticks=3))
+def test_platform_refuses_delay_other_than_0_or_1() -> None:
+    cfg = load_config(str(Path(__file__).resolve().parent.parent / "config"
+                          / "npps100_4unit.toml"))
+    bad = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation,
+                                                                  actuation_delay_ticks=3))
     with pytest.raises(LauError, match="actuation_delay_ticks: expected 0 or 1 ticks, got 3"):
-        run_platform(system, 5, Record("x", 0, {}))
+        system_of(bad)

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from agents.coordinator import Coordinator, UnitReport, design_lqr_integrator
-from lau_platform.cli import load_bench_config
 from lau_platform.config import read_toml
 from lau_platform.errors import ConfigError, UsageError
 from lau_platform.platform_params import DofLqrConfig, PlatformConfig, unit_spread
+from lau_platform.system import load_config
 from sim.platform_dynamics import (
     TripleBeamInterferometer,
     accel,
@@ -33,11 +33,11 @@ CFG4 = ROOT / "config" / "npps100_4unit.toml"
 
 @pytest.fixture(scope="module")
 def cfg3() -> PlatformConfig:
-    return load_bench_config(str(CFG3))
+    return load_config(str(CFG3))
 
 
 def test_configs_load_and_n_is_not_hard_coded(cfg3: PlatformConfig) -> None:
-    cfg4 = load_bench_config(str(CFG4))
+    cfg4 = load_config(str(CFG4))
     assert isinstance(cfg3, PlatformConfig) and isinstance(cfg4, PlatformConfig)
     assert cfg3.n_units == 3 and cfg4.n_units == 4
     # 120 deg spacing on 0.12 m
@@ -63,20 +63,20 @@ def test_config_rejects_collinear_units_and_mismatched_lists(tmp_path: Path) -> 
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("y_m = [0.12, -0.06, -0.06]", "y_m = [0.0, 0.0, 0.0]"))
     with pytest.raises(ConfigError, match=r"units\.x_m: expected attachment points not all"):
-        load_bench_config(str(bad))
+        load_config(str(bad))
     bad.write_text(text.replace("in_service = [true, true, true]", "in_service = [true, true]"))
     with pytest.raises(ConfigError, match=r"units\.in_service: expected a list of 3"):
-        load_bench_config(str(bad))
+        load_config(str(bad))
     bad.write_text(text.replace("speed_share_z = 0.5", "speed_share_z = 0.9"))
     with pytest.raises(ConfigError, match="speed shares"):
-        load_bench_config(str(bad))
+        load_config(str(bad))
     assert "platform" in read_toml(CFG3)
 
 
 def test_platform_refers_to_the_bench_and_validates_overrides(tmp_path: Path) -> None:
     bench = ROOT / "config" / "thesis_bench.toml"
-    cfg3 = load_bench_config(str(CFG3))
-    bench_cfg = load_bench_config(str(bench))
+    cfg3 = load_config(str(CFG3))
+    bench_cfg = load_config(str(bench))
     # every per-unit table except the overridden mass is the bench's own
     assert cfg3.magnetic == bench_cfg.magnetic and cfg3.control == bench_cfg.control
     assert cfg3.pressure_disturbance == bench_cfg.pressure_disturbance
@@ -87,16 +87,16 @@ def test_platform_refers_to_the_bench_and_validates_overrides(tmp_path: Path) ->
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("mass_kg = 0.401 ", "mass_kg = -1.0 "))
     with pytest.raises(ConfigError, match=r"units\.overrides\.plant\.mass_kg: expected a number"):
-        load_bench_config(str(bad))
+        load_config(str(bad))
     bad.write_text(text.replace("mass_kg = 0.401 ", "mas_kg = 0.401 "))
     with pytest.raises(ConfigError, match=r"units\.overrides\.plant\.mas_kg: expected no such"):
-        load_bench_config(str(bad))
+        load_config(str(bad))
     bad.write_text(text + "\n[contact]\nlimiter_mm = 9.0\n")
     with pytest.raises(ConfigError, match=r"contact: expected no such table in a platform"):
-        load_bench_config(str(bad))
+        load_config(str(bad))
     bad.write_text(text.replace('bench_config = "thesis_bench.toml"', 'bench_config = "nope.toml"'))
     with pytest.raises(ConfigError, match="an existing TOML file"):
-        load_bench_config(str(bad))
+        load_config(str(bad))
 
 
 def test_mass_matrix_and_gravity(cfg3: PlatformConfig) -> None:
@@ -263,7 +263,7 @@ def test_set_target_rejects_bad_values(cfg3: PlatformConfig) -> None:
 
 
 def test_four_unit_platform_allocates_exactly() -> None:
-    cfg4 = load_bench_config(str(CFG4))
+    cfg4 = load_config(str(CFG4))
     loop = IdealLoop(cfg4, z0=2.5e-3)
     loop.coord.set_target(z_m=2.5e-3, rx_rad=10e-6)
     loop.run(2500)
@@ -272,7 +272,7 @@ def test_four_unit_platform_allocates_exactly() -> None:
 
 
 def test_bumpless_start_hands_the_null_space_split_over_slowly() -> None:
-    cfg4 = load_bench_config(str(CFG4))
+    cfg4 = load_config(str(CFG4))
     c = Coordinator(cfg4)
     b = c.b_all
     null = np.eye(4) - np.linalg.pinv(b) @ b

@@ -8,19 +8,21 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from agents.lau_agent import LauAgent
 from lau_platform import lau_model
-from lau_platform.cli import load_bench_config, main
+from lau_platform.cli import main
 from lau_platform.errors import ConfigError, UsageError
 from lau_platform.platform_params import PlatformConfig
-from lau_platform.platform_runner import build_system, coordinator_ratio, run_platform
 from lau_platform.records import Record
+from lau_platform.runtime import InProcessLink, run
 from lau_platform.scenarios import RunContext, get
 from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.system import load_config, system_of
 from lau_platform.transport.codec import decode_sensor, encode_sensor
 from sim.lau_dynamics import MechParams, accel, unit_force_n
 from sim.plant import LauPlant
@@ -32,7 +34,7 @@ CFG3 = ROOT / "config" / "npps100_6d.toml"
 
 @pytest.fixture(scope="module")
 def cfg3() -> PlatformConfig:
-    return load_bench_config(str(CFG3))
+    return load_config(str(CFG3))
 
 
 def _floating(cfg: PlatformConfig, z_mm: float = 2.5) -> PlatformConfig:
@@ -40,11 +42,17 @@ def _floating(cfg: PlatformConfig, z_mm: float = 2.5) -> PlatformConfig:
 
 
 def _run(cfg: PlatformConfig, seconds: float, schedule=None, target=(2.5e-3, 0.0, 0.0)):
-    system = build_system(cfg)
-    system.coordinator.set_target(*target)
+    """The platform in one process: record, its parts (agents, plant, coordinator), result."""
+    system = system_of(cfg)
+    link = InProcessLink(system, "improved")
+    plant = PlatformPlant(cfg)
     rec = Record("test", cfg.meta.seed, {})
-    stats = run_platform(system, round(seconds / cfg.simulation.ts_s), rec, schedule=schedule)
-    return rec, system, stats
+    result = run(system, plant, link, round(seconds / cfg.simulation.ts_s), rec,
+                 setup=lambda c: c.coordinator.set_target(*target), schedule=schedule)
+    assert link.coordinator is not None
+    parts = SimpleNamespace(agents=[h.agent for h in link.hosts], plant=plant,
+                            coordinator=link.coordinator.coord)
+    return rec, parts, result
 
 
 # ------------------------------------------------------------------------------ unit pieces
@@ -210,11 +218,11 @@ def test_same_seed_same_record_bit_for_bit(cfg3: PlatformConfig) -> None:
 
 
 def test_coordinator_rate_must_divide_the_sample_time(cfg3: PlatformConfig) -> None:
-    assert coordinator_ratio(cfg3) == 10
+    assert system_of(cfg3).ratio == 10
     bad = dataclasses.replace(cfg3, coordinator=dataclasses.replace(cfg3.coordinator,
                                                                     rate_hz=3000.0))
     with pytest.raises(ConfigError, match=r"coordinator\.rate_hz: expected a rate whose period"):
-        build_system(bad)
+        system_of(bad)
 
 
 def test_lift_from_rest_keeps_every_unit_under_1_mm_s(cfg3: PlatformConfig) -> None:
@@ -286,7 +294,7 @@ def test_demo_writes_records_plots_and_summary(tmp_path: Path, capsys) -> None:
 
 
 def test_agent_rejects_force_commands_only_in_words() -> None:
-    cfg = load_bench_config(str(ROOT / "config" / "thesis_bench.toml"))
+    cfg = load_config(str(ROOT / "config" / "thesis_bench.toml"))
     a = LauAgent(cfg)
     with pytest.raises(UsageError, match="expected a number in N"):
         a.set_platform_command_n("abc")  # type: ignore[arg-type]

@@ -7,12 +7,11 @@ import struct
 
 import pytest
 
-from agents.lau_agent import SIGNALS
 from lau_platform.errors import FrameError, UsageError
-from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.signals import AGENT_SIGNALS, ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
-from lau_platform.transport.agent_node import parse_length_mm, parse_setpoint_request
 from lau_platform.transport.keys import Keys
+from lau_platform.transport.requests import parse_length_mm, parse_setpoint_request
 
 
 def test_sensor_and_actuator_frames_round_trip_exactly() -> None:
@@ -27,11 +26,36 @@ def test_sensor_and_actuator_frames_round_trip_exactly() -> None:
     assert codec.decode_actuator(codec.encode_actuator("unit0", c), "unit0") == ("unit0", c)
 
 
-def test_estimate_fields_are_the_agent_signals() -> None:
-    assert tuple(n for n, _ in SIGNALS) == codec.ESTIMATE_FIELDS
-    vals = tuple(float(i) + 0.125 for i in range(len(SIGNALS)))
-    est = codec.decode_estimate(codec.encode_estimate("u1", 9, vals), "u1")
+def test_estimate_frames_carry_the_agent_signals() -> None:
+    vals = tuple(float(i) + 0.125 for i in range(len(AGENT_SIGNALS)))
+    data = codec.encode_estimate("u1", 9, vals)
+    assert len(data) == 20 + 8 * len(AGENT_SIGNALS)     # header + one float64 per signal
+    est = codec.decode_estimate(data, "u1")
     assert est.tick == 9 and est.values == vals
+    assert est.as_dict()["x_hat_nm"] == vals[AGENT_SIGNALS.index("x_hat_nm")]
+    with pytest.raises(FrameError, match=f"expected {len(AGENT_SIGNALS)} values"):
+        codec.encode_estimate("u1", 9, vals[:-1])
+
+
+def test_log_frames_split_a_log_into_chunks_and_back() -> None:
+    from array import array
+
+    width = 9
+    rows = array("d", (0.5 * i for i in range(width * 5000)))
+    parts = list(codec.log_frames("u2", 100, rows, width))
+    assert len(parts) > 1 and all(len(p) <= codec.LOG_CHUNK_BYTES + 32 for p in parts)
+    got = bytearray()
+    expect_first = 100
+    for part in parts:
+        first, data = codec.decode_log(part, "u2", 8 * width)
+        assert first == expect_first
+        expect_first += len(data) // (8 * width)
+        got += data
+    assert bytes(got) == rows.tobytes()
+    empty = list(codec.log_frames("u2", 7, array("d"), width))
+    assert len(empty) == 1 and codec.decode_log(empty[0], "u2", 8 * width) == (7, b"")
+    with pytest.raises(FrameError, match="log frame"):
+        codec.decode_log(parts[0][:-8], "u2", 8 * width)
 
 
 def _good() -> bytes:

@@ -1,10 +1,10 @@
-"""Distributed platform (issue 5) over real Zenoh sessions on loopback.
+"""The distributed platform over real Zenoh sessions on loopback.
 
 The coordinator node and a platform-mode agent are each driven by the test playing the other
 side of the protocol (simulator and agents, or simulator and coordinator) with real sessions;
 their outputs are compared with the same controller run directly in-process, bit for bit.
 The full run (simulator + N agent processes + coordinator process) is compared with the
-in-process platform runner.
+same system in one process.
 """
 
 from __future__ import annotations
@@ -21,19 +21,20 @@ import pytest
 import zenoh
 
 from agents.coordinator import Coordinator, UnitReport
-from lau_platform import cli
 from lau_platform.errors import FrameError, UsageError
+from lau_platform.records import Record
+from lau_platform.runtime import Controls, InProcessLink, run
+from lau_platform.runtime.units import coordinator_host
 from lau_platform.signals import SensorFrame
+from lau_platform.system import coordinator_ratio, load_config, system_of, write_config_json
 from lau_platform.transport import codec
-from lau_platform.transport.commands import query_telemetry
-from lau_platform.transport.coordinator_node import (
-    CoordinatorNode,
-    parse_move_request,
-    send_move,
-)
+from lau_platform.transport.coordinator_node import CoordinatorNode
 from lau_platform.transport.keys import Keys
-from lau_platform.transport.platform_distributed import coordinator_ratio, unit_ids
+from lau_platform.transport.processes import agent_argv, child_env, cli_command
+from lau_platform.transport.requests import parse_move_request, query_telemetry, send_move
 from lau_platform.transport.session import Endpoints, endpoints_for, open_session
+from lau_platform.transport.zenoh_link import zenoh_link
+from sim.platform_plant import PlatformPlant
 from tests.conftest import ROOT
 
 PLATFORM_TOML = ROOT / "config" / "npps100_6d.toml"
@@ -46,7 +47,7 @@ def hub_dir() -> Iterator[Path]:
 
 
 def _pcfg(hub_dir: Path, delay: int = 0):  # type: ignore[no-untyped-def]
-    cfg = cli.load_bench_config(str(PLATFORM_TOML))
+    cfg = load_config(str(PLATFORM_TOML))
     zc = dataclasses.replace(cfg.zenoh, listen=(f"unixsock-stream/{hub_dir}/hub.sock",),
                              startup_timeout_s=60.0, lockstep_timeout_ms=5000.0)
     sim = dataclasses.replace(cfg.simulation, actuation_delay_ticks=delay)
@@ -120,12 +121,13 @@ def _pose(c: int) -> tuple[float, float, float]:
 def test_coordinator_node_equals_the_coordinator_and_refuses_bad_moves(hub_dir: Path) -> None:
     cfg = _pcfg(hub_dir)
     keys = Keys(cfg.meta.platform)
-    units = unit_ids(cfg)
-    ratio = coordinator_ratio(cfg)
+    system = system_of(cfg)
+    units = system.unit_ids
+    ratio = system.ratio
     hub = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=True))
     peer = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=False))
     stop = threading.Event()
-    node = CoordinatorNode(peer, keys, Coordinator(cfg), units, ratio=ratio, zc=cfg.zenoh,
+    node = CoordinatorNode(peer, keys, coordinator_host(system), units, zc=cfg.zenoh,
                            ts_s=cfg.simulation.ts_s)
     th = threading.Thread(target=node.serve, args=(stop,))
     th.start()
@@ -203,8 +205,6 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
     import subprocess
 
     from agents.lau_agent import LauAgent
-    from lau_platform.transport.distributed import child_env, write_config_json
-    from lau_platform.transport.platform_distributed import platform_agent_argv
 
     cfg = _pcfg(hub_dir)
     keys = Keys(cfg.meta.platform)
@@ -223,8 +223,8 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
         sensor = hub.declare_publisher(keys.sensor(unit))
         force = hub.declare_publisher(keys.force(unit))
         path = write_config_json(cfg, hub_dir)
-        proc = subprocess.Popen(platform_agent_argv(str(path), unit, "improved",
-                                                    Endpoints(hub_ep.listen, ())),
+        proc = subprocess.Popen(agent_argv(str(path), unit, "improved",
+                                           Endpoints(hub_ep.listen, ())),
                                 env=child_env(), cwd=ROOT, stderr=subprocess.PIPE, text=True)
         _wait_matching(sensor)
         _wait_matching(force)
@@ -269,34 +269,27 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
 
 # --- the whole distributed platform ---------------------------------------------------------
 
+def _both(cfg, n: int, target) -> tuple[Record, Record, dict]:  # type: ignore[no-untyped-def]
+    """The same system and schedule in one process and distributed (one agent process per
+    unit and the coordinator)."""
+    system = system_of(cfg)
+    ref = Record("t", cfg.meta.seed, {})
+    run(system, PlatformPlant(cfg), InProcessLink(system, "improved"), n, ref, setup=target)
+    rec = Record("t", cfg.meta.seed, {})
+    with zenoh_link(system, tuning="improved") as link:
+        stats = run(system, PlatformPlant(cfg), link, n, rec, setup=target).stats
+    return ref, rec, stats
+
+
 @pytest.mark.parametrize("delay", [0, 1])
 def test_distributed_platform_equals_in_process_bit_for_bit(hub_dir: Path, delay: int) -> None:
-    runner = pytest.importorskip("lau_platform.platform_runner",
-                                 reason="in-process platform runner (branch platform2)")
-    from lau_platform.records import Record
-    from lau_platform.transport.platform_distributed import (
-        DistributedPlatformSystem,
-        RemoteCoordinator,
-        distributed_platform,
-        run_platform_distributed,
-    )
-    from sim.platform_plant import PlatformPlant
-
     cfg = _pcfg(hub_dir, delay)
     n = 400                                   # 40 ms: 40 coordinator ticks
-    z_m, rx = 2.5e-3, 20e-6
 
-    def target(system) -> None:  # type: ignore[no-untyped-def]
-        system.coordinator.set_target(z_m=z_m, rx_rad=rx)
+    def target(c: Controls) -> None:
+        c.coordinator.set_target(z_m=2.5e-3, rx_rad=20e-6)
 
-    ref = Record("t", cfg.meta.seed, {})
-    system = runner.build_system(cfg, tuning="improved")
-    runner.run_platform(system, n, ref, schedule={0: target})
-    rec = Record("t", cfg.meta.seed, {})
-    with distributed_platform(cfg, tuning="improved") as sim:
-        dsys = DistributedPlatformSystem(cfg, PlatformPlant(cfg), RemoteCoordinator(sim),
-                                         coordinator_ratio(cfg))
-        stats = run_platform_distributed(dsys, sim, n, rec, schedule={0: target})
+    ref, rec, stats = _both(cfg, n, target)
     assert stats["deadline_misses"] == 0 and stats["ticks"] == n
     assert sorted(ref.signals) == sorted(rec.signals)
     differ = [k for k in ref.signals if not np.array_equal(ref[k], rec[k])]
@@ -312,8 +305,6 @@ def test_launch_platform_move_telemetry_and_sigterm(hub_dir: Path) -> None:
     import os
     import signal
     import subprocess
-
-    from lau_platform.transport.distributed import child_env, cli_command
 
     hub = f"unixsock-stream/{hub_dir}/hub.sock"
 
@@ -387,7 +378,6 @@ def test_run_platform_scenario_over_zenoh_equals_in_process(tmp_path: Path,
     import subprocess
 
     from lau_platform.records import load_record
-    from lau_platform.transport.distributed import child_env, cli_command
 
     out = {}
     for tr in ("inprocess", "zenoh"):
@@ -416,34 +406,16 @@ def test_run_platform_scenario_over_zenoh_equals_in_process(tmp_path: Path,
 
 def test_four_unit_platform_distributed_equals_in_process(hub_dir: Path) -> None:
     """N is not hard-coded: config/npps100_4unit.toml, four agent processes."""
-    from lau_platform.platform_runner import build_system, run_platform
-    from lau_platform.records import Record
-    from lau_platform.transport.platform_distributed import (
-        DistributedPlatformSystem,
-        RemoteCoordinator,
-        distributed_platform,
-        run_platform_distributed,
-    )
-    from sim.platform_plant import PlatformPlant
-
-    cfg = cli.load_bench_config(str(ROOT / "config" / "npps100_4unit.toml"))
+    cfg = load_config(str(ROOT / "config" / "npps100_4unit.toml"))
     cfg = dataclasses.replace(cfg, zenoh=dataclasses.replace(
         cfg.zenoh, listen=(f"unixsock-stream/{hub_dir}/hub.sock",), startup_timeout_s=60.0,
         lockstep_timeout_ms=5000.0))
     assert cfg.n_units == 4
-    n = 200
 
-    def target(system) -> None:  # type: ignore[no-untyped-def]
-        system.coordinator.set_target(z_m=2.5e-3, ry_rad=-10e-6)
+    def target(c: Controls) -> None:
+        c.coordinator.set_target(z_m=2.5e-3, ry_rad=-10e-6)
 
-    ref = Record("t", cfg.meta.seed, {})
-    run_platform(build_system(cfg), n, ref, schedule={0: target})
-    rec = Record("t", cfg.meta.seed, {})
-    with distributed_platform(cfg, tuning="improved") as sim:
-        assert sim.units == ("unit0", "unit1", "unit2", "unit3")
-        dsys = DistributedPlatformSystem(cfg, PlatformPlant(cfg), RemoteCoordinator(sim),
-                                         coordinator_ratio(cfg))
-        stats = run_platform_distributed(dsys, sim, n, rec, schedule={0: target})
+    ref, rec, stats = _both(cfg, 200, target)
     assert stats["deadline_misses"] == 0 and stats["units"] == 4
     assert [k for k in ref.signals if not np.array_equal(ref[k], rec[k])] == []
     assert "coord_u3_f_cmd_n" in rec.signals

@@ -1,4 +1,4 @@
-"""Distributed runtime over real Zenoh sessions on loopback (issue 4).
+"""The single-unit bench distributed over real Zenoh sessions on loopback.
 
 The simulator hub listens on a unix socket in a fresh temporary directory and the agents on
 ephemeral loopback TCP ports, so parallel runs cannot collide. Every wait is on an event, a
@@ -23,21 +23,17 @@ import zenoh
 from lau_platform.config import replace_path
 from lau_platform.params import BenchConfig
 from lau_platform.records import Record
-from lau_platform.runner import run_lockstep
-from lau_platform.scenarios import RunContext
+from lau_platform.runtime import Controls, InProcessLink, run
+from lau_platform.scenarios import RunContext, run_system
 from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.system import system_of
 from lau_platform.transport import codec
-from lau_platform.transport.commands import query_telemetry
-from lau_platform.transport.distributed import (
-    RemoteAgent,
-    child_env,
-    cli_command,
-    distributed_sim,
-    run_lockstep_distributed,
-)
 from lau_platform.transport.keys import Keys
+from lau_platform.transport.processes import child_env, cli_command
+from lau_platform.transport.requests import query_telemetry, send_setpoint
 from lau_platform.transport.session import endpoints_for, open_session
-from lau_platform.transport.sim_node import send_setpoint
+from lau_platform.transport.zenoh_link import zenoh_link
+from sim.plant import BenchPlant, LauPlant
 from tests.conftest import BENCH_TOML, ROOT
 
 N_TICKS = 600          # 60 ms simulated: enough for every path, short for 2 shared cores
@@ -57,20 +53,21 @@ def _cfg(bench: BenchConfig, hub_dir: Path, delay: int = 0) -> BenchConfig:
     return replace_path(cfg, "simulation.actuation_delay_ticks", delay)
 
 
-def _plant(cfg: BenchConfig):  # type: ignore[no-untyped-def]
-    from sim.plant import LauPlant
+def _plant(cfg: BenchConfig) -> BenchPlant:
+    return BenchPlant(LauPlant(cfg, unit="unit0", seed=cfg.meta.seed))
 
-    return LauPlant(cfg, unit="unit0", seed=cfg.meta.seed)
+
+def _setpoint(r_mm: float):  # type: ignore[no-untyped-def]
+    def act(c: Controls) -> None:
+        c.units[0].set_setpoint_mm(r_mm)
+    return act
 
 
 def _inprocess(cfg: BenchConfig, r_mm: float) -> Record:
-    from agents.lau_agent import LauAgent
-
-    agent = LauAgent(cfg, tuning=TUNING)
-    agent.set_setpoint_mm(r_mm)
     rec = Record("t", cfg.meta.seed, {})
-    run_lockstep(_plant(cfg), agent, N_TICKS, rec,
-                 delay_ticks=cfg.simulation.actuation_delay_ticks)
+    system = system_of(cfg)
+    run(system, _plant(cfg), InProcessLink(system, TUNING), N_TICKS, rec,
+        setup=_setpoint(r_mm))
     return rec
 
 
@@ -91,12 +88,12 @@ def test_distributed_run_equals_in_process_bit_for_bit(bench: BenchConfig, hub_d
                                                        delay: int) -> None:
     cfg = _cfg(bench, hub_dir, delay)
     ref = _inprocess(cfg, 2.5)
-    from lau_platform.transport.distributed import run_closed_loop_zenoh
-
     ctx = RunContext(config=cfg, config_path=str(BENCH_TOML), seed=cfg.meta.seed,
-                     duration_s=N_TICKS * cfg.simulation.ts_s, options={"tuning": TUNING})
+                     duration_s=N_TICKS * cfg.simulation.ts_s,
+                     options={"tuning": TUNING, "transport": "zenoh"})
     rec = Record("t", cfg.meta.seed, {})
-    run_closed_loop_zenoh(ctx, _plant(cfg), TUNING, 2.5, N_TICKS, rec)
+    run_system(ctx, "t", system_of(cfg), _plant(cfg), N_TICKS, rec, tuning=TUNING,
+               setup=_setpoint(2.5))
     _assert_same(ref, rec)
     assert rec.meta["transport"]["deadline_misses"] == 0
     assert rec.meta["transport"]["ticks"] == N_TICKS
@@ -128,8 +125,8 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
     ]
     refusals: list[str] = []
 
-    def inject(remote: RemoteAgent) -> None:
-        s = remote.sim.session
+    def inject(c: Controls) -> None:
+        s = c.units[0].sim.session
         for data in bad_actuator:
             s.put(keys.actuator("unit0"), data)
         for data in bad_sensor:
@@ -140,11 +137,12 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
             except Exception as exc:
                 refusals.append(str(exc))
 
-    with distributed_sim(cfg, ["unit0"], tuning=TUNING) as sim:
-        remote = RemoteAgent(sim, "unit0")
-        remote.set_setpoint_mm(2.5)
+    system = system_of(cfg)
+    with zenoh_link(system, tuning=TUNING) as link:
+        sim = link.sim
         rec = Record("t", cfg.meta.seed, {})
-        run_lockstep_distributed(_plant(cfg), sim, remote, N_TICKS, rec, schedule={3: inject})
+        run(system, _plant(cfg), link, N_TICKS, rec, setup=_setpoint(2.5),
+            schedule={3: inject})
         tel = {t["role"]: t for t in query_telemetry(sim.session, keys.all_telemetry, 5.0)}
     _assert_same(ref, rec)
     assert sim.counters.rejected == len(bad_actuator)
@@ -167,10 +165,10 @@ def test_telemetry_answered_by_every_process_while_running(bench: BenchConfig,
     cfg = _cfg(bench, hub_dir)
     stop = threading.Event()
     seen: dict[str, dict] = {}
-    with distributed_sim(cfg, ["unit0"], tuning=TUNING, stop=stop) as sim:
-        remote = RemoteAgent(sim, "unit0")
-        th = threading.Thread(target=run_lockstep_distributed,
-                              args=(_plant(cfg), sim, remote, 10**7, None), kwargs={"stop": stop})
+    system = system_of(cfg)
+    with zenoh_link(system, tuning=TUNING, stop=stop) as link:
+        th = threading.Thread(target=run, args=(system, _plant(cfg), link, 10**7),
+                              kwargs={"stop": stop})
         th.start()
         client = _client(cfg)
         try:
@@ -291,12 +289,12 @@ def test_realtime_paces_to_the_wall_clock_and_reports_its_misses(bench: BenchCon
     cfg = _cfg(bench, hub_dir, delay)
     n = 300                                  # 30 ms at 10 kHz
     ts = cfg.simulation.ts_s
-    with distributed_sim(cfg, ["unit0"], tuning=TUNING) as sim:
-        remote = RemoteAgent(sim, "unit0")
-        remote.set_setpoint_mm(2.5)
+    system = system_of(cfg)
+    with zenoh_link(system, tuning=TUNING) as link:
+        sim = link.sim
         rec = Record("t", cfg.meta.seed, {})
-        stats = run_lockstep_distributed(_plant(cfg), sim, remote, n, rec, delay_ticks=delay,
-                                         realtime=True)
+        stats = run(system, _plant(cfg), link, n, rec, setup=_setpoint(2.5),
+                    realtime=True).stats
         tel = {t["role"]: t for t in query_telemetry(sim.session,
                                                      Keys("bench").all_telemetry, 5.0)}
     assert stats["realtime"] is True and stats["ticks"] == n
@@ -323,7 +321,8 @@ def test_signal_log_requests_are_checked(bench: BenchConfig, hub_dir: Path) -> N
 
     cfg = _cfg(bench, hub_dir)
     keys = Keys(cfg.meta.platform)
-    with distributed_sim(cfg, ["unit0"], tuning=TUNING) as sim:
+    with zenoh_link(system_of(cfg), tuning=TUNING) as link:
+        sim = link.sim
         with pytest.raises(UsageError, match="expected a started log"):
             _log_request(sim.session, keys, "unit0", {"op": "fetch"}, 5.0)
         with pytest.raises(UsageError, match="expected op 'start' or 'fetch'"):

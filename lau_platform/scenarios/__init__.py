@@ -7,8 +7,13 @@ them and ``lau-platform run NAME`` runs one. Metrics are documented in ``docs/me
 from __future__ import annotations
 
 import importlib
+import json
+import math
+import sys
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from lau_platform.errors import UsageError
@@ -74,6 +79,30 @@ def progress_bar(ctx: RunContext, total: int, desc: str) -> Any:
                 mininterval=0.5)
 
 
+def run_system(ctx: RunContext, name: str, system: Any, plant: Any, n_ticks: int,
+               record: Record, *, tuning: str, setup: Any = None,
+               schedule: dict[int, Any] | None = None) -> Any:
+    """Run a scenario's system in the lockstep loop (:mod:`lau_platform.runtime`), in this
+    process or, with the ``transport`` option ``zenoh``, with every agent and the coordinator
+    in its own process (options ``spawn_agents``, ``zenoh_listen`` / ``zenoh_connect``,
+    ``realtime``, ``stop``). Returns the :class:`~lau_platform.runtime.RunResult`."""
+    from lau_platform.runtime import InProcessLink, run
+
+    opts = ctx.options
+    if opts.get("transport") == "zenoh":
+        from lau_platform.transport.zenoh_link import zenoh_link
+
+        stop = opts.get("stop")
+        with zenoh_link(system, tuning=tuning, spawn=opts.get("spawn_agents", True),
+                        listen=opts.get("zenoh_listen"), connect=opts.get("zenoh_connect"),
+                        stop=stop) as link:
+            return run(system, plant, link, n_ticks, record, setup=setup, schedule=schedule,
+                       realtime=bool(opts.get("realtime")), stop=stop)
+    with progress_bar(ctx, n_ticks, name) as bar:
+        return run(system, plant, InProcessLink(system, tuning), n_ticks, record, setup=setup,
+                   schedule=schedule, progress=lambda k: bar.update(k - bar.n))
+
+
 def require_bench(ctx: RunContext, what: str) -> Any:
     """The context's config if it is a single-LAU bench config, else a one-line UsageError."""
     from lau_platform.params import BenchConfig
@@ -105,3 +134,86 @@ def get(name: str) -> ScenarioSpec:
         raise UsageError(
             f"unknown scenario {name!r}; expected one of: " + ", ".join(sorted(_REGISTRY))
         ) from exc
+
+
+#: Longest simulated duration accepted on the command line (a day).
+MAX_DURATION_S = 86400.0
+
+
+def check_duration(duration: float, ts_s: float) -> float:
+    """A finite duration of at least 100 samples and at most a day, or a UsageError."""
+    lo = 100 * ts_s
+    if not (math.isfinite(duration) and lo <= duration <= MAX_DURATION_S):
+        raise UsageError(f"--duration: expected a number of seconds in [{lo:g}, "
+                         f"{MAX_DURATION_S:g}] (at least 100 samples), got {duration}")
+    return duration
+
+
+def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: bool = False,
+                 indent: str = "") -> dict[str, Any]:
+    """Run a scenario, write its record (+ figures), print its metrics; return the summary.
+
+    The summary is ``{"scenario", "config", "seed", "duration_s", "metrics"}`` (+ ``notes``,
+    ``timing``). Wall-clock figures (``record.timing``) go into the summary, never into the
+    record, so the same scenario and seed always give the same record file.
+    """
+    t0 = time.perf_counter()
+    result = spec.run(ctx)
+    wall = time.perf_counter() - t0
+    rec = result.record
+    rec.meta.setdefault("duration_s", ctx.duration_s)
+    rec.meta["metrics"] = {k: v for k, v in result.metrics.items() if k not in rec.timing}
+    rec.meta["notes"] = result.notes
+    paths = rec.save(out / spec.name)
+    summary: dict[str, Any] = {
+        "scenario": spec.name, "config": ctx.config_path, "seed": ctx.seed,
+        "duration_s": ctx.duration_s, "metrics": result.metrics,
+    }
+    if result.notes:
+        summary["notes"] = result.notes
+    # Some scenarios (e.g. an adaptive staircase) simulate more or less than --duration.
+    simulated = float(result.metrics.get("simulated_s", ctx.duration_s))
+    summary["timing"] = {**rec.timing, "wall_s": wall, "simulated_s": simulated}
+    if not quiet:
+        print(f"{indent}scenario {spec.name}: {simulated:g} s simulated in {wall:.1f} s wall "
+              f"({simulated / wall:.2f}x real time)")
+        for k, v in result.metrics.items():
+            print(f"{indent}  {k:<32} {_fmt(v)}")
+        print(f"{indent}record: " + ", ".join(str(p) for p in paths))
+    if plot:
+        from lau_platform.plotting import plot_record
+
+        for p in plot_record(paths[0], out):
+            if not quiet:
+                print(f"{indent}figure: {p}")
+    return summary
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    return str(v)
+
+
+def run_named(name: str, *, config: str | None, seed: int | None, duration: float | None,
+              out: Path, plot: bool = False, quiet: bool = False,
+              summary_json: str | None = None, options: dict[str, Any] | None = None
+              ) -> dict[str, Any]:
+    """``lau-platform run NAME``: load the config (the scenario's own by default), check the
+    duration, run, write record, figures and summary; returns the summary."""
+    from lau_platform.system import load_config, resolve_config_path
+
+    spec = get(name)
+    config_path = resolve_config_path(config or spec.default_config)
+    conf = load_config(config_path, seed)
+    dur = spec.default_duration_s if duration is None else duration
+    check_duration(dur, conf.simulation.ts_s)
+    ctx = RunContext(config=conf, config_path=config_path, seed=conf.meta.seed, duration_s=dur,
+                     progress=not quiet and sys.stderr.isatty(), options=dict(options or {}))
+    summary = run_and_save(spec, ctx, out, plot=plot, quiet=quiet)
+    if summary_json:
+        Path(summary_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary

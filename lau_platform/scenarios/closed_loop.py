@@ -1,7 +1,8 @@
 """Closed-loop single-unit scenarios of issue 3 (thesis Fig. 3.5/3.6 and chapter 5).
 
 ``dca-open-loop`` runs the allocation stage alone (no plant); the others run the agent against
-``sim.plant.LauPlant`` in the lockstep loop of :mod:`lau_platform.runner`. Metrics are
+``sim.plant.LauPlant`` in the lockstep loop of :mod:`lau_platform.runtime` (in this process or
+over Zenoh). Metrics are
 documented in ``docs/metrics.md``; every steady-state figure is computed on the simulator's
 true position against the setpoint over the window given in the notes, and repeated on the
 interferometer reading (``*_ifm``).
@@ -14,7 +15,6 @@ from typing import Any
 
 import numpy as np
 
-from agents.lau_agent import LauAgent
 from lau_platform.design import derive_design
 from lau_platform.disturbance_observer import PneumaticModel
 from lau_platform.errors import UsageError
@@ -25,14 +25,16 @@ from lau_platform.params import BAR_TO_PA, BenchConfig
 from lau_platform.plotting import figure
 from lau_platform.records import Record
 from lau_platform.rng import child_rng
-from lau_platform.runner import run_lockstep
+from lau_platform.runtime import Controls
 from lau_platform.scenarios import (
     RunContext,
     ScenarioResult,
-    progress_bar,
     require_bench,
+    run_system,
     scenario,
 )
+from lau_platform.system import system_of
+from sim.plant import BenchPlant, LauPlant
 
 
 def _tuning(ctx: RunContext) -> str:
@@ -48,15 +50,6 @@ def _record(ctx: RunContext, name: str, tuning: str) -> Record:
     rec = Record(scenario=name, seed=ctx.seed, config=to_dict(ctx.config))
     rec.meta["tuning"] = tuning
     return rec
-
-
-def _make_plant(cfg: BenchConfig, seed: int, x0_mm: float | None) -> Any:
-    try:
-        from sim.plant import LauPlant
-    except ImportError as exc:
-        raise UsageError("closed-loop scenarios need the plant simulator sim.plant.LauPlant "
-                         "(issue 2), which is not available in this build") from exc
-    return LauPlant(cfg, unit="unit0", seed=seed, x0_mm=x0_mm)
 
 
 # ------------------------------------------------------------------------ DCA open loop
@@ -175,24 +168,19 @@ def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
                  ) -> tuple[Record, str, int]:
     cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
     tuning = _tuning(ctx)
-    plant = _make_plant(_plant_config(cfg, x0_mm), ctx.seed, x0_mm)
+    unit = LauPlant(_plant_config(cfg, x0_mm), unit="unit0", seed=ctx.seed, x0_mm=x0_mm)
     if n_ticks is None:
         n_ticks = round(ctx.duration_s / cfg.simulation.ts_s)
     n = max(n_ticks, 10)
     rec = _record(ctx, name, tuning)
     rec.meta["plant_x0_mm"] = x0_mm
-    rec.meta["plant_initial_pressure_bar"] = plant.initial_pressure_bar
-    if ctx.options.get("transport") == "zenoh":
-        # Same loop, agent in its own process (issue 4): lau_platform.transport.distributed.
-        from lau_platform.transport.distributed import run_closed_loop_zenoh
+    rec.meta["plant_initial_pressure_bar"] = unit.initial_pressure_bar
 
-        run_closed_loop_zenoh(ctx, plant, tuning, r_mm, n, rec, schedule)
-        return rec, tuning, n
-    agent = LauAgent(cfg, tuning=tuning)
-    agent.set_setpoint_mm(r_mm)
-    with progress_bar(ctx, n, name) as bar:
-        run_lockstep(plant, agent, n, rec, delay_ticks=cfg.simulation.actuation_delay_ticks,
-                     schedule=schedule, progress=lambda k: bar.update(k - bar.n))
+    def setpoint(c: Controls) -> None:
+        c.units[0].set_setpoint_mm(r_mm)
+
+    run_system(ctx, name, system_of(cfg), BenchPlant(unit), n, rec, tuning=tuning,
+               setup=setpoint, schedule=schedule)
     return rec, tuning, n
 
 
@@ -253,8 +241,8 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     k0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)
     seg = (n - k0) // 3
     k1, k2 = k0 + seg, k0 + 2 * seg
-    schedule = {k1: lambda a: a.set_setpoint_mm(base + 100e-6),
-                k2: lambda a: a.set_setpoint_mm(base + 110e-6)}
+    schedule = {k1: lambda c: c.units[0].set_setpoint_mm(base + 100e-6),
+                k2: lambda c: c.units[0].set_setpoint_mm(base + 110e-6)}
     rec, tuning, n = _closed_loop(ctx, "nm-steps", base, base, schedule, n)
     x = rec["x_true_nm"]
     half = seg // 2

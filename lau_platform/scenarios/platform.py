@@ -1,10 +1,11 @@
-"""In-process platform scenarios (issue 5): lift, tilt, hold, offset payload, unit out.
+"""Platform scenarios: lift, tilt, hold, offset payload, unit out.
 
-Every scenario runs :func:`lau_platform.platform_runner.run_platform` (N agents at 10 kHz in
-platform mode, the coordinator at ``coordinator.rate_hz``) on ``config/npps100_6d.toml`` unless
-``--config`` names another platform TOML. Metrics (docs/metrics.md, ``## platform-*``) are
-computed from the simulator's truth over a steady-state window; QP solve times are wall-clock,
-so they are metrics only, never record signals (records stay deterministic).
+Every scenario runs the lockstep loop of :mod:`lau_platform.runtime` (N agents at 10 kHz in
+platform mode, the coordinator at ``coordinator.rate_hz``; in this process or over Zenoh) on
+``config/npps100_6d.toml`` unless ``--config`` names another platform TOML. Metrics
+(docs/metrics.md, ``## platform-*``) are computed from the simulator's truth over a
+steady-state window; QP solve times are wall-clock, so they are metrics only, never record
+signals (records stay deterministic).
 """
 
 from __future__ import annotations
@@ -16,21 +17,19 @@ import numpy as np
 
 from lau_platform.errors import UsageError
 from lau_platform.platform_params import PlatformConfig
-from lau_platform.platform_runner import (
-    PlatformRunStats,
-    PlatformSystem,
-    build_system,
-    run_platform,
-)
 from lau_platform.plotting import figure
 from lau_platform.records import Record
-from lau_platform.scenarios import RunContext, ScenarioResult, progress_bar, scenario
+from lau_platform.runtime import Controls, RunResult
+from lau_platform.scenarios import RunContext, ScenarioResult, run_system, scenario
+from lau_platform.system import system_of
+from sim.platform_plant import PlatformPlant
 
 DEFAULT_CONFIG = "config/npps100_6d.toml"
 Z_OP_M = 2.5e-3          # operating height of every scenario (issue 5)
 TILT_STEP_RAD = 50e-6    # platform-tilt steps
 FAULT_AT_S = 5.0         # platform-unit-out: coil of unit 0 fails here
 SETTLE_S = 0.5           # floating starts: settling before the steady-state window
+TUNING = "improved"      # every unit's agent runs the improved tuning (docs/platform.md)
 
 
 def _config(ctx: RunContext, *, floating: bool, payload_offset: bool = False) -> PlatformConfig:
@@ -57,24 +56,19 @@ def _record(ctx: RunContext, name: str, cfg: PlatformConfig) -> Record:
 
 
 def _run(ctx: RunContext, name: str, cfg: PlatformConfig, schedule: dict[int, Any]
-         ) -> tuple[Record, PlatformSystem, PlatformRunStats, int]:
+         ) -> tuple[Record, RunResult, int]:
     n = max(round(ctx.duration_s / cfg.simulation.ts_s), 20)
     rec = _record(ctx, name, cfg)
-    if ctx.options.get("transport") == "zenoh":
-        # Same loop, agents and coordinator in their own processes (issue 5).
-        from lau_platform.transport.platform_distributed import run_platform_scenario_zenoh
 
-        dsys, stats = run_platform_scenario_zenoh(ctx, cfg, schedule, rec, n, (Z_OP_M, 0.0, 0.0))
-        return rec, dsys, stats, n  # type: ignore[return-value]
-    system = build_system(cfg)
-    system.coordinator.set_target(z_m=Z_OP_M, rx_rad=0.0, ry_rad=0.0)
-    with progress_bar(ctx, n, name) as bar:
-        stats = run_platform(system, n, rec, schedule=schedule,
-                             progress=lambda k: bar.update(k - bar.n))
-    return rec, system, stats, n
+    def target(c: Controls) -> None:
+        c.coordinator.set_target(z_m=Z_OP_M, rx_rad=0.0, ry_rad=0.0)
+
+    result = run_system(ctx, name, system_of(cfg), PlatformPlant(cfg), n, rec,
+                        tuning=TUNING, setup=target, schedule=schedule)
+    return rec, result, n
 
 
-def platform_metrics(rec: Record, stats: PlatformRunStats, i0: int, i1: int,
+def platform_metrics(rec: Record, result: RunResult, i0: int, i1: int,
                      target: tuple[float, float, float] = (Z_OP_M, 0.0, 0.0)
                      ) -> dict[str, Any]:
     """The issue's platform metrics (docs/metrics.md) over agent ticks [i0, i1)."""
@@ -93,7 +87,7 @@ def platform_metrics(rec: Record, stats: PlatformRunStats, i0: int, i1: int,
     c0 = int(np.searchsorted(ct, i0 * ts - 1e-12))
     c1 = int(np.searchsorted(ct, i1 * ts - 1e-12))
     unalloc_f, unalloc_m = unalloc_f[c0:c1], unalloc_m[c0:c1]
-    qp = np.asarray(stats.qp_solve_s) * 1e6
+    qp = np.asarray(result.qp_solve_s) * 1e6
     # Solve times are wall clock: metrics (summary) yes, record no (records stay reproducible).
     rec.timing["qp_solve_p50_us"] = float(np.percentile(qp, 50)) if qp.size else float("nan")
     rec.timing["qp_solve_p99_us"] = float(np.percentile(qp, 99)) if qp.size else float("nan")
@@ -134,10 +128,10 @@ def _notes(cfg: PlatformConfig, i0: int, n: int, **extra: Any) -> dict[str, Any]
           8.0, default_config=DEFAULT_CONFIG)
 def run_lift(ctx: RunContext) -> ScenarioResult:
     cfg = _config(ctx, floating=False)
-    rec, _, stats, n = _run(ctx, "platform-lift", cfg, {})
+    rec, result, n = _run(ctx, "platform-lift", cfg, {})
     ts = cfg.simulation.ts_s
     i0 = _window(n, ts, ctx.duration_s - min(1.0, 0.2 * ctx.duration_s))
-    m = platform_metrics(rec, stats, i0, n)
+    m = platform_metrics(rec, result, i0, n)
     z = rec["z_true_nm"]
     m["z_final_error_nm"] = float(z[-1] - Z_OP_M * 1e9)
     near = np.nonzero(np.abs(z - Z_OP_M * 1e9) > 1000.0)[0]
@@ -153,15 +147,15 @@ def run_tilt(ctx: RunContext) -> ScenarioResult:
     d = ctx.duration_s
     k_rx, k_ry = round(0.2 * d / ts), round(0.5 * d / ts)
 
-    def rx_step(s: PlatformSystem) -> None:
-        s.coordinator.set_target(rx_rad=TILT_STEP_RAD)
+    def rx_step(c: Controls) -> None:
+        c.coordinator.set_target(rx_rad=TILT_STEP_RAD)
 
-    def ry_step(s: PlatformSystem) -> None:
-        s.coordinator.set_target(ry_rad=TILT_STEP_RAD)
+    def ry_step(c: Controls) -> None:
+        c.coordinator.set_target(ry_rad=TILT_STEP_RAD)
 
-    rec, _, stats, n = _run(ctx, "platform-tilt", cfg, {k_rx: rx_step, k_ry: ry_step})
+    rec, result, n = _run(ctx, "platform-tilt", cfg, {k_rx: rx_step, k_ry: ry_step})
     i0 = _window(n, ts, d - min(1.0, 0.3 * d))
-    m = platform_metrics(rec, stats, i0, n, (Z_OP_M, TILT_STEP_RAD, TILT_STEP_RAD))
+    m = platform_metrics(rec, result, i0, n, (Z_OP_M, TILT_STEP_RAD, TILT_STEP_RAD))
     rx = rec["rx_true_nrad"]
     m["rx_overshoot_nrad"] = float(max(0.0, np.max(rx) - TILT_STEP_RAD * 1e9))
     m["z_during_tilt_p2p_nm"] = float(np.ptp(rec["z_true_nm"][k_rx:]))
@@ -173,9 +167,9 @@ def run_tilt(ctx: RunContext) -> ScenarioResult:
           default_config=DEFAULT_CONFIG)
 def run_hold(ctx: RunContext) -> ScenarioResult:
     cfg = _config(ctx, floating=True)
-    rec, _, stats, n = _run(ctx, "platform-hold", cfg, {})
+    rec, result, n = _run(ctx, "platform-hold", cfg, {})
     i0 = _window(n, cfg.simulation.ts_s, min(SETTLE_S, 0.25 * ctx.duration_s))
-    m = platform_metrics(rec, stats, i0, n)
+    m = platform_metrics(rec, result, i0, n)
     return ScenarioResult(rec, m, _notes(cfg, i0, n, start="floating at 2.5 mm"))
 
 
@@ -183,10 +177,10 @@ def run_hold(ctx: RunContext) -> ScenarioResult:
           "centre", 8.0, default_config=DEFAULT_CONFIG)
 def run_offset_payload(ctx: RunContext) -> ScenarioResult:
     cfg = _config(ctx, floating=False, payload_offset=True)
-    rec, _, stats, n = _run(ctx, "platform-offset-payload", cfg, {})
+    rec, result, n = _run(ctx, "platform-offset-payload", cfg, {})
     ts = cfg.simulation.ts_s
     i0 = _window(n, ts, ctx.duration_s - min(1.0, 0.2 * ctx.duration_s))
-    m = platform_metrics(rec, stats, i0, n)
+    m = platform_metrics(rec, result, i0, n)
     return ScenarioResult(rec, m, _notes(cfg, i0, n, payload_xy_m=[0.03, -0.02],
                                          start="at rest on the O-rings, 0 bar"))
 
@@ -199,12 +193,12 @@ def run_unit_out(ctx: RunContext) -> ScenarioResult:
     t_fault = min(FAULT_AT_S, 0.6 * ctx.duration_s)
     k_fault = round(t_fault / ts)
 
-    def fail(s: PlatformSystem) -> None:
-        s.plant.set_coil_fault(0)
+    def fail(c: Controls) -> None:
+        c.plant.set_coil_fault(0)
 
-    rec, system, stats, n = _run(ctx, "platform-unit-out", cfg, {k_fault: fail})
+    rec, result, n = _run(ctx, "platform-unit-out", cfg, {k_fault: fail})
     i0 = _window(n, ts, min(SETTLE_S, 0.25 * t_fault))
-    m = platform_metrics(rec, stats, i0, k_fault)
+    m = platform_metrics(rec, result, i0, k_fault)
     z_after = rec["z_true_nm"][k_fault:] - Z_OP_M * 1e9
     m["z_after_fault_max_dev_nm"] = float(np.max(np.abs(z_after)))
     c = cfg.contact
@@ -218,7 +212,7 @@ def run_unit_out(ctx: RunContext) -> ScenarioResult:
     out = rec["coord_u0_in_service"] < 0.5
     k_out = int(np.argmax(out)) if np.any(out) else -1
     m["column_removed_after_s"] = float(ct[k_out] - t_fault) if k_out >= 0 else float("nan")
-    m["held_dofs_after_fault"] = list(system.coordinator.held_dof_names())
+    m["held_dofs_after_fault"] = list(result.held_dofs)
     m["rx_after_fault_max_dev_nrad"] = float(np.max(np.abs(rec["rx_true_nrad"][k_fault:])))
     return ScenarioResult(rec, m, _notes(cfg, i0, k_fault, fault_s=t_fault, fault_unit=0,
                                          start="floating at 2.5 mm",

@@ -21,13 +21,16 @@ from __future__ import annotations
 import json
 import math
 import struct
+import sys
+from array import array
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
 from lau_platform.errors import FrameError
-from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.signals import AGENT_SIGNALS, ActuatorCommand, SensorFrame
 
 MAGIC = b"LZ"
 SCHEMA_VERSION = 1
@@ -50,16 +53,10 @@ FLAG_IFM_FAULT = 0x1
 FLAG_COIL_FAULT = 0x2
 _FLAGS = FLAG_IFM_FAULT | FLAG_COIL_FAULT
 
-#: ESTIMATE payload: every internal signal of the agent's last tick, in this order, as
-#: float64 (the names and units of ``agents.lau_agent.SIGNALS``; a test keeps them equal, and a
-#: change of this list needs a new SCHEMA_VERSION).
-ESTIMATE_FIELDS: tuple[str, ...] = (
-    "z_nm", "r_nm", "r0_nm", "x_hat_nm", "v_hat_nm_s", "f_d_hat_n", "df_d_hat_n_s",
-    "innovation_nm", "v_m_s2", "tau_c_n", "f_low_n", "f_high_n", "u_c_pressure_bar",
-    "u_c_current_ma", "u_pressure_bar", "u_current_ma", "cmd_pressure_bar", "cmd_current_ma",
-    "p_model_bar", "freeze", "saturated",
-)
-_ESTIMATE = struct.Struct("<2sBB8sQ" + "d" * len(ESTIMATE_FIELDS))
+#: ESTIMATE payload: every internal signal of the agent's last tick as float64, in the order
+#: of :data:`~lau_platform.signals.AGENT_SIGNALS` (a change of that schema needs a new
+#: SCHEMA_VERSION).
+_ESTIMATE = struct.Struct("<2sBB8sQ" + "d" * len(AGENT_SIGNALS))
 
 #: Zenoh encodings. The binary frames carry their schema in the encoding too, so a generic
 #: Zenoh tool shows what they are; decoding never trusts it and checks the header instead.
@@ -89,20 +86,20 @@ def encode_actuator(unit: str, c: ActuatorCommand) -> bytes:
 
 @dataclass(frozen=True, slots=True)
 class Estimate:
-    """Decoded ESTIMATE frame: tick and the values named by :data:`ESTIMATE_FIELDS`."""
+    """Decoded ESTIMATE frame: tick and the values of :data:`AGENT_SIGNALS`."""
 
     unit: str
     tick: int
     values: tuple[float, ...]
 
     def as_dict(self) -> dict[str, float]:
-        return dict(zip(ESTIMATE_FIELDS, self.values, strict=True))
+        return dict(zip(AGENT_SIGNALS.names, self.values, strict=True))
 
 
 def encode_estimate(unit: str, tick: int, values: tuple[float, ...] | list[float]) -> bytes:
-    """ESTIMATE frame; ``values`` in the order of :data:`ESTIMATE_FIELDS`."""
-    if len(values) != len(ESTIMATE_FIELDS):
-        raise FrameError(f"estimate: expected {len(ESTIMATE_FIELDS)} values, got {len(values)}")
+    """ESTIMATE frame; ``values`` in the order of :data:`AGENT_SIGNALS`."""
+    if len(values) != len(AGENT_SIGNALS):
+        raise FrameError(f"estimate: expected {len(AGENT_SIGNALS)} values, got {len(values)}")
     return _ESTIMATE.pack(MAGIC, SCHEMA_VERSION, KIND_ESTIMATE, _unit_bytes(unit), tick, *values)
 
 
@@ -166,26 +163,37 @@ def decode_force(data: bytes, unit: str) -> tuple[int, float]:
     return tick, f
 
 
-#: LOG frame: header (tick = first tick), uint32 count, then count rows of ESTIMATE_FIELDS.
+#: LOG frame: header (tick = first row), uint32 row count, then the rows (float64 each, of
+#: the logging process's schema: an agent's recorded signals, the coordinator's row).
 _LOG_HEAD = struct.Struct("<2sBB8sQI")
-_ROW_BYTES = 8 * len(ESTIMATE_FIELDS)
-#: Ticks per LOG reply (43 kB): Zenoh's low-latency transport does not fragment, so a message
+#: Largest LOG payload (bytes): Zenoh's low-latency transport does not fragment, so a message
 #: must fit one batch (64 kB); a long run's log travels as many replies.
-LOG_CHUNK_TICKS = 256
+LOG_CHUNK_BYTES = 40000
 
 
-def encode_log(unit: str, first_tick: int, rows: bytes, row_bytes: int = _ROW_BYTES) -> bytes:
-    """LOG frame: ``rows`` = little-endian float64 rows of ``row_bytes`` bytes each (default:
-    one row of :data:`ESTIMATE_FIELDS`, an agent's log; the coordinator's rows are longer)."""
-    if len(rows) % row_bytes:
+def encode_log(unit: str, first_row: int, rows: bytes, row_bytes: int) -> bytes:
+    """LOG frame: ``rows`` = little-endian float64 rows of ``row_bytes`` bytes each."""
+    if row_bytes <= 0 or len(rows) % row_bytes:
         raise FrameError(f"log: expected a multiple of {row_bytes} bytes, got {len(rows)}")
-    return _LOG_HEAD.pack(MAGIC, SCHEMA_VERSION, KIND_LOG, _unit_bytes(unit), first_tick,
+    return _LOG_HEAD.pack(MAGIC, SCHEMA_VERSION, KIND_LOG, _unit_bytes(unit), first_row,
                           len(rows) // row_bytes) + rows
 
 
-def decode_log(data: bytes, unit: str | None = None,
-               row_bytes: int = _ROW_BYTES) -> tuple[int, bytes]:
-    """``(first_tick, rows)`` of a LOG frame; FrameError if it is not a valid one."""
+def log_frames(unit: str, first_row: int, rows: array[float], width: int) -> Iterator[bytes]:
+    """A log of ``width`` floats per row as LOG frames of at most :data:`LOG_CHUNK_BYTES`
+    (at least one frame, empty for an empty log)."""
+    if sys.byteorder != "little":
+        rows = array("d", rows)
+        rows.byteswap()
+    n = len(rows) // width
+    step = max(1, LOG_CHUNK_BYTES // (8 * width))
+    for a in range(0, max(n, 1), step):
+        b = min(n, a + step)
+        yield encode_log(unit, first_row + a, rows[a * width:b * width].tobytes(), 8 * width)
+
+
+def decode_log(data: bytes, unit: str | None, row_bytes: int) -> tuple[int, bytes]:
+    """``(first_row, rows)`` of a LOG frame; FrameError if it is not a valid one."""
     if len(data) < _LOG_HEAD.size:
         raise FrameError(f"log frame: expected at least {_LOG_HEAD.size} bytes, got {len(data)}")
     *_, tick, count = _LOG_HEAD.unpack_from(data)
@@ -262,12 +270,6 @@ def decode_estimate(data: bytes, unit: str | None = None) -> Estimate:
     fields = _ESTIMATE.unpack(data)
     values = tuple(fields[5:])
     return Estimate(got_unit, fields[4], values)
-
-
-def frame_size(kind: int) -> int:
-    """Size in bytes of a frame of ``kind``."""
-    return {KIND_SENSOR: _SENSOR.size, KIND_ACTUATOR: _ACTUATOR.size,
-            KIND_ESTIMATE: _ESTIMATE.size}[kind]
 
 
 # --- JSON messages ----------------------------------------------------------------------------

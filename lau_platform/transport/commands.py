@@ -17,38 +17,16 @@ import tempfile
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
-import zenoh
-
-from lau_platform.errors import FrameError, TransportError, UsageError
+from lau_platform.errors import UsageError
+from lau_platform.system import load_config, system_of
+from lau_platform.transport import codec
 
 log = logging.getLogger("lau_platform.transport")
 
 
 # --- shared helpers ---------------------------------------------------------------------------
-
-def load_config(path: str, seed: int | None = None) -> Any:
-    """Bench config from TOML (validated) or from the JSON written by a parent process."""
-    from lau_platform import cli
-    from lau_platform.config import build
-    from lau_platform.errors import ConfigError
-    from lau_platform.params import BenchConfig
-
-    if path.endswith(".json"):
-        try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as exc:
-            raise ConfigError("<file>", "a readable JSON config", f"{path}: {exc}") from exc
-        schema: Any = BenchConfig
-        if isinstance(data, dict) and "units" in data and "coordinator" in data:
-            from lau_platform.platform_params import PlatformConfig
-
-            schema = PlatformConfig
-        return cli.override_seed(build(schema, data, source=path), seed)
-    return cli.load_bench_config(path, seed)
-
 
 def _setup_logging(level: str) -> None:
     logging.basicConfig(level=getattr(logging, level.upper()), stream=sys.stderr,
@@ -106,37 +84,21 @@ def _client_session(args: argparse.Namespace) -> tuple[Any, Any, Any]:
 # --- agent ------------------------------------------------------------------------------------
 
 def _cmd_agent(args: argparse.Namespace) -> int:
-    from agents.lau_agent import LauAgent
+    from lau_platform.runtime.units import agent_host
     from lau_platform.transport.agent_node import AgentNode
     from lau_platform.transport.keys import Keys, check_chunk
-    from lau_platform.transport.platform_distributed import (
-        coordinator_ratio,
-        is_platform,
-        unit_ids,
-    )
     from lau_platform.transport.session import ZenohSession, endpoints_for
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
     check_chunk("--unit", args.unit)
+    system = system_of(conf)
     tuning = args.tuning or conf.control.default_tuning
-    platform_kw: dict[str, Any] = {}
-    if is_platform(conf):
-        # Platform mode: unit<i> of the platform, force commands from the coordinator.
-        units = unit_ids(conf)
-        if args.unit not in units:
-            raise UsageError(f"--unit: expected one of {', '.join(units)}, got {args.unit!r}")
-        i = units.index(args.unit)
-        agent = LauAgent(conf.unit_bench_config(i), tuning=tuning, unit=args.unit)
-        platform_kw = {"platform_ratio": coordinator_ratio(conf),
-                       "floating_start": conf.units.x0_mm > 0}
-    else:
-        agent = LauAgent(conf, tuning=tuning, unit=args.unit)
+    host = agent_host(system, system.unit_index(args.unit), tuning)
     ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
                        connect=args.zenoh_connect)
     with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
-        node = AgentNode(session, Keys(conf.meta.platform), args.unit, agent, zc=conf.zenoh,
-                         ts_s=conf.simulation.ts_s, **platform_kw)
+        node = AgentNode(session, Keys(system.platform), host, zc=conf.zenoh, ts_s=system.ts_s)
         log.info("agent/%s: up (tuning %s), connecting to %s", args.unit, tuning,
                  ", ".join(ep.connect) or "-")
         try:
@@ -153,35 +115,27 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 # --- coordinator ------------------------------------------------------------------------------
 
 def _cmd_coordinator(args: argparse.Namespace) -> int:
-    from agents.coordinator import Coordinator
+    from lau_platform.runtime.units import coordinator_host
     from lau_platform.transport.coordinator_node import CoordinatorNode
     from lau_platform.transport.keys import Keys
-    from lau_platform.transport.platform_distributed import (
-        coordinator_ratio,
-        is_platform,
-        unit_ids,
-    )
     from lau_platform.transport.session import ZenohSession, endpoints_for
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
-    if not is_platform(conf):
-        raise UsageError(f"coordinator: expected a platform config (with [units] and "
-                         f"[coordinator]), got a single-unit config: {args.config}")
-    coord = Coordinator(conf)
+    system = system_of(conf)
+    host = coordinator_host(system)
     ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
                        connect=args.zenoh_connect)
     with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
-        node = CoordinatorNode(session, Keys(conf.meta.platform), coord, unit_ids(conf),
-                               ratio=coordinator_ratio(conf), zc=conf.zenoh,
-                               ts_s=conf.simulation.ts_s, floating_start=conf.units.x0_mm > 0)
-        log.info("coordinator: up, %d units, every %d ticks", conf.n_units, node.ratio)
+        node = CoordinatorNode(session, Keys(system.platform), host, system.unit_ids,
+                               zc=conf.zenoh, ts_s=system.ts_s)
+        log.info("coordinator: up, %d units, every %d ticks", system.n, system.ratio)
         try:
             node.serve(stop)
         finally:
             node.close()
     c = node.counters
-    print(f"coordinator: {node.coord_ticks} ticks, received {c.received}, rejected "
+    print(f"coordinator: {host.ticks} ticks, received {c.received}, rejected "
           f"{c.rejected}, misses {c.deadline_misses}, moves {node.moves_accepted} accepted / "
           f"{node.moves_refused} refused", file=sys.stderr)
     return 0
@@ -198,73 +152,49 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _sim_scenario(args: argparse.Namespace, stop: threading.Event) -> int:
-    from lau_platform import cli
+    from pathlib import Path
 
-    ns = argparse.Namespace(
-        scenario=args.scenario, config=args.config, seed=args.seed, duration=args.duration,
-        out=args.out, summary_json=args.summary_json, plot=False, quiet=args.quiet,
-        opt_tuning=args.tuning, opt_transport="zenoh", opt_spawn_agents=args.spawn_agents,
-        opt_zenoh_listen=args.zenoh_listen, opt_zenoh_connect=args.zenoh_connect,
-        opt_realtime=args.realtime or None, opt_stop=stop,
-    )
-    if args.config is None:
-        ns.config = None
-    return cli._cmd_run(ns)
+    from lau_platform.scenarios import run_named
 
-
-def _sim_platform_free_run(conf: Any, args: argparse.Namespace, stop: threading.Event) -> int:
-    """The platform simulator as the clock of agents + coordinator started elsewhere (or
-    spawned), running until stopped (or --duration)."""
-    from lau_platform.transport.platform_distributed import (
-        DistributedPlatformSystem,
-        RemoteCoordinator,
-        coordinator_ratio,
-        distributed_platform,
-        run_platform_distributed,
-    )
-    from sim.platform_plant import PlatformPlant
-
-    tuning = args.tuning or conf.control.default_tuning
-    n = round(args.duration / conf.simulation.ts_s) if args.duration else 2**62
-    with distributed_platform(conf, tuning=tuning, spawn=args.spawn_agents,
-                              listen=args.zenoh_listen, connect=args.zenoh_connect,
-                              stop=stop) as sim:
-        print(f"sim: platform {conf.meta.platform!r}, {conf.n_units} units, running on "
-              f"{', '.join(sim_endpoints(conf, args))}", file=sys.stderr, flush=True)
-        system = DistributedPlatformSystem(conf, PlatformPlant(conf), RemoteCoordinator(sim),
-                                           coordinator_ratio(conf))
-        stats = run_platform_distributed(system, sim, n, None, realtime=args.realtime,
-                                         stop=stop)
-    print(json.dumps({"sim": stats}))
+    options = {"tuning": args.tuning, "transport": "zenoh", "spawn_agents": args.spawn_agents,
+               "zenoh_listen": args.zenoh_listen, "zenoh_connect": args.zenoh_connect,
+               "realtime": args.realtime or None, "stop": stop}
+    run_named(args.scenario, config=args.config, seed=args.seed, duration=args.duration,
+              out=Path(args.out), quiet=args.quiet, summary_json=args.summary_json,
+              options={k: v for k, v in options.items() if v is not None})
     return 0
 
 
+def free_run_plant(system: Any) -> Any:
+    """The simulator of a free run: the bench at rest on its O-ring, or the platform as its
+    config starts it."""
+    if system.coordinated:
+        from sim.platform_plant import PlatformPlant
+
+        return PlatformPlant(system.config)
+    from sim.plant import BenchPlant, LauPlant
+
+    return BenchPlant(LauPlant(system.config, unit=system.unit_ids[0],
+                               seed=system.config.meta.seed))
+
+
 def _sim_free_run(args: argparse.Namespace, stop: threading.Event) -> int:
-    from lau_platform.transport.distributed import (
-        RemoteAgent,
-        distributed_sim,
-        run_lockstep_distributed,
-    )
-    from lau_platform.transport.platform_distributed import is_platform
-    from sim.plant import LauPlant
+    """The simulator as the clock of agents (and coordinator) started elsewhere or spawned,
+    running until stopped (or --duration)."""
+    from lau_platform.runtime import run
+    from lau_platform.transport.zenoh_link import zenoh_link
 
     conf = load_config(args.config or "config/thesis_bench.toml", args.seed)
-    if is_platform(conf):
-        return _sim_platform_free_run(conf, args, stop)
+    system = system_of(conf)
     tuning = args.tuning or conf.control.default_tuning
-    unit = "unit0"
-    plant = LauPlant(conf, unit=unit, seed=conf.meta.seed)
-    n = round(args.duration / conf.simulation.ts_s) if args.duration else 2**62
-    with distributed_sim(conf, [unit], tuning=tuning, spawn_agents=args.spawn_agents,
-                         listen=args.zenoh_listen, connect=args.zenoh_connect,
-                         stop=stop) as sim:
-        print(f"sim: running on {', '.join(sim_endpoints(conf, args))}", file=sys.stderr,
-              flush=True)
-        stats = run_lockstep_distributed(
-            plant, sim, RemoteAgent(sim, unit), n, None,
-            delay_ticks=conf.simulation.actuation_delay_ticks, realtime=args.realtime,
-            stop=stop)
-    print(json.dumps({"sim": stats}))
+    n = round(args.duration / system.ts_s) if args.duration else 2**62
+    with zenoh_link(system, tuning=tuning, spawn=args.spawn_agents, listen=args.zenoh_listen,
+                    connect=args.zenoh_connect, stop=stop) as link:
+        print(f"sim: platform {system.platform!r}, {system.n} unit(s), running on "
+              f"{', '.join(sim_endpoints(conf, args))}", file=sys.stderr, flush=True)
+        result = run(system, free_run_plant(system), link, n, realtime=args.realtime,
+                     stop=stop)
+    print(json.dumps({"sim": result.stats}))
     return 0
 
 
@@ -277,58 +207,49 @@ def sim_endpoints(conf: Any, args: argparse.Namespace) -> tuple[str, ...]:
 
 # --- launch -----------------------------------------------------------------------------------
 
+def _launch_sim_argv(args: argparse.Namespace, hub: Any, tuning: str) -> list[str]:
+    from lau_platform.transport.processes import cli_command
+
+    argv = cli_command("sim", *_launch_common(args), "--tuning", tuning, "--no-spawn-agents")
+    for ep in hub.listen:
+        argv += ["--zenoh-listen", ep]
+    for ep in hub.connect:
+        argv += ["--zenoh-connect", ep]
+    if args.scenario:
+        argv += ["--scenario", args.scenario, "--out", args.out]
+    if args.duration is not None:
+        argv += ["--duration", str(args.duration)]
+    if args.realtime:
+        argv += ["--realtime"]
+    return argv
+
+
+def _launch_common(args: argparse.Namespace) -> list[str]:
+    out = ["--config", args.config, "--log-level", args.log_level]
+    return out + (["--seed", str(args.seed)] if args.seed is not None else [])
+
+
 def _cmd_launch(args: argparse.Namespace) -> int:
-    from lau_platform.transport.distributed import Children, agent_argv, cli_command
-    from lau_platform.transport.platform_distributed import (
-        coordinator_argv,
-        direct_links,
-        is_platform,
-        unit_ids,
-    )
+    from lau_platform.transport.processes import Children
     from lau_platform.transport.session import endpoints_for
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
+    system = system_of(conf)
     tuning = args.tuning or conf.control.default_tuning
     hub = endpoints_for(conf.zenoh, hub=True, listen=args.zenoh_listen,
                         connect=args.zenoh_connect)
-    common = ["--config", args.config, "--log-level", args.log_level]
-    if args.seed is not None:
-        common += ["--seed", str(args.seed)]
-    sim_argv = cli_command("sim", *common, "--tuning", tuning, "--no-spawn-agents")
-    for ep in hub.listen:
-        sim_argv += ["--zenoh-listen", ep]
-    for ep in hub.connect:
-        sim_argv += ["--zenoh-connect", ep]
-    if args.scenario:
-        sim_argv += ["--scenario", args.scenario, "--out", args.out]
-    if args.duration is not None:
-        sim_argv += ["--duration", str(args.duration)]
-    if args.realtime:
-        sim_argv += ["--realtime"]
+    extra = _launch_common(args)[2:]   # log level and seed; each child names its own config
     children = Children()
     t0 = time.monotonic()
-    platform = is_platform(conf)
-    with stop_on_signals() as stop, tempfile.TemporaryDirectory(prefix="lau-launch-") as socket_dir:
+    with stop_on_signals() as stop, tempfile.TemporaryDirectory(prefix="lau-launch-") as sock:
         try:
-            children.start("sim", sim_argv)
-            units = unit_ids(conf) if platform else ["unit0"]
-            extra = ["--log-level", args.log_level]
-            if args.seed is not None:
-                extra += ["--seed", str(args.seed)]
-            agent_extra, coord_extra = (direct_links(socket_dir, units) if platform
-                                        else ({u: [] for u in units}, []))
-            for u in units:
-                children.start(f"agent/{u}",
-                               agent_argv(args.config, u, tuning, hub, extra + agent_extra[u]))
-            if platform:
-                children.start("coordinator",
-                               coordinator_argv(args.config, hub, extra + coord_extra))
-            print(f"launch: platform {conf.meta.platform!r}: simulator + "
-                  f"{len(units)} agent(s){' + coordinator' if platform else ''}; Zenoh "
-                  f"endpoint: {', '.join(hub.listen)} "
-                  f"(clients: --zenoh-connect {hub.listen[0] if hub.listen else '?'})",
-                  flush=True)
+            children.start("sim", _launch_sim_argv(args, hub, tuning))
+            children.start_controllers(system, args.config, tuning, hub, sock, extra)
+            print(f"launch: platform {system.platform!r}: simulator + {system.n} agent(s)"
+                  f"{' + coordinator' if system.coordinated else ''}; Zenoh endpoint: "
+                  f"{', '.join(hub.listen)} (clients: --zenoh-connect "
+                  f"{hub.listen[0] if hub.listen else '?'})", flush=True)
             reason = _supervise(children, stop)
         finally:
             codes = children.stop()
@@ -336,9 +257,7 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     crashed = {n: c for n, c in codes.items() if c not in (0, None)}
     print(f"launch: {reason} after {wall:.1f} s; exit codes: "
           + ", ".join(f"{n}={c}" for n, c in codes.items()), flush=True)
-    if crashed and reason.startswith("crash"):
-        return 1
-    return 0 if not crashed else 1
+    return 1 if crashed else 0
 
 
 def _supervise(children: Any, stop: threading.Event) -> str:
@@ -357,23 +276,9 @@ def _supervise(children: Any, stop: threading.Event) -> str:
 
 # --- telemetry --------------------------------------------------------------------------------
 
-def query_telemetry(session: Any, selector: str, timeout_s: float) -> list[dict[str, Any]]:
-    """All telemetry replies to ``selector`` (JSON objects; malformed replies are skipped)."""
-    from lau_platform.transport import codec
-
-    out = []
-    for reply in session.get(selector, timeout=timeout_s, target=zenoh.QueryTarget.ALL,
-                             consolidation=zenoh.ConsolidationMode.NONE):
-        if reply.ok is None:
-            continue
-        try:
-            out.append(codec.decode_json_object(reply.ok.payload.to_bytes(), "telemetry"))
-        except FrameError as exc:
-            log.warning("telemetry: skipped a reply: %s", exc)
-    return sorted(out, key=lambda t: (str(t.get("role")), str(t.get("id"))))
-
-
 def _cmd_telemetry(args: argparse.Namespace) -> int:
+    from lau_platform.transport.requests import query_telemetry
+
     _setup_logging(args.log_level)
     _conf, keys, session = _client_session(args)
     try:
@@ -407,7 +312,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
 
 def _cmd_move(args: argparse.Namespace) -> int:
     from lau_platform.transport.keys import check_chunk
-    from lau_platform.transport.sim_node import send_setpoint
+    from lau_platform.transport.requests import parse_move_request, send_move, send_setpoint
 
     _setup_logging(args.log_level)
     pose = {k: v for k, v in (("z", args.z), ("rx", args.rx), ("ry", args.ry)) if v is not None}
@@ -417,10 +322,8 @@ def _cmd_move(args: argparse.Namespace) -> int:
     if not pose and not (args.unit and args.to):
         raise UsageError("move: expected --unit ID --to LENGTH or one of --z/--rx/--ry")
     if pose:
-        from lau_platform.transport.coordinator_node import parse_move_request, send_move
-
         # Checked here too, so a malformed value never leaves the client...
-        parse_move_request(codec_json(pose))
+        parse_move_request(codec.encode_json(pose))
         _conf, keys, session = _client_session(args)
         try:
             # ... and by the coordinator (travel, tilt limit, unit heights): its reply says
@@ -440,12 +343,6 @@ def _cmd_move(args: argparse.Namespace) -> int:
         session.close()
     print(json.dumps(reply))
     return 0
-
-
-def codec_json(obj: dict[str, Any]) -> bytes:
-    from lau_platform.transport import codec
-
-    return codec.encode_json(obj)
 
 
 def add_parser(sub: Any) -> None:
@@ -511,4 +408,4 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_move)
 
 
-__all__ = ["TransportError", "UsageError", "add_parser", "load_config", "query_telemetry"]
+__all__ = ["add_parser"]

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 from lau_platform.errors import UsageError
 
 ROOT = "lau"
+#: Process id of the (one) coordinator of a platform.
+COORDINATOR_ID = "coord"
 #: Roles of processes; part of the telemetry/liveliness keys.
 ROLES = ("sim", "agent", "coordinator", "client", "runner", "launcher")
 _CHUNK_RE = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")

@@ -21,7 +21,7 @@ import zenoh
 from lau_platform.errors import FrameError, TransportError, UsageError
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
-from lau_platform.transport.keys import Keys
+from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import Node, direct_callback, log
 from lau_platform.transport.session import congestion_of, priority_of
 
@@ -30,7 +30,7 @@ class SimNode(Node):
     """Zenoh front end of the simulator (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, units: list[str] | tuple[str, ...],
-                 *, zc: Any, ts_s: float, platform: bool = False) -> None:
+                 *, zc: Any, ts_s: float, coordinated: bool = False) -> None:
         super().__init__(session, keys, "sim", "sim", ts_s=ts_s)
         self.units = tuple(units)
         self.zc = zc
@@ -63,10 +63,10 @@ class SimNode(Node):
             u: session.declare_querier(keys.setpoint(u), target=zenoh.QueryTarget.ALL)
             for u in self.units}
         # Platform: the coordinator reads the POSE stream and answers move requests.
-        self.platform = platform
+        self.coordinated = coordinated
         self._pose_pub: Any = None
         self._move_querier: Any = None
-        if platform:
+        if coordinated:
             self._pose_pub = session.declare_publisher(keys.pose, encoding=codec.ENCODING_FRAME,
                                                        **qos)
             self._matching.append(self._pose_pub.declare_matching_listener(
@@ -102,7 +102,7 @@ class SimNode(Node):
         """
         deadline = time.monotonic() + timeout_s
         peers = [f"agent/{u}" for u in self.units]
-        if self.platform:
+        if self.coordinated:
             peers.append("coordinator/coord")
         missing = self.wait_peers(peers, timeout_s, stop)
         with self._match:
@@ -111,7 +111,7 @@ class SimNode(Node):
                 unmatched = [u for u, p in self._pubs.items()
                              if not p.matching_status.matching
                              or not self._setpoint_queriers[u].matching_status.matching]
-                if self.platform and not (self._pose_pub.matching_status.matching
+                if self.coordinated and not (self._pose_pub.matching_status.matching
                                           and self._move_querier.matching_status.matching):
                     unmatched.append("coordinator")
                 left = deadline - time.monotonic()
@@ -205,20 +205,6 @@ class SimNode(Node):
             self.state = "degraded"
         return out
 
-    def drain(self, k: int) -> None:
-        """Book whatever is queued (e.g. late frames) without waiting."""
-        while True:
-            try:
-                kind, unit, data = self._inbox.get_nowait()
-            except queue.Empty:
-                return
-            self._book(kind, unit, data, k)
-
-    # --- setpoints --------------------------------------------------------------------------
-    def request_setpoint(self, unit: str, r_mm: float, timeout_s: float = 5.0) -> dict[str, Any]:
-        """Send a setpoint to ``unit``'s agent and wait for its reply; UsageError if refused."""
-        return send_setpoint(self.session, self.keys, unit, {"r_mm": r_mm}, timeout_s)
-
     # --- signal logs (records) ---------------------------------------------------------------
     def start_signal_logs(self, timeout_s: float = 5.0) -> None:
         """Ask every agent to log its signals from its next tick on (before the clock starts)."""
@@ -227,40 +213,35 @@ class SimNode(Node):
 
     def start_coordinator_log(self, timeout_s: float = 5.0) -> None:
         """Ask the coordinator to log its rows from its next tick on."""
-        _log_request(self.session, self.keys, "coord", {"op": "start"}, timeout_s,
+        _log_request(self.session, self.keys, COORDINATOR_ID, {"op": "start"}, timeout_s,
                      role="coordinator")
 
-    def fetch_coordinator_log(self, n_rows: int, row_floats: int,
-                              timeout_s: float = 30.0) -> np.ndarray | None:
-        """The coordinator's rows 0..n_rows-1 as an (n_rows, row_floats) array, or None."""
-        return self.fetch_signal_log("coord", n_rows, timeout_s, role="coordinator",
-                                     nf=row_floats, rows=n_rows)
-
-    def fetch_signal_log(self, unit: str, n_ticks: int, timeout_s: float = 30.0, *,
-                         role: str = "agent", nf: int | None = None,
-                         rows: int | None = None) -> np.ndarray | None:
-        """The agent's signals of ticks 0..n_ticks-1 as an (n_ticks, 21) float64 array, or
-        None (logged) if the agent did not deliver a complete log."""
+    def fetch_signal_log(self, ident: str, n_rows: int, width: int, timeout_s: float = 30.0,
+                         *, role: str = "agent") -> np.ndarray | None:
+        """Rows 0..n_rows-1 of process ``role/ident``'s signal log (``width`` floats each) as
+        an array, or None (logged) if it did not deliver them all. Agents number their rows
+        by tick; the coordinator from the start of its log, and its reply waits for
+        ``n_rows`` rows."""
         try:
-            req: dict[str, Any] = {"op": "fetch"} if rows is None else {"op": "fetch",
-                                                                        "rows": rows}
-            replies = _log_request(self.session, self.keys, unit, req, timeout_s, role=role)
-            nf = len(codec.ESTIMATE_FIELDS) if nf is None else nf
-            out = np.full((n_ticks, nf), np.nan)
-            covered = np.zeros(n_ticks, dtype=bool)
+            req: dict[str, Any] = {"op": "fetch"}
+            if role == "coordinator":
+                req["rows"] = n_rows
+            replies = _log_request(self.session, self.keys, ident, req, timeout_s, role=role)
+            out = np.full((n_rows, width), np.nan)
+            covered = np.zeros(n_rows, dtype=bool)
             for data in replies:
-                first, rows = codec.decode_log(data, unit, 8 * nf)
-                arr = np.frombuffer(rows, dtype="<f8").reshape(-1, nf)
-                lo, hi = max(first, 0), min(first + len(arr), n_ticks)
+                first, rows = codec.decode_log(data, ident, 8 * width)
+                arr = np.frombuffer(rows, dtype="<f8").reshape(-1, width)
+                lo, hi = max(first, 0), min(first + len(arr), n_rows)
                 if hi > lo:
                     out[lo:hi] = arr[lo - first:hi - first]
                     covered[lo:hi] = True
             if not covered.all():
-                raise TransportError(f"unit {unit}: signal log covers "
-                                     f"{int(covered.sum())} of {n_ticks} ticks")
+                raise TransportError(f"{role}/{ident}: signal log covers "
+                                     f"{int(covered.sum())} of {n_rows} rows")
             return out
         except (TransportError, UsageError, FrameError) as exc:
-            log.warning("sim: no complete signal log from %s: %s", unit, exc)
+            log.warning("sim: no complete signal log from %s/%s: %s", role, ident, exc)
             return None
 
     def close(self) -> None:
@@ -292,23 +273,3 @@ def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[st
         raise TransportError(f"{role}/{unit}: no answer on "
                              f"{keys.signal_log(role, unit)} within {timeout_s:g} s")
     return out
-
-
-def send_setpoint(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any] | bytes,
-                  timeout_s: float) -> dict[str, Any]:
-    """Query ``unit``'s setpoint key; returns the JSON reply, raises UsageError on refusal and
-    TransportError if no agent answered."""
-    payload = request if isinstance(request, bytes) else codec.encode_json(request)
-    replies = session.get(keys.setpoint(unit), payload=payload, encoding=codec.ENCODING_JSON,
-                          timeout=timeout_s, target=zenoh.QueryTarget.ALL)
-    for reply in replies:
-        if reply.ok is not None:
-            return codec.decode_json_object(reply.ok.payload.to_bytes(), "setpoint reply")
-        err = reply.err
-        try:
-            msg = codec.decode_json_object(err.payload.to_bytes(), "setpoint error").get("error")
-        except FrameError:
-            msg = err.payload.to_bytes().decode(errors="replace")
-        raise UsageError(f"unit {unit}: setpoint refused: {msg}")
-    raise TransportError(f"unit {unit}: no agent answered on {keys.setpoint(unit)} within "
-                         f"{timeout_s:g} s")

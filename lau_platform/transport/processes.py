@@ -1,0 +1,117 @@
+"""Child processes of a distributed system: their command lines, start-up and shutdown.
+
+The simulator (or ``launch``) starts one agent per unit and, on a platform, the coordinator,
+each as ``python -m lau_platform.cli <program>`` with this source tree on ``PYTHONPATH``.
+Agents connect to the simulator's endpoints (the hub). On a platform each agent also listens on
+its own unix socket and the coordinator connects to all of them (:func:`direct_links`):
+peers do not route for each other, so the coordinator needs a direct link to every agent, and
+explicit links make the topology deterministic (learning locators by gossip could arrive too
+late under load and fail a start-up).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from lau_platform.system import System
+from lau_platform.transport.session import Endpoints
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def child_env() -> dict[str, str]:
+    """Environment for child programs: this source tree first on PYTHONPATH."""
+    env = dict(os.environ)
+    old = env.get("PYTHONPATH")
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + old if old else "")
+    return env
+
+
+def cli_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "lau_platform.cli", *args]
+
+
+def connectable(ep: str) -> str:
+    """An endpoint a client can connect to for a listen endpoint (0.0.0.0 -> loopback)."""
+    return ep.replace("tcp/0.0.0.0:", "tcp/127.0.0.1:").replace("tcp/[::]:", "tcp/[::1]:")
+
+
+def _connect_args(hub: Endpoints) -> list[str]:
+    return [arg for ep in hub.listen for arg in ("--zenoh-connect", connectable(ep))]
+
+
+def agent_argv(config_path: str | Path, unit: str, tuning: str, hub: Endpoints,
+               extra: Sequence[str] = ()) -> list[str]:
+    """Command line of an agent child that connects to the simulator's endpoints."""
+    return [*cli_command("agent", "--config", str(config_path), "--unit", unit, "--tuning",
+                         tuning), *_connect_args(hub), *extra]
+
+
+def coordinator_argv(config_path: str | Path, hub: Endpoints,
+                     extra: Sequence[str] = ()) -> list[str]:
+    """Command line of a coordinator child that connects to the simulator's endpoints."""
+    return [*cli_command("coordinator", "--config", str(config_path)), *_connect_args(hub),
+            *extra]
+
+
+def direct_links(socket_dir: str, units: Sequence[str]) -> tuple[dict[str, list[str]], list[str]]:
+    """Explicit agent <-> coordinator links (module doc): extra agent argv per unit, extra
+    coordinator argv."""
+    eps = {u: f"unixsock-stream/{socket_dir}/agent-{u}.sock" for u in units}
+    return ({u: ["--zenoh-listen", ep] for u, ep in eps.items()},
+            [arg for ep in eps.values() for arg in ("--zenoh-connect", ep)])
+
+
+class Children:
+    """Child processes of a run: started together, stopped together, none left behind."""
+
+    def __init__(self) -> None:
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self, name: str, argv: Sequence[str], **kw: Any) -> subprocess.Popen[bytes]:
+        # Own process group: a Ctrl-C in the terminal reaches us, and we forward it in order.
+        proc = subprocess.Popen(list(argv), env=child_env(), start_new_session=True, **kw)
+        self.procs[name] = proc
+        return proc
+
+    def start_controllers(self, system: System, config_path: str | Path, tuning: str,
+                          hub: Endpoints, socket_dir: str, extra: Sequence[str] = ()) -> None:
+        """One agent per unit and, on a platform, the coordinator (module doc)."""
+        units = system.unit_ids
+        agent_extra, coord_extra = (direct_links(socket_dir, units) if system.coordinated
+                                    else ({u: [] for u in units}, []))
+        for u in units:
+            self.start(f"agent/{u}", agent_argv(config_path, u, tuning, hub,
+                                                [*extra, *agent_extra[u]]))
+        if system.coordinated:
+            self.start("coordinator", coordinator_argv(config_path, hub,
+                                                       [*extra, *coord_extra]))
+
+    def crashed(self) -> dict[str, int]:
+        """Children that exited on their own with a non-zero code: name -> exit code."""
+        return {n: p.returncode for n, p in self.procs.items()
+                if p.poll() is not None and p.returncode != 0}
+
+    def stop(self, timeout_s: float = 5.0) -> dict[str, int]:
+        """SIGTERM every running child, wait, SIGKILL stragglers; returns exit codes."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    p.send_signal(signal.SIGTERM)
+        end = time.monotonic() + timeout_s
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        return {n: p.returncode for n, p in self.procs.items()}
