@@ -54,7 +54,7 @@ def derive_design(cfg: BenchConfig, tuning: str) -> ControlDesign:
         tuning_name=tuning, tuning=tc,
         profile=design_profile(tc.profile, ts),
         ekf=design_ekf(tc.ekf, cfg.plant, ts),
-        lqr=design_lqr(tc.lqr, cfg.plant, ts),
+        lqr=design_lqr(tc.lqr, cfg.plant.c_damp_n_s_m / cfg.plant.mass_kg, ts),  # a = C/m
         pi_lead=design_pi_lead(tc.pi_lead, cfg.plant, ts),
         split=design_split(tc.allocation.lpf_order, tc.allocation.lpf_cutoff_hz, ts,
                            tc.allocation.coil_desaturation_rad_s),

@@ -1,53 +1,79 @@
 """LQR with integrator of Fig. 4.1 (one of the two linear controllers), eqs. (4.69)-(4.75).
 
 Model (4.69): ``z = [position, speed, integral of (r0 - position)]`` of the linearised system
-(4.67), ``z' = [[0, 1, 0], [0, -C/m, 0], [-1, 0, 0]] z + [0, 1, 0]^T v``, scaled to nm by
-``T = 1e9 I`` (4.70) (``A_bar = T A T^-1, B_bar = T B``), ZOH-discretised at Ts and solved with
-scipy's discrete Riccati equation for Q (4.71), R (4.72). The control law (4.75) is
-``v = -K z``; here z1 is taken relative to r0 (the integrator alone would otherwise have to
-carry K1 r0 at every operating point; both forms share K and the steady state).
+(4.67), ``z' = [[0, 1, 0], [0, -a, 0], [-1, 0, 0]] z + [0, 1, 0]^T v`` with the damping
+``a = C/m`` of the degree of freedom, scaled by ``T = scale I`` (4.70) (``A_bar = T A T^-1,
+B_bar = T B``; ``scale = 1e9``: m -> nm for a unit, rad -> nrad for a platform tilt),
+ZOH-discretised at Ts and solved with scipy's discrete Riccati equation for Q (4.71), R (4.72).
+The control law (4.75) is ``v = -K z`` on the scaled states; here z1 is taken relative to r0
+(the integrator alone would otherwise have to carry K1 r0 at every operating point; both forms
+share K and the steady state). The same design serves the unit's agent (one DoF, ``a = C/m``
+of the mover) and the platform coordinator (z, rx, ry, ``a`` from the platform's damping).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import scipy.linalg
 from scipy import signal
 
 from lau_platform.errors import DesignError
-from lau_platform.params import LqrConfig, PlantConfig
+
+#: State scaling of (4.70): T = LQR_SCALE I, m -> nm (rad -> nrad).
+LQR_SCALE = 1e9
+
+
+class LqrWeights(Protocol):
+    """The weights of (4.71)-(4.72) on the scaled states: Q = diag(q_pos, q_vel, q_int), R = r."""
+
+    @property
+    def q_pos(self) -> float: ...
+
+    @property
+    def q_vel(self) -> float: ...
+
+    @property
+    def q_int(self) -> float: ...
+
+    @property
+    def r(self) -> float: ...
 
 
 @dataclass(frozen=True)
 class LqrDesign:
     """Derived gains and closed-loop eigenvalues of (4.73)-(4.74)."""
 
-    k: tuple[float, float, float]          # K_LQR (4.73), v [m/s^2] per nm, nm/s, nm s
+    k: tuple[float, float, float]          # K_LQR (4.73), v per scaled position, speed, integral
     eig_z: tuple[complex, ...]             # closed-loop eigenvalues, z-plane
     eig_s: tuple[complex, ...]             # ... mapped to the s-plane, ln(z)/Ts (4.74)
     ad: np.ndarray
     bd: np.ndarray
 
 
-def design_lqr(q: LqrConfig, plant: PlantConfig, ts_s: float) -> LqrDesign:
-    """Solve the DARE of (4.69)-(4.72); raises :class:`DesignError` if it has no solution."""
-    c_m = plant.c_damp_n_s_m / plant.mass_kg
-    a = np.array([[0.0, 1.0, 0.0], [0.0, -c_m, 0.0], [-1.0, 0.0, 0.0]])
+def design_lqr(w: LqrWeights, a_damp: float, ts_s: float, scale: float = LQR_SCALE
+               ) -> LqrDesign:
+    """Solve the DARE of (4.69)-(4.72) for damping ``a_damp`` (1/s) and state scaling ``scale``.
+
+    Raises :class:`DesignError` if the Riccati equation has no stabilising solution.
+    """
+    a = np.array([[0.0, 1.0, 0.0], [0.0, -a_damp, 0.0], [-1.0, 0.0, 0.0]])
     b = np.array([[0.0], [1.0], [0.0]])
-    t = 1e9 * np.eye(3)                                     # (4.70)
+    t = scale * np.eye(3)                                   # (4.70)
     a_bar = t @ a @ np.linalg.inv(t)
     b_bar = t @ b
     ad, bd, *_ = signal.cont2discrete((a_bar, b_bar, np.eye(3), np.zeros((3, 1))), ts_s,
                                       method="zoh")
-    qm = np.diag([q.q_pos, q.q_vel, q.q_int])
-    rm = np.array([[q.r]])
+    qm = np.diag([w.q_pos, w.q_vel, w.q_int])
+    rm = np.array([[w.r]])
     try:
         p = scipy.linalg.solve_discrete_are(ad, bd, qm, rm)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"LQR: the discrete Riccati equation has no stabilising solution for "
-                          f"Q=diag({q.q_pos}, {q.q_vel}, {q.q_int}), R={q.r}: {exc}") from exc
+                          f"a={a_damp} 1/s, Ts={ts_s} s, Q=diag({w.q_pos}, {w.q_vel}, "
+                          f"{w.q_int}), R={w.r}: {exc}") from exc
     k = np.linalg.solve(rm + bd.T @ p @ bd, bd.T @ p @ ad)
     eig_z = np.linalg.eigvals(ad - bd @ k)
     if not np.all(np.abs(eig_z) < 1.0):
