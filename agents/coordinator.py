@@ -1,21 +1,24 @@
-"""Platform coordinator (issue 5): pose control of z, rx, ry and allocation to the N units.
+"""Platform coordinator: pose control of z, rx, ry and allocation to the N units.
 
 Pure logic, no transport: one :meth:`Coordinator.tick` takes the platform pose (triple-beam
 interferometer) and one :class:`UnitReport` per unit, and returns the force command of every
-unit. Per tick, in this order:
+unit. It is built from the blocks the unit's agent uses (the setpoint profile, the LQR design)
+on the nominal platform model of :mod:`lau_platform.platform_model`. Per tick, in this order:
 
 1. Faults: a unit reporting an actuator fault (or configured out) leaves service *now*: its
    column is removed from B, its force is frozen at its last command (the agent holds its
    pressure; the coil is gone), and the QP redistributes in this same tick. With three units
    the DoFs that can still be held are chosen by priority z, rx, ry
    (:func:`~lau_platform.allocation.effectiveness.holdable_dofs`); the others get zero weight.
-2. Setpoint profile per DoF (4.1-4.4): rate limit, then the first-order filter with pole
-   e^(-w_c Ts). The rate limits share the unit speed budget: ``v_z = s_z v``,
-   ``v_rx = s_rx v / max|y_i|``, ``v_ry = s_ry v / max|x_i|`` with ``s_z + s_rx + s_ry <= 1``,
-   so ``|z_i'| <= v_z + |y_i| v_rx + |x_i| v_ry <= v`` for every unit (the filter has a
-   positive impulse response and cannot raise the rate).
-3. LQR with integrator per DoF (4.69-4.75) on ``q'' = -a_k q' + v_k``, states scaled to nm /
-   nrad, plus the reference's speed and acceleration as feedforward.
+2. Setpoint profile per DoF (4.1-4.4, :class:`~lau_platform.setpoint_profile.SetpointProfile`
+   in m or rad): rate limit, then the first-order filter with pole e^(-w_c Ts); its output
+   lags the rate limiter by one tick. The rate limits share the unit speed budget:
+   ``v_z = s_z v``, ``v_rx = s_rx v / max|y_i|``, ``v_ry = s_ry v / max|x_i|`` with
+   ``s_z + s_rx + s_ry <= 1``, so ``|z_i'| <= v_z + |y_i| v_rx + |x_i| v_ry <= v`` for every
+   unit (the filter has a positive impulse response and cannot raise the rate).
+3. LQR with integrator per DoF (4.69-4.75, :func:`~lau_platform.lqr.design_lqr`) on
+   ``q'' = -a_k q' + v_k``, states scaled to nm / nrad, plus the profile's speed and
+   acceleration as feedforward.
 4. Feedback linearisation of the rigid body (4.64-4.68 for the platform):
    ``tau_c = -G_p + M_q v + (D - M_q diag(a)) q' - B F_d``: gravity of plate and payload
    (``G_p``; each agent compensates its own mover's weight and magnetic force); the inertia
@@ -26,9 +29,6 @@ unit. Per tick, in this order:
    limits from the actuator ranges at the current positions and a rate limit per tick.
 6. Anti-windup: a DoF's integrator does not integrate while the last allocation left a part
    of its wrench unallocated (above ``antiwindup_tol``) or while the DoF is not held.
-
-LQR design: a thin scipy DARE design (:func:`design_lqr_integrator`), reproducing the thesis'
-(4.73); to be replaced by the control branch's design function when it lands.
 """
 
 from __future__ import annotations
@@ -38,9 +38,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg, signal
 
-from lau_platform.allocation import AllocationResult, AllocationWeights
+from lau_platform.allocation import AllocationResult, AllocationWeights, Allocator
 from lau_platform.allocation.effectiveness import (
     DOF_NAMES,
     ActuatorRange,
@@ -49,40 +48,15 @@ from lau_platform.allocation.effectiveness import (
 )
 from lau_platform.allocation.pseudo_inverse import PseudoInverseAllocator
 from lau_platform.allocation.qp import QpAllocator
-from lau_platform.errors import DesignError, UsageError
-from lau_platform.platform_params import DofLqrConfig, PlatformConfig
+from lau_platform.errors import UsageError
+from lau_platform.lqr import LQR_SCALE, design_lqr
+from lau_platform.platform_model import platform_body
+from lau_platform.platform_params import PlatformConfig
+from lau_platform.setpoint_profile import ProfileDesign, SetpointProfile, profile_from_rate
 
-#: State scaling of the LQR design (4.70): m -> nm, rad -> nrad.
-LQR_SCALE = 1e9
 #: Time constant (s) of the null-space hand-over after a bumpless start (N > 3): slow against
 #: the 3 Hz frequency split, so the pressures, not the coils, take it.
 NULL_HANDOVER_S = 1.0
-
-
-def design_lqr_integrator(a_damp: float, ts_s: float, w: DofLqrConfig,
-                          scale: float = LQR_SCALE) -> tuple[np.ndarray, np.ndarray]:
-    """LQR gain K (1 x 3) and continuous closed-loop eigenvalues, thesis (4.69)-(4.75).
-
-    Model ``z' = [[0, 1, 0], [0, -a, 0], [-1, 0, 0]] z + [0, 1, 0]^T v`` with
-    ``z = [position, speed, integral(r0 - position)]``, scaled by ``scale`` (4.70), ZOH at
-    ``ts_s``, discrete Riccati (scipy). The law is ``v = -K (scale * z)``.
-    """
-    a = np.array([[0.0, 1.0, 0.0], [0.0, -a_damp, 0.0], [-1.0, 0.0, 0.0]])
-    b = np.array([[0.0], [1.0], [0.0]]) * scale  # the scaled model: T B, T = scale * I
-    ad, bd, *_ = signal.cont2discrete((a, b, np.eye(3), np.zeros((3, 1))), ts_s, method="zoh")
-    q = np.diag([w.q_pos, w.q_vel, w.q_int])
-    r = np.array([[w.r]])
-    try:
-        p = linalg.solve_discrete_are(ad, bd, q, r)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise DesignError(f"LQR: discrete Riccati equation has no stabilising solution for "
-                          f"a={a_damp}, Ts={ts_s}, weights {w}") from exc
-    k = np.linalg.solve(r + bd.T @ p @ bd, bd.T @ p @ ad)
-    eig_z = np.linalg.eigvals(ad - bd @ k)
-    if np.any(np.abs(eig_z) >= 1.0):
-        raise DesignError(f"LQR: closed loop not stable for weights {w} (|z| = "
-                          f"{np.abs(eig_z).max():.6f})")
-    return k.ravel(), np.log(eig_z.astype(complex)) / ts_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,43 +81,32 @@ class CoordinatorOutput:
     integrating: tuple[bool, bool, bool]
 
 
-class SetpointProfile:
-    """Rate limit then first-order filter (4.1)-(4.4), one per DoF (vectorised over 3)."""
+class PoseProfile:
+    """The setpoint profiles of z, rx and ry (4.1)-(4.4) and the pose target they run to."""
 
-    def __init__(self, v_max: np.ndarray, omega_c: float, ts_s: float) -> None:
-        self.v_max = np.asarray(v_max, dtype=float)
-        self.pole = math.exp(-omega_c * ts_s)  # derived from w_c, not the rounded (4.4)
-        self.gain = 1.0 - self.pole
+    def __init__(self, designs: Sequence[ProfileDesign], ts_s: float) -> None:
+        self.dofs = tuple(SetpointProfile(d, 0.0) for d in designs)
         self.ts = ts_s
-        self.r_rl = np.zeros(3)
-        self.r_f = np.zeros(3)
-        self.target = np.zeros(3)
-        self._rd_prev = np.zeros(3)
+        self.target = np.zeros(len(self.dofs))
 
     def reset(self, q: np.ndarray) -> None:
-        self.r_rl = np.array(q, dtype=float)
-        self.r_f = np.array(q, dtype=float)
-        self.target = np.array(q, dtype=float)
-        self._rd_prev = np.zeros(3)
+        """Rest at the pose ``q`` (rate limiters and filters settled there; target kept)."""
+        for prof, v in zip(self.dofs, q, strict=True):
+            prof.reset(float(v))
 
     def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Advance one tick; returns (r, r', r'') of the filtered reference."""
-        dmax = self.v_max * self.ts
-        self.r_rl = self.r_rl + np.clip(self.target - self.r_rl, -dmax, dmax)
-        r_new = self.pole * self.r_f + self.gain * self.r_rl
-        rd = (r_new - self.r_f) / self.ts
-        rdd = (rd - self._rd_prev) / self.ts
-        self.r_f = r_new
-        self._rd_prev = rd
-        return r_new.copy(), rd, rdd
+        """Advance one tick towards the target; returns (r, r', r'') of the filter outputs
+        (m or rad, per s, per s^2)."""
+        r = np.array([prof.step(float(t), self.ts)
+                      for prof, t in zip(self.dofs, self.target, strict=True)])
+        return (r, np.array([prof.speed for prof in self.dofs]),
+                np.array([prof.accel for prof in self.dofs]))
 
 
 class Coordinator:
     """The platform coordinator (module doc). ``cfg`` is a validated PlatformConfig."""
 
     def __init__(self, cfg: PlatformConfig) -> None:
-        from sim.platform_dynamics import platform_body  # nominal mass model, no sim state
-
         self.cfg = cfg
         c = cfg.coordinator
         self.ts = 1.0 / c.rate_hz
@@ -157,7 +120,7 @@ class Coordinator:
         self.model_full = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * n)
         self.b_all = self.model_full.b_full
         self._qd_pinv = np.linalg.pinv(self.b_all.T)  # pose speed from unit speeds (LS)
-        self._speed_from_pose = cfg.coordinator.speed_source == "pose"
+        self._speed_from_pose = c.speed_source == "pose"
         self._ref_offset: np.ndarray | None = None   # null-space hand-over (bumpless_start)
         self._handover_decay = math.exp(-self.ts / NULL_HANDOVER_S)
         self._q_prev: np.ndarray | None = None
@@ -165,42 +128,58 @@ class Coordinator:
         self.d_gen = (self.b_all * cfg.plant.c_damp_n_s_m) @ self.b_all.T
         self.a_damp = np.diag(self.body.m_q_inv @ self.d_gen).copy()
         self.d_coupling = self.d_gen - self.body.m_q @ np.diag(self.a_damp)
-        self.k = np.zeros((3, 3))
-        self.eig_s: list[np.ndarray] = []
-        for i, w in enumerate((c.z, c.rx, c.ry)):
-            k, eig = design_lqr_integrator(float(self.a_damp[i]), self.ts, w)
-            self.k[i] = k
-            self.eig_s.append(eig)
-        v = c.max_unit_speed_mm_s * 1e-3
-        v_max = np.array([c.speed_share_z * v, c.speed_share_rx * v / np.max(np.abs(self.y)),
-                          c.speed_share_ry * v / np.max(np.abs(self.x))])
-        self.profile = SetpointProfile(v_max, c.profile_omega_c_rad_s, self.ts)
-        a = c.allocation
-        self.weights = AllocationWeights((a.w_fz_1_n, a.w_mx_1_nm, a.w_my_1_nm), a.r_1_n)
-        self.df = np.full(n, a.rate_n_per_tick)
-        i_max = a.coil_share * cfg.dac.current_a.max_value * cfg.current.k_current
-        self.ranges = [ActuatorRange(cfg.plant.area_m2, max(cfg.dac.pressure_bar.min_value, 0.0),
-                                     min(a.p_max_bar, cfg.dac.pressure_bar.max_value,
-                                         cfg.pneumatic.supply_bar), i_max,
-                                     cfg.plant.weight_n)] * n
+        self._design_lqr()
+        self.profile = PoseProfile(self._profile_designs(), self.ts)
         self.in_service = np.array(cfg.units.in_service, dtype=bool)
         self._oring_mm = cfg.control.oring_contact_mm
         self.coil_ok = np.ones(n, dtype=bool)
-        model = self.model_full.with_mask(self.in_service, allow_deficient=True)
-        self.allocator: QpAllocator | PseudoInverseAllocator
-        if a.method == "qp":
-            self.allocator = QpAllocator(model, self.weights, self.df, a.backend)
-        else:
-            self.allocator = PseudoInverseAllocator(model, self.weights, self.df)
-        self._apply_model(model)
+        self._make_allocator()
         self.f_held = np.zeros(n)
         self.f_prev = np.zeros(n)
         self.xi = np.zeros(3)  # integral of (r - q), m and rad
         self.integrating = (True, True, True)
         self.tick_count = 0
         self._started = False
-        self._pending_target: np.ndarray | None = None
+        self._target_given = False  # set_target before the first tick
         self._last: CoordinatorOutput | None = None
+
+    # -- design -----------------------------------------------------------------------------
+    def _design_lqr(self) -> None:
+        """K (one row per DoF) and the continuous closed-loop eigenvalues, (4.69)-(4.75)."""
+        c = self.cfg.coordinator
+        self.k = np.zeros((3, 3))
+        self.eig_s: list[np.ndarray] = []
+        for i, w in enumerate((c.z, c.rx, c.ry)):
+            d = design_lqr(w, float(self.a_damp[i]), self.ts, LQR_SCALE)
+            self.k[i] = d.k
+            self.eig_s.append(np.array(d.eig_s))
+
+    def _profile_designs(self) -> list[ProfileDesign]:
+        """Profiles of z (m), rx and ry (rad) within the shared unit speed budget (module doc)."""
+        c = self.cfg.coordinator
+        v = c.max_unit_speed_mm_s * 1e-3
+        rates = (c.speed_share_z * v, c.speed_share_rx * v / float(np.max(np.abs(self.y))),
+                 c.speed_share_ry * v / float(np.max(np.abs(self.x))))
+        return [profile_from_rate(rate, c.profile_omega_c_rad_s, self.ts) for rate in rates]
+
+    def _make_allocator(self) -> None:
+        """Weights, per-unit rate limit and actuator ranges, and the allocation method."""
+        cfg = self.cfg
+        a = cfg.coordinator.allocation
+        self.weights = AllocationWeights((a.w_fz_1_n, a.w_mx_1_nm, a.w_my_1_nm), a.r_1_n)
+        self.df = np.full(self.n, a.rate_n_per_tick)
+        i_max = a.coil_share * cfg.dac.current_a.max_value * cfg.current.k_current
+        self.ranges = [ActuatorRange(cfg.plant.area_m2, max(cfg.dac.pressure_bar.min_value, 0.0),
+                                     min(a.p_max_bar, cfg.dac.pressure_bar.max_value,
+                                         cfg.pneumatic.supply_bar), i_max,
+                                     cfg.plant.weight_n)] * self.n
+        model = self.model_full.with_mask(self.in_service, allow_deficient=True)
+        self.allocator: Allocator
+        if a.method == "qp":
+            self.allocator = QpAllocator(model, self.weights, self.df, a.backend)
+        else:
+            self.allocator = PseudoInverseAllocator(model, self.weights, self.df)
+        self._apply_model(model)
 
     # -- configuration changes --------------------------------------------------------------
     def _apply_model(self, model: EffectivenessModel) -> None:
@@ -209,8 +188,14 @@ class Coordinator:
         self.model = model
         # f_ref = static load share of a wrench: linear, so one matrix per in-service set
         self._share = np.column_stack([model.static_load_share(e) for e in np.eye(3)])
-        w = tuple(wk if k in model.held_dofs else 0.0 for k, wk in enumerate(self.weights.w))
-        self.allocator.set_model(model, AllocationWeights(w, self.weights.r))  # type: ignore[arg-type]
+        w_z, w_rx, w_ry = (wk if k in model.held_dofs else 0.0
+                           for k, wk in enumerate(self.weights.w))
+        self.allocator.set_model(model, AllocationWeights((w_z, w_rx, w_ry), self.weights.r))
+
+    @property
+    def target(self) -> np.ndarray:
+        """The pose target [z m, rx rad, ry rad] the profiles run to (a copy)."""
+        return self.profile.target.copy()
 
     def set_unit_out(self, i: int, out: bool = True) -> None:
         """Take unit ``i`` out of service (its force frozen at its last command) or back."""
@@ -277,76 +262,88 @@ class Coordinator:
         if np.any(heights_mm <= travel_mm[0]) or np.any(heights_mm >= travel_mm[1]):
             raise UsageError("pose: expected every unit inside its travel, got unit heights "
                              + ", ".join(f"{h:.4g}" for h in heights_mm) + " mm")
-        if not self._started:
-            self._pending_target = new
+        self._target_given = True
         self.profile.target = new
 
     # -- one tick ---------------------------------------------------------------------------
     def tick(self, pose: Sequence[float], reports: Sequence[UnitReport]) -> CoordinatorOutput:
         """One coordinator tick (module doc). ``pose`` = [z m, rx rad, ry rad]."""
-        q = np.asarray(pose, dtype=float)
-        if q.shape != (3,) or not np.all(np.isfinite(q)):
-            raise UsageError(f"pose: expected 3 finite values [z m, rx rad, ry rad], got {pose}")
-        if len(reports) != self.n:
-            raise UsageError(f"reports: expected {self.n} unit reports, got {len(reports)}")
+        q = self._checked_pose(pose, reports)
         for i, rep in enumerate(reports):
             if rep.fault and self.in_service[i]:
                 self.coil_ok[i] = False
                 self.set_unit_out(i)
-        if not self._started:
-            target = self._pending_target
-            self.profile.reset(q)
-            if target is not None:
-                self.profile.target = target
-            self._started = True
         x_mm = np.array([rep.x_mm for rep in reports])
         # Resting on the O-rings (any unit in service below the contact threshold): the
         # agents ramp their force up (lift-off ramp); the reference waits at the pose and the
         # integrators do not wind up, as for one unit (lau_agent, lift-off).
         resting = bool(np.any(x_mm[self.in_service] < self._oring_mm))
-        if resting:
-            target = self.profile.target.copy()
-            self.profile.reset(q)
-            self.profile.target = target
+        if not self._started or resting:
+            self._start_profile(q)
         r, rd, rdd = self.profile.step()
-        v_units = np.array([rep.v_mm_s for rep in reports]) * 1e-3
-        f_dist = np.array([rep.f_dist_n for rep in reports])
-        # speed of the pose: from the pose itself, or from every unit's speed (LS)
-        if self._speed_from_pose:
-            # backward difference of the triple-beam pose: 0.45 um/s noise at 1 kHz, half a
-            # tick of delay; the units' EKF speeds are worse on the platform (docs/platform.md)
-            qd = np.zeros(3) if self._q_prev is None else (q - self._q_prev) / self.ts
-            self._q_prev = q.copy()
-        else:
-            qd = self._qd_pinv @ v_units
+        qd = self._pose_speed(q, reports)
         # integrators (anti-windup from the previous tick's allocation, and while resting)
         integ = (False, False, False) if resting else self.integrating
         self.xi = self.xi + self.ts * (r - q) * np.asarray(integ, dtype=float)
         s = LQR_SCALE
         v = rdd + self.a_damp * rd - (self.k[:, 0] * (q - r) * s + self.k[:, 1] * (qd - rd) * s
                                       + self.k[:, 2] * self.xi * s)
+        f_dist = np.array([rep.f_dist_n for rep in reports])
         tau_c = (-self.g_comp + self.body.m_q @ v + self.d_coupling @ qd
                  - self.b_all @ f_dist)
+        res = self._allocate(tau_c, x_mm)
         out = ~self.in_service
-        tau_alloc = tau_c - self.b_all[:, out] @ self.f_held[out]
+        f_cmd = res.f.copy()
+        f_cmd[out] = self.f_held[out]
+        held = self.model.held_dofs
+        tol = self.cfg.coordinator.antiwindup_tol
+        i_z, i_rx, i_ry = (bool(k in held and abs(res.unallocated[k]) <= tol) for k in range(3))
+        self.integrating = (i_z, i_rx, i_ry)
+        self.f_prev = f_cmd
+        self.tick_count += 1
+        self._last = CoordinatorOutput(self.tick_count - 1, f_cmd, tau_c, r, res, integ)
+        return self._last
+
+    def _checked_pose(self, pose: Sequence[float], reports: Sequence[UnitReport]
+                      ) -> np.ndarray:
+        q = np.asarray(pose, dtype=float)
+        if q.shape != (3,) or not np.all(np.isfinite(q)):
+            raise UsageError(f"pose: expected 3 finite values [z m, rx rad, ry rad], got {pose}")
+        if len(reports) != self.n:
+            raise UsageError(f"reports: expected {self.n} unit reports, got {len(reports)}")
+        return q
+
+    def _start_profile(self, q: np.ndarray) -> None:
+        """Let the profiles rest at the pose ``q``; on the first tick the target is ``q``
+        unless :meth:`set_target` gave one."""
+        if not self._started:
+            if not self._target_given:
+                self.profile.target = q.copy()
+            self._started = True
+        self.profile.reset(q)
+
+    def _pose_speed(self, q: np.ndarray, reports: Sequence[UnitReport]) -> np.ndarray:
+        """Speed of the pose: from the pose itself, or from every unit's speed (LS)."""
+        if not self._speed_from_pose:
+            return self._qd_pinv @ (np.array([rep.v_mm_s for rep in reports]) * 1e-3)
+        # backward difference of the triple-beam pose: 0.45 um/s noise at 1 kHz, half a tick
+        # of delay; the units' EKF speeds are worse on the platform (docs/platform.md)
+        qd = np.zeros(3) if self._q_prev is None else (q - self._q_prev) / self.ts
+        self._q_prev = q.copy()
+        return qd
+
+    def _allocate(self, tau_c: np.ndarray, x_mm: np.ndarray) -> AllocationResult:
+        """Allocate ``tau_c`` less the frozen forces of the units out of service (module doc)."""
+        out = ~self.in_service
+        frozen = self.b_all[:, out] @ self.f_held[out]
         f_min, f_max = force_limits(x_mm, self.ranges, self.coil_ok)
-        f_ref = self._share @ (-self.g_comp - self.b_all[:, out] @ self.f_held[out])
+        f_ref = self._share @ (-self.g_comp - frozen)
         if self._ref_offset is not None:
             f_ref = f_ref + self._ref_offset
             self._ref_offset = self._ref_offset * self._handover_decay
             if not np.any(np.abs(self._ref_offset) > 1e-12):
                 self._ref_offset = None
-        res = self.allocator.allocate(tau_alloc, self.f_prev, f_min, f_max, f_ref)
-        f_cmd = res.f.copy()
-        f_cmd[out] = self.f_held[out]
-        held = self.model.held_dofs
-        tol = self.cfg.coordinator.antiwindup_tol
-        self.integrating = tuple(bool(k in held and abs(res.unallocated[k]) <= tol)
-                                 for k in range(3))  # type: ignore[assignment]
-        self.f_prev = f_cmd
-        self.tick_count += 1
-        self._last = CoordinatorOutput(self.tick_count - 1, f_cmd, tau_c, r, res, integ)
-        return self._last
+        return self.allocator.allocate(tau_c - frozen, self.f_prev, f_min, f_max, f_ref)
 
     def held_dof_names(self) -> tuple[str, ...]:
         return tuple(DOF_NAMES[k] for k in self.model.held_dofs)

@@ -52,6 +52,22 @@ from lau_platform.params import (
 )
 from lau_platform.rng import child_rng
 
+#: Relative singular-value threshold below which a direction of the geometry matrix
+#: B = [1; y; -x] counts as not producible: used by the checks here and by
+#: :func:`lau_platform.platform_model.numerical_rank`, so that a geometry the config accepts is
+#: one the allocation accepts.
+RANK_TOL = 1e-9
+
+
+def on_one_line(x_m: tuple[float, ...], y_m: tuple[float, ...]) -> bool:
+    """Whether the points ``(x_i, y_i)`` lie on one line: B = [1; y; -x] has rank < 3.
+
+    Such points cannot make a moment about that line (thesis 3.9).
+    """
+    b = np.vstack([np.ones(len(x_m)), np.asarray(y_m, dtype=float), -np.asarray(x_m, dtype=float)])
+    s = np.linalg.svd(b, compute_uv=False)
+    return len(s) < 3 or bool(s[2] <= RANK_TOL * max(1.0, float(s[0])))
+
 
 @dataclass(frozen=True)
 class PlatformBodyConfig:
@@ -117,9 +133,7 @@ class UnitsConfig:
             if len(getattr(self, key)) != n:
                 raise ConfigError(f"{prefix}.{key}", f"a list of {n} values (as x_m)",
                                   list(getattr(self, key)), source)
-        from lau_platform.allocation.effectiveness import effectiveness_matrix, numerical_rank
-
-        if numerical_rank(effectiveness_matrix(self.x_m, self.y_m)) < 3:
+        if on_one_line(self.x_m, self.y_m):
             raise ConfigError(f"{prefix}.x_m", "attachment points not all on one line",
                               list(zip(self.x_m, self.y_m, strict=True)), source)
 
@@ -137,9 +151,7 @@ class PlatformInterferometerConfig:
         if len(self.beam_x_m) != 3 or len(self.beam_y_m) != 3:
             raise ConfigError(f"{prefix}.beam_x_m", "3 beam positions in x and in y",
                               [list(self.beam_x_m), list(self.beam_y_m)], source)
-        from lau_platform.allocation.effectiveness import effectiveness_matrix, numerical_rank
-
-        if numerical_rank(effectiveness_matrix(self.beam_x_m, self.beam_y_m)) < 3:
+        if on_one_line(self.beam_x_m, self.beam_y_m):
             raise ConfigError(f"{prefix}.beam_x_m", "beams not on one line",
                               list(zip(self.beam_x_m, self.beam_y_m, strict=True)), source)
 

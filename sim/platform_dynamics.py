@@ -1,8 +1,8 @@
 """Rigid-body dynamics of the platform in z, rx (tip) and ry (tilt), as pure functions.
 
-Frame and signs as in :mod:`lau_platform.allocation.effectiveness`: origin at the platform
-reference point, z up; the pose is ``q = [z (m), rx (rad), ry (rad)]``. The platform (plate,
-payload and the N unit movers, which are rigidly attached at ``(x_i, y_i)``) is one rigid body.
+Frame, signs and the mass model (:class:`~lau_platform.platform_model.RigidBody`: plate,
+payload and the N unit movers, rigidly attached at ``(x_i, y_i)``, as one rigid body) are
+:mod:`lau_platform.platform_model`'s; the pose is ``q = [z (m), rx (rad), ry (rad)]``.
 
 Kinematics. ``exact``: the body is rotated by R = Rx(rx) Ry(ry) about the reference point, so
 a point (x, y, 0) of the body is at height ``z + y sin(rx) - x sin(ry) cos(rx)``;
@@ -10,77 +10,27 @@ a point (x, y, 0) of the body is at height ``z + y sin(rx) - x sin(ry) cos(rx)``
 ~0.15 pm; at 1 mrad by 60 nm, which is why ``exact`` is the default in the simulator.
 
 Dynamics (Lagrange, vertical motion only; the planar x/y/rz drive is not modelled):
-``M_q q'' = J(q)^T f_units - m_tot g a_c``, with ``M_q = sum_k m_k a_k a_k^T + diag(0, Ixx, Iyy)``
-over the bodies (``a_k = [1, y_k, -x_k]`` at their centroids, own inertias added), ``a_c`` the
-same vector at the total centroid, ``J`` the Jacobian of the unit heights. ``M_q`` is kept at
-its q = 0 value: its change is of order rx^2 ~ 1e-6 relative at 1 mrad. Unit forces
-``f_units`` (upward, N) are everything the units apply at their attachment points except the
-movers' weight, which is part of the body: pressure, coil, magnetic, damping, contact.
+``M_q q'' = J(q)^T f_units - m_tot g a_c`` with the body's ``M_q`` and gravity, ``J`` the
+Jacobian of the unit heights. ``M_q`` is kept at its q = 0 value: its change is of order
+rx^2 ~ 1e-6 relative at 1 mrad. Unit forces ``f_units`` (upward, N) are everything the units
+apply at their attachment points except the movers' weight, which is part of the body:
+pressure, coil, magnetic, damping, contact.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
-from lau_platform.errors import ModelError
+from lau_platform.platform_model import RigidBody
 from lau_platform.platform_params import PlatformConfig
 from lau_platform.rng import child_rng
 
 
-@dataclass(frozen=True)
-class RigidBody:
-    """Mass properties of the platform about the reference point (module doc)."""
-
-    mass_kg: float
-    com_x_m: float
-    com_y_m: float
-    m_q: np.ndarray      # 3 x 3 generalised mass matrix (kg, kg m, kg m^2)
-    m_q_inv: np.ndarray
-    g_m_s2: float
-
-    @property
-    def gravity_wrench(self) -> np.ndarray:
-        """Generalised gravity force ``-m g a_c`` = [-m g, -m g y_c, m g x_c] (N, N m)."""
-        w = self.mass_kg * self.g_m_s2
-        return np.array([-w, -w * self.com_y_m, w * self.com_x_m])
-
-
-def rigid_body(bodies: Sequence[tuple[float, float, float, float, float]], g_m_s2: float
-               ) -> RigidBody:
-    """Combine ``(mass, x, y, Ixx_c, Iyy_c)`` point bodies into one :class:`RigidBody`."""
-    m_q = np.zeros((3, 3))
-    mass = sx = sy = 0.0
-    for m, x, y, ixx, iyy in bodies:
-        a = np.array([1.0, y, -x])
-        m_q += m * np.outer(a, a)
-        m_q[1, 1] += ixx
-        m_q[2, 2] += iyy
-        mass += m
-        sx += m * x
-        sy += m * y
-    if mass <= 0 or np.linalg.matrix_rank(m_q) < 3:
-        raise ModelError(f"platform: expected positive mass and full-rank inertia, got mass "
-                         f"{mass} kg and M_q rank {np.linalg.matrix_rank(m_q)}")
-    return RigidBody(mass, sx / mass, sy / mass, m_q, np.linalg.inv(m_q), g_m_s2)
-
-
-def platform_body(cfg: PlatformConfig, mover_masses_kg: Sequence[float] | None = None
-                  ) -> RigidBody:
-    """The rigid body of ``cfg``: plate, payload and the unit movers (nominal or given)."""
-    p, pl, u = cfg.platform, cfg.payload, cfg.units
-    movers = [cfg.plant.mass_kg] * u.n if mover_masses_kg is None else list(mover_masses_kg)
-    bodies = [(p.mass_kg, p.com_x_m, p.com_y_m, p.ixx_kg_m2, p.iyy_kg_m2)]
-    if pl.mass_kg > 0:
-        bodies.append((pl.mass_kg, pl.x_m, pl.y_m, pl.ixx_kg_m2, pl.iyy_kg_m2))
-    bodies += [(m, x, y, 0.0, 0.0) for m, x, y in zip(movers, u.x_m, u.y_m, strict=True)]
-    return rigid_body(bodies, cfg.plant.g_m_s2)
-
-
-def point_heights(q: Sequence[float], x: np.ndarray, y: np.ndarray, exact: bool) -> np.ndarray:
+def point_heights(q: Sequence[float] | np.ndarray, x: np.ndarray, y: np.ndarray, exact: bool
+                  ) -> np.ndarray:
     """Heights (m) of body points (x, y, 0) at pose ``q`` (module doc)."""
     z, rx, ry = float(q[0]), float(q[1]), float(q[2])
     if exact:
@@ -88,7 +38,7 @@ def point_heights(q: Sequence[float], x: np.ndarray, y: np.ndarray, exact: bool)
     return z + y * rx - x * ry
 
 
-def point_jacobian(q: Sequence[float], x: np.ndarray, y: np.ndarray, exact: bool
+def point_jacobian(q: Sequence[float] | np.ndarray, x: np.ndarray, y: np.ndarray, exact: bool
                    ) -> np.ndarray:
     """d(heights)/dq, shape (N, 3); equals B^T for small angles."""
     rx, ry = float(q[1]), float(q[2])

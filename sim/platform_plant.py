@@ -31,18 +31,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lau_platform.allocation.effectiveness import EffectivenessModel
 from lau_platform.errors import ModelError, UsageError
+from lau_platform.platform_model import (
+    RigidBody,
+    effectiveness_matrix,
+    platform_body,
+    static_share,
+)
 from lau_platform.platform_params import PlatformConfig, unit_spread
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from sim.lau_dynamics import unit_force_n
 from sim.magnetic import PreisachMagnet, build_curves
 from sim.plant import LauPlant
 from sim.platform_dynamics import (
-    RigidBody,
     TripleBeamInterferometer,
     accel,
-    platform_body,
     point_heights,
     point_jacobian,
 )
@@ -97,8 +100,7 @@ class PlatformPlant:
         self._qd = [0.0, 0.0, 0.0]
         if cfg.units.x0_mm > 0:
             # floating start: every chamber pre-filled to its static share of the body
-            model = EffectivenessModel(tuple(self.x), tuple(self.y), (True,) * self.n)
-            share = model.static_load_share(-self.body.gravity_wrench)
+            share = static_share(effectiveness_matrix(self.x, self.y), -self.body.gravity_wrench)
             for u, f_i, hi in zip(self.units, share, h0, strict=True):
                 u.prefill(float(f_i) + float(u.mag_force(float(hi) * 1e3)[0]))
         else:

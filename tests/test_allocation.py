@@ -14,7 +14,6 @@ from lau_platform.allocation import AllocationWeights
 from lau_platform.allocation.effectiveness import (
     ActuatorRange,
     EffectivenessModel,
-    effectiveness_matrix,
     force_limits,
     holdable_dofs,
 )
@@ -22,6 +21,7 @@ from lau_platform.allocation.pseudo_inverse import PseudoInverseAllocator
 from lau_platform.allocation.qp import QpAllocator, solve_qp_cold
 from lau_platform.errors import AllocationError
 from lau_platform.lau_model import f_mag_avg, k_motor
+from lau_platform.platform_model import effectiveness_matrix
 
 WEIGHTS = AllocationWeights((1e3, 1e3, 1e3), 1e-2)
 

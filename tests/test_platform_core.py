@@ -12,15 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.coordinator import Coordinator, UnitReport, design_lqr_integrator
+from agents.coordinator import Coordinator, UnitReport
 from lau_platform.cli import load_bench_config
 from lau_platform.config import read_toml
 from lau_platform.errors import ConfigError, UsageError
+from lau_platform.lqr import design_lqr
+from lau_platform.platform_model import platform_body
 from lau_platform.platform_params import DofLqrConfig, PlatformConfig, unit_spread
 from sim.platform_dynamics import (
     TripleBeamInterferometer,
     accel,
-    platform_body,
     point_heights,
     pose_from_heights,
     rk4_step,
@@ -144,10 +145,10 @@ def test_triple_beam_noise_and_quantisation(cfg3: PlatformConfig) -> None:
     np.testing.assert_allclose(std_nm, expect, rtol=0.1)
 
 
-def test_lqr_design_reproduces_thesis_4_73_and_4_74() -> None:
-    k, eig = design_lqr_integrator(27.365 / 1.3174, 1e-4, DofLqrConfig(0.5, 5.0, 500.0, 1e15))
-    np.testing.assert_allclose(k, [3.3158e-7, 5.7100e-8, -7.0511e-7], rtol=0.01)  # (4.73)
-    eig = sorted(eig, key=lambda e: e.real)
+def test_lqr_design_with_platform_weights_reproduces_thesis_4_73_and_4_74() -> None:
+    d = design_lqr(DofLqrConfig(0.5, 5.0, 500.0, 1e15), 27.365 / 1.3174, 1e-4)
+    np.testing.assert_allclose(d.k, [3.3158e-7, 5.7100e-8, -7.0511e-7], rtol=0.01)  # (4.73)
+    eig = sorted(d.eig_s, key=lambda e: e.real)
     assert eig[0].real == pytest.approx(-73.6985, rel=0.01)  # (4.74)
     assert eig[1].real == pytest.approx(-2.1904, rel=0.01)
     assert abs(eig[1].imag) == pytest.approx(2.1902, rel=0.01)

@@ -3,17 +3,9 @@
 This module says *what* the actuators can produce; :mod:`~lau_platform.allocation.qp` and
 :mod:`~lau_platform.allocation.pseudo_inverse` say *how* a commanded wrench is shared among
 them (the split PX4's control allocator makes between effectiveness and allocation method).
-
-Sign convention (right-handed platform frame, origin at the platform reference point, z up):
-unit ``i`` pushes upward with force ``f_i`` at its attachment point ``(x_i, y_i)``. The wrench
-``tau = [Fz, Mx, My]`` about the reference point is ``r x F`` summed over the units, with
-``r = (x_i, y_i, 0)`` and ``F = (0, 0, f_i)``::
-
-    Fz = sum f_i,   Mx = sum y_i f_i,   My = -sum x_i f_i          tau = B f   (thesis 3.9)
-
-so ``B`` has the columns ``[1, y_i, -x_i]``. By virtual work the unit mover heights follow from
-the pose ``q = [z, rx, ry]`` (small angles) through the same matrix: ``z_units = B^T q``, i.e.
-``z_i = z + y_i rx - x_i ry`` (a positive ``rx`` lifts the units with ``y_i > 0``).
+The geometry, ``tau = B f`` with the columns ``[1, y_i, -x_i]`` (thesis 3.9), its sign
+convention and the static share are :mod:`lau_platform.platform_model`'s; here they get the
+in-service mask, the rank check with its reason, the holdable DoFs and the force limits.
 
 Unit force bookkeeping (docs/platform.md): ``f_i`` is the force the unit applies to the rigid
 body *beyond its own magnetic force*, which its agent compensates (4.64-4.68); gravity of the
@@ -22,7 +14,6 @@ whole rigid body (platform, payload and movers) is the coordinator's business.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -30,34 +21,28 @@ import numpy as np
 
 from lau_platform import lau_model
 from lau_platform.errors import AllocationError
+from lau_platform.platform_model import (
+    effectiveness_matrix,
+    numerical_rank,
+    static_share,
+    weighted_pinv,
+)
+
+__all__ = [
+    "DOF_NAMES",
+    "ActuatorRange",
+    "EffectivenessModel",
+    "check_rank",
+    "effectiveness_matrix",
+    "force_limits",
+    "holdable_dofs",
+    "numerical_rank",
+    "rate_window",
+    "weighted_pinv",
+]
 
 #: Names of the three vertical degrees of freedom, in wrench / pose order.
 DOF_NAMES = ("z", "rx", "ry")
-WRENCH_NAMES = ("Fz", "Mx", "My")
-#: Relative singular-value threshold below which a direction counts as not producible.
-RANK_TOL = 1e-9
-
-
-def effectiveness_matrix(x_m: Sequence[float], y_m: Sequence[float]) -> np.ndarray:
-    """B (3 x N) mapping vertical unit forces to ``[Fz, Mx, My]`` (module doc, thesis 3.9)."""
-    x = np.asarray(x_m, dtype=float)
-    y = np.asarray(y_m, dtype=float)
-    if x.ndim != 1 or x.shape != y.shape or x.size == 0:
-        raise AllocationError(
-            f"attachment points: expected two equal-length 1-D lists of x and y, got shapes "
-            f"{x.shape} and {y.shape}"
-        )
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-        raise AllocationError("attachment points: expected finite coordinates, got NaN or inf")
-    return np.vstack([np.ones_like(x), y, -x])
-
-
-def numerical_rank(b: np.ndarray) -> int:
-    """Rank of ``b`` with the relative tolerance :data:`RANK_TOL`."""
-    if b.size == 0:
-        return 0
-    s = np.linalg.svd(b, compute_uv=False)
-    return int(np.sum(s > RANK_TOL * max(1.0, float(s[0]))))
 
 
 def holdable_dofs(b: np.ndarray, priority: Sequence[int] = (0, 1, 2)) -> tuple[int, ...]:
@@ -114,8 +99,9 @@ class ActuatorRange:
             )
 
 
-def force_limits(x_mm: Sequence[float], ranges: Sequence[ActuatorRange],
-                 coil_ok: Sequence[bool] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def force_limits(x_mm: Sequence[float] | np.ndarray, ranges: Sequence[ActuatorRange],
+                 coil_ok: Sequence[bool] | np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-unit bounds (f_min, f_max) in N of the force ``f_i`` at the current positions.
 
     ``u_i = p A + K_motor(x) i`` (2.8), (2.15); the agent compensates F_magnetic,avg(x) (2.7),
@@ -136,17 +122,6 @@ def force_limits(x_mm: Sequence[float], ranges: Sequence[ActuatorRange],
         lo[i] = r.p_min_bar * 1e5 * r.area_m2 - coil - fmag - r.weight_n
         hi[i] = r.p_max_bar * 1e5 * r.area_m2 + coil - fmag - r.weight_n
     return lo, hi
-
-
-def weighted_pinv(b: np.ndarray, w_inv: np.ndarray | None = None) -> np.ndarray:
-    """Weighted pseudo-inverse B^I = W^-1 B^T (B W^-1 B^T)^-1, thesis (3.12).
-
-    ``w_inv`` is the diagonal of W^-1 (unit weights of (3.10)); None means W = I. ``b`` must
-    have full row rank.
-    """
-    wi = np.ones(b.shape[1]) if w_inv is None else np.asarray(w_inv, dtype=float)
-    bw = b * wi  # B W^-1 (columns scaled)
-    return bw.T @ np.linalg.inv(bw @ b.T)
 
 
 @dataclass(frozen=True)
@@ -195,7 +170,7 @@ class EffectivenessModel:
     def full_rank(self) -> bool:
         return self.rank == 3
 
-    def with_mask(self, in_service: Sequence[bool], allow_deficient: bool | None = None
+    def with_mask(self, in_service: Sequence[bool] | np.ndarray, allow_deficient: bool | None = None
                   ) -> EffectivenessModel:
         """The same geometry with another in-service mask."""
         allow = self.allow_deficient if allow_deficient is None else allow_deficient
@@ -208,8 +183,8 @@ class EffectivenessModel:
     def held_dof_names(self) -> tuple[str, ...]:
         return tuple(DOF_NAMES[k] for k in self.held_dofs)
 
-    def static_load_share(self, wrench: Sequence[float],
-                          w_inv: Sequence[float] | None = None) -> np.ndarray:
+    def static_load_share(self, wrench: Sequence[float] | np.ndarray,
+                          w_inv: Sequence[float] | np.ndarray | None = None) -> np.ndarray:
         """Preferred static share (trim) f_ref of ``wrench`` over all units (zeros if out).
 
         The weighted minimum-norm solution of ``B f = wrench`` (3.11)-(3.12) with c = 0. For
@@ -217,13 +192,8 @@ class EffectivenessModel:
         solution (minimum ||B f - wrench||, then minimum norm).
         """
         f = np.zeros(self.n_units)
-        tau = np.asarray(wrench, dtype=float)
         wi = None if w_inv is None else np.asarray(w_inv, dtype=float)[self.active]
-        if self.full_rank:
-            f[self.active] = weighted_pinv(self.b, wi) @ tau
-        else:
-            s = np.ones(self.b.shape[1]) if wi is None else np.sqrt(wi)
-            f[self.active] = s * np.linalg.lstsq(self.b * s, tau, rcond=None)[0]
+        f[self.active] = static_share(self.b, wrench, wi)
         return f
 
 
@@ -245,16 +215,3 @@ def rate_window(f_prev: np.ndarray, df: np.ndarray, f_min: np.ndarray, f_max: np
     lo = np.minimum(np.maximum(f_prev - df, f_min), f_max)
     hi = np.maximum(np.minimum(f_prev + df, f_max), f_min)
     return lo, hi
-
-
-def describe_units(idx: Sequence[int]) -> str:
-    return ", ".join(f"unit{i}" for i in idx) or "none"
-
-
-def pairwise_distances(x_m: Sequence[float], y_m: Sequence[float]) -> float:
-    """Smallest distance between two attachment points (m), for config validation."""
-    pts = list(zip(x_m, y_m, strict=True))
-    if len(pts) < 2:
-        return float("inf")
-    return min(float(np.hypot(a[0] - b[0], a[1] - b[1]))
-               for a, b in itertools.combinations(pts, 2))
