@@ -65,6 +65,10 @@ def test_config_rejects_collinear_units_and_mismatched_lists(tmp_path: Path) -> 
     bad.write_text(text.replace("y_m = [0.12, -0.06, -0.06]", "y_m = [0.0, 0.0, 0.0]"))
     with pytest.raises(ConfigError, match=r"units\.x_m: expected attachment points not all"):
         load_bench_config(str(bad))
+    # beams on the line y = 0.03 m: no tilt about it can be measured
+    bad.write_text(text.replace("beam_y_m = [0.03, 0.03, -0.06]", "beam_y_m = [0.03, 0.03, 0.03]"))
+    with pytest.raises(ConfigError, match=r"beam_x_m: expected beams not on one line"):
+        load_bench_config(str(bad))
     bad.write_text(text.replace("in_service = [true, true, true]", "in_service = [true, true]"))
     with pytest.raises(ConfigError, match=r"units\.in_service: expected a list of 3"):
         load_bench_config(str(bad))
