@@ -231,7 +231,7 @@ class CoordinatorNode(Node):
                                 encoding=codec.ENCODING_JSON)
                 return
             self.moves_accepted += 1
-            target = self.coord.profile.target
+            target = self.coord.target
             query.reply(self.keys.move, codec.encode_json({
                 "ok": True, "z_mm": float(target[0]) * 1e3, "rx_urad": float(target[1]) * 1e6,
                 "ry_urad": float(target[2]) * 1e6,
