@@ -24,6 +24,7 @@ from lau_platform.allocation import AllocationWeights
 from lau_platform.allocation.effectiveness import EffectivenessModel, rate_window
 from lau_platform.allocation.pseudo_inverse import PseudoInverseAllocator
 from lau_platform.allocation.qp import QpAllocator
+from lau_platform.allocation.qp_backend import QpProblem
 from lau_platform.cli import load_bench_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,22 +38,19 @@ def bvls(b, tau, f_ref, lo, hi, w: AllocationWeights) -> np.ndarray:
 
 
 class ColdQpsolvers:
-    """qpsolvers.solve_qp called every tick with the solver's default settings (issue 5)."""
+    """qpsolvers.solve_qp called every tick with the solver's default settings, no checks."""
 
     def __init__(self, model, weights, df, solver: str) -> None:
-        self.model, self.w, self.df, self.solver = model, weights, df, solver
-        b = model.b
-        w2 = np.asarray(weights.w) ** 2
-        self.h = 2.0 * ((b.T * w2) @ b + weights.r ** 2 * np.eye(b.shape[1]))
-        self.bt_w2 = b.T * w2
+        self.df, self.solver = df, solver
+        self.problem = QpProblem.build(model.b, np.asarray(weights.w), weights.r)
 
     def allocate(self, tau, f_prev, f_min, f_max, f_ref):
         import qpsolvers
 
         lo, hi = rate_window(f_prev, self.df, f_min, f_max)
-        g = -2.0 * (self.bt_w2 @ tau + self.w.r ** 2 * f_ref)
+        g = self.problem.gradient(tau, f_ref)
         t0 = time.perf_counter()
-        x = qpsolvers.solve_qp(self.h, g, lb=lo, ub=hi, solver=self.solver)
+        x = qpsolvers.solve_qp(self.problem.h, g, lb=lo, ub=hi, solver=self.solver)
         dt = time.perf_counter() - t0
         return x, dt
 

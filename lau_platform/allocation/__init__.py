@@ -1,10 +1,10 @@
 """Control allocation of the LAU platform: commanded wrench -> per-unit force commands.
 
 The effectiveness model (:mod:`.effectiveness`: B from the geometry, limits, trim, mask) is
-kept apart from the methods (:mod:`.qp`, the primary constrained QP, and
-:mod:`.pseudo_inverse`, the redistributed pseudo-inverse of thesis (3.10)-(3.12) used as the
-fallback and cross-check). Every method has the one interface
-``allocate(tau_c, f_prev, f_min, f_max, f_ref) -> AllocationResult``.
+kept apart from the methods (:mod:`.qp`, the primary constrained QP, whose solvers sit
+behind the interface of :mod:`.qp_backend`, and :mod:`.pseudo_inverse`, the redistributed
+pseudo-inverse of thesis (3.10)-(3.12) used as the fallback and cross-check). Every method
+has the one interface ``allocate(tau_c, f_prev, f_min, f_max, f_ref) -> AllocationResult``.
 """
 
 from __future__ import annotations

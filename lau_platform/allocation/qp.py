@@ -40,7 +40,7 @@ import numpy as np
 from lau_platform.allocation import AllocationResult, AllocationWeights, check_inputs, finish
 from lau_platform.allocation.effectiveness import EffectivenessModel, rate_window
 from lau_platform.allocation.pseudo_inverse import redistributed_pinv
-from lau_platform.allocation.qp_backend import QpBackend, QpProblem
+from lau_platform.allocation.qp_backend import N_WRENCH, QpBackend, QpProblem
 from lau_platform.allocation.qp_daqp import DaqpBackend
 from lau_platform.allocation.qp_osqp import OSQP_EPS, OsqpBackend
 from lau_platform.allocation.qp_qpsolvers import QpsolversBackend
@@ -54,8 +54,6 @@ PERSISTENT_BACKENDS: dict[str, Callable[[], QpBackend]] = {
 BACKENDS = tuple(PERSISTENT_BACKENDS)
 #: Config names ``qpsolvers:<solver>`` select the cold qpsolvers backend with that solver.
 QPSOLVERS_PREFIX = "qpsolvers:"
-#: Wrench components (Fz, Mx, My): with no more free forces than this there is no null space.
-N_WRENCH = 3
 #: A force within this relative distance of a bound counts as at it when the solver reports
 #: no multipliers.
 AT_BOUND_REL = 1e-9
@@ -136,10 +134,10 @@ class QpAllocator:
             x, status, iters, active = self._backend.solve(g, lo, hi, tau_c, f_ref_a)
         except Exception as exc:  # a solver crash must not stop the coordinator
             x, status, iters, active = None, f"{type(exc).__name__}: {exc}", 0, None
-        if x is not None and np.all(np.isfinite(x)):
+        if x is not None and np.isfinite(x).all():
             x = self._refine(x, lo, hi, tau_c, f_ref_a, active)
         dt = time.perf_counter() - t0
-        if x is None or not np.all(np.isfinite(x)):
+        if x is None or not np.isfinite(x).all():
             x, _ = redistributed_pinv(problem.b, tau_c, f_ref_a, lo, hi, problem.w)
             status = f"fallback: {status}"
         return finish(self.model, tau_c, x, lo, hi, f_min, f_max, status, iters, dt,
@@ -157,8 +155,9 @@ class QpAllocator:
             active = (x <= lo + tol) | (x >= hi - tol)
         free = ~active
         if self._backend.exact_active_set and np.count_nonzero(free) <= N_WRENCH:
-            # no null space among the free forces: H_F has the modest condition of (W B_F)^2
-            # and the active-set solver's answer is already exact to round-off
+            # no null space among the free forces (no more of them than wrench components):
+            # H_F has the modest condition of (W B_F)^2 and the active-set solver's answer is
+            # already exact to round-off
             return x
         x = x.copy()
         x[active] = np.where(np.abs(x - lo) <= np.abs(x - hi), lo, hi)[active]

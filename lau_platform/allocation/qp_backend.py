@@ -14,9 +14,12 @@ not change from tick to tick); :meth:`QpBackend.solve` runs every tick with what
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import Protocol
 
 import numpy as np
+
+#: Wrench components (Fz, Mx, My): the rows of B.
+N_WRENCH = 3
 
 
 @dataclass(frozen=True)
@@ -25,7 +28,7 @@ class QpProblem:
 
     ``b`` is B (3 x n), ``w`` the diagonal of W (3), ``r`` the weight R^(1/2) (1/N);
     ``bt_w2`` = B^T W^2 and ``h`` = H serve the QP form, ``wb`` = W B the lifted
-    least-squares form.
+    least-squares form; ``n`` is the number of forces (units in service).
     """
 
     b: np.ndarray
@@ -35,6 +38,7 @@ class QpProblem:
     bt_w2: np.ndarray
     h: np.ndarray
     wb: np.ndarray
+    n: int
 
     @classmethod
     def build(cls, b: np.ndarray, w: np.ndarray, r: float) -> QpProblem:
@@ -43,27 +47,18 @@ class QpProblem:
         r2 = float(r) ** 2
         bt_w2 = b.T * w ** 2
         h = 2.0 * (bt_w2 @ b + r2 * np.eye(b.shape[1]))
-        return cls(b=b, w=w, r=r, r2=r2, bt_w2=bt_w2, h=h, wb=w[:, None] * b)
-
-    @property
-    def n(self) -> int:
-        """Number of forces (units in service)."""
-        return int(self.b.shape[1])
+        return cls(b=b, w=w, r=r, r2=r2, bt_w2=bt_w2, h=h, wb=w[:, None] * b, n=b.shape[1])
 
     def gradient(self, tau_c: np.ndarray, f_ref: np.ndarray) -> np.ndarray:
         """g of the QP (module doc) for the wrench ``tau_c`` and the preferred forces."""
         return -2.0 * (self.bt_w2 @ tau_c + self.r2 * f_ref)
 
 
-class QpSolution(NamedTuple):
-    """One solve: forces ``x`` (None if the solver failed), its word on the outcome
-    (``"optimal"`` when solved), iterations (0 if the solver does not report them), and
-    ``active``, the bounds in force by the solver's multipliers (None if it reports none)."""
-
-    x: np.ndarray | None
-    status: str
-    iterations: int
-    active: np.ndarray | None
+#: One solve: forces ``x`` (None if the solver failed), the solver's word on the outcome
+#: (``"optimal"`` when solved), iterations (0 if the solver does not report them), and the
+#: bounds in force by the solver's multipliers (None if it reports none). A plain tuple: it is
+#: made every tick, and a named tuple costs ~0.2 us more.
+QpSolution = tuple[np.ndarray | None, str, int, np.ndarray | None]
 
 
 class QpBackend(Protocol):

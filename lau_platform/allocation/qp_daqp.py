@@ -66,5 +66,5 @@ class DaqpBackend:
         model.update(f=g, bupper=hi, blower=lo)
         x, _, flag, info = model.solve()
         if flag < 0:
-            return QpSolution(None, f"daqp exit flag {flag}", int(info["iterations"]), None)
-        return QpSolution(x, "optimal", int(info["iterations"]), np.asarray(info["lam"]) != 0.0)
+            return None, f"daqp exit flag {flag}", int(info["iterations"]), None
+        return x, "optimal", int(info["iterations"]), np.asarray(info["lam"]) != 0.0

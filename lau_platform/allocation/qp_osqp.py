@@ -5,9 +5,10 @@ OSQP (ADMM) is run with tight tolerances on the *lifted* least-squares form of t
 
     min ||s||^2 + r^2 ||f - f_ref||^2   s.t.   W B f - s = W tau_c,   lo <= f <= hi,
 
-whose Hessian has a condition ~(w/r)^2 smaller than H's (ADMM on H itself at eps 1e-3 misses
-by up to 3e-2 N). Dropping the constant, the objective is 1/2 z^T P z + q^T z with
-P = diag(2 r^2 I, 2 I) and q = (-2 r^2 f_ref, 0).
+(one slack and one equality row per wrench component), whose Hessian has a condition
+~(w/r)^2 smaller than H's (ADMM on H itself at eps 1e-3 misses by up to 3e-2 N).
+Dropping the constant, the objective is 1/2 z^T P z + q^T z with P = diag(2 r^2 I, 2 I)
+and q = (-2 r^2 f_ref, 0).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from lau_platform.allocation.qp_backend import QpProblem, QpSolution
+from lau_platform.allocation.qp_backend import N_WRENCH, QpProblem, QpSolution
 from lau_platform.errors import AllocationError
 
 #: OSQP tolerances (absolute and relative); the active-set refinement makes the answer exact.
@@ -28,8 +29,6 @@ SETUP_BOUND_N = 1e9
 #: ADMM iteration cap: at eps 1e-9 OSQP takes hundreds of iterations, thousands when a bound
 #: changes (docs/performance.md).
 MAX_ITER = 50000
-#: Wrench components (Fz, Mx, My): the number of slack variables s and equality rows.
-N_WRENCH = 3
 
 
 class _OsqpInfo(Protocol):
@@ -94,8 +93,8 @@ class OsqpBackend:
         solver.update(q=q, l=np.concatenate([wt, lo]), u=np.concatenate([wt, hi]))
         res = solver.solve(raise_error=False)
         if res.info.status not in ("solved", "solved inaccurate"):
-            return QpSolution(None, f"osqp {res.info.status}", int(res.info.iter), None)
+            return None, f"osqp {res.info.status}", int(res.info.iter), None
         status = "optimal" if res.info.status == "solved" else "inaccurate"
         y = np.asarray(res.y)[N_WRENCH:]
         active = np.abs(y) > OSQP_ACTIVE_DUAL * max(1.0, float(np.max(np.abs(y))))
-        return QpSolution(np.asarray(res.x)[:problem.n], status, int(res.info.iter), active)
+        return np.asarray(res.x)[:problem.n], status, int(res.info.iter), active

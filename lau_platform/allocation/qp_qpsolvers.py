@@ -44,5 +44,5 @@ class QpsolversBackend:
             raise AllocationError("qpsolvers backend: expected setup(problem) before solve")
         x = self._solve_qp(self._h, g, lb=lo, ub=hi, solver=self.solver, **self._options)
         if x is None:
-            return QpSolution(None, f"{self.solver} found no solution", 0, None)
-        return QpSolution(np.asarray(x), "optimal", 0, None)
+            return None, f"{self.solver} found no solution", 0, None
+        return np.asarray(x), "optimal", 0, None
