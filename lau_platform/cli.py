@@ -18,7 +18,7 @@ from lau_platform import __version__
 from lau_platform.errors import ConfigError, LauError, UsageError
 
 #: Modules that contribute further sub-commands (``add_parser(subparsers)``).
-COMMAND_MODULES: tuple[str, ...] = ("lau_platform.design", "lau_platform.transport.commands",
+COMMAND_MODULES: tuple[str, ...] = ("lau_platform.design", "lau_platform.programs",
                                     "lau_platform.demo")
 
 

@@ -9,6 +9,7 @@ Table and equation numbers refer to the thesis (see ``../shared/PARAMETERS.md``)
 from __future__ import annotations
 
 import itertools
+import re
 from dataclasses import dataclass, field
 
 from lau_platform.config import choice, quantity
@@ -371,6 +372,24 @@ class ControlConfig:
         "of the unit's own height (docs/platform.md)", lo_open=True, default=5.0)
 
 
+#: Transports accepted in endpoints. Anything else (udp multicast, serial, ...) is refused so
+#: that a typo cannot silently open an unexpected socket.
+_ENDPOINT_RE = re.compile(
+    r"^(?:(?P<tcp>tcp|tls|quic)/(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(?P<port>\d{1,5})"
+    r"|unixsock-stream/(?P<path>/\S+))(?:[?#].*)?$"
+)
+
+
+def check_endpoint(endpoint: str) -> str:
+    """Return ``""`` if ``endpoint`` is a usable Zenoh locator, else what was expected."""
+    m = _ENDPOINT_RE.match(endpoint)
+    if not m:
+        return ("an endpoint like 'tcp/127.0.0.1:7447' or 'unixsock-stream/<absolute path>'")
+    if m.group("port") is not None and not 0 <= int(m.group("port")) <= 65535:
+        return "a port in [0, 65535]"
+    return ""
+
+
 @dataclass(frozen=True)
 class ZenohConfig:
     """Zenoh session and distributed-runtime settings (docs/protocol.md).
@@ -409,8 +428,6 @@ class ZenohConfig:
         default=10)
 
     def validate(self, prefix: str, source: str | None) -> None:
-        from lau_platform.transport.session import check_endpoint
-
         for name in ("listen", "connect", "peer_listen"):
             for i, ep in enumerate(getattr(self, name)):
                 reason = check_endpoint(ep)

@@ -21,6 +21,7 @@ import scipy.io
 
 from lau_platform import __version__
 from lau_platform.errors import RecordError
+from lau_platform.signals import Schema
 
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
@@ -45,6 +46,14 @@ class Record:
             raise RecordError(f"signal name must be an identifier, got {name!r}")
         self.signals[name] = np.asarray(values)
         self.units[name] = unit
+
+    def add_columns(self, schema: Schema, rows: np.ndarray, column: int = 0) -> int:
+        """Add columns ``column ..`` of ``rows`` (raw values, one row per tick) as the signals
+        of ``schema``, each scaled to its unit; returns the next free column."""
+        for j, s in enumerate(schema, start=column):
+            col = rows[:, j]
+            self.add(s.name, col * s.scale if s.scale != 1.0 else col, s.unit)
+        return column + len(schema)
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:

@@ -18,12 +18,7 @@ from __future__ import annotations
 import operator
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:
-    import numpy as np
-
-    from lau_platform.records import Record
+from typing import Any
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,14 +113,6 @@ class Schema:
         if len(attrs) == 1:
             return lambda obj: (get(obj),)
         return get  # type: ignore[return-value]
-
-    def add_to_record(self, record: Record, rows: np.ndarray, column: int = 0) -> int:
-        """Add columns ``column ..`` of ``rows`` (raw values) as this schema's signals, each
-        scaled to its unit; returns the next free column."""
-        for j, s in enumerate(self.signals, start=column):
-            col = rows[:, j]
-            record.add(s.name, col * s.scale if s.scale != 1.0 else col, s.unit)
-        return column + len(self.signals)
 
 
 def _agent(name: str, unit: str, doc: str, platform: bool = False) -> Signal:

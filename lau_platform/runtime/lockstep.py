@@ -223,11 +223,11 @@ def _assemble(record: Record, system: System, plant: SimPlant, link: Link, rows:
     applied = np.frombuffer(rows.applied, dtype=float).reshape(n, -1)
     table = np.hstack([sim, *link.agent_logs(n), applied])
     record.add("t_s", np.arange(n) * system.ts_s, "s")
-    record_schema(system, plant).add_to_record(record, table)
+    record.add_columns(record_schema(system, plant), table)
     if not system.coordinated:
         return
     n_coord = (n + system.ratio - 1) // system.ratio
-    coordinator_signals(system.n).add_to_record(record, link.coordinator_log(n_coord))
+    record.add_columns(coordinator_signals(system.n), link.coordinator_log(n_coord))
     record.meta["time_bases"] = {"t_s": "agent ticks", "coord_t_s": "coordinator ticks "
                                  "(signals prefixed coord_)"}
 

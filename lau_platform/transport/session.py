@@ -15,20 +15,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import re
 from collections.abc import Sequence
 from typing import Any
 
 import zenoh
 
 from lau_platform.errors import TransportError, UsageError
-
-#: Transports accepted in endpoints. Anything else (udp multicast, serial, ...) is refused so
-#: that a typo cannot silently open an unexpected socket.
-_ENDPOINT_RE = re.compile(
-    r"^(?:(?P<tcp>tcp|tls|quic)/(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(?P<port>\d{1,5})"
-    r"|unixsock-stream/(?P<path>/\S+))(?:[?#].*)?$"
-)
+from lau_platform.params import check_endpoint
 
 _PRIORITY = {
     "real_time": zenoh.Priority.REAL_TIME,
@@ -38,16 +31,6 @@ _PRIORITY = {
     "data": zenoh.Priority.DATA,
 }
 _CONGESTION = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
-
-
-def check_endpoint(endpoint: str) -> str:
-    """Return ``""`` if ``endpoint`` is a usable Zenoh locator, else what was expected."""
-    m = _ENDPOINT_RE.match(endpoint)
-    if not m:
-        return ("an endpoint like 'tcp/127.0.0.1:7447' or 'unixsock-stream/<absolute path>'")
-    if m.group("port") is not None and not 0 <= int(m.group("port")) <= 65535:
-        return "a port in [0, 65535]"
-    return ""
 
 
 def priority_of(name: str) -> zenoh.Priority:
