@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import types
 import typing
@@ -186,15 +187,56 @@ def to_dict(obj: Any) -> Any:
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; syntax errors become a one-line :class:`ConfigError`."""
+    """Read a UTF-8 TOML file; every failure (missing, a directory, unreadable, not UTF-8,
+    syntax) becomes a one-line :class:`ConfigError` naming the file, and the line and column
+    where the text is wrong."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
+        raw = p.read_bytes()
     except FileNotFoundError as exc:
         raise ConfigError("<file>", "an existing TOML file", str(p)) from exc
+    except IsADirectoryError as exc:
+        raise ConfigError("<file>", "a TOML file, not a directory", str(p)) from exc
+    except OSError as exc:
+        raise ConfigError("<file>", "a readable TOML file", f"{p} ({exc.strerror})") from exc
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line, col = _line_col(raw, exc.start)
+        raise ConfigError(f"line {line}, column {col}", "UTF-8 text",
+                          f"byte 0x{raw[exc.start]:02x}", str(p)) from exc
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("<file>", "valid TOML", f"{p}: {exc}") from exc
+        raise _toml_error(exc, text, str(p)) from exc
+
+
+#: Where tomllib puts the position of a syntax error in its message (Python < 3.14 has no
+#: ``lineno`` / ``colno`` attributes).
+_TOML_POS_RE = re.compile(r"\s*\(at (?:line (\d+), column (\d+)|end of document)\)$")
+
+
+def _toml_error(exc: tomllib.TOMLDecodeError, text: str, source: str) -> ConfigError:
+    """``<file>: line L, column C: expected valid TOML (reason), got '<that line>'``."""
+    msg = str(getattr(exc, "msg", exc))
+    m = _TOML_POS_RE.search(msg)
+    reason = msg[:m.start()] if m else msg
+    lines = text.splitlines() or [""]
+    lineno = getattr(exc, "lineno", None)
+    colno = getattr(exc, "colno", None)
+    if lineno is None and m:
+        lineno, colno = (int(m.group(1)), int(m.group(2))) if m.group(1) else (
+            len(lines), len(lines[-1]) + 1)
+    if lineno is None:
+        return ConfigError("<file>", f"valid TOML ({reason})", "<text>", source)
+    got = lines[lineno - 1].strip() if 0 < lineno <= len(lines) else ""
+    return ConfigError(f"line {lineno}, column {colno}", f"valid TOML ({reason})", got, source)
+
+
+def _line_col(data: bytes, offset: int) -> tuple[int, int]:
+    """1-based line and column of byte ``offset``."""
+    start = data.rfind(b"\n", 0, offset) + 1
+    return data.count(b"\n", 0, offset) + 1, offset - start + 1
 
 
 def load(cls: type[T], path: str | Path) -> T:

@@ -137,7 +137,8 @@ def _fmt(vals: list[float]) -> str:
     return "[" + ", ".join(f"{v:.5g}" for v in vals) + "]" if len(vals) > 1 else f"{vals[0]:.6g}"
 
 
-def _cmd_design(args: argparse.Namespace) -> int:
+def cmd_design(args: argparse.Namespace) -> int:
+    """``lau-platform design`` (its parser is in :mod:`lau_platform.cli`)."""
     from lau_platform.system import load_config
 
     cfg = load_config(args.config)
@@ -178,13 +179,3 @@ def _cmd_design(args: argparse.Namespace) -> int:
           f"0.0198/(1-0.9801) = {printed_dc:.5f} (offset {(1 - printed_dc) * 2.555e3:.1f} um at "
           f"2.555 mm: why the pole and gain are derived from w_c)")
     return 0
-
-
-def add_parser(sub: Any) -> None:
-    """Register ``lau-platform design``."""
-    p = sub.add_parser("design", help="print the derived control design next to the thesis")
-    p.add_argument("--config", default="config/thesis_bench.toml", help="TOML config")
-    p.add_argument("--tuning", choices=("thesis", "improved"), default="thesis",
-                   help="tuning to derive (default: thesis, the one the printed numbers are for)")
-    p.add_argument("--json", action="store_true", help="print JSON instead of the table")
-    p.set_defaults(func=_cmd_design)

@@ -26,6 +26,17 @@ class MetaConfig:
     seed: int = quantity("", 0, 2**63 - 1, "master seed; every random source derives from it")
     description: str
 
+    def validate(self, prefix: str, source: str | None) -> None:
+        if not KEY_CHUNK_RE.match(self.platform):
+            raise ConfigError(f"{prefix}.platform" if prefix else "platform", KEY_CHUNK_TEXT,
+                              self.platform, source)
+
+
+#: One chunk of a Zenoh key (platform name, unit or process id): ``lau/<platform>/...`` must
+#: stay one level, and ``*``, ``$``, ``?``, ``#`` are wildcards or reserved in key expressions.
+KEY_CHUNK_RE = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")
+KEY_CHUNK_TEXT = "1-32 characters of A-Z a-z 0-9 _ - (one Zenoh key chunk)"
+
 
 @dataclass(frozen=True)
 class SimulationConfig:

@@ -105,6 +105,13 @@ class UnitSpreadConfig:
     f_mag_offset_n: float = quantity("N", 0.0, 1.0, "std of a constant offset of F_magnetic")
 
 
+#: Most units a platform config may have. The coordinator solves one allocation QP over all
+#: units every coordinator tick, and the distributed runtime runs one agent process per unit:
+#: 24 is the largest N whose coordinator tick is measured (docs/performance.md, p99 ~0.3 ms of
+#: the 1 ms budget at 1 kHz). More units validate only once they are measured to fit.
+MAX_UNITS = 24
+
+
 @dataclass(frozen=True)
 class UnitsConfig:
     """The N LAUs: attachment points (platform frame, z up), service flags, and the bench
@@ -129,6 +136,10 @@ class UnitsConfig:
         if n < 3:
             raise ConfigError(f"{prefix}.x_m", "at least 3 attachment points", list(self.x_m),
                               source)
+        if n > MAX_UNITS:
+            raise ConfigError(f"{prefix}.x_m", f"at most {MAX_UNITS} attachment points (the "
+                              "largest platform whose coordinator tick is measured within its "
+                              "budget, docs/performance.md)", f"{n} points", source)
         for key in ("y_m", "in_service"):
             if len(getattr(self, key)) != n:
                 raise ConfigError(f"{prefix}.{key}", f"a list of {n} values (as x_m)",
@@ -136,6 +147,12 @@ class UnitsConfig:
         if on_one_line(self.x_m, self.y_m):
             raise ConfigError(f"{prefix}.x_m", "attachment points not all on one line",
                               list(zip(self.x_m, self.y_m, strict=True)), source)
+        up = [i for i in range(n) if self.in_service[i]]
+        if len(up) < 3 or on_one_line(tuple(self.x_m[i] for i in up),
+                                      tuple(self.y_m[i] for i in up)):
+            raise ConfigError(f"{prefix}.in_service", "units in service that can hold z, rx "
+                              "and ry (at least 3, not all on one line)",
+                              list(self.in_service), source)
 
 
 @dataclass(frozen=True)
@@ -319,6 +336,10 @@ def resolve_platform_data(data: Mapping[str, Any], source: str) -> dict[str, Any
         raise ConfigError("units.bench_config", "a bench TOML path (relative to this file)",
                           "<missing>" if ref is None else ref, source)
     bench_path = Path(source).parent / ref
+    if not bench_path.is_file():
+        raise ConfigError("units.bench_config", "a bench TOML file (relative to this file)",
+                          f"{ref} ({'a directory' if bench_path.is_dir() else 'not found'})",
+                          source)
     bench_raw = read_toml(bench_path)
     build(BenchConfig, bench_raw, source=str(bench_path))
     overrides = units.pop("overrides", {})

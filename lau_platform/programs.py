@@ -1,8 +1,15 @@
-"""Programs of the distributed runtime: ``sim``, ``agent``, ``launch``, ``telemetry``, ``move``.
+"""Programs of the distributed runtime: ``sim``, ``agent``, ``coordinator``, ``launch``,
+``telemetry``, ``move``.
 
 Every program takes ``--config FILE`` (TOML, or the JSON a parent process wrote) and the Zenoh
 endpoint overrides ``--zenoh-listen`` / ``--zenoh-connect``; SIGTERM and Ctrl-C end it cleanly
 (sessions closed, children stopped). Errors are one line; see :mod:`lau_platform.cli`.
+
+The clients ``telemetry`` and ``move`` address one platform: the one ``--platform`` names, else
+the one ``--config`` describes, else the one platform whose processes answer on the endpoint
+(their liveliness tokens ``lau/<platform>/proc/**/alive``); several answering is an error that
+lists them. Like :mod:`lau_platform.cli`, this module imports nothing heavy at the top: the
+parser is built without numpy or the config loader.
 """
 
 from __future__ import annotations
@@ -11,17 +18,17 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import signal
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
-from lau_platform.errors import UsageError
-from lau_platform.system import load_config, system_of
-from lau_platform.transport import codec
+from lau_platform.cli import examples
+from lau_platform.errors import FrameError, TransportError, UsageError
 
 log = logging.getLogger("lau_platform.transport")
 
@@ -53,38 +60,77 @@ def stop_on_signals() -> Iterator[threading.Event]:
 def _common(p: argparse.ArgumentParser, config_required: bool = True) -> None:
     from lau_platform.transport.session import add_endpoint_args
 
-    p.add_argument("--config", required=config_required,
+    p.add_argument("--config", metavar="FILE", required=config_required,
                    default=None if config_required else "config/thesis_bench.toml",
                    help="TOML config" + ("" if config_required else
                                          " (default: config/thesis_bench.toml)"))
     add_endpoint_args(p)
     p.add_argument("--log-level", default="warning",
-                   choices=("debug", "info", "warning", "error"), help="stderr log level")
+                   choices=("debug", "info", "warning", "error"),
+                   help="stderr log level (default: warning)")
 
 
-def _client_session(args: argparse.Namespace) -> tuple[Any, Any, Any]:
-    """(config, keys, session) of a one-shot client (telemetry, move).
+def _client_session(args: argparse.Namespace) -> tuple[Any, Any]:
+    """(keys, session) of a one-shot client (telemetry, move): the platform chosen as the
+    module doc says.
 
     Clients open a Zenoh *client* session to the simulator's endpoint: a peer forwards for its
     clients, so the first query already reaches every process (a peer would first have to
     gossip its way into the mesh).
     """
-    from lau_platform.transport.keys import Keys
+    from lau_platform.params import ZenohConfig
+    from lau_platform.system import load_config
+    from lau_platform.transport.keys import Keys, check_chunk
     from lau_platform.transport.session import endpoints_for, open_session
 
-    conf = load_config(args.config)
-    ep = endpoints_for(conf.zenoh, hub=False, listen=["none"], connect=args.zenoh_connect)
+    platform = check_chunk("--platform", args.platform) if args.platform else None
+    zc = ZenohConfig()
+    if args.config:
+        conf = load_config(args.config)
+        zc, platform = conf.zenoh, platform or conf.meta.platform
+    ep = endpoints_for(zc, hub=False, listen=["none"], connect=args.zenoh_connect)
     if args.zenoh_listen and args.zenoh_listen != ["none"]:
-        ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
+        ep = endpoints_for(zc, hub=False, listen=args.zenoh_listen,
                            connect=args.zenoh_connect)
-    session = open_session(conf.zenoh, ep, mode="client" if not ep.listen else None)
-    return conf, Keys(conf.meta.platform), session
+    session = open_session(zc, ep, mode="client" if not ep.listen else None)
+    if platform is None:
+        try:
+            platform = discover_platform(session, ", ".join(ep.connect), args.timeout)
+        except BaseException:
+            session.close()
+            raise
+    return Keys(platform), session
+
+
+#: Liveliness selector of every process of every platform on an endpoint.
+ALL_PLATFORMS_ALIVE = "lau/*/proc/**/alive"
+
+
+def discover_platform(session: Any, where: str, timeout_s: float) -> str:
+    """The one platform whose processes hold liveliness tokens on ``session``'s endpoint;
+    TransportError if none answers within ``timeout_s``, UsageError listing them if several
+    do."""
+    names: set[str] = set()
+    for reply in session.liveliness().get(ALL_PLATFORMS_ALIVE, timeout=timeout_s):
+        if reply.ok is not None:
+            parts = str(reply.ok.key_expr).split("/")
+            if len(parts) > 2:
+                names.add(parts[1])
+    if not names:
+        raise TransportError(f"no platform answered on {where or 'the endpoint'} within "
+                             f"{timeout_s:g} s (is 'lau-platform launch' running? name its "
+                             "endpoint with --zenoh-connect)")
+    if len(names) > 1:
+        raise UsageError(f"several platforms answer on {where}: {', '.join(sorted(names))}; "
+                         "choose one with --platform NAME or --config FILE")
+    return names.pop()
 
 
 # --- agent ------------------------------------------------------------------------------------
 
 def _cmd_agent(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import agent_host
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.agent_node import AgentNode
     from lau_platform.transport.keys import Keys, check_chunk
     from lau_platform.transport.session import ZenohSession, endpoints_for
@@ -116,6 +162,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
 def _cmd_coordinator(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import coordinator_host
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.coordinator_node import CoordinatorNode
     from lau_platform.transport.keys import Keys
     from lau_platform.transport.session import ZenohSession, endpoints_for
@@ -182,6 +229,7 @@ def _sim_free_run(args: argparse.Namespace, stop: threading.Event) -> int:
     """The simulator as the clock of agents (and coordinator) started elsewhere or spawned,
     running until stopped (or --duration)."""
     from lau_platform.runtime import run
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.zenoh_link import zenoh_link
 
     conf = load_config(args.config or "config/thesis_bench.toml", args.seed)
@@ -230,6 +278,7 @@ def _launch_common(args: argparse.Namespace) -> list[str]:
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.processes import Children
     from lau_platform.transport.session import endpoints_for
 
@@ -276,35 +325,69 @@ def _supervise(children: Any, stop: threading.Event) -> str:
 
 # --- telemetry --------------------------------------------------------------------------------
 
+#: Columns of the telemetry table: header and how each is read from one process's reply.
+_TABLE: tuple[tuple[str, Callable[[dict[str, Any]], str]], ...] = (
+    ("role", lambda t: str(t.get("role"))),
+    ("id", lambda t: str(t.get("id"))),
+    ("state", lambda t: str(t.get("state"))),
+    ("tick", lambda t: str(t.get("tick"))),
+    ("sim_time_s", lambda t: f"{float(t.get('sim_time_s') or 0.0):.4f}"),
+    ("received", lambda t: str(t.get("counters", {}).get("received"))),
+    ("rejected", lambda t: str(t.get("counters", {}).get("rejected"))),
+    ("misses", lambda t: str(t.get("counters", {}).get("deadline_misses"))),
+    ("faults", lambda t: ",".join(telemetry_faults(t)) or "-"),
+    ("lost peers", lambda t: ",".join(t.get("lost_peers", [])) or "-"),
+)
+
+
+def telemetry_faults(t: dict[str, Any]) -> list[str]:
+    """The faults one process's telemetry reports: the agent's interferometer or coil fault,
+    units the coordinator took out of service, and an error reading the controller state."""
+    out: list[str] = [str(f) for f in t.get("faults", [])]
+    agent = t.get("agent")
+    if isinstance(agent, dict):
+        out += [name for name, key in (("ifm", "ifm_fault"), ("coil", "coil_fault"))
+                if agent.get(key)]
+        if "error" in agent:
+            out.append("state error")
+    coord = t.get("coordinator")
+    if isinstance(coord, dict):
+        units = t.get("units", [])
+        for i, ok in enumerate(coord.get("in_service", [])):
+            if not ok:
+                out.append(f"{units[i] if i < len(units) else i} out")
+        if "error" in coord:
+            out.append("state error")
+    return out
+
+
+def telemetry_table(rows: list[dict[str, Any]]) -> list[str]:
+    """The lines of the telemetry table (header first), columns aligned."""
+    table = [tuple(head for head, _ in _TABLE)]
+    table += [tuple(cell(t) for _, cell in _TABLE) for t in rows]
+    widths = [max(len(r[i]) for r in table) for i in range(len(_TABLE))]
+    return ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip()
+            for r in table]
+
+
 def _cmd_telemetry(args: argparse.Namespace) -> int:
     from lau_platform.transport.requests import query_telemetry
 
     _setup_logging(args.log_level)
-    _conf, keys, session = _client_session(args)
+    keys, session = _client_session(args)
     try:
         selector = args.selector or keys.all_telemetry
         rows = query_telemetry(session, selector, args.timeout)
     finally:
         session.close()
+    if not rows:
+        raise TransportError(f"telemetry: no process answered {selector} within "
+                             f"{args.timeout:g} s")
     if args.json:
         print(json.dumps(rows, indent=2))
-        return 0 if rows else 1
-    if not rows:
-        print(f"telemetry: no process answered {selector} within {args.timeout:g} s",
-              file=sys.stderr)
-        return 1
-    head = ("role", "id", "state", "tick", "sim_time_s", "received", "rejected", "misses",
-            "lost peers")
-    table = [head]
-    for t in rows:
-        c = t.get("counters", {})
-        table.append((str(t.get("role")), str(t.get("id")), str(t.get("state")),
-                      str(t.get("tick")), f"{float(t.get('sim_time_s', 0.0)):.4f}",
-                      str(c.get("received")), str(c.get("rejected")),
-                      str(c.get("deadline_misses")), ",".join(t.get("lost_peers", [])) or "-"))
-    widths = [max(len(r[i]) for r in table) for i in range(len(head))]
-    for r in table:
-        print("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip())
+        return 0
+    for line in telemetry_table(rows):
+        print(line)
     return 0
 
 
@@ -312,7 +395,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
 
 def _cmd_move(args: argparse.Namespace) -> int:
     from lau_platform.transport.keys import check_chunk
-    from lau_platform.transport.requests import parse_move_request, send_move, send_setpoint
+    from lau_platform.transport.requests import send_move, send_setpoint
 
     _setup_logging(args.log_level)
     pose = {k: v for k, v in (("z", args.z), ("rx", args.rx), ("ry", args.ry)) if v is not None}
@@ -321,91 +404,208 @@ def _cmd_move(args: argparse.Namespace) -> int:
                          "--ry (the platform), got both")
     if not pose and not (args.unit and args.to):
         raise UsageError("move: expected --unit ID --to LENGTH or one of --z/--rx/--ry")
-    if pose:
-        # Checked here too, so a malformed value never leaves the client...
-        parse_move_request(codec.encode_json(pose))
-        _conf, keys, session = _client_session(args)
-        try:
-            # ... and by the coordinator (travel, tilt limit, unit heights): its reply says
-            # why it refused; a refused request moves nothing.
-            reply = send_move(session, keys, pose, args.timeout)
-        finally:
-            session.close()
-        print(json.dumps(reply))
-        return 0
-    check_chunk("--unit", args.unit)
-    _conf, keys, session = _client_session(args)
+    if args.unit:
+        check_chunk("--unit", args.unit)
+    keys, session = _client_session(args)
     try:
-        # The agent parses and checks the request (range, speed, form); the reply says why
-        # it refused, and a refused request moves nothing.
-        reply = send_setpoint(session, keys, args.unit, {"to": args.to}, args.timeout)
+        # The receiver checks the request again (travel, tilt limit, unit heights, speed):
+        # its reply says why it refused, and a refused request moves nothing.
+        if pose:
+            reply = send_move(session, keys, pose, args.timeout)
+        else:
+            reply = send_setpoint(session, keys, args.unit, {"to": args.to}, args.timeout)
     finally:
         session.close()
     print(json.dumps(reply))
     return 0
 
 
-def add_parser(sub: Any) -> None:
-    """Register the runtime programs on the ``lau-platform`` parser."""
-    p = sub.add_parser("agent", help="run one unit's agent as a Zenoh process")
-    _common(p)
-    p.add_argument("--unit", required=True, help="unit id, e.g. unit0")
-    p.add_argument("--tuning", choices=("thesis", "improved"), help="default: config's")
-    p.add_argument("--seed", type=int, help="override meta.seed")
-    p.add_argument("--max-ticks", type=int, help="exit after this many sensor frames")
-    p.set_defaults(func=_cmd_agent)
+# --- arguments --------------------------------------------------------------------------------
 
-    p = sub.add_parser("coordinator", help="run the platform coordinator as a Zenoh process")
-    _common(p)
-    p.add_argument("--seed", type=int, help="override meta.seed")
-    p.set_defaults(func=_cmd_coordinator)
+def seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
+    return value
 
-    p = sub.add_parser("sim", help="run the simulator (the lockstep clock) as a Zenoh process")
-    _common(p, config_required=False)
-    p.add_argument("--scenario", help="run this scenario and write its record (else free run)")
-    p.add_argument("--duration", type=float, help="simulated seconds (default: scenario's / "
-                   "until stopped)")
-    p.add_argument("--seed", type=int, help="override meta.seed")
-    p.add_argument("--tuning", choices=("thesis", "improved"), help="default: config's")
-    p.add_argument("--realtime", action="store_true",
-                   help="pace ticks to the wall clock instead of waiting; reports misses")
-    p.add_argument("--spawn-agents", dest="spawn_agents", action="store_true", default=True,
-                   help="start the agents as child processes (default)")
-    p.add_argument("--no-spawn-agents", dest="spawn_agents", action="store_false",
-                   help="agents are started elsewhere (e.g. by launch or on other machines)")
-    p.add_argument("--out", default="out", help="output directory for --scenario")
-    p.add_argument("--summary-json", help="write the scenario summary JSON here")
-    p.add_argument("--quiet", action="store_true")
-    p.set_defaults(func=_cmd_sim)
 
-    p = sub.add_parser("launch", help="start simulator + agents as child processes")
-    _common(p)
-    p.add_argument("--scenario", help="scenario the simulator runs (else free run)")
-    p.add_argument("--duration", type=float, help="simulated seconds")
-    p.add_argument("--seed", type=int, help="override meta.seed")
-    p.add_argument("--tuning", choices=("thesis", "improved"), help="default: config's")
-    p.add_argument("--realtime", action="store_true", help="simulator paced to the wall clock")
-    p.add_argument("--out", default="out", help="output directory for --scenario")
-    p.set_defaults(func=_cmd_launch)
+def _pose_value(dof: str, what: str) -> Callable[[str], str]:
+    """argparse type of a move value: checked as the receiver parses it, passed on as typed
+    (the receiver converts the unit)."""
 
-    p = sub.add_parser("telemetry", help="query the telemetry of every process")
-    _common(p, config_required=False)
-    p.add_argument("selector", nargs="?", help="key selector (default lau/<platform>/**/"
-                   "telemetry)")
-    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for replies")
+    def check(text: str) -> str:
+        from lau_platform.transport import codec
+        from lau_platform.transport.requests import parse_move_request
+
+        try:
+            parse_move_request(codec.encode_json({dof: text}))
+        except FrameError as exc:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from exc
+        return text
+
+    check.__name__ = dof   # argparse names the type in some messages
+    return check
+
+
+def _length(text: str) -> str:
+    """argparse type of ``--to``: a length as the agent parses it."""
+    from lau_platform.transport.requests import parse_length_mm
+
+    try:
+        ok = math.isfinite(parse_length_mm(text))
+    except FrameError:
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(f"expected a length like 2.555mm (mm, um, nm or m; "
+                                         f"a bare number is mm), got {text!r}")
+    return text
+
+
+_LENGTH = "a length like 2.5mm (mm, um, nm or m; a bare number is mm)"
+_ANGLE = "an angle like 20urad (rad, mrad, urad or nrad; a bare number is rad)"
+_CHOSEN = ("The platform: --platform NAME, else the one --config FILE describes, else the one "
+           "platform whose processes answer on the endpoint (default tcp/127.0.0.1:7447, "
+           "--zenoh-connect to change it); several answering is an error that lists them.")
+
+
+def _client_args(p: argparse.ArgumentParser, timeout_s: float, what: str) -> None:
+    from lau_platform.transport.session import add_endpoint_args
+
+    p.add_argument("--platform", metavar="NAME", help="platform name (the Zenoh key prefix "
+                   "lau/NAME/); default: see above")
+    p.add_argument("--config", metavar="FILE", help="TOML config: its platform name and "
+                   "[zenoh] endpoints (default: none, discover the platform)")
+    add_endpoint_args(p)
+    p.add_argument("--timeout", type=seconds, default=timeout_s, metavar="SECONDS",
+                   help=f"seconds to wait for {what} (default: {timeout_s:g})")
+    p.add_argument("--log-level", default="warning",
+                   choices=("debug", "info", "warning", "error"),
+                   help="stderr log level (default: warning)")
+
+
+def _add_clients(sub: Any) -> None:
+    p = sub.add_parser(
+        "telemetry", help="query the state and counters of every process of a platform",
+        description="Query the telemetry of every process of a running platform and print "
+        "a table (or the JSON replies). " + _CHOSEN,
+        epilog=examples("lau-platform telemetry",
+                        "lau-platform telemetry --json 'lau/npps100/proc/agent/*/telemetry'"))
+    p.add_argument("selector", nargs="?", help="Zenoh key selector (default: "
+                   "lau/<platform>/**/telemetry, every process)")
+    p.add_argument("--json", action="store_true", help="print the JSON replies instead of "
+                   "a table")
+    _client_args(p, 2.0, "replies")
     p.set_defaults(func=_cmd_telemetry)
 
-    p = sub.add_parser("move", help="send a setpoint to a unit's agent or a pose to the "
-                       "platform's coordinator")
-    _common(p, config_required=False)
+    p = sub.add_parser(
+        "move", help="send a pose to the platform's coordinator or a setpoint to one unit",
+        description="Send a pose (--z/--rx/--ry, the DoFs not given keep their target) to the "
+        "coordinator of a platform, or a position setpoint (--unit/--to) to the agent of a "
+        "single unit; print the reply. A refused request moves nothing and exits 2. "
+        + _CHOSEN,
+        epilog=examples("lau-platform move --z 2.5mm --rx 20urad",
+                        "lau-platform move --ry -10urad",
+                        "lau-platform move --unit unit0 --to 2.555mm"))
     p.add_argument("--unit", help="unit id, e.g. unit0 (single unit)")
-    p.add_argument("--to", help="target position, e.g. 2.555mm (single unit)")
-    p.add_argument("--z", help="platform height, e.g. 2.5mm")
-    p.add_argument("--rx", help="platform tip, e.g. 20urad")
-    p.add_argument("--ry", help="platform tilt, e.g. -10urad")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the reply")
+    p.add_argument("--to", type=_length, help=f"target position of --unit: {_LENGTH}")
+    p.add_argument("--z", type=_pose_value("z", _LENGTH), help=f"platform height: {_LENGTH}")
+    p.add_argument("--rx", type=_pose_value("rx", _ANGLE), help=f"platform tip: {_ANGLE}")
+    p.add_argument("--ry", type=_pose_value("ry", _ANGLE), help=f"platform tilt: {_ANGLE}, "
+                   "e.g. -10urad")
+    _client_args(p, 5.0, "the reply")
     p.set_defaults(func=_cmd_move)
 
 
-__all__ = ["add_parser"]
+def _ticks(text: str) -> int:
+    """argparse type: a whole number of ticks >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
+_TUNING = "thesis or improved (default: the config's control.default_tuning)"
+_SEED = "override meta.seed (default: the config's)"
+
+
+def add_parser(sub: Any) -> None:
+    """Register the runtime programs on the ``lau-platform`` parser."""
+    p = sub.add_parser(
+        "agent", help="run one unit's agent as a Zenoh process",
+        description="Run the agent of one unit: it answers the simulator's (or hardware "
+        "bridge's) sensor frames with actuator commands, until SIGTERM or Ctrl-C.",
+        epilog=examples("lau-platform agent --config config/npps100_6d.toml --unit unit0"))
+    _common(p)
+    p.add_argument("--unit", required=True, help="unit id, e.g. unit0")
+    p.add_argument("--tuning", choices=("thesis", "improved"), help=_TUNING)
+    p.add_argument("--seed", type=int, help=_SEED)
+    p.add_argument("--max-ticks", type=_ticks, help="exit after this many sensor frames "
+                   "(default: run until stopped)")
+    p.set_defaults(func=_cmd_agent)
+
+    p = sub.add_parser(
+        "coordinator", help="run the platform coordinator as a Zenoh process",
+        description="Run the coordinator of a platform: pose control and force allocation "
+        "over the units, until SIGTERM or Ctrl-C.",
+        epilog=examples("lau-platform coordinator --config config/npps100_6d.toml"))
+    _common(p)
+    p.add_argument("--seed", type=int, help=_SEED)
+    p.set_defaults(func=_cmd_coordinator)
+
+    p = sub.add_parser(
+        "sim", help="run the simulator (the lockstep clock) as a Zenoh process",
+        description="Run the simulator: the clock of the lockstep loop. Free run until "
+        "stopped (or --duration), or one scenario whose record it writes (--scenario).",
+        epilog=examples("lau-platform sim --config config/npps100_6d.toml --no-spawn-agents",
+                        "lau-platform sim --scenario mm-step --duration 2"))
+    _common(p, config_required=False)
+    p.add_argument("--scenario", help="run this scenario and write its record (default: free "
+                   "run); 'lau-platform scenarios' lists them")
+    p.add_argument("--duration", type=seconds, help="simulated seconds (default: the "
+                   "scenario's, or until stopped)")
+    p.add_argument("--seed", type=int, help=_SEED)
+    p.add_argument("--tuning", choices=("thesis", "improved"), help=_TUNING)
+    p.add_argument("--realtime", action="store_true",
+                   help="pace ticks to the wall clock instead of waiting; reports misses")
+    p.add_argument("--spawn-agents", dest="spawn_agents", action="store_true", default=True,
+                   help="start the agents (and coordinator) as child processes (default)")
+    p.add_argument("--no-spawn-agents", dest="spawn_agents", action="store_false",
+                   help="agents are started elsewhere (e.g. by launch or on other machines)")
+    p.add_argument("--out", default="out", help="output directory for --scenario "
+                   "(default: out/)")
+    p.add_argument("--summary-json", metavar="FILE", help="also write the scenario summary "
+                   "as JSON")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=_cmd_sim)
+
+    p = sub.add_parser(
+        "launch", help="start the simulator, agents and coordinator as child processes",
+        description="Start every process of a system on this machine (simulator, one agent "
+        "per unit, and a platform's coordinator) and supervise them until SIGTERM, Ctrl-C, "
+        "the end of --scenario, or a crash.",
+        epilog=examples("lau-platform launch --config config/npps100_6d.toml",
+                        "lau-platform launch --config config/thesis_bench.toml --scenario "
+                        "mm-step --duration 2"))
+    _common(p)
+    p.add_argument("--scenario", help="scenario the simulator runs (default: free run); "
+                   "'lau-platform scenarios' lists them")
+    p.add_argument("--duration", type=seconds, help="simulated seconds (default: the "
+                   "scenario's, or until stopped)")
+    p.add_argument("--seed", type=int, help=_SEED)
+    p.add_argument("--tuning", choices=("thesis", "improved"), help=_TUNING)
+    p.add_argument("--realtime", action="store_true", help="simulator paced to the wall clock")
+    p.add_argument("--out", default="out", help="output directory for --scenario "
+                   "(default: out/)")
+    p.set_defaults(func=_cmd_launch)
+
+    _add_clients(sub)
+
+
+__all__ = ["add_parser", "discover_platform", "telemetry_faults", "telemetry_table"]

@@ -149,9 +149,12 @@ def load_config(path: str, seed: int | None = None) -> BenchConfig | PlatformCon
     path = resolve_config_path(path)
     if path.endswith(".json"):
         try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as exc:
-            raise ConfigError("<file>", "a readable JSON config", f"{path}: {exc}") from exc
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise ConfigError("<file>", "a readable JSON config file",
+                              f"{path} ({exc.strerror})") from exc
+        except ValueError as exc:
+            raise ConfigError("<file>", "a JSON config", f"{path} ({exc})") from exc
         if not isinstance(data, dict):
             raise ConfigError("<file>", "a JSON object", type(data).__name__, path)
     else:

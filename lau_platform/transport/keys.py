@@ -23,22 +23,21 @@ each process replies only under its own ``proc/<role>/<id>/``.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 from lau_platform.errors import UsageError
+from lau_platform.params import KEY_CHUNK_RE
 
 ROOT = "lau"
 #: Process id of the (one) coordinator of a platform.
 COORDINATOR_ID = "coord"
 #: Roles of processes; part of the telemetry/liveliness keys.
 ROLES = ("sim", "agent", "coordinator", "client", "runner", "launcher")
-_CHUNK_RE = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")
 
 
 def check_chunk(what: str, value: str) -> str:
     """Validate one key chunk (platform, unit or process id): no '/', '*', '$', '?', '#'."""
-    if not isinstance(value, str) or not _CHUNK_RE.match(value):
+    if not isinstance(value, str) or not KEY_CHUNK_RE.match(value):
         raise UsageError(
             f"{what}: expected 1-32 characters of A-Z a-z 0-9 _ -, got {value!r}"
         )
