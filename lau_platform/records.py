@@ -4,13 +4,22 @@ A record is written as ``<name>.npz`` (numpy; one array per signal plus a ``__me
 string) and, alongside, ``<name>.mat`` (MATLAB v5, via scipy) so that a lab can open it without
 this package. Both files hold the same signals; units and metadata are in ``__meta__`` (npz)
 and in the ``meta_json`` / ``units`` variables (mat).
+
+Files are written atomically (:func:`write_atomic`): a failed write (full disk, read-only or
+vanished directory) leaves the previous file, or none, never a truncated one. Commands check
+their output directory before a run (:func:`check_output_dir`), so a bad ``--out`` costs no
+simulation.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import os
 import re
+import secrets
+import zipfile
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +29,7 @@ import numpy as np
 import scipy.io
 
 from lau_platform import __version__
-from lau_platform.errors import RecordError
+from lau_platform.errors import RecordError, UsageError
 from lau_platform.signals import Schema
 
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -76,21 +85,22 @@ class Record:
         }
 
     def save(self, path_stem: str | Path, *, mat: bool = True) -> list[Path]:
-        """Write ``<stem>.npz`` (and ``<stem>.mat``); returns the paths written."""
+        """Write ``<stem>.npz`` (and ``<stem>.mat``), each atomically; returns the paths.
+
+        Both files are complete before either replaces an older one; RecordError in one line
+        if they cannot be written (nothing is left behind then).
+        """
         stem = Path(path_stem)
-        stem.parent.mkdir(parents=True, exist_ok=True)
         meta_json = json.dumps(self.metadata(), default=_json_default)
-        out = [stem.with_suffix(".npz")]
-        try:
-            np.savez_compressed(out[0], __meta__=np.array(meta_json), **self.signals)
-            if mat:
-                out.append(stem.with_suffix(".mat"))
-                out[1].write_bytes(_mat_bytes(
-                    {**self.signals, "meta_json": meta_json,
-                     "units": {k: v for k, v in self.units.items()}}))
-        except OSError as exc:
-            raise RecordError(f"cannot write record {stem}: {exc}") from exc
-        return out
+        npz = io.BytesIO()
+        np.savez_compressed(npz, __meta__=np.array(meta_json), **self.signals)
+        files = {stem.with_suffix(".npz"): npz.getvalue()}
+        if mat:
+            files[stem.with_suffix(".mat")] = _mat_bytes(
+                {**self.signals, "meta_json": meta_json,
+                 "units": {k: v for k, v in self.units.items()}})
+        write_atomic(files)
+        return list(files)
 
 
 #: Fixed descriptive text of the 128-byte MAT v5 header (116 bytes, space-padded as MATLAB
@@ -113,19 +123,82 @@ def _mat_bytes(variables: Mapping[str, Any]) -> bytes:
     return bytes(data)
 
 
+def write_atomic(files: Mapping[Path, bytes]) -> None:
+    """Write each ``path: contents`` through a temporary file in the same directory, then
+    rename them into place (``os.replace``); RecordError in one line on failure, with every
+    temporary file removed. Missing directories are created."""
+    temps: dict[Path, Path] = {}
+    try:
+        for path, data in files.items():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            temps[path] = _write_temp(path, data)
+        for path, tmp in temps.items():
+            os.replace(tmp, path)
+    except OSError as exc:
+        for tmp in temps.values():
+            tmp.unlink(missing_ok=True)
+        where = exc.filename or ", ".join(str(p) for p in files)
+        raise RecordError(f"cannot write {where}: {exc.strerror or exc}") from exc
+
+
+def _write_temp(path: Path, data: bytes) -> Path:
+    """``data`` in a new file beside ``path``, flushed to disk; removed again on failure."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    # O_EXCL: a fresh file, created with the usual permissions (0666 less the umask)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+    return tmp
+
+
+def check_output_dir(directory: str | Path, what: str = "--out") -> Path:
+    """Create ``directory`` if needed and check that files can be written in it; a one-line
+    UsageError naming ``what`` otherwise (a file in the way, read-only, no permission)."""
+    d = Path(directory)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as exc:
+        raise UsageError(f"{what}: expected a directory, got {str(d)!r} (it or a parent is "
+                         "a file)") from exc
+    except OSError as exc:
+        raise UsageError(f"{what}: cannot create {str(d)!r}: {exc.strerror}") from exc
+    try:
+        _write_temp(d / "write-check", b"").unlink()
+    except OSError as exc:
+        raise UsageError(f"{what}: cannot write in {str(d)!r}: {exc.strerror}") from exc
+    return d
+
+
 def load_record(path: str | Path) -> Record:
-    """Read a record written by :meth:`Record.save` (the ``.npz`` file)."""
+    """Read a record written by :meth:`Record.save` (the ``.npz`` file); RecordError in one
+    line for anything else."""
     p = Path(path)
     if p.suffix != ".npz":
         p = p.with_suffix(".npz")
+    if not p.is_file():
+        raise RecordError(f"{p}: no such record file")
+    if not zipfile.is_zipfile(p):
+        raise RecordError(f"{p}: not a lau_platform record (not a complete .npz archive)")
     try:
         with np.load(p, allow_pickle=False) as data:
+            if "__meta__" not in data.files:
+                raise RecordError(f"{p}: not a lau_platform record (no __meta__ entry)")
             meta = json.loads(str(data["__meta__"]))
             signals = {k: data[k] for k in data.files if k != "__meta__"}
-    except (OSError, KeyError, ValueError) as exc:
-        raise RecordError(f"{p}: not a lau_platform record ({exc})") from exc
-    rec = Record(scenario=meta.pop("scenario"), seed=meta.pop("seed"), config=meta.pop("config"))
-    rec.units = meta.pop("units")
+        rec = Record(scenario=meta.pop("scenario"), seed=meta.pop("seed"),
+                     config=meta.pop("config"))
+        rec.units = meta.pop("units")
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
+        # numpy refuses object arrays by suggesting allow_pickle: never an option for a record
+        detail = ("an entry holds Python objects, not an array" if "allow_pickle" in str(exc)
+                  else f"{type(exc).__name__}: {exc}")
+        raise RecordError(f"{p}: not a lau_platform record (damaged: {detail})") from exc
     meta.pop("package", None)
     meta.pop("version", None)
     rec.signals = signals

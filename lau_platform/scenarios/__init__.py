@@ -2,6 +2,11 @@
 
 Each scenario module registers itself with :func:`scenario`; ``lau-platform scenarios`` lists
 them and ``lau-platform run NAME`` runs one. Metrics are documented in ``docs/metrics.md``.
+
+A metric whose window the run did not reach (a ``--duration`` too short for the motion to
+settle before its steady-state window) is not computed: the scenario lists it in
+:attr:`ScenarioResult.not_computed` with the reason (:func:`withhold`), and the summary and
+the printout say so instead of printing a number that means nothing.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from lau_platform.errors import UsageError
-from lau_platform.records import Record
+from lau_platform.records import Record, check_output_dir, write_atomic
 
 #: Modules that define scenarios; imported on first use of the registry.
 SCENARIO_MODULES = ("lau_platform.scenarios.open_loop", "lau_platform.scenarios.closed_loop",
@@ -38,11 +43,23 @@ class RunContext:
 
 @dataclass
 class ScenarioResult:
-    """Outcome of a scenario: its record and its metrics (name -> number, unit in docs)."""
+    """Outcome of a scenario: its record, its metrics (name -> number, unit in docs) and the
+    metrics it could not compute (name -> why)."""
 
     record: Record
     metrics: dict[str, Any]
     notes: dict[str, Any] = field(default_factory=dict)
+    not_computed: dict[str, str] = field(default_factory=dict)
+
+
+def withhold(metrics: dict[str, Any], names: Any, reason: str) -> dict[str, str]:
+    """Remove ``names`` from ``metrics``; returns ``{name: reason}`` for
+    :attr:`ScenarioResult.not_computed`."""
+    out = {}
+    for k in names:
+        metrics.pop(k, None)
+        out[k] = reason
+    return out
 
 
 @dataclass(frozen=True)
@@ -154,9 +171,12 @@ def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: b
     """Run a scenario, write its record (+ figures), print its metrics; return the summary.
 
     The summary is ``{"scenario", "config", "seed", "duration_s", "metrics"}`` (+ ``notes``,
-    ``timing``). Wall-clock figures (``record.timing``) go into the summary, never into the
-    record, so the same scenario and seed always give the same record file.
+    ``not_computed``, ``timing``). Wall-clock figures (``record.timing``) go into the summary,
+    never into the record, so the same scenario and seed always give the same record file.
+    The output directory is checked before the run (:func:`~lau_platform.records.
+    check_output_dir`).
     """
+    check_output_dir(out)
     t0 = time.perf_counter()
     result = spec.run(ctx)
     wall = time.perf_counter() - t0
@@ -164,6 +184,8 @@ def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: b
     rec.meta.setdefault("duration_s", ctx.duration_s)
     rec.meta["metrics"] = {k: v for k, v in result.metrics.items() if k not in rec.timing}
     rec.meta["notes"] = result.notes
+    if result.not_computed:
+        rec.meta["not_computed"] = result.not_computed
     paths = rec.save(out / spec.name)
     summary: dict[str, Any] = {
         "scenario": spec.name, "config": ctx.config_path, "seed": ctx.seed,
@@ -171,6 +193,8 @@ def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: b
     }
     if result.notes:
         summary["notes"] = result.notes
+    if result.not_computed:
+        summary["not_computed"] = result.not_computed
     # Some scenarios (e.g. an adaptive staircase) simulate more or less than --duration.
     simulated = float(result.metrics.get("simulated_s", ctx.duration_s))
     summary["timing"] = {**rec.timing, "wall_s": wall, "simulated_s": simulated}
@@ -179,6 +203,8 @@ def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: b
               f"({simulated / wall:.2f}x real time)")
         for k, v in result.metrics.items():
             print(f"{indent}  {k:<32} {_fmt(v)}")
+        for reason, names in _by_reason(result.not_computed).items():
+            print(f"{indent}  not computed ({reason}): {', '.join(names)}")
         print(f"{indent}record: " + ", ".join(str(p) for p in paths))
     if plot:
         from lau_platform.plotting import plot_record
@@ -187,6 +213,13 @@ def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: b
             if not quiet:
                 print(f"{indent}figure: {p}")
     return summary
+
+
+def _by_reason(not_computed: dict[str, str]) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for name, reason in not_computed.items():
+        out.setdefault(reason, []).append(name)
+    return out
 
 
 def _fmt(v: Any) -> str:
@@ -210,10 +243,17 @@ def run_named(name: str, *, config: str | None, seed: int | None, duration: floa
     conf = load_config(config_path, seed)
     dur = spec.default_duration_s if duration is None else duration
     check_duration(dur, conf.simulation.ts_s)
+    check_output_dir(out)
+    if summary_json:
+        check_output_dir(Path(summary_json).parent, "--summary-json")
     ctx = RunContext(config=conf, config_path=config_path, seed=conf.meta.seed, duration_s=dur,
                      progress=not quiet and sys.stderr.isatty(), options=dict(options or {}))
     summary = run_and_save(spec, ctx, out, plot=plot, quiet=quiet)
     if summary_json:
-        Path(summary_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+        write_json(Path(summary_json), summary)
     return summary
+
+
+def write_json(path: Path, data: Any) -> None:
+    """``data`` as indented JSON, written atomically (a summary next to its records)."""
+    write_atomic({path: (json.dumps(data, indent=2) + "\n").encode()})

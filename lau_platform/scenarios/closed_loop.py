@@ -32,6 +32,7 @@ from lau_platform.scenarios import (
     require_bench,
     run_system,
     scenario,
+    withhold,
 )
 from lau_platform.system import system_of
 from sim.plant import BenchPlant, LauPlant
@@ -190,6 +191,12 @@ def _pneumatic_force(cfg: BenchConfig, rec: Record, i0: int, i1: int) -> float:
 
 #: Start of the mm-step steady-state window after settling to +-100 nm (s).
 SS_AFTER_SETTLING_S = 2.0
+#: mm-step settling band (nm): Fig. 5.1's "within 100 nm of the setpoint".
+MM_SETTLING_BAND_NM = 100.0
+#: Metrics of a steady-state window (:func:`_ss_metrics`, plus the mean pneumatic force).
+SS_METRICS = ("ss_error_std_nm", "ss_error_p2p_nm", "ss_error_mean_nm", "ss_error_std_nm_ifm",
+              "ss_error_p2p_nm_ifm", "coil_current_mean_ua", "pressure_bar",
+              "pneumatic_force_n")
 
 
 @scenario("mm-step", "Fig. 5.1-5.5: from rest on the O-ring to 2.5 mm and hold", 12.0)
@@ -200,7 +207,7 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
     ts = cfg.simulation.ts_s
     x = rec["x_true_nm"]
     err = np.abs(x - target_nm)
-    outside = np.nonzero(err > 100.0)[0]
+    outside = np.nonzero(err > MM_SETTLING_BAND_NM)[0]
     settle_i = int(outside[-1]) + 1 if outside.size else 0
     settled = settle_i < n
     # Steady state: from SS_AFTER_SETTLING_S after settling to the end, and at least the last
@@ -220,11 +227,28 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(ss)
     notes = {"tuning": tuning, "steady_state_window_s": [i0 * ts, n * ts],
-             "settling_band_nm": 100.0,
+             "settling_band_nm": MM_SETTLING_BAND_NM,
              "steady_state_reference": "true position (simulator) against the 2.5 mm setpoint; "
                                        "*_ifm: the same from the interferometer reading"}
-    return ScenarioResult(rec, m, notes)
+    return ScenarioResult(rec, m, notes, _unsettled(m, settled, settle_i <= i0))
 
+
+def _unsettled(m: dict[str, Any], settled: bool, before_window: bool) -> dict[str, str]:
+    """The mm-step metrics a run too short to settle cannot give (removed from ``m``)."""
+    band = f"within {MM_SETTLING_BAND_NM:g} nm of 2.5 mm"
+    out: dict[str, str] = {}
+    if not settled:
+        out = withhold(m, ["settling_time_s"], f"the position never settled {band}")
+    if not before_window:
+        out |= withhold(m, SS_METRICS, f"the position settled {band} only after the start of "
+                        "the steady-state window, or never: a longer --duration")
+    return out
+
+
+#: Time a +100 nm or +10 nm step needs to settle within +-2 nm (measured: 45 ms improved,
+#: nm-steps at its default duration), with a factor 2 of margin: the level of a segment is
+#: read from its second half, which must start this long after the step.
+NM_STEP_SETTLE_S = 0.1
 
 _START_NOTE = ("at rest at 2.555 mm, chamber at the holding pressure, magnetic memory on the "
                "ascending branch; the agent starts in the matching equilibrium")
@@ -251,6 +275,7 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
         return float(np.mean(x[a:b]))
 
     lvl0, lvl1, lvl2 = mean(k1 - half, k1), mean(k2 - half, k2), mean(n - half, n)
+    short = seg - half < round(NM_STEP_SETTLE_S / ts)
     m: dict[str, Any] = {"step100_measured_nm": lvl1 - lvl0, "step10_measured_nm": lvl2 - lvl1}
     m.update(_coil_peaks(rec, cfg.plant.coil_resistance_ohm))
     # Steady state: the second half of each of the three segments, error against its setpoint.
@@ -264,7 +289,11 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
              "steady_state_window_s": [[a * ts, b * ts] for a, b in wins],
              "pneumatic_force_window_s": [(k1 - half) * ts, k1 * ts],
              "step_levels": "means of the true position over the second half of each segment"}
-    return ScenarioResult(rec, m, notes)
+    peaks = _coil_peaks(rec, cfg.plant.coil_resistance_ohm)   # over the whole run
+    not_computed = withhold(m, [k for k in m if k not in peaks], "segments shorter than 2 x "
+                            f"{NM_STEP_SETTLE_S:g} s: a step does not settle before its level "
+                            "is read; a longer --duration") if short else {}
+    return ScenarioResult(rec, m, notes, not_computed)
 
 
 @scenario("hold", "2.555 mm held for 60 s with every disturbance on (starts at rest at the "

@@ -20,7 +20,7 @@ from lau_platform.platform_params import PlatformConfig
 from lau_platform.plotting import figure
 from lau_platform.records import Record
 from lau_platform.runtime import Controls, RunResult
-from lau_platform.scenarios import RunContext, ScenarioResult, run_system, scenario
+from lau_platform.scenarios import RunContext, ScenarioResult, run_system, scenario, withhold
 from lau_platform.system import system_of
 from sim.platform_plant import PlatformPlant
 
@@ -30,6 +30,16 @@ TILT_STEP_RAD = 50e-6    # platform-tilt steps
 FAULT_AT_S = 5.0         # platform-unit-out: coil of unit 0 fails here
 SETTLE_S = 0.5           # floating starts: settling before the steady-state window
 TUNING = "improved"      # every unit's agent runs the improved tuning (docs/platform.md)
+#: Settling bands of the lift (z, nm) and of the tilt steps (rx, ry, nrad): the steady-state
+#: window must start after the pose is inside them for good, else its metrics are not
+#: computed. 1 um is the lift's settling metric; 1 urad is 2 % of a 50 urad step (the
+#: ry step's coupling into rx, ~0.2 urad, stays inside it).
+Z_SETTLING_BAND_NM = 1000.0
+TILT_SETTLING_BAND_NRAD = 1000.0
+#: Metrics of the steady-state window (:func:`platform_metrics`).
+SS_METRICS = ("z_ss_p2p_nm", "rx_ss_p2p_nrad", "ry_ss_p2p_nrad", "z_ss_mean_nm", "z_ss_std_nm",
+              "rx_ss_std_nrad", "ry_ss_std_nrad", "unit_coil_current_mean_ua",
+              "unit_pressure_bar")
 
 
 def _config(ctx: RunContext, *, floating: bool, payload_offset: bool = False) -> PlatformConfig:
@@ -116,6 +126,29 @@ def _window(n: int, ts: float, t0_s: float) -> int:
     return min(max(round(t0_s / ts), 0), n - 2)
 
 
+def _settled_at(err: np.ndarray, band: float) -> int:
+    """First index from which ``|err|`` stays within ``band`` (``len(err)``: never)."""
+    outside = np.nonzero(np.abs(err) > band)[0]
+    return int(outside[-1]) + 1 if outside.size else 0
+
+
+def _unsettled(m: dict[str, Any], settled_i: int, i0: int, what: str) -> dict[str, str]:
+    """Withhold the steady-state metrics if the pose settled (index ``settled_i``) only after
+    the window starts at ``i0``."""
+    if settled_i <= i0:
+        return {}
+    return withhold(m, SS_METRICS, f"{what} only after the start of the steady-state "
+                    "window, or never: a longer --duration")
+
+
+def _lift_not_computed(m: dict[str, Any], z: np.ndarray, i0: int) -> dict[str, str]:
+    """A lift's metrics its run was too short for (removed from ``m``)."""
+    k = _settled_at(z - Z_OP_M * 1e9, Z_SETTLING_BAND_NM)
+    band = f"within {Z_SETTLING_BAND_NM * 1e-3:g} um of {Z_OP_M * 1e3:g} mm"
+    out = {} if k < len(z) else withhold(m, ["settling_time_1um_s"], f"z never settled {band}")
+    return out | _unsettled(m, k, i0, f"z settled {band}")
+
+
 def _notes(cfg: PlatformConfig, i0: int, n: int, **extra: Any) -> dict[str, Any]:
     ts = cfg.simulation.ts_s
     return {"steady_state_window_s": [i0 * ts, n * ts], "units": cfg.n_units,
@@ -134,9 +167,9 @@ def run_lift(ctx: RunContext) -> ScenarioResult:
     m = platform_metrics(rec, result, i0, n)
     z = rec["z_true_nm"]
     m["z_final_error_nm"] = float(z[-1] - Z_OP_M * 1e9)
-    near = np.nonzero(np.abs(z - Z_OP_M * 1e9) > 1000.0)[0]
-    m["settling_time_1um_s"] = float((near[-1] + 1) * ts) if near.size else 0.0
-    return ScenarioResult(rec, m, _notes(cfg, i0, n, start="at rest on the O-rings, 0 bar"))
+    m["settling_time_1um_s"] = float(_settled_at(z - Z_OP_M * 1e9, Z_SETTLING_BAND_NM) * ts)
+    return ScenarioResult(rec, m, _notes(cfg, i0, n, start="at rest on the O-rings, 0 bar"),
+                          _lift_not_computed(m, z, i0))
 
 
 @scenario("platform-tilt", "rx then ry steps of 50 urad at z = 2.5 mm", 3.0,
@@ -159,8 +192,13 @@ def run_tilt(ctx: RunContext) -> ScenarioResult:
     rx = rec["rx_true_nrad"]
     m["rx_overshoot_nrad"] = float(max(0.0, np.max(rx) - TILT_STEP_RAD * 1e9))
     m["z_during_tilt_p2p_nm"] = float(np.ptp(rec["z_true_nm"][k_rx:]))
+    step = TILT_STEP_RAD * 1e9
+    settled = max(k_rx + _settled_at(rx[k_rx:] - step, TILT_SETTLING_BAND_NRAD),
+                  k_ry + _settled_at(rec["ry_true_nrad"][k_ry:] - step, TILT_SETTLING_BAND_NRAD))
+    not_computed = _unsettled(m, settled, i0, f"rx and ry settled within "
+                              f"{TILT_SETTLING_BAND_NRAD * 1e-3:g} urad of their steps")
     return ScenarioResult(rec, m, _notes(cfg, i0, n, rx_step_s=k_rx * ts, ry_step_s=k_ry * ts,
-                                         start="floating at 2.5 mm"))
+                                         start="floating at 2.5 mm"), not_computed)
 
 
 @scenario("platform-hold", "hold z = 2.5 mm, level (steady-state p2p, coil mean)", 60.0,
@@ -182,7 +220,8 @@ def run_offset_payload(ctx: RunContext) -> ScenarioResult:
     i0 = _window(n, ts, ctx.duration_s - min(1.0, 0.2 * ctx.duration_s))
     m = platform_metrics(rec, result, i0, n)
     return ScenarioResult(rec, m, _notes(cfg, i0, n, payload_xy_m=[0.03, -0.02],
-                                         start="at rest on the O-rings, 0 bar"))
+                                         start="at rest on the O-rings, 0 bar"),
+                          _lift_not_computed(m, rec["z_true_nm"], i0))
 
 
 @scenario("platform-unit-out", "coil of unit 0 fails at t = 5 s: column removed, z held",
