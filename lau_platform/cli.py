@@ -112,6 +112,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     options = {k.removeprefix("opt_"): v for k, v in vars(args).items()
                if k.startswith("opt_") and v is not None}
+    if options.get("transport") != "zenoh" and ("zenoh_listen" in options
+                                                  or "zenoh_connect" in options):
+        raise UsageError("--zenoh-listen / --zenoh-connect: expected with --transport zenoh")
     run_named(args.scenario, config=args.config, seed=args.seed, duration=args.duration,
               out=Path(args.out), plot=args.plot, quiet=args.quiet,
               summary_json=args.summary_json, options=options)
@@ -159,6 +162,12 @@ def _add_run(sub: Any) -> None:
     p.add_argument("--transport", dest="opt_transport", choices=("inprocess", "zenoh"),
                    help="inprocess (default) or zenoh: every agent and the coordinator in "
                    "its own process, the same record bit for bit")
+    p.add_argument("--zenoh-listen", dest="opt_zenoh_listen", action="append",
+                   metavar="ENDPOINT", help="--transport zenoh: listen on ENDPOINT instead of "
+                   "the config's zenoh.listen (repeatable)")
+    p.add_argument("--zenoh-connect", dest="opt_zenoh_connect", action="append",
+                   metavar="ENDPOINT", help="--transport zenoh: connect to ENDPOINT instead of "
+                   "the config's zenoh.connect (repeatable)")
     p.set_defaults(func=_cmd_run)
 
 
