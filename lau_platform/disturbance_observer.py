@@ -10,6 +10,7 @@ interferometer position, ``H = [1, 0, 0, 0]``. Q and R are (4.34)-(4.35), from c
 The nonlinear model uses the controller's *guarded* polynomials (:mod:`lau_platform.lau_model`).
 The actuator input is not the command but the output of the actuator models (4.22)-(4.24): the
 ZOH model of G_pneumatic (4.23) driven by the pressure command, and the static K_current (4.24).
+:class:`OringContact` corrects the estimate for what (2.28) leaves out at the base: the O-ring.
 
 The 10 kHz arithmetic is unrolled over Python floats (P is symmetric: 10 entries), because numpy
 on 4x4 matrices costs more in call overhead than the whole filter does in float operations.
@@ -174,6 +175,47 @@ class DisturbanceObserver:
                 [self.p01, self.p11, self.p12, self.p13],
                 [self.p02, self.p12, self.p22, self.p23],
                 [self.p03, self.p13, self.p23, self.p33]]
+
+
+class OringContact:
+    """What the EKF's model (2.28) does not know: the O-ring the mover rests on at the base.
+
+    Below ``oring_contact_mm`` the corrected estimate is taken to rest on the O-ring
+    (:meth:`apply`, after each correction): its reaction force is not a disturbance of the
+    free mover, and learning it would leave F_d_hat wrong by that force at lift-off (a kick),
+    so F_d_hat is held at its value from before the contact and its derivative at 0. Nor does
+    (2.28) know that the mover cannot sink into the base: predicting the weight against a
+    pressure still too low to lift, it drove the speed estimate to -11 mm/s at rest. Resting,
+    the mover may rise (relaxation by 36 um, lift-off) but not fall: the negative part of the
+    speed estimate is removed.
+    """
+
+    __slots__ = ("contact", "f_d_hold_n", "lifted_off", "oring_nm")
+
+    def __init__(self, oring_contact_mm: float) -> None:
+        self.oring_nm = oring_contact_mm * 1e6  # below it: on the O-ring
+        self.contact = False       # the estimate of the last apply rests on the O-ring
+        self.lifted_off = False    # ... and the one before did (the mover just lifted off)
+        self.f_d_hold_n = 0.0      # F_d_hat kept while on the O-ring, N
+
+    def reset(self, f_d_n: float) -> None:
+        """Start with ``f_d_n`` as the F_d_hat to hold (the observer's initial one)."""
+        self.f_d_hold_n = f_d_n
+
+    def apply(self, ekf: DisturbanceObserver) -> bool:
+        """Contact handling of the corrected estimate of ``ekf``; returns ``contact``."""
+        contact = ekf.x0 < self.oring_nm
+        if contact:
+            ekf.x2 = self.f_d_hold_n
+            ekf.x3 = 0.0
+            if ekf.x1 < 0.0:
+                ekf.x1 = 0.0
+            self.lifted_off = False
+        else:
+            self.f_d_hold_n = ekf.x2
+            self.lifted_off = self.contact
+        self.contact = contact
+        return contact
 
 
 class PneumaticModel:

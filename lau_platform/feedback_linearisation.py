@@ -6,21 +6,19 @@ force
     tau_c = F_weight + F_mag,avg(x1_hat) - F_d_hat + m v                        (4.68)
 
 turns the motion (4.37) into ``z1' = z2, z2' = -(C/m) z2 + v`` (4.66)-(4.67): the damping is
-deliberately left in the linear part. F_mag,avg and the position come from the guarded model
-(2.7) (clamped to the band where the printed polynomial is valid) and the EKF estimate.
+deliberately left in the linear part. F_mag,avg comes from the guarded model (2.7) at the EKF
+estimate (:func:`lau_platform.lau_model.guarded_f_mag_avg`, clamped to the band where the
+printed polynomial is valid); the caller evaluates it once per tick, for this stage and for
+the EKF's prediction.
+
+The linear part enters as the force ``beta v = m v``: a unit under the platform coordinator is
+commanded by a force, not by an acceleration (docs/platform.md), and it compensates its own
+nonlinearity only, ``F_d_hat = 0`` here (the coordinator compensates the reported estimate).
 """
 
 from __future__ import annotations
 
-from lau_platform.lau_model import guarded_f_mag_avg
 
-
-def compensation_force_n(x_hat_mm: float, f_d_hat_n: float, weight_n: float) -> float:
-    """The model part of (4.68): F_weight + F_mag,avg(x1_hat) - F_d_hat, in N."""
-    return weight_n + guarded_f_mag_avg(x_hat_mm) - f_d_hat_n
-
-
-def linearising_force_n(x_hat_mm: float, f_d_hat_n: float, v_m_s2: float, mass_kg: float,
-                        weight_n: float) -> float:
-    """tau_c of (4.68) for the linear controller's output ``v`` (m/s^2)."""
-    return compensation_force_n(x_hat_mm, f_d_hat_n, weight_n) + mass_kg * v_m_s2
+def tau_c_n(weight_n: float, f_mag_avg_n: float, f_d_hat_n: float, m_v_n: float) -> float:
+    """(4.68): ``(F_weight + F_mag,avg(x1_hat) - F_d_hat) + m v``, all in N."""
+    return (weight_n + f_mag_avg_n - f_d_hat_n) + m_v_n
