@@ -81,6 +81,33 @@ def test_agent_starts_in_equilibrium_at_the_operating_point(bench, tuning) -> No
     assert dev < 100.0                           # nm; the pre-roll start moved mm
 
 
+@pytest.mark.parametrize("tuning", ["thesis", "improved"])
+def test_agent_signals_are_the_blocks_of_fig_4_1_in_schema_order(bench, tuning) -> None:
+    from lau_platform.signals import AGENT_SIGNALS
+    from sim.plant import LauPlant
+
+    plant = LauPlant(cl._plant_config(bench, 2.555), x0_mm=2.555)
+    agent = LauAgent(bench, tuning=tuning)
+    agent.set_setpoint_mm(2.555 + 200e-6)
+    for _ in range(400):                          # the coil works during the step
+        cmd = agent.tick(plant.measure())
+        plant.step(cmd)
+    s = agent.signals()
+    assert tuple(s) == AGENT_SIGNALS.names
+    assert agent.signal_values() == tuple(s.values())
+    assert (s["cmd_pressure_bar"], s["cmd_current_ma"]) == (cmd.pressure_bar, cmd.current_ma)
+    assert abs(s["f_high_n"]) > 1e-4
+    # (3.37)-(3.38): the split keeps the total; (3.40), (3.41) with (2.15) at x_hat as printed;
+    # (3.59): 1/K_current = 1.0955 (printed to 5 digits)
+    k_motor = np.polyval([-0.0002, 0.0052, -0.0617, 0.3445, -0.9160, 1.1171, 2.7123],
+                         s["x_hat_nm"] * 1e-6)
+    assert s["f_low_n"] + s["f_high_n"] == pytest.approx(s["tau_c_n"], abs=1e-12)
+    assert s["u_c_pressure_bar"] == pytest.approx(s["f_low_n"] / 3.1466e-4 / 1e5, rel=1e-12)
+    assert s["u_c_current_ma"] == pytest.approx(1e3 * s["f_high_n"] / k_motor, rel=1e-12)
+    assert s["u_current_ma"] == pytest.approx(1.0955 * s["u_c_current_ma"], rel=5e-5)
+    assert s["r_nm"] == pytest.approx(2.555e6 + 200.0, abs=1e-6)
+
+
 def test_nm_steps_improved_resolves_10_nm(bench) -> None:
     m = cl.run_nm_steps(RunContext(bench, "config/thesis_bench.toml", bench.meta.seed, 3.0,
                                    options={"tuning": "improved"})).metrics

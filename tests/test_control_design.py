@@ -188,5 +188,11 @@ def test_setpoint_validation(bench) -> None:
             agent.set_setpoint_mm(bad)  # type: ignore[arg-type]
     with pytest.raises(UsageError, match="tuning"):
         LauAgent(bench, tuning="fast")
-    with pytest.raises(UsageError, match="force command"):
-        agent.set_force_command_n(float("nan"))
+    for bad in (float("nan"), 150.0, "x"):
+        with pytest.raises(UsageError, match="platform force command"):
+            agent.set_platform_command_n(bad)  # type: ignore[arg-type]
+    assert agent.mode == "position"
+    agent.set_platform_command_n(2.0)
+    assert agent.mode == "platform"
+    agent.set_setpoint_mm(2.5)
+    assert agent.mode == "position"
