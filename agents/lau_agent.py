@@ -88,30 +88,55 @@ def interferometer_lost(frame: SensorFrame) -> bool:
 class _ActuatorModels:
     """The actuator models (4.22)-(4.24) as the plant drives them: with what acts in [k, k+1).
 
-    ``sent``: the ZOH model (4.23) of the applied pressures, the EKF's pressure input (4.22);
-    ``ideal``: the same model of the unrounded commands behind them, so that the output stage
-    can cancel the rounding force. What acts comes out of a :class:`DelayLine` as ``(pressure
-    bar, current mA, unrounded pressure bar, load N)``.
+    ``sent`` is the ZOH model (4.23) of the applied pressures, the EKF's pressure input (4.22).
+    What acts comes out of a :class:`DelayLine` as ``(pressure bar, current mA, unrounded
+    pressure bar, load N)``.
     """
 
-    __slots__ = ("_cfg", "_early", "_line", "ideal", "sent")
+    __slots__ = ("_cfg", "_line", "sent")
 
     def __init__(self, cfg: BenchConfig) -> None:
         self._cfg = cfg
         self._line = DelayLine(cfg.simulation.actuation_delay_ticks, (0.0, 0.0, 0.0, 0.0))
-        # With a delay, what acts during [k, k+1) is known before this tick's command.
-        self._early = self._line.ticks > 0
         self.sent = PneumaticModel(cfg.pneumatic, cfg.simulation.ts_s)
-        self.ideal = PneumaticModel(cfg.pneumatic, cfg.simulation.ts_s)
 
     def start(self, p0_bar: float, hold: ActuatorCommand, load_n: float) -> None:
-        """Both models settled at ``p0_bar``; ``hold`` acts until the first command does."""
-        ts = self._cfg.simulation.ts_s
-        self.sent = PneumaticModel(self._cfg.pneumatic, ts, p0_bar)
-        self.ideal = PneumaticModel(self._cfg.pneumatic, ts, p0_bar)
+        """Models settled at ``p0_bar``; ``hold`` acts until the first command does."""
+        self.sent = PneumaticModel(self._cfg.pneumatic, self._cfg.simulation.ts_s, p0_bar)
         # a pressure that is no number cannot drive a model: the model's own start instead
         p_hold = hold.pressure_bar if isfinite(hold.pressure_bar) else p0_bar
         self._line.reset((p_hold, hold.current_ma, p_hold, load_n))
+
+    def rounding_error_bar(self) -> float:
+        """``p_sent - p_ideal`` when this tick's coil command acts: not modelled here, 0."""
+        return 0.0
+
+    def send(self, p_bar: float, i_ma: float, u_bar: float,
+             load_n: float) -> tuple[float, float, float, float]:
+        """This tick's command in, what acts during [k, k+1) out; the models advance with it."""
+        acting = self._line.push((p_bar, i_ma, u_bar, load_n))
+        self.sent.step(acting[0])
+        return acting
+
+
+class _RoundingModels(_ActuatorModels):
+    """The actuator models plus ``ideal``, the same model (4.23) of the unrounded commands
+    behind the applied ones: their difference is the force of the pressure rounding that the
+    output stage's coil compensation cancels."""
+
+    __slots__ = ("_early", "ideal")
+
+    def __init__(self, cfg: BenchConfig) -> None:
+        super().__init__(cfg)
+        # The coil command of tick k acts from k + delay on, so the compensation needs the
+        # models at k + 1 with a delay: they advance before the output stage, with what acts
+        # during [k, k+1) (sent at k-1, known already).
+        self._early = self._line.ticks > 0
+        self.ideal = PneumaticModel(cfg.pneumatic, cfg.simulation.ts_s)
+
+    def start(self, p0_bar: float, hold: ActuatorCommand, load_n: float) -> None:
+        super().start(p0_bar, hold, load_n)
+        self.ideal = PneumaticModel(self._cfg.pneumatic, self._cfg.simulation.ts_s, p0_bar)
 
     def rounding_error_bar(self) -> float:
         """``p_sent - p_ideal`` of the models when this tick's coil command acts: now (no
@@ -123,8 +148,8 @@ class _ActuatorModels:
 
     def send(self, p_bar: float, i_ma: float, u_bar: float,
              load_n: float) -> tuple[float, float, float, float]:
-        """This tick's command in; out what acts during [k, k+1) (the models advance with it
-        now, unless it was known early)."""
+        """This tick's command in, what acts during [k, k+1) out; the models advance with it
+        now unless they did before the output stage."""
         acting = self._line.push((p_bar, i_ma, u_bar, load_n))
         if not self._early:
             self.sent.step(acting[0])
@@ -162,7 +187,8 @@ class LauAgent:
         self._split_step = self.split.step
         self.kf = KfCompensation(d.kf, 0.0)
         self.output = OutputStage(cfg.dac, d.tuning.output, self._n_per_bar, d.inv_k_current)
-        self.actuators = _ActuatorModels(cfg)
+        self.actuators = (_RoundingModels(cfg) if d.tuning.output.coil_quantisation_compensation
+                          else _ActuatorModels(cfg))
         self._started = False
         self._saturated = False
         self._tau_prev = 0.0   # tau_c of the previous tick, N
@@ -242,14 +268,15 @@ class LauAgent:
     def tick(self, frame: SensorFrame) -> ActuatorCommand:
         """One sample of Fig. 4.1, the blocks in the order of the module doc."""
         sig = self._sig
-        z = sig.z_nm = (self._count_loss(frame) if interferometer_lost(frame)
+        z = sig.z_nm = (self._count_loss(frame) if interferometer_lost(frame)   # 1. measurement
                         else frame.x_ifm_nm)
         if not self._started:
             self._start(frame, z)
         self._tick = frame.tick
-        ekf = self.ekf
+        ekf = self.ekf                                                # 2. observer correction
         ekf.correct(z)                                                # (4.16)-(4.18)
-        contact = self.contact.apply(ekf)
+        oring = self.contact
+        contact = oring.apply(ekf)
         if frame.coil_fault and not self._coil_fault:
             self._on_coil_fault(ekf.x0)
         x_hat = sig.x_hat_nm = ekf.x0
@@ -257,31 +284,31 @@ class LauAgent:
         sig.f_d_hat_n = ekf.x2
         sig.df_d_hat_n_s = ekf.x3
         sig.innovation_nm = ekf.innovation
-        freeze = sig.freeze = contact or self._saturated           # anti-windup
+        freeze = sig.freeze = contact or self._saturated             # anti-windup
         act = self.actuators
-        p_model = sig.p_model_bar = act.sent.s1                     # (4.23) at k
-        loop = self._loop
-        m_v, f_d, f_add = loop.step(ekf, self.contact, freeze, frame, p_model)
+        p_model = sig.p_model_bar = act.sent.s1                       # (4.23) at k
+        loop = self._loop                                             # 3. outer loop
+        m_v, f_d, f_add = loop.step(ekf, oring, freeze, frame, p_model)
         x_mm = x_hat * 1e-6
         f_mag = guarded_f_mag_avg(x_mm)                               # (2.7) at x_hat
-        tau = tau_c_n(self._weight, f_mag, f_d, m_v) + f_add          # (4.68)
+        tau = tau_c_n(self._weight, f_mag, f_d, m_v) + f_add          # 4. (4.68)
         if contact and loop.lifting:
-            tau = self._liftoff_limit(tau, x_hat)
+            tau = self._liftoff_limit(tau, x_hat)                     # 5. lift-off limit
         sig.tau_c_n = self._tau_prev = tau
-        f_low, f_high = self._split_step(tau)                        # (3.37)-(3.38)
+        f_low, f_high = self._split_step(tau)                         # 6. (3.37)-(3.38)
         sig.f_low_n = f_low
         sig.f_high_n = f_high
         k_m = guarded_k_motor(x_mm)                                   # (2.15) at x_hat
-        u_c_p = sig.u_c_pressure_bar = pressure_bar(f_low, self._area)        # (3.40)
-        u_c_i = sig.u_c_current_ma = current_ma(f_high, k_m)                  # (3.41)
-        u_p = sig.u_pressure_bar = self.kf.step(u_c_p)                        # (3.58)
-        u_i = sig.u_current_ma = u_c_i * self._inv_k_current                  # (3.59)
-        out = self.output
-        p_cmd, i_cmd = out.command(u_p, u_i, act.rounding_error_bar(), k_m)
+        u_c_p = sig.u_c_pressure_bar = pressure_bar(f_low, self._area)    # 7. (3.40)
+        u_c_i = sig.u_c_current_ma = current_ma(f_high, k_m)              # (3.41)
+        u_p = sig.u_pressure_bar = self.kf.step(u_c_p)                    # 8. (3.58)
+        u_i = sig.u_current_ma = u_c_i * self._inv_k_current              # (3.59)
+        out = self.output                                             # 9. output stage
+        p_cmd, i_cmd = out.command(u_p, u_i, k_m, act)
         sig.cmd_pressure_bar = p_cmd
         sig.cmd_current_ma = i_cmd
         sig.saturated = self._saturated = out.saturated
-        _, i_act, _, load = act.send(p_cmd, i_cmd, u_p, loop.load_n)
+        _, i_act, _, load = act.send(p_cmd, i_cmd, u_p, loop.load_n)  # 10. observer prediction
         # (4.22)-(4.24): a known load enters as the pressure that would carry it; a failed
         # coil carries no current whatever was sent.
         ekf.predict(p_model - load / self._n_per_bar,

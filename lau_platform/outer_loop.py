@@ -78,6 +78,8 @@ class PositionLoop:
     """
 
     mode: ClassVar[str] = "position"
+    #: Force the unit applies to something other than its mover: none.
+    load_n: ClassVar[float] = 0.0
 
     __slots__ = ("_c_over_m", "_feedforward", "_ff_acc", "_ff_gain", "_ff_pole", "_mass",
                  "_oring_nm", "_r_nm", "_sig", "_ts", "_use_lqr", "lqr", "pi", "profile")
@@ -162,11 +164,6 @@ class PositionLoop:
     def lifting(self) -> bool:
         """Resting on the O-ring, is the setpoint above it (the mover must lift off)?"""
         return self._r_nm > self._oring_nm
-
-    @property
-    def load_n(self) -> float:
-        """Force the unit applies to something other than its mover: none."""
-        return 0.0
 
     def wait_at(self, x_hat_nm: float) -> None:
         """The lift-off ramp holds tau_c back: r0 waits at the estimate, so that it does not

@@ -19,6 +19,8 @@ docs/validation.md):
 
 from __future__ import annotations
 
+from typing import Protocol
+
 from lau_platform.params import DacChannel, DacConfig, OutputConfig
 
 #: mA per A: the current channel is configured in A, the agent commands mA.
@@ -29,6 +31,15 @@ def dac_range(ch: DacChannel, scale: float = 1.0) -> tuple[float, float, float]:
     """``(lowest, LSB, highest)`` output of a DAC channel, in its unit times ``scale``."""
     hi = ch.min_value + (2**ch.bits - 1) * ch.lsb
     return ch.min_value * scale, ch.lsb * scale, hi * scale
+
+
+class PressureModels(Protocol):
+    """The pneumatic models (4.23) the coil compensation consults."""
+
+    def rounding_error_bar(self) -> float:
+        """``p_sent - p_ideal``, the models' pressure of the sent commands less that of the
+        unrounded ones, when this tick's coil command acts (bar)."""
+        ...
 
 
 class OutputStage:
@@ -58,12 +69,12 @@ class OutputStage:
         """``p_bar`` limited to the pressure DAC's range."""
         return min(max(p_bar, self._p_lo), self._p_hi)
 
-    def command(self, u_p_bar: float, u_i_ma: float, dp_model_bar: float,
-                k_motor_n_a: float) -> tuple[float, float]:
+    def command(self, u_p_bar: float, u_i_ma: float, k_motor_n_a: float,
+                models: PressureModels) -> tuple[float, float]:
         """Sent ``(pressure bar, current mA)`` for the commands ``u_p_bar``, ``u_i_ma``.
 
-        ``dp_model_bar`` is ``p_sent - p_ideal`` of the pneumatic models (4.23) when this
-        tick's coil command acts, ``k_motor_n_a`` the guarded K_motor (2.15) at the estimate.
+        ``k_motor_n_a`` is the guarded K_motor (2.15) at the estimate; ``models`` are asked for
+        the pressure rounding error only with the coil compensation.
         """
         sat = False
         if self._shaping:
@@ -83,7 +94,8 @@ class OutputStage:
                 sat = True
         i = u_i_ma
         if self._coil_comp:
-            i -= self._comp_ma * dp_model_bar / k_motor_n_a * self._inv_k_current
+            i -= (self._comp_ma * models.rounding_error_bar() / k_motor_n_a
+                  * self._inv_k_current)
         if self._shaping:
             want = i + self._e_i
             i_lo = self._i_lo

@@ -22,6 +22,16 @@ AREA_M2, K_CURRENT = 3.1466e-4, 0.91286
 N_PER_BAR = AREA_M2 * 1e5
 
 
+class _Models:
+    """Pneumatic models whose rounding error is given."""
+
+    def __init__(self, dp_bar: float) -> None:
+        self.dp_bar = dp_bar
+
+    def rounding_error_bar(self) -> float:
+        return self.dp_bar
+
+
 def _stage(bench, shaping: str, coil: bool) -> OutputStage:
     out = OutputConfig(dac_shaping=shaping, coil_quantisation_compensation=coil,
                        reference_feedforward=False)
@@ -30,11 +40,11 @@ def _stage(bench, shaping: str, coil: bool) -> OutputStage:
 
 def test_raw_commands_pass_inside_the_range_and_clip_outside(bench) -> None:
     s = _stage(bench, "none", False)
-    assert s.command(0.4719, 0.7458, 0.0, 3.2) == (0.4719, 0.7458)
+    assert s.command(0.4719, 0.7458, 3.2, _Models(0.0)) == (0.4719, 0.7458)
     assert s.saturated is False
     for u_p, u_i, expect in ((2.5, 0.0, (P_TOP, 0.0)), (-0.1, 0.0, (0.0, 0.0)),
                              (0.5, 2000.0, (0.5, I_TOP)), (0.5, -2000.0, (0.5, I_BOTTOM))):
-        p, i = s.command(u_p, u_i, 0.0, 3.2)
+        p, i = s.command(u_p, u_i, 3.2, _Models(0.0))
         assert (p, i) == pytest.approx(expect, abs=1e-12)
         assert s.saturated is True
     assert s.clip_pressure(3.0) == pytest.approx(P_TOP, abs=1e-12)
@@ -46,7 +56,7 @@ def test_error_feedback_sends_grid_values_whose_sum_follows_the_commands(bench) 
     rng = np.random.default_rng(5)
     u_p = 0.4719 + 1e-6 * np.cumsum(rng.standard_normal(4000))
     u_i = 0.3 * rng.standard_normal(4000)
-    sent = np.array([s.command(float(p), float(i), 0.0, 3.2) for p, i in
+    sent = np.array([s.command(float(p), float(i), 3.2, _Models(0.0)) for p, i in
                      zip(u_p, u_i, strict=True)])
     codes_p = sent[:, 0] / P_LSB
     codes_i = (sent[:, 1] - I_BOTTOM) / I_LSB
@@ -58,17 +68,17 @@ def test_error_feedback_sends_grid_values_whose_sum_follows_the_commands(bench) 
     # a constant command 0.3 step off the grid: plain rounding would keep the same error
     # every tick (a DC offset of 0.3 step); error feedback alternates codes around it
     u = 0.5 + 0.3 * P_LSB
-    sent_p = np.array([s.command(u, 0.0, 0.0, 3.2)[0] for _ in range(1000)])
+    sent_p = np.array([s.command(u, 0.0, 3.2, _Models(0.0))[0] for _ in range(1000)])
     assert np.mean(sent_p) == pytest.approx(u, abs=P_LSB / 1000)
     assert np.ptp(sent_p) == pytest.approx(P_LSB, rel=1e-6)
 
 
 def test_a_clipped_channel_forgets_its_rounding_error(bench) -> None:
     s = _stage(bench, "error_feedback", False)
-    s.command(0.5 + 0.4 * P_LSB, 0.0, 0.0, 3.2)            # leaves an error of 0.4 step
-    p, _ = s.command(5.0, 0.0, 0.0, 3.2)
+    s.command(0.5 + 0.4 * P_LSB, 0.0, 3.2, _Models(0.0))          # leaves 0.4 step of error
+    p, _ = s.command(5.0, 0.0, 3.2, _Models(0.0))
     assert p == pytest.approx(P_TOP, abs=1e-12) and s.saturated is True
-    p, _ = s.command(0.5 + 0.4 * P_LSB, 0.0, 0.0, 3.2)     # rounds on its own again
+    p, _ = s.command(0.5 + 0.4 * P_LSB, 0.0, 3.2, _Models(0.0))   # rounds on its own again
     assert p == pytest.approx(0.5, abs=1e-12) and s.saturated is False
 
 
@@ -76,9 +86,9 @@ def test_a_clipped_channel_forgets_its_rounding_error(bench) -> None:
 def test_coil_compensation_cancels_the_force_of_the_pressure_error(bench, k_motor) -> None:
     s = _stage(bench, "none", True)
     dp = 0.7 * P_LSB                                       # p_sent - p_ideal, bar
-    _, i = s.command(0.47, 0.5, dp, k_motor)
+    _, i = s.command(0.47, 0.5, k_motor, _Models(dp))
     force_n = AREA_M2 * dp * 1e5                           # (2.8): A dp
     assert i == pytest.approx(0.5 - 1e3 * force_n / k_motor / K_CURRENT, rel=1e-4)
     assert (i - 0.5) * K_CURRENT * k_motor * 1e-3 == pytest.approx(-force_n, rel=1e-4)
     off = _stage(bench, "none", False)
-    assert off.command(0.47, 0.5, dp, k_motor)[1] == 0.5
+    assert off.command(0.47, 0.5, k_motor, _Models(dp))[1] == 0.5
