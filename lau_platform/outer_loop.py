@@ -38,8 +38,8 @@ from lau_platform.signals import SensorFrame
 #: The three inputs of (4.68) an outer loop returns: (m v, F_d compensated, added force), N.
 LoopForces = tuple[float, float, float]
 
-#: Fault hold: integral gain K_i = K_p w / HOLD_KI_RATIO (the PI's zero a quarter of the way
-#: to the crossover w, so the integrator adds little phase lag there).
+#: Fault hold: integral gain K_i = K_p w / HOLD_KI_RATIO: the PI's zero at a quarter of the
+#: crossover w, so the integrator costs atan(1/4) = 14 deg of phase there.
 HOLD_KI_RATIO = 4.0
 
 
@@ -57,15 +57,27 @@ class OuterLoop(Protocol):
     mode: ClassVar[str]
 
     def step(self, ekf: DisturbanceObserver, contact: OringContact, freeze: bool,
-             frame: SensorFrame, p_model_bar: float) -> LoopForces: ...
+             frame: SensorFrame, p_model_bar: float) -> LoopForces:
+        """One tick after the correction: the three inputs of (4.68) (module doc).
+
+        ``freeze`` stops the integrators (anti-windup); ``p_model_bar`` is the pressure model
+        (4.23) at k, ``frame`` the tick's sensor frame.
+        """
+        ...
 
     @property
-    def lifting(self) -> bool: ...
+    def lifting(self) -> bool:
+        """Resting on the O-ring, must the mover lift off (the lift-off limit applies)?"""
+        ...
 
     @property
-    def load_n(self) -> float: ...
+    def load_n(self) -> float:
+        """Force the unit applies to something other than its mover (the EKF's known load)."""
+        ...
 
-    def wait_at(self, x_hat_nm: float) -> None: ...
+    def wait_at(self, x_hat_nm: float) -> None:
+        """The lift-off limit held tau_c back this tick: wait at the estimate."""
+        ...
 
 
 class PositionLoop:
@@ -107,6 +119,7 @@ class PositionLoop:
         return None if math.isnan(self._r_nm) else self._r_nm
 
     def set_setpoint_nm(self, r_nm: float) -> None:
+        """New operator setpoint r (nm, checked by the caller); the profile ramps to it."""
         self._r_nm = r_nm
 
     def start(self, z_nm: float) -> None:
@@ -214,7 +227,8 @@ class PlatformLoop:
         p_sensor = frame.p_sensor_bar
         if not contact.contact and math.isfinite(p_sensor):
             # d_p of (2.18) as the unit's pressure sensor sees it, against the ZOH model (4.23)
-            # of what was applied; resting on the O-ring the unit carries nothing to report.
+            # of what was applied. Resting on the O-ring, the base takes the unit's force
+            # error, not the platform: the last free value is kept.
             self.p_dist_n = (p_sensor - p_model_bar) * self._n_per_bar
         hold = 0.0
         if self._hold_x_nm is not None:
