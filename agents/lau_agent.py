@@ -56,9 +56,6 @@ from lau_platform.transformation import current_ma, pressure_bar
 
 TUNINGS = ("thesis", "improved")
 
-#: ``(name, unit)`` of :data:`AGENT_SIGNALS`, for the runtime modules that read them so.
-SIGNALS: tuple[tuple[str, str], ...] = tuple((s.name, s.unit) for s in AGENT_SIGNALS)
-
 #: Largest platform force command accepted, N (a unit carries a few N; beyond is a fault).
 MAX_PLATFORM_FORCE_N = 100.0
 
