@@ -11,7 +11,8 @@
    re-anchoring) or, under the platform coordinator, :class:`PlatformLoop` (its force command,
    the pneumatic fault hold after a coil fault, the reported disturbance, docs/platform.md);
 4. feedback linearisation (4.64)-(4.68) (:mod:`lau_platform.feedback_linearisation`);
-5. lift-off limit: resting on the O-ring, tau_c rises at most at ``liftoff_force_rate_n_s``;
+5. lift-off limit: resting on the O-ring, tau_c rises at most at ``liftoff_force_rate_n_s``,
+   and not at all unless the mover must lift off (an idle start commands nothing);
 6. frequency split (3.37)-(3.39) (:mod:`lau_platform.frequency_split`; all of it pneumatic
    after a coil fault);
 7. transformation (3.40)/(3.41) (:mod:`lau_platform.transformation`);
@@ -289,8 +290,8 @@ class LauAgent:
         x_mm = x_hat * 1e-6
         f_mag = guarded_f_mag_avg(x_mm)                               # (2.7) at x_hat
         tau = tau_c_n(self._weight, f_mag, f_d, m_v) + f_add          # 4. (4.68)
-        if contact and loop.lifting:
-            tau = self._liftoff_limit(tau, x_hat)                     # 5. lift-off limit
+        if contact:
+            tau = self._liftoff_limit(tau, x_hat, loop.lifting)       # 5. lift-off limit
         sig.tau_c_n = self._tau_prev = tau
         f_low, f_high = self._split_step(tau)                         # 6. (3.37)-(3.38)
         sig.f_low_n = f_low
@@ -360,15 +361,19 @@ class LauAgent:
         self.split.reset(tau_n)
         return tau_n, 0.0
 
-    def _liftoff_limit(self, tau_n: float, x_hat_nm: float) -> float:
-        """Lift-off from the O-ring: resting, the mover needs no fast force.
+    def _liftoff_limit(self, tau_n: float, x_hat_nm: float, lifting: bool) -> float:
+        """Resting on the O-ring, the mover needs no fast force, and no more force at all
+        unless it must lift off: the base carries it.
 
-        While tau_c is above what has been applied so far, it rises at most at
+        Lifting off, while tau_c is above what has been applied so far it rises at most at
         ``liftoff_force_rate_n_s``, all of it pneumatic (the split is kept settled at tau_c:
-        the coil gets nothing), and the outer loop waits at the estimate. Once the ramp has
-        caught up, the normal split (coil included) and outer loop take over.
+        the coil gets nothing), and the outer loop waits at the estimate; once the ramp has
+        caught up, the normal split (coil included) and outer loop take over. Not lifting off
+        (a setpoint on the O-ring, or none yet: the unit holds where it is), tau_c stays at
+        what is applied or falls: an idle start on the O-ring (chamber at p0, no coil current)
+        commands p0 and no current, not the weight the base already carries.
         """
-        cap = self._tau_prev + self._liftoff_step_n
+        cap = self._tau_prev + (self._liftoff_step_n if lifting else 0.0)
         if tau_n > cap:
             tau_n = cap
             self._loop.wait_at(x_hat_nm)
