@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import math
+import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from lau_platform.config import build, read_toml
 from lau_platform.errors import ConfigError
 from lau_platform.params import BenchConfig
-from tests.conftest import BENCH_TOML
+from lau_platform.platform_params import MAX_UNITS
+from lau_platform.system import load_config
+from tests.conftest import BENCH_TOML, ROOT
 
 
 def _mutated(tmp_path: Path, old: str, new: str) -> Path:
@@ -127,3 +132,91 @@ def test_toml_syntax_error_is_one_line(tmp_path: Path) -> None:
     p.write_text("[plant\nmass_kg = 1")
     with pytest.raises(ConfigError, match="valid TOML"):
         read_toml(p)
+
+
+def test_toml_syntax_error_names_line_and_column_plainly(tmp_path: Path) -> None:
+    p = tmp_path / "broken.toml"
+    p.write_text("[plant]\nmass_kg 1.0\n")
+    with pytest.raises(ConfigError) as info:
+        read_toml(p)
+    assert str(info.value) == (f"{p}: line 2, column 9: expected valid TOML (Expected '=' "
+                               "after a key in a key/value pair), got 'mass_kg 1.0'")
+
+
+def test_non_utf8_and_directories_are_one_line(tmp_path: Path) -> None:
+    p = tmp_path / "latin1.toml"
+    p.write_bytes('[meta]\ndescription = "Prüfstand"\n'.encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"line 2, column 18: expected UTF-8 text, got 'byte "
+                       r"0xfc'"):
+        read_toml(p)
+    with pytest.raises(ConfigError, match="expected a TOML file, not a directory"):
+        read_toml(tmp_path)
+
+
+PLATFORM_TOML = BENCH_TOML.parent / "npps100_6d.toml"
+
+
+def _platform(tmp_path: Path, *replacements: tuple[str, str]) -> Path:
+    text = PLATFORM_TOML.read_text().replace(
+        'bench_config = "thesis_bench.toml"', f'bench_config = "{BENCH_TOML}"')
+    for old, new in replacements:
+        assert re.search(old, text, flags=re.M), old
+        text = re.sub(old, new, text, count=1, flags=re.M)
+    p = tmp_path / "platform.toml"
+    p.write_text(text)
+    return p
+
+
+def _ring(n: int) -> tuple[tuple[str, str], ...]:
+    xs = [round(0.12 * math.sin(2 * math.pi * i / n), 6) for i in range(n)]
+    ys = [round(0.12 * math.cos(2 * math.pi * i / n), 6) for i in range(n)]
+    return ((r"^x_m = \[.*\]", f"x_m = {xs}"), (r"^y_m = \[.*\]", f"y_m = {ys}"),
+            (r"^in_service = \[.*\]", "in_service = [" + ", ".join(["true"] * n) + "]"))
+
+
+@pytest.mark.parametrize(
+    ("replacements", "fragment"),
+    [
+        (((r'^bench_config = ".*"', 'bench_config = "/tmp"'),),
+         "units.bench_config: expected a bench TOML file (relative to this file), got "
+         "'/tmp (a directory)'"),
+        (((r"^in_service = \[.*\]", "in_service = [false, false, false]"),),
+         "units.in_service: expected units in service that can hold z, rx and ry"),
+        (((r"^in_service = \[.*\]", "in_service = [true, false, true]"),),
+         "units.in_service: expected units in service that can hold z, rx and ry"),
+        (((r'^platform = ".*"', 'platform = "lab/npps"'),), "meta.platform: expected 1-32 "
+         "characters"),
+        (((r'^platform = ".*"', 'platform = "np*s"'),), "meta.platform: expected 1-32"),
+        (_ring(MAX_UNITS + 1), f"units.x_m: expected at most {MAX_UNITS} attachment points"),
+        (_ring(700), "got '700 points'"),
+    ],
+)
+def test_platform_gaps_are_one_line_with_exit_2(tmp_path: Path, replacements: Any,
+                                                fragment: str) -> None:
+    cfg = _platform(tmp_path, *replacements)
+    # a day of simulated time: only a refusal before the run answers within the timeout
+    proc = subprocess.run(
+        [sys.executable, "-m", "lau_platform.cli", "run", "platform-hold", "--config", str(cfg),
+         "--duration", "86400", "--out", str(tmp_path / "o")],
+        capture_output=True, text=True, timeout=300, cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0], proc.stderr
+
+
+def test_the_largest_platform_allowed_still_validates(tmp_path: Path) -> None:
+    cfg = load_config(str(_platform(tmp_path, *_ring(MAX_UNITS))))
+    assert cfg.n_units == MAX_UNITS   # type: ignore[union-attr]
+
+
+def test_a_non_utf8_platform_file_is_one_line_with_exit_2(tmp_path: Path) -> None:
+    p = _platform(tmp_path)
+    p.write_bytes(p.read_bytes().replace(b"three LAUs", "drei Hubmodule \u00fcber".encode(
+        "latin-1"), 1))
+    proc = subprocess.run(
+        [sys.executable, "-m", "lau_platform.cli", "run", "platform-hold", "--config", str(p)],
+        capture_output=True, text=True, timeout=300, cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "expected UTF-8 text" in proc.stderr

@@ -1,7 +1,11 @@
-"""Record files are bit-reproducible: same signals and metadata -> same bytes (npz and mat)."""
+"""Record files are bit-reproducible (same signals and metadata -> same bytes, npz and mat),
+written atomically, and anything else is refused in one line."""
 
 from __future__ import annotations
 
+import errno
+import os
+import stat
 import time
 from pathlib import Path
 
@@ -9,7 +13,9 @@ import numpy as np
 import pytest
 import scipy.io
 
-from lau_platform.records import Record, load_record
+from lau_platform import records
+from lau_platform.errors import RecordError, UsageError
+from lau_platform.records import Record, check_output_dir, load_record
 
 
 def _record() -> Record:
@@ -44,3 +50,56 @@ def test_mat_and_npz_hold_the_same_signals(tmp_path: Path) -> None:
         np.testing.assert_array_equal(m[name].ravel(), values)
         np.testing.assert_array_equal(back[name], values)
     assert back.units == rec.units
+
+
+def test_a_failed_write_leaves_the_previous_record_and_no_temporary_file(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    old = _record().save(tmp_path / "rec")
+    before = [p.read_bytes() for p in old]
+    calls = []
+
+    def full_disk(path: Path, data: bytes) -> Path:
+        calls.append(path)
+        if len(calls) == 2:       # the .mat, after the .npz was written in full
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        return real(path, data)
+
+    real = records._write_temp
+    monkeypatch.setattr(records, "_write_temp", full_disk)
+    new = _record()
+    new.add("y_nm", np.ones(50), "nm")
+    with pytest.raises(RecordError, match="No space left on device"):
+        new.save(tmp_path / "rec")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec.mat", "rec.npz"]
+    assert [p.read_bytes() for p in old] == before
+    assert "y_nm" not in load_record(old[0]).signals
+
+
+def test_a_file_in_the_way_is_one_line(tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(RecordError, match=r"^cannot write .*f"):
+        _record().save(tmp_path / "f" / "rec")
+    with pytest.raises(UsageError, match=r"^--out: expected a directory"):
+        check_output_dir(tmp_path / "f")
+
+
+def test_files_get_the_usual_permissions(tmp_path: Path) -> None:
+    old = os.umask(0o022)
+    try:
+        paths = _record().save(tmp_path / "rec")
+    finally:
+        os.umask(old)
+    assert [stat.S_IMODE(p.stat().st_mode) for p in paths] == [0o644, 0o644]
+
+
+def test_damaged_or_foreign_files_are_refused_in_words(tmp_path: Path) -> None:
+    text, objs, nometa = tmp_path / "a.npz", tmp_path / "b.npz", tmp_path / "c.npz"
+    text.write_text("hello")
+    np.savez(objs, __meta__=np.array("{}"), x=np.array([{"a": 1}], dtype=object))
+    np.savez(nometa, x=np.arange(3))
+    for p, why in ((text, "not a complete .npz archive"), (objs, "holds Python objects"),
+                   (nometa, "no __meta__"), (tmp_path / "missing.npz", "no such record")):
+        with pytest.raises(RecordError) as info:
+            load_record(p)
+        msg = str(info.value)
+        assert why in msg and "pickle" not in msg and "\n" not in msg
