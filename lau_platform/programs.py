@@ -102,20 +102,17 @@ def _client_session(args: argparse.Namespace) -> tuple[Any, Any]:
     return Keys(platform), session
 
 
-#: Liveliness selector of every process of every platform on an endpoint.
-ALL_PLATFORMS_ALIVE = "lau/*/proc/**/alive"
-
-
 def discover_platform(session: Any, where: str, timeout_s: float) -> str:
     """The one platform whose processes hold liveliness tokens on ``session``'s endpoint;
     TransportError if none answers within ``timeout_s``, UsageError listing them if several
     do."""
+    from lau_platform.transport.keys import ALL_PLATFORMS_ALIVE, platform_of
+
     names: set[str] = set()
     for reply in session.liveliness().get(ALL_PLATFORMS_ALIVE, timeout=timeout_s):
-        if reply.ok is not None:
-            parts = str(reply.ok.key_expr).split("/")
-            if len(parts) > 2:
-                names.add(parts[1])
+        name = None if reply.ok is None else platform_of(str(reply.ok.key_expr))
+        if name is not None:
+            names.add(name)
     if not names:
         raise TransportError(f"no platform answered on {where or 'the endpoint'} within "
                              f"{timeout_s:g} s (is 'lau-platform launch' running? name its "

@@ -93,7 +93,8 @@ class Record:
         stem = Path(path_stem)
         meta_json = json.dumps(self.metadata(), default=_json_default)
         npz = io.BytesIO()
-        np.savez_compressed(npz, __meta__=np.array(meta_json), **self.signals)
+        arrays: dict[str, Any] = {"__meta__": np.array(meta_json), **self.signals}
+        np.savez_compressed(npz, **arrays)
         files = {stem.with_suffix(".npz"): npz.getvalue()}
         if mat:
             files[stem.with_suffix(".mat")] = _mat_bytes(

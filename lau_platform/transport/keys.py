@@ -35,6 +35,17 @@ COORDINATOR_ID = "coord"
 ROLES = ("sim", "agent", "coordinator", "client", "runner", "launcher")
 
 
+#: Liveliness selector of every process of every platform on an endpoint (how a client finds
+#: the platform running there).
+ALL_PLATFORMS_ALIVE = f"{ROOT}/*/proc/**/alive"
+
+
+def platform_of(key: str) -> str | None:
+    """The platform of a key ``lau/<platform>/...``, None for any other key."""
+    parts = key.split("/")
+    return parts[1] if len(parts) > 2 and parts[0] == ROOT else None
+
+
 def check_chunk(what: str, value: str) -> str:
     """Validate one key chunk (platform, unit or process id): no '/', '*', '$', '?', '#'."""
     if not isinstance(value, str) or not KEY_CHUNK_RE.match(value):
