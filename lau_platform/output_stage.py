@@ -42,6 +42,33 @@ class PressureModels(Protocol):
         ...
 
 
+class DacOutput:
+    """One channel of the output stage: clipping to its DAC range and, with ``shaping``, the
+    first-order error-feedback rounding to its grid (module doc)."""
+
+    __slots__ = ("_e", "hi", "lo", "lsb", "shaping")
+
+    def __init__(self, lo: float, lsb: float, hi: float, shaping: bool) -> None:
+        self.lo, self.lsb, self.hi = lo, lsb, hi
+        self.shaping = shaping
+        self._e = 0.0          # error-feedback memory, in the channel's unit
+
+    def send(self, u: float) -> tuple[float, bool]:
+        """``(value sent, clipped)`` for the command ``u``."""
+        lo, hi = self.lo, self.hi
+        if not self.shaping:
+            if u < lo or u > hi:
+                return (lo if u < lo else hi), True
+            return u, False
+        want = u + self._e
+        q = lo + round((want - lo) / self.lsb) * self.lsb
+        if q < lo or q > hi:
+            self._e = 0.0
+            return (lo if q < lo else hi), True
+        self._e = want - q
+        return q, False
+
+
 class OutputStage:
     """Clipping, optional error-feedback rounding and coil compensation (module doc).
 
@@ -49,25 +76,23 @@ class OutputStage:
     what is sent; :attr:`saturated` says whether a channel clipped.
     """
 
-    __slots__ = ("_coil_comp", "_comp_ma", "_e_i", "_e_p", "_i_hi", "_i_lo", "_i_lsb",
-                 "_inv_k_current", "_p_hi", "_p_lo", "_p_lsb", "_shaping", "saturated")
+    __slots__ = ("_coil_comp", "_comp_ma", "_inv_k_current", "current", "pressure",
+                 "saturated")
 
     def __init__(self, dac: DacConfig, output: OutputConfig, n_per_bar: float,
                  inv_k_current: float) -> None:
-        self._p_lo, self._p_lsb, self._p_hi = dac_range(dac.pressure_bar)
-        self._i_lo, self._i_lsb, self._i_hi = dac_range(dac.current_a, MA_PER_A)
-        self._shaping = output.dac_shaping == "error_feedback"
+        shaping = output.dac_shaping == "error_feedback"
+        self.pressure = DacOutput(*dac_range(dac.pressure_bar), shaping)
+        self.current = DacOutput(*dac_range(dac.current_a, MA_PER_A), shaping)
         self._coil_comp = output.coil_quantisation_compensation
         # mA * N/A of coil per bar of pressure error, before 1/K_motor: (3.41) of A dp.
         self._comp_ma = MA_PER_A * n_per_bar
         self._inv_k_current = inv_k_current
-        self._e_p = 0.0        # error-feedback memory, bar
-        self._e_i = 0.0        # error-feedback memory, mA
         self.saturated = False
 
     def clip_pressure(self, p_bar: float) -> float:
         """``p_bar`` limited to the pressure DAC's range."""
-        return min(max(p_bar, self._p_lo), self._p_hi)
+        return min(max(p_bar, self.pressure.lo), self.pressure.hi)
 
     def command(self, u_p_bar: float, u_i_ma: float, k_motor_n_a: float,
                 models: PressureModels) -> tuple[float, float]:
@@ -76,38 +101,11 @@ class OutputStage:
         ``k_motor_n_a`` is the guarded K_motor (2.15) at the estimate; ``models`` are asked for
         the pressure rounding error only with the coil compensation.
         """
-        sat = False
-        if self._shaping:
-            want = u_p_bar + self._e_p
-            p_lo = self._p_lo
-            p = p_lo + round((want - p_lo) / self._p_lsb) * self._p_lsb
-            if p < p_lo or p > self._p_hi:
-                p = p_lo if p < p_lo else self._p_hi
-                sat = True
-                self._e_p = 0.0
-            else:
-                self._e_p = want - p
-        else:
-            p = u_p_bar
-            if p < self._p_lo or p > self._p_hi:
-                p = self._p_lo if p < self._p_lo else self._p_hi
-                sat = True
+        p, sat_p = self.pressure.send(u_p_bar)
         i = u_i_ma
         if self._coil_comp:
             i -= (self._comp_ma * models.rounding_error_bar() / k_motor_n_a
                   * self._inv_k_current)
-        if self._shaping:
-            want = i + self._e_i
-            i_lo = self._i_lo
-            i = i_lo + round((want - i_lo) / self._i_lsb) * self._i_lsb
-            if i < i_lo or i > self._i_hi:
-                i = i_lo if i < i_lo else self._i_hi
-                sat = True
-                self._e_i = 0.0
-            else:
-                self._e_i = want - i
-        elif i < self._i_lo or i > self._i_hi:
-            i = self._i_lo if i < self._i_lo else self._i_hi
-            sat = True
-        self.saturated = sat
+        i, sat_i = self.current.send(i)
+        self.saturated = sat_p or sat_i
         return p, i
