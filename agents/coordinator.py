@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -348,7 +349,7 @@ class Coordinator:
     def held_dof_names(self) -> tuple[str, ...]:
         return tuple(DOF_NAMES[k] for k in self.model.held_dofs)
 
-    def telemetry(self) -> dict[str, object]:
+    def telemetry(self) -> dict[str, Any]:
         """JSON-able state: wrench, allocation, residual, saturation (for queries/records)."""
         o = self._last
         if o is None:

@@ -27,6 +27,27 @@ from lau_platform.errors import ConfigError
 T = TypeVar("T")
 
 
+@typing.overload
+def quantity(
+    unit: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    doc: str = "",
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    default: T,
+) -> T: ...
+@typing.overload
+def quantity(
+    unit: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    doc: str = "",
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> Any: ...
 def quantity(
     unit: str,
     lo: float | None = None,
@@ -47,12 +68,26 @@ def quantity(
     return field(default=default, metadata=meta)
 
 
+@typing.overload
+def choice(*options: str, doc: str = "", default: T) -> T: ...
+@typing.overload
+def choice(*options: str, doc: str = "") -> Any: ...
 def choice(*options: str, doc: str = "", default: Any = dataclasses.MISSING) -> Any:
     """Declare a string config field that must be one of ``options``."""
     meta = {"choices": tuple(options), "doc": doc}
     if default is dataclasses.MISSING:
         return field(metadata=meta)
     return field(default=default, metadata=meta)
+
+
+@typing.dataclass_transform(frozen_default=True, field_specifiers=(field, quantity, choice))
+def config_dataclass(cls: type[T]) -> type[T]:
+    """``@dataclass(frozen=True)`` for config schema classes.
+
+    Declared as a dataclass transform so that type checkers read :func:`quantity` and
+    :func:`choice` as field specifiers (a field has a default only if ``default=`` is given).
+    """
+    return dataclasses.dataclass(frozen=True)(cls)
 
 
 def describe_range(meta: Mapping[str, Any]) -> str:
@@ -94,7 +129,7 @@ def check_range(key: str, value: float, meta: Mapping[str, Any], source: str | N
 
 def _convert(key: str, tp: Any, meta: Mapping[str, Any], raw: Any, source: str | None) -> Any:
     origin = typing.get_origin(tp)
-    if is_dataclass(tp):
+    if isinstance(tp, type) and is_dataclass(tp):
         if not isinstance(raw, Mapping):
             raise ConfigError(key, f"a table [{key}]", raw, source)
         return build(tp, raw, prefix=key, source=source)
@@ -109,10 +144,10 @@ def _convert(key: str, tp: Any, meta: Mapping[str, Any], raw: Any, source: str |
         out = [_convert(f"{key}[{i}]", elem, meta, v, source) for i, v in enumerate(raw)]
         return tuple(out)
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
         if raw is None:
             return None
-        return _convert(key, args[0], meta, raw, source)
+        return _convert(key, members[0], meta, raw, source)
     if tp is bool:
         if not isinstance(raw, bool):
             raise ConfigError(key, "true or false", raw, source)

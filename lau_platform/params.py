@@ -9,15 +9,15 @@ Table and equation numbers refer to the thesis (see ``../shared/PARAMETERS.md``)
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
+from dataclasses import field
 
-from lau_platform.config import choice, quantity
+from lau_platform.config import choice, config_dataclass, quantity
 from lau_platform.errors import ConfigError
 
 BAR_TO_PA = 1.0e5
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class MetaConfig:
     """Identity of a run: platform name (Zenoh key prefix) and the master random seed."""
 
@@ -26,7 +26,7 @@ class MetaConfig:
     description: str
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class SimulationConfig:
     """Fixed-step simulation settings."""
 
@@ -40,7 +40,7 @@ class SimulationConfig:
     )
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PlantConfig:
     """Rigid mover of one LAU, Table 2.1 and eq. (2.28)."""
 
@@ -56,7 +56,7 @@ class PlantConfig:
         return self.mass_kg * self.g_m_s2
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PneumaticConfig:
     """Pressure controller + air line, G_pneumatic(s) = k / (s^2 + a1 s + a0), eq. (2.16)."""
 
@@ -66,7 +66,7 @@ class PneumaticConfig:
     supply_bar: float = quantity("bar", 0.0, 10.0, "supply pressure (pressure never exceeds it)")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class CurrentConfig:
     """Current controller G_current(s) = b / (s + a), eq. (2.19)."""
 
@@ -79,7 +79,7 @@ class CurrentConfig:
         return self.gain_b_1_s / self.pole_a_1_s
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class DacChannel:
     """One 16-bit D/A channel: quantisation and clipping of a setpoint."""
 
@@ -105,7 +105,7 @@ class DacChannel:
             )
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class DacConfig:
     """The two setpoint DACs of the dSPACE DS1104 (section 2.1)."""
 
@@ -113,7 +113,7 @@ class DacConfig:
     current_a: DacChannel
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class InterferometerConfig:
     """SIOS SP-2000 laser interferometer (sections 2.1-2.2)."""
 
@@ -126,14 +126,14 @@ class InterferometerConfig:
     )
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class EncoderConfig:
     """Numerik Jena LIK4 linear encoder (section 2.1)."""
 
     resolution_um: float = quantity("um", 1e-3, 1000.0, "count size: 1")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PressureDisturbanceConfig:
     """Coloured output pressure disturbance d_p of eq. (2.18)."""
 
@@ -147,7 +147,7 @@ class PressureDisturbanceConfig:
     )
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class MagneticConfig:
     """Hysteretic magnetic force of the plant (sections 2.3.2-2.3.3) and the motor factor.
 
@@ -220,7 +220,7 @@ def check_travel_ends(mag: MagneticConfig, contact: ContactConfig, prefix: str,
                               source)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class ContactConfig:
     """End stops: the base O-ring at 0 mm and the test-frame limiter cushion at 10.5 mm."""
 
@@ -232,7 +232,7 @@ class ContactConfig:
     limiter_damping_n_s_m: float = quantity("N*s/m", 0.0, 1e6, "cushion damping")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class BenchConfig:
     """Complete configuration of one LAU on the thesis test bench."""
 
@@ -260,7 +260,7 @@ class BenchConfig:
 # these design parameters at start-up (lau_platform.lqr, .pi_lead, ...), never pasted.
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class ProfileConfig:
     """Setpoint profile (4.1)-(4.4): speed saturation, then a first-order low-pass."""
 
@@ -269,7 +269,7 @@ class ProfileConfig:
     omega_c_rad_s: float = quantity("rad/s", 1.0, 3000.0, "filter cut-off w_c; pole e^(-w_c Ts)")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class EkfConfig:
     """EKF disturbance observer (4.19)-(4.35), states [x nm, v nm/s, F_d N, dF_d/dt N/s]."""
 
@@ -280,7 +280,7 @@ class EkfConfig:
     r_nm2: float = quantity("nm^2", 0.0, 1e9, "measurement variance R (4.35): 1e-3", lo_open=True)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class LqrConfig:
     """LQR with integrator (4.69)-(4.75) on the nm-scaled model; weights of (4.71)-(4.72)."""
 
@@ -291,7 +291,7 @@ class LqrConfig:
     r: float = quantity("s^4/m^2", 1e-6, 1e30, "R on v (4.72): 1e15", lo_open=True)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PiLeadConfig:
     """PI with lead compensation (4.78)-(4.87); K_p = w_s^2, K_i = (C/m) K_p (4.81)-(4.82)."""
 
@@ -302,7 +302,7 @@ class PiLeadConfig:
     lead_ratio_a: float = quantity("", 1.0, 1000.0, "lead ratio a > 1 (4.87): 12", lo_open=True)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class AllocationConfig:
     """Dynamic control allocation, chapter 3: frequency split and KF compensation."""
 
@@ -319,7 +319,7 @@ class AllocationConfig:
         "(lau_platform/frequency_split.py); 0 = the thesis split (3.37)-(3.38)", default=0.0)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class OutputConfig:
     """What the agent does between its commands and the DACs (improvements, docs/validation.md).
 
@@ -336,7 +336,7 @@ class OutputConfig:
     reference_feedforward: bool
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class TuningConfig:
     """One complete set of design parameters of the control stack of Fig. 4.1."""
 
@@ -349,7 +349,7 @@ class TuningConfig:
     output: OutputConfig
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class ControlConfig:
     """The control stack: shared limits plus the two tunings."""
 
@@ -371,7 +371,7 @@ class ControlConfig:
         "of the unit's own height (docs/platform.md)", lo_open=True, default=5.0)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class ZenohConfig:
     """Zenoh session and distributed-runtime settings (docs/protocol.md).
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 from scipy import optimize, signal
@@ -36,6 +37,11 @@ class PiLeadDesign:
     phase_margin_deg: float
 
 
+@overload
+def loop_gain(w: float, d_kp: float, d_ki: float, t: float, a: float, c_m: float) -> complex: ...
+@overload
+def loop_gain(w: np.ndarray, d_kp: float, d_ki: float, t: float, a: float,
+              c_m: float) -> np.ndarray: ...
 def loop_gain(w: np.ndarray | float, d_kp: float, d_ki: float, t: float, a: float,
               c_m: float) -> np.ndarray | complex:
     """L(jw) = C(jw) G(jw), (4.79), without assuming the pole-zero cancellation."""

@@ -25,13 +25,13 @@ from __future__ import annotations
 import dataclasses
 import typing
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from lau_platform.config import build, choice, quantity, read_toml
+from lau_platform.config import build, choice, config_dataclass, quantity, read_toml
 from lau_platform.errors import ConfigError
 from lau_platform.params import (
     BenchConfig,
@@ -69,7 +69,7 @@ def on_one_line(x_m: tuple[float, ...], y_m: tuple[float, ...]) -> bool:
     return len(s) < 3 or bool(s[2] <= RANK_TOL * max(1.0, float(s[0])))
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PlatformBodyConfig:
     """The rigid platform plate (without payload and unit movers), about its own centroid."""
 
@@ -83,7 +83,7 @@ class PlatformBodyConfig:
     tilt_limit_urad: float = quantity("urad", 1.0, 1e5, "largest tip/tilt setpoint accepted")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PayloadConfig:
     """Payload on the platform: a rigid body at an offset from the reference point."""
 
@@ -94,7 +94,7 @@ class PayloadConfig:
     iyy_kg_m2: float = quantity("kg*m^2", 0.0, 100.0, "payload inertia about its centroid, y")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class UnitSpreadConfig:
     """Seeded unit-to-unit spread of the simulated units (relative standard deviations)."""
 
@@ -105,7 +105,7 @@ class UnitSpreadConfig:
     f_mag_offset_n: float = quantity("N", 0.0, 1.0, "std of a constant offset of F_magnetic")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class UnitsConfig:
     """The N LAUs: attachment points (platform frame, z up), service flags, and the bench
     file that describes one unit (module doc; ``[units.overrides]`` is consumed by
@@ -138,7 +138,7 @@ class UnitsConfig:
                               list(zip(self.x_m, self.y_m, strict=True)), source)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PlatformInterferometerConfig:
     """Triple-beam interferometer under the platform (z, rx, ry from three heights)."""
 
@@ -156,7 +156,7 @@ class PlatformInterferometerConfig:
                               list(zip(self.beam_x_m, self.beam_y_m, strict=True)), source)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class DofLqrConfig:
     """LQR-with-integrator weights of one DoF (4.69-4.75): states scaled to nm or nrad."""
 
@@ -167,7 +167,7 @@ class DofLqrConfig:
                         lo_open=True)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class AllocationConfig:
     """Allocation method and weights (see lau_platform.allocation)."""
 
@@ -184,7 +184,7 @@ class AllocationConfig:
     coil_share: float = quantity("", 0.0, 1.0, "fraction of the coil range the limits count")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class CoordinatorConfig:
     """Platform coordinator: rate, setpoint profile, LQR per DoF, anti-windup, allocation."""
 
@@ -213,7 +213,7 @@ class CoordinatorConfig:
                               total, source)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PlatformConfig:
     """Complete configuration of the LAU platform (module doc)."""
 

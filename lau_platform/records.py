@@ -73,7 +73,9 @@ class Record:
         meta_json = json.dumps(self.metadata(), default=_json_default)
         out = [stem.with_suffix(".npz")]
         try:
-            np.savez_compressed(out[0], __meta__=np.array(meta_json), **self.signals)
+            # allow_pickle (the default) named, so that no signal name can be read as it
+            np.savez_compressed(out[0], allow_pickle=True, __meta__=np.array(meta_json),
+                                **self.signals)
             if mat:
                 out.append(stem.with_suffix(".mat"))
                 out[1].write_bytes(_mat_bytes(

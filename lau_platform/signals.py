@@ -117,7 +117,7 @@ class Schema:
         get = operator.attrgetter(*attrs)
         if len(attrs) == 1:
             return lambda obj: (get(obj),)
-        return get  # type: ignore[return-value]
+        return get
 
     def add_to_record(self, record: Record, rows: np.ndarray, column: int = 0) -> int:
         """Add columns ``column ..`` of ``rows`` (raw values) as this schema's signals, each

@@ -44,7 +44,7 @@ class DaqpBackend:
 
     def setup(self, problem: QpProblem) -> None:
         """A new :class:`daqp.Model` on ``problem.h`` with a box that does not bind."""
-        import daqp  # type: ignore[import-not-found]  # compiled module without stubs
+        import daqp
 
         model: _DaqpModel = daqp.Model()
         n = problem.n

@@ -64,8 +64,8 @@ class OsqpBackend:
 
     def setup(self, problem: QpProblem) -> None:
         """A new :class:`osqp.OSQP` on P and the constraint rows [W B, -I; I, 0] (module doc)."""
-        import osqp  # type: ignore[import-untyped]  # no stubs or py.typed
-        import scipy.sparse as sp  # type: ignore[import-untyped]  # no stubs installed
+        import osqp
+        import scipy.sparse as sp
 
         n = problem.n
         solver: _OsqpSolver = osqp.OSQP()

@@ -102,10 +102,10 @@ def run_dca_open_loop(ctx: RunContext) -> ScenarioResult:
                                       ("u_current_ma", "mA"), ("p_actual_kf_bar", "bar"),
                                       ("p_actual_direct_bar", "bar"), ("tau_c_n", "N"))):
         rec.add(name, cols[:, j], unit)
-    u_c = cols[:, 2]
+    u_c_bar = cols[:, 2]
     metrics = {
-        "kf_error_rms_bar": float(np.sqrt(np.mean((u_c - cols[:, 5]) ** 2))),
-        "direct_error_rms_bar": float(np.sqrt(np.mean((u_c - cols[:, 6]) ** 2))),
+        "kf_error_rms_bar": float(np.sqrt(np.mean((u_c_bar - cols[:, 5]) ** 2))),
+        "direct_error_rms_bar": float(np.sqrt(np.mean((u_c_bar - cols[:, 6]) ** 2))),
         "coil_current_dc_ma": float(np.mean(cols[:, 4])),
     }
     notes = {"tuning": tuning, "position_mm": x_mm,

@@ -24,12 +24,12 @@ agent replies with LOG frames. This halves the per-tick messages of a recorded r
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import queue
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -39,7 +39,7 @@ from lau_platform.runtime.hosts import AgentHost
 from lau_platform.signals import SensorFrame
 from lau_platform.transport import codec
 from lau_platform.transport.keys import Keys
-from lau_platform.transport.node import Node, direct_callback
+from lau_platform.transport.node import Node, direct_callback, undeclare_all
 from lau_platform.transport.requests import parse_setpoint_request
 from lau_platform.transport.session import congestion_of, priority_of
 
@@ -263,8 +263,8 @@ class AgentNode(Node):
         if (self.host.coordinated and self._token is None
                 and not self.announce_when_matched([self._report_pub], stop)):
             return
-        handlers = {"force": self.handle_force, "setpoint": self.handle_setpoint,
-                    "log": self.handle_log}
+        handlers: dict[str, Callable[[Any], None]] = {
+            "force": self.handle_force, "setpoint": self.handle_setpoint, "log": self.handle_log}
         while not stop.is_set():
             timeout = 0.1
             if self._backlog:
@@ -284,8 +284,6 @@ class AgentNode(Node):
                 return
 
     def close(self) -> None:
-        for ent in (self._sensor_sub, self._setpoint_q, self._log_q, self._act_pub,
-                    self._est_pub, *self._platform_ents):
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((self._sensor_sub, self._setpoint_q, self._log_q, self._act_pub,
+                       self._est_pub, *self._platform_ents))
         super().close()

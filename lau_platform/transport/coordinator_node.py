@@ -22,7 +22,6 @@ force command), and a lost unit is visible in telemetry.
 
 from __future__ import annotations
 
-import contextlib
 import queue
 import threading
 import time
@@ -38,7 +37,7 @@ from lau_platform.errors import FrameError, LauError, UsageError
 from lau_platform.runtime.hosts import CoordinatorHost, Report
 from lau_platform.transport import codec
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import Node, direct_callback, log
+from lau_platform.transport.node import Node, direct_callback, log, undeclare_all
 from lau_platform.transport.requests import parse_move_request
 from lau_platform.transport.session import congestion_of, priority_of
 
@@ -123,7 +122,7 @@ class CoordinatorNode(Node):
             # wrench, allocation, residual (unallocated), saturation, in service, held DoFs
             out["coordinator"] = c
             if "unallocated" in c:
-                out["residual_norm"] = float(np.linalg.norm(c["unallocated"]))  # type: ignore[arg-type]
+                out["residual_norm"] = float(np.linalg.norm(c["unallocated"]))
         except LauError as exc:
             out["coordinator"] = {"error": str(exc)}
         return out
@@ -318,7 +317,5 @@ class CoordinatorNode(Node):
                 self._answer_fetch()
 
     def close(self) -> None:
-        for ent in (*self._subs, *self._force_pubs.values(), self._move_q, self._log_q):
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((*self._subs, *self._force_pubs.values(), self._move_q, self._log_q))
         super().close()

@@ -21,9 +21,9 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import zenoh
 
@@ -60,6 +60,31 @@ class Counters:
             "rejected_by_kind": dict(self.rejected_by_reason),
             "last_rejection": self.last_rejection,
         }
+
+
+class Declared(Protocol):
+    """A Zenoh entity (publisher, subscriber, queryable, querier, token, listener)."""
+
+    def undeclare(self) -> Any: ...
+
+
+def undeclare_all(entities: Iterable[Declared | None]) -> None:
+    """Undeclare each entity (None: skipped); a closed session has nothing left to undeclare."""
+    for ent in entities:
+        if ent is None:
+            continue
+        with contextlib.suppress(zenoh.ZError):
+            ent.undeclare()
+
+
+def matched(entity: zenoh.Publisher | zenoh.Querier) -> bool:
+    """Whether a publisher or querier has a matching peer.
+
+    ``matching_status`` is a ``MatchingStatus`` object, always truthy (the zenoh stubs call
+    it a bool): its ``matching`` field is the answer.
+    """
+    status: Any = entity.matching_status
+    return bool(status.matching)
 
 
 def direct_callback(fn: Callable[[Any], Any]) -> zenoh.handlers.Callback:
@@ -103,25 +128,23 @@ class Node:
 
     def announce_when_matched(self, entities: list[Any], stop: threading.Event) -> bool:
         """Declare the liveliness token once every publisher/querier in ``entities`` has a
-        matching peer (``MatchingStatus.matching``; the status object itself is always
-        truthy). Peers link up through gossip, so a process that talks to other non-hub
-        peers (coordinator <-> agents) must not look ready before those links exist.
+        matching peer (:func:`matched`). Peers link up through gossip, so a process that talks
+        to other non-hub peers (coordinator <-> agents) must not look ready before those links
+        exist.
         Returns False if ``stop`` was set first."""
         changed = threading.Event()
         listeners = [e.declare_matching_listener(zenoh.handlers.Callback(
             lambda _s: changed.set())) for e in entities]
         try:
             while not stop.is_set():
-                if all(e.matching_status.matching for e in entities):
+                if all(matched(e) for e in entities):
                     self.announce()
                     return True
                 changed.wait(0.05)
                 changed.clear()
             return False
         finally:
-            for lis in listeners:
-                with contextlib.suppress(zenoh.ZError):
-                    lis.undeclare()
+            undeclare_all(listeners)
 
     def announce(self) -> None:
         """Declare the liveliness token: call it last, once everything the process offers is
@@ -233,9 +256,4 @@ class Node:
         self.state = "stopped"
         self._stop.set()
         self._thread.join(timeout=2.0)
-        for ent in (self._token, self._alive_sub, self._queryable):
-            if ent is None:
-                continue
-            # A closed session has nothing left to undeclare.
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((self._token, self._alive_sub, self._queryable))

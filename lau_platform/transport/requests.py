@@ -113,39 +113,44 @@ def query_telemetry(session: Any, selector: str, timeout_s: float) -> list[dict[
     return sorted(out, key=lambda t: (str(t.get("role")), str(t.get("id"))))
 
 
+def refusal(reply: zenoh.Reply) -> str:
+    """The reason an error reply gives: the ``error`` field of its JSON object, else its text."""
+    raw = reply.err.payload.to_bytes() if reply.err is not None else b""
+    try:
+        return str(codec.decode_json_object(raw, "error reply").get("error"))
+    except FrameError:
+        return raw.decode(errors="replace")
+
+
+def _ask(session: zenoh.Session, key: str, request: dict[str, Any] | bytes, timeout_s: float,
+         what: str) -> dict[str, Any] | None:
+    """The JSON reply of the first replier to a query on ``key``; UsageError with its reason
+    if it refused, None if nobody answered within ``timeout_s``."""
+    payload = request if isinstance(request, bytes) else codec.encode_json(request)
+    for reply in session.get(key, payload=payload, encoding=codec.ENCODING_JSON,
+                             timeout=timeout_s, target=zenoh.QueryTarget.ALL):
+        if reply.ok is not None:
+            return codec.decode_json_object(reply.ok.payload.to_bytes(), f"{what} reply")
+        raise UsageError(f"{what} refused: {refusal(reply)}")
+    return None
+
+
 def send_move(session: zenoh.Session, keys: Keys, request: dict[str, Any] | bytes,
               timeout_s: float) -> dict[str, Any]:
     """Query the coordinator's move key; the JSON reply, UsageError with the coordinator's
     reason if refused, TransportError if no coordinator answered."""
-    payload = request if isinstance(request, bytes) else codec.encode_json(request)
-    for reply in session.get(keys.move, payload=payload, encoding=codec.ENCODING_JSON,
-                             timeout=timeout_s, target=zenoh.QueryTarget.ALL):
-        if reply.ok is not None:
-            return codec.decode_json_object(reply.ok.payload.to_bytes(), "move reply")
-        try:
-            msg = codec.decode_json_object(reply.err.payload.to_bytes(), "move error").get(
-                "error")
-        except FrameError:
-            msg = reply.err.payload.to_bytes().decode(errors="replace")
-        raise UsageError(f"move refused: {msg}")
-    raise TransportError(f"no coordinator answered on {keys.move} within {timeout_s:g} s")
+    answer = _ask(session, keys.move, request, timeout_s, "move")
+    if answer is None:
+        raise TransportError(f"no coordinator answered on {keys.move} within {timeout_s:g} s")
+    return answer
 
 
 def send_setpoint(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any] | bytes,
                   timeout_s: float) -> dict[str, Any]:
     """Query ``unit``'s setpoint key; returns the JSON reply, raises UsageError on refusal and
     TransportError if no agent answered."""
-    payload = request if isinstance(request, bytes) else codec.encode_json(request)
-    replies = session.get(keys.setpoint(unit), payload=payload, encoding=codec.ENCODING_JSON,
-                          timeout=timeout_s, target=zenoh.QueryTarget.ALL)
-    for reply in replies:
-        if reply.ok is not None:
-            return codec.decode_json_object(reply.ok.payload.to_bytes(), "setpoint reply")
-        err = reply.err
-        try:
-            msg = codec.decode_json_object(err.payload.to_bytes(), "setpoint error").get("error")
-        except FrameError:
-            msg = err.payload.to_bytes().decode(errors="replace")
-        raise UsageError(f"unit {unit}: setpoint refused: {msg}")
-    raise TransportError(f"unit {unit}: no agent answered on {keys.setpoint(unit)} within "
-                         f"{timeout_s:g} s")
+    answer = _ask(session, keys.setpoint(unit), request, timeout_s, f"unit {unit}: setpoint")
+    if answer is None:
+        raise TransportError(f"unit {unit}: no agent answered on {keys.setpoint(unit)} within "
+                             f"{timeout_s:g} s")
+    return answer

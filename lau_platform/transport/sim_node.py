@@ -9,7 +9,6 @@ for another unit, or carry another tick are rejected and counted: they never rea
 
 from __future__ import annotations
 
-import contextlib
 import queue
 import threading
 import time
@@ -22,7 +21,8 @@ from lau_platform.errors import FrameError, TransportError, UsageError
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import Node, direct_callback, log
+from lau_platform.transport.node import Node, direct_callback, log, matched, undeclare_all
+from lau_platform.transport.requests import refusal
 from lau_platform.transport.session import congestion_of, priority_of
 
 
@@ -107,12 +107,10 @@ class SimNode(Node):
         missing = self.wait_peers(peers, timeout_s, stop)
         with self._match:
             while True:
-                # matching_status is a MatchingStatus object (always truthy): test .matching
                 unmatched = [u for u, p in self._pubs.items()
-                             if not p.matching_status.matching
-                             or not self._setpoint_queriers[u].matching_status.matching]
-                if self.coordinated and not (self._pose_pub.matching_status.matching
-                                          and self._move_querier.matching_status.matching):
+                             if not matched(p) or not matched(self._setpoint_queriers[u])]
+                if self.coordinated and not (matched(self._pose_pub)
+                                             and matched(self._move_querier)):
                     unmatched.append("coordinator")
                 left = deadline - time.monotonic()
                 if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
@@ -245,11 +243,8 @@ class SimNode(Node):
             return None
 
     def close(self) -> None:
-        extra = [e for e in (self._pose_pub, self._move_querier) if e is not None]
-        for ent in (*self._matching, *self._subs, *self._pubs.values(),
-                    *self._setpoint_queriers.values(), *extra):
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((*self._matching, *self._subs, *self._pubs.values(),
+                       *self._setpoint_queriers.values(), self._pose_pub, self._move_querier))
         super().close()
 
 
@@ -265,8 +260,7 @@ def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[st
                              consolidation=zenoh.ConsolidationMode.NONE):
         answered = True
         if reply.ok is None:
-            raise UsageError(f"unit {unit}: signal-log request refused: "
-                             + reply.err.payload.to_bytes().decode(errors="replace"))
+            raise UsageError(f"unit {unit}: signal-log request refused: {refusal(reply)}")
         if reply.ok.encoding != codec.ENCODING_JSON:
             out.append(reply.ok.payload.to_bytes())
     if not answered:
