@@ -27,27 +27,6 @@ from lau_platform.errors import ConfigError
 T = TypeVar("T")
 
 
-@typing.overload
-def quantity(
-    unit: str,
-    lo: float | None = None,
-    hi: float | None = None,
-    doc: str = "",
-    *,
-    lo_open: bool = False,
-    hi_open: bool = False,
-    default: T,
-) -> T: ...
-@typing.overload
-def quantity(
-    unit: str,
-    lo: float | None = None,
-    hi: float | None = None,
-    doc: str = "",
-    *,
-    lo_open: bool = False,
-    hi_open: bool = False,
-) -> Any: ...
 def quantity(
     unit: str,
     lo: float | None = None,
@@ -68,10 +47,6 @@ def quantity(
     return field(default=default, metadata=meta)
 
 
-@typing.overload
-def choice(*options: str, doc: str = "", default: T) -> T: ...
-@typing.overload
-def choice(*options: str, doc: str = "") -> Any: ...
 def choice(*options: str, doc: str = "", default: Any = dataclasses.MISSING) -> Any:
     """Declare a string config field that must be one of ``options``."""
     meta = {"choices": tuple(options), "doc": doc}
