@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 from scipy import signal
 
 from lau_platform.errors import DesignError
@@ -97,12 +96,3 @@ class FrequencySplit:
             self.desat_n += self._g * (tau_n - x)
         return x, tau_n - x
 
-
-def scipy_sos(design: SplitDesign) -> np.ndarray:
-    """The sections in scipy's layout ``[b0, b1, b2, 1, a1, a2]``."""
-    return np.array([[b0, b1, b2, 1.0, a1, a2] for b0, b1, b2, a1, a2 in design.sos])
-
-
-def response(design: SplitDesign, tau: np.ndarray) -> np.ndarray:
-    """L(z) applied to a whole signal with scipy (reference for plots and offline analysis)."""
-    return signal.sosfilt(scipy_sos(design), np.asarray(tau, dtype=float))

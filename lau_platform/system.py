@@ -30,10 +30,6 @@ from lau_platform.platform_params import PlatformConfig, resolve_platform_data
 #: found relative to the working directory (commands work from any directory).
 REPO_CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 
-#: Kinds of actuator unit the runtime knows (lau_platform.runtime.units maps each to its agent).
-UNIT_KINDS = ("lau",)
-
-
 @dataclass(frozen=True)
 class UnitSpec:
     """One actuator unit: its id (``unit<i>``, the Zenoh key chunk), kind and parameters."""

@@ -50,11 +50,6 @@ class PressureDisturbance:
         self._i += 1
         return w
 
-    @property
-    def state_bar(self) -> float:
-        """The unscaled coloured part n (bar)."""
-        return self._n
-
     def value(self, u_set_bar: float) -> float:
         """d_p in bar for setpoint ``u_set_bar`` with the current state (no advance)."""
         if not self.enabled:

@@ -164,9 +164,3 @@ def rk4_substep_reference(x_m: float, v_m_s: float, h_s: float,
     return (x_m + h6 * (v_m_s + 2.0 * (v2 + v3) + v4),
             v_m_s + h6 * (a1 + 2.0 * (a2 + a3) + a4))
 
-
-def static_force_balance_n(x_m: float, p_bar: float, i_a: float, f_mag_n: float,
-                           k_motor_n_a: float, mp: MechParams) -> float:
-    """Net upward force at rest (v = 0) in N; zero at an equilibrium, eq. (2.1)."""
-    return (p_bar * BAR_TO_PA * mp.area_m2 + k_motor_n_a * i_a - mp.weight_n - f_mag_n
-            + contact_force_n(x_m, 0.0, mp.contact))

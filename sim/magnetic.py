@@ -129,10 +129,6 @@ class MagneticCurves:
     def d_of(self, x_mm: float) -> float:
         return self.eval_all(x_mm)[2]
 
-    def everett(self, a_mm: float, b_mm: float) -> float:
-        """E(a, b) = mass{alpha <= a, beta >= b} = max(0, C(a) - D(b)) in N."""
-        return max(0.0, self.c_of(a_mm) - self.d_of(b_mm))
-
     def width_mm(self, beta_mm: float) -> float:
         """Width T(beta) - beta of the relay at beta (mm); T = C^-1(D(beta))."""
         target = self.d_of(beta_mm)

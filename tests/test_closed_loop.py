@@ -7,8 +7,6 @@ import pytest
 from lau_platform.scenarios import RunContext
 from lau_platform.scenarios import closed_loop as cl
 
-pytest.importorskip("sim.plant")
-
 
 def _run(fn, bench, tuning: str, dur: float):
     return fn(RunContext(bench, "config/thesis_bench.toml", bench.meta.seed, dur,

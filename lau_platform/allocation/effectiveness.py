@@ -166,10 +166,6 @@ class EffectivenessModel:
     def n_units(self) -> int:
         return len(self.x_m)
 
-    @property
-    def full_rank(self) -> bool:
-        return self.rank == 3
-
     def with_mask(self, in_service: Sequence[bool] | np.ndarray, allow_deficient: bool | None = None
                   ) -> EffectivenessModel:
         """The same geometry with another in-service mask."""

@@ -17,7 +17,6 @@ import numpy as np
 
 from lau_platform.design import derive_design
 from lau_platform.disturbance_observer import PneumaticModel
-from lau_platform.errors import UsageError
 from lau_platform.frequency_split import FrequencySplit
 from lau_platform.kf_compensation import KfCompensation
 from lau_platform.lau_model import guarded_k_motor
@@ -26,6 +25,7 @@ from lau_platform.plotting import figure
 from lau_platform.records import Record
 from lau_platform.rng import child_rng
 from lau_platform.runtime import Controls
+from lau_platform.runtime.units import check_tuning
 from lau_platform.scenarios import (
     RunContext,
     ScenarioResult,
@@ -38,10 +38,7 @@ from sim.plant import BenchPlant, LauPlant
 
 
 def _tuning(ctx: RunContext) -> str:
-    t = ctx.options.get("tuning") or ctx.config.control.default_tuning
-    if t not in ("thesis", "improved"):
-        raise UsageError(f"--tuning: expected thesis or improved, got {t!r}")
-    return t
+    return check_tuning(ctx.options.get("tuning") or ctx.config.control.default_tuning)
 
 
 def _record(ctx: RunContext, name: str, tuning: str) -> Record:

@@ -16,14 +16,23 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
-from typing import Any
+from collections.abc import Callable, Iterator
+from typing import Any, Protocol, TypeVar
 
 from lau_platform.errors import UsageError
 from lau_platform.system import load_config, system_of
 from lau_platform.transport import codec
 
 log = logging.getLogger("lau_platform.transport")
+
+
+
+class _Serving(Protocol):
+    def serve(self, stop: threading.Event) -> None: ...
+    def close(self) -> None: ...
+
+
+_N = TypeVar("_N", bound=_Serving)
 
 
 # --- shared helpers ---------------------------------------------------------------------------
@@ -83,11 +92,27 @@ def _client_session(args: argparse.Namespace) -> tuple[Any, Any, Any]:
 
 # --- agent ------------------------------------------------------------------------------------
 
+def _serve_node(zc: Any, args: argparse.Namespace, make_node: Callable[[Any], _N],
+                up: Callable[[Any], str], **serve_kwargs: Any) -> _N:
+    """Open a peer session on the configured endpoints (and the overrides in ``args``), build
+    the node on it, log ``up(endpoints)``, serve until stopped, close; returns the node."""
+    from lau_platform.transport.session import ZenohSession, endpoints_for
+
+    ep = endpoints_for(zc, hub=False, listen=args.zenoh_listen, connect=args.zenoh_connect)
+    with stop_on_signals() as stop, ZenohSession(zc, ep) as session:
+        node = make_node(session)
+        log.info("%s", up(ep))
+        try:
+            node.serve(stop, **serve_kwargs)
+        finally:
+            node.close()
+    return node
+
+
 def _cmd_agent(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import agent_host
     from lau_platform.transport.agent_node import AgentNode
     from lau_platform.transport.keys import Keys, check_chunk
-    from lau_platform.transport.session import ZenohSession, endpoints_for
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
@@ -95,16 +120,13 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     system = system_of(conf)
     tuning = args.tuning or conf.control.default_tuning
     host = agent_host(system, system.unit_index(args.unit), tuning)
-    ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
-                       connect=args.zenoh_connect)
-    with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
-        node = AgentNode(session, Keys(system.platform), host, zc=conf.zenoh, ts_s=system.ts_s)
-        log.info("agent/%s: up (tuning %s), connecting to %s", args.unit, tuning,
-                 ", ".join(ep.connect) or "-")
-        try:
-            node.serve(stop, args.max_ticks)
-        finally:
-            node.close()
+    node = _serve_node(
+        conf.zenoh, args,
+        lambda session: AgentNode(session, Keys(system.platform), host, zc=conf.zenoh,
+                                  ts_s=system.ts_s),
+        lambda ep: f"agent/{args.unit}: up (tuning {tuning}), connecting to "
+                   f"{', '.join(ep.connect) or '-'}",
+        max_ticks=args.max_ticks)
     c = node.counters
     print(f"agent/{args.unit}: {node.last_tick + 1} ticks, received {c.received}, rejected "
           f"{c.rejected}, setpoints {node.setpoints_accepted} accepted / "
@@ -118,22 +140,16 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import coordinator_host
     from lau_platform.transport.coordinator_node import CoordinatorNode
     from lau_platform.transport.keys import Keys
-    from lau_platform.transport.session import ZenohSession, endpoints_for
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
     system = system_of(conf)
     host = coordinator_host(system)
-    ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
-                       connect=args.zenoh_connect)
-    with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
-        node = CoordinatorNode(session, Keys(system.platform), host, system.unit_ids,
-                               zc=conf.zenoh, ts_s=system.ts_s)
-        log.info("coordinator: up, %d units, every %d ticks", system.n, system.ratio)
-        try:
-            node.serve(stop)
-        finally:
-            node.close()
+    node = _serve_node(
+        conf.zenoh, args,
+        lambda session: CoordinatorNode(session, Keys(system.platform), host, system.unit_ids,
+                                        zc=conf.zenoh, ts_s=system.ts_s),
+        lambda _ep: f"coordinator: up, {system.n} units, every {system.ratio} ticks")
     c = node.counters
     print(f"coordinator: {host.ticks} ticks, received {c.received}, rejected "
           f"{c.rejected}, misses {c.deadline_misses}, moves {node.moves_accepted} accepted / "

@@ -126,10 +126,6 @@ class Keys:
         """Liveliness selector of every process of the platform."""
         return f"{self.prefix}/proc/**/alive"
 
-    @property
-    def all_estimates(self) -> str:
-        return f"{self.prefix}/unit/*/estimate"
-
     def parse_alive(self, key: str) -> tuple[str, str] | None:
         """``(role, id)`` of a liveliness key of this platform, or None if it is not one."""
         parts = key.split("/")

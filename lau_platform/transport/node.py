@@ -111,12 +111,10 @@ class Node:
         self.counters = Counters()
         self.started_wall = time.time()
         self.peers: dict[str, str] = {}          # "role/id" -> "alive" | "lost"
-        self.lost_events: list[str] = []
         self._peer_cond = threading.Condition()
         self._svc: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self._stop = threading.Event()
         self._closed = False
-        self.telemetry_answered = 0
         self._token: zenoh.LivelinessToken | None = None
         self._queryable = session.declare_queryable(
             keys.telemetry(role, ident), zenoh.handlers.Callback(self._enqueue_query))
@@ -180,7 +178,6 @@ class Node:
         with query:
             query.reply(self.keys.telemetry(self.role, self.ident),
                         codec.encode_json(self.telemetry()), encoding=codec.ENCODING_JSON)
-        self.telemetry_answered += 1
 
     def _book_alive(self, key: str, kind: zenoh.SampleKind) -> None:
         parsed = self.keys.parse_alive(key)
@@ -194,7 +191,6 @@ class Node:
                 self.peers[name] = "alive"
             else:
                 self.peers[name] = "lost"
-                self.lost_events.append(f"{time.time():.3f} lost {name}")
                 log.warning("%s/%s: lost peer %s (liveliness token gone)", self.role,
                             self.ident, name)
             self._peer_cond.notify_all()

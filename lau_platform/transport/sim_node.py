@@ -56,7 +56,6 @@ class SimNode(Node):
         self._cmd_next: dict[str, ActuatorCommand] = {}
         self._waiting_tick = -1
         self.deadline_misses_by_unit = {u: 0 for u in self.units}
-        self.wait_s_total = 0.0
         self.realtime = False
         self.overruns = 0
         self._setpoint_queriers = {
@@ -183,7 +182,6 @@ class SimNode(Node):
             self._cmd_next = {}
             self._waiting_tick = k
         missing = self._wait(k, self._cmd_at, end)
-        self.wait_s_total += time.perf_counter() - t0
         out: dict[str, ActuatorCommand] = {}
         for u in self.units:
             cmd = self._cmd_at.pop(u, None)
