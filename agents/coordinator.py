@@ -52,12 +52,16 @@ from lau_platform.allocation.qp import QpAllocator
 from lau_platform.errors import UsageError
 from lau_platform.lqr import LQR_SCALE, design_lqr
 from lau_platform.platform_model import platform_body
-from lau_platform.platform_params import PlatformConfig
+from lau_platform.platform_params import N_DOF, PlatformConfig
 from lau_platform.setpoint_profile import ProfileDesign, SetpointProfile, profile_from_rate
 
 #: Time constant (s) of the null-space hand-over after a bumpless start (N > 3): slow against
 #: the 3 Hz frequency split, so the pressures, not the coils, take it.
 NULL_HANDOVER_S = 1.0
+
+#: A null-space reference offset whose largest force is at most this (N) is numerically zero:
+#: dropped, so that the reference is the plain static share again.
+_NEGLIGIBLE_N = 1e-12
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,7 +141,7 @@ class Coordinator:
         self._make_allocator()
         self.f_held = np.zeros(n)
         self.f_prev = np.zeros(n)
-        self.xi = np.zeros(3)  # integral of (r - q), m and rad
+        self.xi = np.zeros(N_DOF)  # integral of (r - q), m and rad
         self.integrating = (True, True, True)
         self.tick_count = 0
         self._started = False
@@ -148,7 +152,7 @@ class Coordinator:
     def _design_lqr(self) -> None:
         """K (one row per DoF) and the continuous closed-loop eigenvalues, (4.69)-(4.75)."""
         c = self.cfg.coordinator
-        self.k = np.zeros((3, 3))
+        self.k = np.zeros((N_DOF, N_DOF))
         self.eig_s: list[np.ndarray] = []
         for i, w in enumerate((c.z, c.rx, c.ry)):
             d = design_lqr(w, float(self.a_damp[i]), self.ts, LQR_SCALE)
@@ -188,7 +192,7 @@ class Coordinator:
         do not trade against the held ones (R keeps the QP strictly convex)."""
         self.model = model
         # f_ref = static load share of a wrench: linear, so one matrix per in-service set
-        self._share = np.column_stack([model.static_load_share(e) for e in np.eye(3)])
+        self._share = np.column_stack([model.static_load_share(e) for e in np.eye(N_DOF)])
         w_z, w_rx, w_ry = (wk if k in model.held_dofs else 0.0
                            for k, wk in enumerate(self.weights.w))
         self.allocator.set_model(model, AllocationWeights((w_z, w_rx, w_ry), self.weights.r))
@@ -238,7 +242,8 @@ class Coordinator:
         null = np.eye(a.size) - np.linalg.pinv(b) @ b
         off = np.zeros(self.n)
         off[a] = null @ (f[a] - (self._share @ (-self.g_comp))[a])
-        self._ref_offset = off if np.any(np.abs(off) > 1e-12) else None  # N = 3: no null space
+        # N = 3: no null space, no offset
+        self._ref_offset = off if np.any(np.abs(off) > _NEGLIGIBLE_N) else None
 
     def set_target(self, z_m: float | None = None, rx_rad: float | None = None,
                    ry_rad: float | None = None) -> None:
@@ -298,7 +303,7 @@ class Coordinator:
         f_cmd[out] = self.f_held[out]
         held = self.model.held_dofs
         tol = self.cfg.coordinator.antiwindup_tol
-        i_z, i_rx, i_ry = (bool(k in held and abs(res.unallocated[k]) <= tol) for k in range(3))
+        i_z, i_rx, i_ry = (bool(k in held and abs(res.unallocated[k]) <= tol) for k in range(N_DOF))
         self.integrating = (i_z, i_rx, i_ry)
         self.f_prev = f_cmd
         self.tick_count += 1
@@ -308,8 +313,9 @@ class Coordinator:
     def _checked_pose(self, pose: Sequence[float], reports: Sequence[UnitReport]
                       ) -> np.ndarray:
         q = np.asarray(pose, dtype=float)
-        if q.shape != (3,) or not np.all(np.isfinite(q)):
-            raise UsageError(f"pose: expected 3 finite values [z m, rx rad, ry rad], got {pose}")
+        if q.shape != (N_DOF,) or not np.all(np.isfinite(q)):
+            raise UsageError(f"pose: expected {N_DOF} finite values [z m, rx rad, ry rad], got "
+                             f"{pose}")
         if len(reports) != self.n:
             raise UsageError(f"reports: expected {self.n} unit reports, got {len(reports)}")
         return q
@@ -329,7 +335,7 @@ class Coordinator:
             return self._qd_pinv @ (np.array([rep.v_mm_s for rep in reports]) * 1e-3)
         # backward difference of the triple-beam pose: 0.45 um/s noise at 1 kHz, half a tick
         # of delay; the units' EKF speeds are worse on the platform (docs/platform.md)
-        qd = np.zeros(3) if self._q_prev is None else (q - self._q_prev) / self.ts
+        qd = np.zeros(N_DOF) if self._q_prev is None else (q - self._q_prev) / self.ts
         self._q_prev = q.copy()
         return qd
 
@@ -342,7 +348,7 @@ class Coordinator:
         if self._ref_offset is not None:
             f_ref = f_ref + self._ref_offset
             self._ref_offset = self._ref_offset * self._handover_decay
-            if not np.any(np.abs(self._ref_offset) > 1e-12):
+            if not np.any(np.abs(self._ref_offset) > _NEGLIGIBLE_N):
                 self._ref_offset = None
         return self.allocator.allocate(tau_c - frozen, self.f_prev, f_min, f_max, f_ref)
 

@@ -17,6 +17,9 @@ from pathlib import Path
 from lau_platform import __version__
 from lau_platform.errors import ConfigError, LauError, UsageError
 
+#: Exit status after Ctrl-C: 128 + SIGINT, as a shell reports it.
+EXIT_INTERRUPTED = 130
+
 #: Modules that contribute further sub-commands (``add_parser(subparsers)``).
 COMMAND_MODULES: tuple[str, ...] = ("lau_platform.design", "lau_platform.transport.commands",
                                     "lau_platform.demo")
@@ -109,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         print("lau-platform: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

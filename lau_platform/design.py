@@ -21,7 +21,7 @@ from lau_platform.frequency_split import SplitDesign, design_split
 from lau_platform.kf_compensation import KfDesign, design_kf, inverse_current_gain
 from lau_platform.lau_model import pneumatic_tf_zoh
 from lau_platform.lqr import LqrDesign, design_lqr
-from lau_platform.params import BenchConfig, TuningConfig
+from lau_platform.params import NM_OPERATING_POINT_MM, BenchConfig, TuningConfig
 from lau_platform.pi_lead import PiLeadDesign, design_pi_lead
 from lau_platform.setpoint_profile import ProfileDesign, design_profile
 
@@ -84,6 +84,10 @@ THESIS_PRINTED: dict[str, tuple[str, list[float]]] = {
 }
 
 
+#: A derived value more than this relative difference from the printed one is flagged.
+FLAG_REL_DIFF = 0.01
+
+
 def design_json(d: ControlDesign) -> dict[str, Any]:
     """The JSON keys of issue 3, from a derived design."""
     return {
@@ -129,7 +133,7 @@ def comparison_rows(d: ControlDesign) -> list[dict[str, Any]]:
             diff = abs(a - b)
             rel = max(rel, diff / abs(b) if b != 0 else diff)
         rows.append({"key": key, "equation": eq, "derived": derived, "thesis": printed,
-                     "rel_diff": rel, "flag": rel > 0.01})
+                     "rel_diff": rel, "flag": rel > FLAG_REL_DIFF})
     return rows
 
 
@@ -173,10 +177,12 @@ def _cmd_design(args: argparse.Namespace) -> int:
     print(f"   split coil desaturation g = {g:g} rad/s"
           + (" (thesis split (3.37)-(3.38))" if g == 0 else
              f": coil share (1 - L) s/(s + {g:g}), no DC coil drift (frequency_split.py)"))
-    printed_dc = 0.0198 / (1.0 - 0.9801)
+    gain, pole = THESIS_PRINTED["profile_gain"][1][0], THESIS_PRINTED["profile_pole"][1][0]
+    printed_dc = gain / (1.0 - pole)
+    x_um = NM_OPERATING_POINT_MM * 1e3
     print(f"   profile DC gain: derived {d.profile.gain / (1.0 - d.profile.pole):.6f}, printed "
-          f"0.0198/(1-0.9801) = {printed_dc:.5f} (offset {(1 - printed_dc) * 2.555e3:.1f} um at "
-          f"2.555 mm: why the pole and gain are derived from w_c)")
+          f"{gain:g}/(1-{pole:g}) = {printed_dc:.5f} (offset {(1 - printed_dc) * x_um:.1f} um at "
+          f"{NM_OPERATING_POINT_MM:g} mm: why the pole and gain are derived from w_c)")
     return 0
 
 

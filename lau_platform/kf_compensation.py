@@ -28,6 +28,9 @@ from lau_platform.errors import DesignError
 from lau_platform.lau_model import pneumatic_ss_zoh
 from lau_platform.params import AllocationConfig, CurrentConfig, PneumaticConfig
 
+#: States of the process model (3.43): virtual input x_u, then the two pneumatic states.
+N_STATES = 3
+
 
 @dataclass(frozen=True)
 class KfDesign:
@@ -47,11 +50,11 @@ class KfDesign:
 def design_kf(al: AllocationConfig, pn: PneumaticConfig, ts_s: float) -> KfDesign:
     """Build (3.43) from the ZOH pneumatic model and solve for the steady-state gain."""
     ss = pneumatic_ss_zoh(pn, ts_s)
-    f = np.zeros((3, 3))
+    f = np.zeros((N_STATES, N_STATES))
     f[0, 0] = 1.0
     f[1:, 0] = ss.b[:, 0]
     f[1:, 1:] = ss.a
-    h = np.zeros((1, 3))
+    h = np.zeros((1, N_STATES))
     h[0, 1:] = ss.c[0]
     q = np.diag([al.kf_q_u, al.kf_q_act_p, al.kf_q_act_dp])
     r = np.array([[al.kf_r]])

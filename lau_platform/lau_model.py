@@ -31,6 +31,9 @@ POLY_VALID_LO_MM = 0.4
 POLY_VALID_HI_MM = 4.5
 #: Smallest K_motor (N/A) a controller divides by; (3.41) requires K_motor > 0.
 K_MOTOR_FLOOR_N_A = 0.5
+#: A discretised numerator coefficient below this, relative to the largest, is a rounding
+#: residue of an exact zero (a few ulps of double precision above it).
+_ZERO_COEFF_REL = 1e-14
 
 
 def horner(coeffs: tuple[float, ...], x: float) -> float:
@@ -138,7 +141,8 @@ def pneumatic_tf_zoh(p: PneumaticConfig, ts_s: float) -> tuple[np.ndarray, np.nd
     numd, dend, _ = signal.cont2discrete((num, den), ts_s, method="zoh")
     numd = np.atleast_1d(np.squeeze(numd))
     # cont2discrete returns a leading ~0 coefficient for strictly proper systems; drop it.
-    while numd.size > 1 and abs(numd[0]) < 1e-14 * max(1.0, float(np.max(np.abs(numd)))):
+    while (numd.size > 1
+           and abs(numd[0]) < _ZERO_COEFF_REL * max(1.0, float(np.max(np.abs(numd))))):
         numd = numd[1:]
     return numd, np.asarray(dend, dtype=float)
 

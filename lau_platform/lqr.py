@@ -24,6 +24,8 @@ from lau_platform.errors import DesignError
 
 #: State scaling of (4.70): T = LQR_SCALE I, m -> nm (rad -> nrad).
 LQR_SCALE = 1e9
+#: States of one DoF's loop (4.69): position, speed, integral of the error.
+N_STATES = 3
 
 
 class LqrWeights(Protocol):
@@ -61,11 +63,11 @@ def design_lqr(w: LqrWeights, a_damp: float, ts_s: float, scale: float = LQR_SCA
     """
     a = np.array([[0.0, 1.0, 0.0], [0.0, -a_damp, 0.0], [-1.0, 0.0, 0.0]])
     b = np.array([[0.0], [1.0], [0.0]])
-    t = scale * np.eye(3)                                   # (4.70)
+    t = scale * np.eye(N_STATES)                            # (4.70)
     a_bar = t @ a @ np.linalg.inv(t)
     b_bar = t @ b
-    ad, bd, *_ = signal.cont2discrete((a_bar, b_bar, np.eye(3), np.zeros((3, 1))), ts_s,
-                                      method="zoh")
+    ad, bd, *_ = signal.cont2discrete((a_bar, b_bar, np.eye(N_STATES), np.zeros((N_STATES, 1))),
+                                      ts_s, method="zoh")
     qm = np.diag([w.q_pos, w.q_vel, w.q_int])
     rm = np.array([[w.r]])
     try:

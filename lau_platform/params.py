@@ -14,7 +14,11 @@ from dataclasses import field
 from lau_platform.config import choice, config_dataclass, quantity
 from lau_platform.errors import ConfigError
 
+#: Pa per bar.
 BAR_TO_PA = 1.0e5
+
+#: Operating point of the thesis's nanometre experiments, Sec. 5.2 and Fig. 5.6-5.8 (mm).
+NM_OPERATING_POINT_MM = 2.555
 
 
 @config_dataclass

@@ -22,6 +22,12 @@ from scipy import optimize, signal
 from lau_platform.errors import DesignError
 from lau_platform.params import PiLeadConfig, PlantConfig
 
+#: Search grid of the crossover (rad/s): 10^-3 .. 10^6, far around any usable bandwidth.
+_GRID_DECADES = (-3, 6)
+_GRID_POINTS = 400
+#: Tolerance of the crossover frequency (rad/s) of the bracketed root search.
+_CROSSOVER_XTOL_RAD_S = 1e-12
+
 
 @dataclass(frozen=True)
 class PiLeadDesign:
@@ -65,15 +71,17 @@ def design_pi_lead(p: PiLeadConfig, plant: PlantConfig, ts_s: float) -> PiLeadDe
         return float(abs(loop_gain(w, kp, ki, t, a, c_m))) - 1.0
 
     # |L| falls monotonically from +inf; bracket the 0 dB crossing on a log grid.
-    grid = np.logspace(-3, 6, 400)
+    grid = np.logspace(*_GRID_DECADES, _GRID_POINTS)
     mags = np.abs(loop_gain(grid, kp, ki, t, a, c_m))
     idx = np.nonzero(mags < 1.0)[0]
     if idx.size == 0 or idx[0] == 0:
         raise DesignError(f"PI-lead: no 0 dB crossover found for w_s={p.omega_s_rad_s} rad/s")
     try:
-        wc = optimize.brentq(mag_minus_one, grid[idx[0] - 1], grid[idx[0]], xtol=1e-12)
+        wc = optimize.brentq(mag_minus_one, grid[idx[0] - 1], grid[idx[0]],
+                             xtol=_CROSSOVER_XTOL_RAD_S)
     except ValueError as exc:
         raise DesignError(f"PI-lead: crossover search failed: {exc}") from exc
+    # phase margin = 180 deg + arg L(j w_c)
     pm = 180.0 + math.degrees(float(np.angle(loop_gain(wc, kp, ki, t, a, c_m))))
     return PiLeadDesign(kp=kp, ki=ki, t_s=t, a=a, lead_b=(float(num[0]), float(num[1])),
                         lead_a1=float(den[1]), crossover_rad_s=float(wc),

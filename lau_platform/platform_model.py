@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lau_platform.errors import ModelError
-from lau_platform.platform_params import RANK_TOL, PlatformConfig
+from lau_platform.platform_params import N_DOF, RANK_TOL, PlatformConfig
 
 
 def effectiveness_matrix(x_m: Sequence[float] | np.ndarray, y_m: Sequence[float] | np.ndarray
@@ -76,7 +76,7 @@ def static_share(b: np.ndarray, wrench: Sequence[float] | np.ndarray,
     ``||B f - wrench||``, then minimum weighted norm).
     """
     tau = np.asarray(wrench, dtype=float)
-    if numerical_rank(b) == 3:
+    if numerical_rank(b) == N_DOF:
         return weighted_pinv(b, w_inv) @ tau
     s = np.ones(b.shape[1]) if w_inv is None else np.sqrt(w_inv)
     return s * np.linalg.lstsq(b * s, tau, rcond=None)[0]
@@ -103,7 +103,7 @@ class RigidBody:
 def rigid_body(bodies: Sequence[tuple[float, float, float, float, float]], g_m_s2: float
                ) -> RigidBody:
     """Combine ``(mass, x, y, Ixx_c, Iyy_c)`` point bodies into one :class:`RigidBody`."""
-    m_q = np.zeros((3, 3))
+    m_q = np.zeros((N_DOF, N_DOF))
     mass = sx = sy = 0.0
     for m, x, y, ixx, iyy in bodies:
         a = np.array([1.0, y, -x])
@@ -113,7 +113,7 @@ def rigid_body(bodies: Sequence[tuple[float, float, float, float, float]], g_m_s
         mass += m
         sx += m * x
         sy += m * y
-    if mass <= 0 or np.linalg.matrix_rank(m_q) < 3:
+    if mass <= 0 or np.linalg.matrix_rank(m_q) < N_DOF:
         raise ModelError(f"platform: expected positive mass and full-rank inertia, got mass "
                          f"{mass} kg and M_q rank {np.linalg.matrix_rank(m_q)}")
     return RigidBody(mass, sx / mass, sy / mass, m_q, np.linalg.inv(m_q), g_m_s2)

@@ -58,6 +58,13 @@ from lau_platform.rng import child_rng
 #: one the allocation accepts.
 RANK_TOL = 1e-9
 
+#: Vertical degrees of freedom of the rigid body, pose [z, rx, ry] and wrench [Fz, Mx, My]
+#: (thesis 3.9): also the least number of units and of interferometer beams that fix them.
+N_DOF = 3
+
+#: Spread draws are clipped at this many standard deviations (no implausible outlier unit).
+SPREAD_CLIP_SIGMA = 3.0
+
 
 def on_one_line(x_m: tuple[float, ...], y_m: tuple[float, ...]) -> bool:
     """Whether the points ``(x_i, y_i)`` lie on one line: B = [1; y; -x] has rank < 3.
@@ -66,7 +73,7 @@ def on_one_line(x_m: tuple[float, ...], y_m: tuple[float, ...]) -> bool:
     """
     b = np.vstack([np.ones(len(x_m)), np.asarray(y_m, dtype=float), -np.asarray(x_m, dtype=float)])
     s = np.linalg.svd(b, compute_uv=False)
-    return len(s) < 3 or bool(s[2] <= RANK_TOL * max(1.0, float(s[0])))
+    return len(s) < N_DOF or bool(s[N_DOF - 1] <= RANK_TOL * max(1.0, float(s[0])))
 
 
 @config_dataclass
@@ -126,9 +133,9 @@ class UnitsConfig:
 
     def validate(self, prefix: str, source: str | None) -> None:
         n = len(self.x_m)
-        if n < 3:
-            raise ConfigError(f"{prefix}.x_m", "at least 3 attachment points", list(self.x_m),
-                              source)
+        if n < N_DOF:
+            raise ConfigError(f"{prefix}.x_m", f"at least {N_DOF} attachment points",
+                              list(self.x_m), source)
         for key in ("y_m", "in_service"):
             if len(getattr(self, key)) != n:
                 raise ConfigError(f"{prefix}.{key}", f"a list of {n} values (as x_m)",
@@ -148,8 +155,8 @@ class PlatformInterferometerConfig:
     noise_std_nm: float = quantity("nm", 0.0, 100.0, "white read noise per beam")
 
     def validate(self, prefix: str, source: str | None) -> None:
-        if len(self.beam_x_m) != 3 or len(self.beam_y_m) != 3:
-            raise ConfigError(f"{prefix}.beam_x_m", "3 beam positions in x and in y",
+        if len(self.beam_x_m) != N_DOF or len(self.beam_y_m) != N_DOF:
+            raise ConfigError(f"{prefix}.beam_x_m", f"{N_DOF} beam positions in x and in y",
                               [list(self.beam_x_m), list(self.beam_y_m)], source)
         if on_one_line(self.beam_x_m, self.beam_y_m):
             raise ConfigError(f"{prefix}.beam_x_m", "beams not on one line",
@@ -263,15 +270,20 @@ class PlatformConfig:
         return BenchConfig(**kw)
 
 
+#: Standard normal draws per unit: mass, area, damping, motor factor, F_mag offset (in order).
+_SPREAD_DRAWS = 5
+
+
 def unit_spread(cfg: PlatformConfig, i: int) -> dict[str, float]:
     """Seeded multiplicative factors (and the F_mag offset, N) of unit ``i``'s parameters.
 
-    Drawn from ``child_rng(seed, "unit<i>", "spread")`` (normal, clipped at 3 sigma) so each
-    unit's spread is fixed by the master seed and independent of the other units.
+    Drawn from ``child_rng(seed, "unit<i>", "spread")`` (normal, clipped at
+    :data:`SPREAD_CLIP_SIGMA`) so each unit's spread is fixed by the master seed and independent
+    of the other units.
     """
     sp = cfg.units.spread
     rng = child_rng(cfg.meta.seed, f"unit{i}", "spread")
-    z = np.clip(rng.standard_normal(5), -3.0, 3.0)
+    z = np.clip(rng.standard_normal(_SPREAD_DRAWS), -SPREAD_CLIP_SIGMA, SPREAD_CLIP_SIGMA)
     return {
         "mass": 1.0 + sp.mass_rel * float(z[0]),
         "area": 1.0 + sp.area_rel * float(z[1]),

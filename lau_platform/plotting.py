@@ -20,6 +20,10 @@ PLOT_MODULES: tuple[str, ...] = ("lau_platform.scenarios.open_loop",
                                  "lau_platform.scenarios.closed_loop",
                                  "lau_platform.scenarios.platform")
 
+#: Size (inches) and resolution of every figure: 880 x 605 px, one page width.
+FIG_SIZE_IN = (8, 5.5)
+FIG_DPI = 110
+
 PlotFn = Callable[[Record, Any], None]
 _FIGS: dict[str, list[tuple[str, PlotFn]]] = {}
 
@@ -53,7 +57,7 @@ def plot_record(path: str | Path, out_dir: str | Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for filename, fn in figs:
-        fig = plt.figure(figsize=(8, 5.5), dpi=110)
+        fig = plt.figure(figsize=FIG_SIZE_IN, dpi=FIG_DPI)
         try:
             fn(rec, fig)
             target = out / filename

@@ -14,7 +14,7 @@ def child_rng(seed: int, *names: str | int) -> np.random.Generator:
     same seed and names always give the same stream (names are hashed with CRC-32, which is
     stable across Python runs, unlike ``hash``).
     """
-    key = [int(seed) & 0xFFFFFFFFFFFFFFFF]
+    key = [int(seed) & 0xFFFFFFFFFFFFFFFF]  # the seed as an unsigned 64-bit word
     for n in names:
         key.append(n if isinstance(n, int) else zlib.crc32(str(n).encode()))
     return np.random.default_rng(np.random.SeedSequence(key))

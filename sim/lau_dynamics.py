@@ -143,7 +143,7 @@ def rk4_substep(x_m: float, v_m_s: float, h_s: float,
         fc = fc if fc < 0.0 else 0.0
     a4 = (p * fa + k * i - w - fm - cd * v + fc) * inv_m
 
-    h6 = h_s / 6.0
+    h6 = h_s / 6.0  # RK4 weights h/6 (1, 2, 2, 1)
     return (x_m + h6 * (v_m_s + 2.0 * (v2 + v3) + v4),
             v_m_s + h6 * (a1 + 2.0 * (a2 + a3) + a4))
 
@@ -160,7 +160,7 @@ def rk4_substep_reference(x_m: float, v_m_s: float, h_s: float,
     a3 = accel(x3, v3, pm, im, mag, mp)
     x4, v4 = x_m + h_s * v3, v_m_s + h_s * a3
     a4 = accel(x4, v4, p1, i1, mag, mp)
-    h6 = h_s / 6.0
+    h6 = h_s / 6.0  # RK4 weights h/6 (1, 2, 2, 1)
     return (x_m + h6 * (v_m_s + 2.0 * (v2 + v3) + v4),
             v_m_s + h6 * (a1 + 2.0 * (a2 + a3) + a4))
 

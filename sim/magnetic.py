@@ -49,6 +49,14 @@ TABLE_STEP_MM = 0.005
 POLY_SAMPLE_MM = 0.05
 #: Memory cap: at most this many (max, min) pairs; beyond it the innermost pair is merged away.
 MAX_PAIRS = 64
+#: Bisection steps of the relay width: 2^-60 of the travel, below double precision.
+_BISECT_STEPS = 60
+#: Grid of the branch shape checks: 21001 points, 0.5 um over a 10.5 mm travel.
+_CHECK_POINTS = 21001
+#: Rounding slack (mm) when deciding whether a sample lies in the polynomial band.
+_BAND_EPS_MM = 1e-12
+#: Gauss-Legendre points per table interval for the integral R of R'.
+_GAUSS_POINTS = 5
 
 
 def _hermite_extension(
@@ -68,7 +76,7 @@ def _hermite_extension(
     order = np.argsort(xs)
     xs, fs = xs[order], fs[order]
     slopes = PchipInterpolator(xs, fs).derivative()(xs)
-    inband = (xs >= lo - 1e-12) & (xs <= hi + 1e-12)
+    inband = (xs >= lo - _BAND_EPS_MM) & (xs <= hi + _BAND_EPS_MM)
     slopes[inband] = np.polyval(np.polyder(poly), xs[inband])
     return CubicHermiteSpline(xs, fs, slopes)
 
@@ -135,7 +143,7 @@ class MagneticCurves:
         lo, hi = beta_mm, self.x_hi_mm
         if self.c_of(hi) <= target:
             return hi - beta_mm
-        for _ in range(60):
+        for _ in range(_BISECT_STEPS):
             mid = 0.5 * (lo + hi)
             if self.c_of(mid) < target:
                 lo = mid
@@ -162,7 +170,7 @@ def _validate_branches(mc: MagneticConfig, up: CubicHermiteSpline,
         raise ConfigError("magnetic.*_anchor_x_mm", "the same last anchor (the travel end "
                           "contact.limiter_mm) in all three lists", ends)
 
-    xs_band = np.linspace(lo, hi, 21001)
+    xs_band = np.linspace(lo, hi, _CHECK_POINTS)
     in_band = (xs_band >= mc.poly_lo_mm) & (xs_band <= mc.poly_hi_mm)
 
     def blame(bad: np.ndarray, score: np.ndarray, outside_key: str) -> tuple[str, float]:
@@ -196,12 +204,12 @@ def _validate_branches(mc: MagneticConfig, up: CubicHermiteSpline,
 def _hermite_rows(f: np.ndarray, df: np.ndarray, h: float) -> np.ndarray:
     """Per-interval cubic coefficients (c0..c3 in t) of the Hermite interpolant of (f, df)."""
     f0, f1, d0, d1 = f[:-1], f[1:], df[:-1], df[1:]
-    c2 = (3.0 * (f1 - f0) / h - 2.0 * d0 - d1) / h
+    c2 = (3.0 * (f1 - f0) / h - 2.0 * d0 - d1) / h  # cubic Hermite basis on [0, h]
     c3 = (d0 + d1 - 2.0 * (f1 - f0) / h) / (h * h)
     return np.stack([f0, d0, c2, c3], axis=1)
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=8)  # the few magnetic configs of one process
 def build_curves(mc: MagneticConfig) -> MagneticCurves:
     """Build (and cache) the branch splines and the Preisach tables for ``mc``."""
     mc.validate("magnetic", None)   # again: a config changed in code skipped the load checks
@@ -221,8 +229,8 @@ def build_curves(mc: MagneticConfig) -> MagneticCurves:
     def r_prime(x: np.ndarray) -> np.ndarray:
         return np.maximum(np.maximum(up.derivative()(x), down.derivative()(x)), 0.0) + k_h
 
-    # R by 5-point Gauss-Legendre per interval (R' is piecewise smooth, kinks are harmless).
-    gx, gw = np.polynomial.legendre.leggauss(5)
+    # R by Gauss-Legendre per interval (R' is piecewise smooth, kinks are harmless).
+    gx, gw = np.polynomial.legendre.leggauss(_GAUSS_POINTS)
     mids = 0.5 * (xg[:-1] + xg[1:])
     pts = mids[:, None] + 0.5 * h * gx[None, :]
     incr = (r_prime(pts) * gw[None, :]).sum(axis=1) * 0.5 * h
@@ -393,7 +401,11 @@ class PreisachMagnet:
         self.p.append(h_at)
 
     def commit(self, x_mm: float) -> None:
-        """Accept position ``x_mm`` (end of a sub-step) into the memory."""
+        """Accept position ``x_mm`` (end of a sub-step) into the memory.
+
+        ``len(s) >= 3``: the stack holds its base and at least one (max, min) pair, which a
+        move past the pair's older extremum wipes out (Preisach deletion rule).
+        """
         if x_mm != x_mm:
             raise ModelError("magnetic force: position must be a number, got NaN")
         cur = self.curves

@@ -38,6 +38,10 @@ from sim.magnetic import PreisachMagnet, build_curves
 from sim.pneumatic import pneumatic_zoh
 from sim.sensors import Interferometer, encoder_read_um
 
+#: Fixed-point iteration of the rest position on the O-ring: at most this many steps, done
+#: once a step moves less than _REST_TOL_M (the O-ring is stiff: a few steps suffice).
+_REST_ITERATIONS = 50
+_REST_TOL_M = 1e-15
 
 @dataclass(frozen=True, slots=True)
 class PlantTruth:
@@ -161,11 +165,11 @@ class LauPlant:
         mp = self._mp
         c = mp.contact
         x = 0.0
-        for _ in range(50):
+        for _ in range(_REST_ITERATIONS):
             mag = PreisachMagnet(self._curves, self.cfg.magnetic, x * 1e3)
             f_mag, _ = mag.force(x * 1e3)
             x_new = c.oring_free_m - (mp.weight_n + f_mag) / c.oring_k
-            if abs(x_new - x) < 1e-15:
+            if abs(x_new - x) < _REST_TOL_M:
                 break
             x = x_new
         if x >= c.oring_free_m:

@@ -25,8 +25,11 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from lau_platform.platform_model import RigidBody
-from lau_platform.platform_params import PlatformConfig
+from lau_platform.platform_params import N_DOF, PlatformConfig
 from lau_platform.rng import child_rng
+
+#: Chord steps of the exact pose inversion from the beams (see ``measure``).
+_CHORD_STEPS = 4
 
 
 def point_heights(q: Sequence[float] | np.ndarray, x: np.ndarray, y: np.ndarray, exact: bool
@@ -73,7 +76,7 @@ def rk4_step(t: float, q: np.ndarray, qd: np.ndarray, h: float, force: UnitForce
     k2q, k2v = deriv(t + h / 2, q + h / 2 * k1q, qd + h / 2 * k1v)
     k3q, k3v = deriv(t + h / 2, q + h / 2 * k2q, qd + h / 2 * k2v)
     k4q, k4v = deriv(t + h, q + h * k3q, qd + h * k3v)
-    return (q + h / 6 * (k1q + 2 * k2q + 2 * k3q + k4q),
+    return (q + h / 6 * (k1q + 2 * k2q + 2 * k3q + k4q),  # RK4 weights h/6 (1, 2, 2, 1)
             qd + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
 
 
@@ -110,11 +113,11 @@ class TripleBeamInterferometer:
         self.noise_m = c.noise_std_nm * 1e-9
         self.exact = cfg.platform.kinematics == "exact"
         s = cfg.meta.seed if seed is None else seed
-        self._rng = [child_rng(s, "platform_ifm", j) for j in range(3)]
+        self._rng = [child_rng(s, "platform_ifm", j) for j in range(N_DOF)]
         # hot path in floats: the beams and the inverse of the small-angle map h = B^T q
         self._beams = tuple((float(bx), float(by)) for bx, by in zip(self.x, self.y,
                                                                       strict=True))
-        inv = np.linalg.inv(np.column_stack([np.ones(3), self.y, -self.x]))
+        inv = np.linalg.inv(np.column_stack([np.ones(N_DOF), self.y, -self.x]))
         self._inv = tuple(float(v) for v in inv.ravel())
 
     def measure(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -137,7 +140,7 @@ class TripleBeamInterferometer:
         qx = m[3] * h0 + m[4] * h1 + m[5] * h2
         qy = m[6] * h0 + m[7] * h1 + m[8] * h2
         if self.exact:
-            for _ in range(4):
+            for _ in range(_CHORD_STEPS):
                 e0, e1, e2 = (self._height(qz, qx, qy, bx, by) - r
                               for (bx, by), r in zip(self._beams, read, strict=True))
                 qz -= m[0] * e0 + m[1] * e1 + m[2] * e2

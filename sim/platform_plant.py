@@ -33,13 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from lau_platform.errors import ModelError, UsageError
+from lau_platform.params import BAR_TO_PA
 from lau_platform.platform_model import (
     RigidBody,
     effectiveness_matrix,
     platform_body,
     static_share,
 )
-from lau_platform.platform_params import PlatformConfig, unit_spread
+from lau_platform.platform_params import N_DOF, PlatformConfig, unit_spread
 from lau_platform.signals import POSE_TRUTH, UNIT_TRUTH, ActuatorCommand, SensorFrame
 from sim.lau_dynamics import unit_force_n
 from sim.magnetic import PreisachMagnet, build_curves
@@ -51,6 +52,10 @@ from sim.platform_dynamics import (
     point_jacobian,
 )
 
+#: Fixed-point iteration of the rest pose on the O-rings: at most this many steps, done once
+#: a step moves the pose less than _REST_TOL_M.
+_REST_ITERATIONS = 30
+_REST_TOL_M = 1e-15
 
 @dataclass(frozen=True, slots=True)
 class PlatformTruth:
@@ -137,14 +142,14 @@ class PlatformPlant:
         b = np.vstack([np.ones(self.n), self.y, -self.x])
         curves = build_curves(cfg.magnetic)
         g = self.body.gravity_wrench
-        q = np.zeros(3)
+        q = np.zeros(N_DOF)
         offs = np.array([s["f_mag_offset_n"] for s in self.spread])
-        for _ in range(30):
+        for _ in range(_REST_ITERATIONS):
             h = b.T @ q
             fmag = np.array([PreisachMagnet(curves, cfg.magnetic, hi * 1e3).force(hi * 1e3)[0]
                              for hi in h]) + offs
             q_new = np.linalg.lstsq(k * b @ b.T, b @ (k * s_free - fmag) + g, rcond=None)[0]
-            if np.max(np.abs(q_new - q)) < 1e-15:
+            if np.max(np.abs(q_new - q)) < _REST_TOL_M:
                 q = q_new
                 break
             q = q_new
@@ -249,7 +254,7 @@ class PlatformPlant:
             z4, rx4, ry4 = z + h * v3[0], rx + h * v3[1], ry + h * v3[2]
             v4 = (vz + h * a3[0], vrx + h * a3[1], vry + h * a3[2])
             a4 = acc(z4, rx4, ry4, v4[0], v4[1], v4[2], j + 2, stages)
-            h6 = h / 6.0
+            h6 = h / 6.0  # RK4 weights h/6 (1, 2, 2, 1)
             z += h6 * (vz + 2.0 * (v2[0] + v3[0]) + v4[0])
             rx += h6 * (vrx + 2.0 * (v2[1] + v3[1]) + v4[1])
             ry += h6 * (vry + 2.0 * (v2[2] + v3[2]) + v4[2])
@@ -306,7 +311,7 @@ class PlatformPlant:
     def truth(self) -> PlatformTruth:
         hv = self.unit_heights_speeds()
         ts = [u.truth() for u in self.units]
-        fa = [u.mech.area_m2 * 1e5 for u in self.units]
+        fa = [u.mech.area_m2 * BAR_TO_PA for u in self.units]
         return PlatformTruth(
             t_s=self.tick * self.ts_s, q=self.pose, qd=tuple(self._qd),  # type: ignore[arg-type]
             x_m=tuple(h for h, _ in hv), v_m_s=tuple(v for _, v in hv),

@@ -16,6 +16,7 @@ import numpy as np
 
 from lau_platform.allocation.effectiveness import EffectivenessModel
 from lau_platform.errors import AllocationError
+from lau_platform.platform_params import N_DOF
 
 #: A unit counts as at a bound when within this of it (N); the QPs solve to ~1e-9 N.
 BOUND_TOL_N = 1e-7
@@ -36,10 +37,10 @@ class AllocationWeights:
     def validate(self) -> None:
         """w >= 0 (a zero weight drops a DoF that cannot be held); r > 0 keeps the QP strictly
         convex whatever the geometry (r = 0 only with every w > 0)."""
-        ok = len(self.w) == 3 and all(v >= 0 for v in self.w) and self.r >= 0
+        ok = len(self.w) == N_DOF and all(v >= 0 for v in self.w) and self.r >= 0
         if not ok or (self.r == 0 and not all(v > 0 for v in self.w)):
             raise AllocationError(
-                f"allocation weights: expected 3 weights w >= 0 and r > 0 (or r = 0 with all "
+                f"allocation weights: expected {N_DOF} weights w >= 0 and r > 0 (or r = 0 with all "
                 f"w > 0), got w={self.w}, r={self.r}"
             )
 
@@ -128,12 +129,12 @@ def check_inputs(model: EffectivenessModel, tau_c: np.ndarray, f_prev: np.ndarra
                  f_min: np.ndarray, f_max: np.ndarray, f_ref: np.ndarray) -> None:
     """One-line errors for wrongly shaped or non-finite allocation inputs."""
     n = model.n_units
-    shapes_ok = (np.shape(tau_c) == (3,) and np.shape(f_prev) == np.shape(f_min)
+    shapes_ok = (np.shape(tau_c) == (N_DOF,) and np.shape(f_prev) == np.shape(f_min)
                  == np.shape(f_max) == np.shape(f_ref) == (n,))
     if shapes_ok and np.isfinite(np.concatenate((tau_c, f_prev, f_min, f_max, f_ref))).all():
         return  # the common case, one vectorised check (this runs every coordinator tick)
-    if np.shape(tau_c) != (3,) or not np.all(np.isfinite(tau_c)):
-        raise AllocationError(f"tau_c: expected 3 finite values [Fz, Mx, My], got {tau_c!r}")
+    if np.shape(tau_c) != (N_DOF,) or not np.all(np.isfinite(tau_c)):
+        raise AllocationError(f"tau_c: expected {N_DOF} finite values [Fz, Mx, My], got {tau_c!r}")
     for name, v in (("f_prev", f_prev), ("f_min", f_min), ("f_max", f_max), ("f_ref", f_ref)):
         if np.shape(v) != (n,) or not np.all(np.isfinite(v)):
             raise AllocationError(f"{name}: expected {n} finite forces (N), got {v!r}")

@@ -21,12 +21,14 @@ import numpy as np
 
 from lau_platform import lau_model
 from lau_platform.errors import AllocationError
+from lau_platform.params import BAR_TO_PA
 from lau_platform.platform_model import (
     effectiveness_matrix,
     numerical_rank,
     static_share,
     weighted_pinv,
 )
+from lau_platform.platform_params import N_DOF
 
 __all__ = [
     "DOF_NAMES",
@@ -68,17 +70,17 @@ def check_rank(b: np.ndarray, x_m: Sequence[float], y_m: Sequence[float]) -> Non
     """
     n = b.shape[1]
     r = numerical_rank(b)
-    if r == 3:
+    if r == N_DOF:
         return
-    if n < 3:
+    if n < N_DOF:
         raise AllocationError(
-            f"geometry: expected at least 3 units in service to produce [Fz, Mx, My], got {n}"
+            f"geometry: expected at least {N_DOF} units in service to produce [Fz, Mx, My], got {n}"
         )
     pts = ", ".join(f"({x:.4g}, {y:.4g})" for x, y in zip(x_m, y_m, strict=True))
     held = ", ".join(DOF_NAMES[k] for k in holdable_dofs(b))
     raise AllocationError(
-        f"geometry: expected attachment points not all on one line (rank 3), got rank {r} for "
-        f"points {pts} m; only {held or 'nothing'} could be held"
+        f"geometry: expected attachment points not all on one line (rank {N_DOF}), got rank {r} "
+        f"for points {pts} m; only {held or 'nothing'} could be held"
     )
 
 
@@ -119,8 +121,8 @@ def force_limits(x_mm: Sequence[float] | np.ndarray, ranges: Sequence[ActuatorRa
         fmag = lau_model.guarded_f_mag_avg(float(x))
         coil = 0.0 if (coil_ok is not None and not coil_ok[i]) else (
             lau_model.guarded_k_motor(float(x)) * r.i_max_a)
-        lo[i] = r.p_min_bar * 1e5 * r.area_m2 - coil - fmag - r.weight_n
-        hi[i] = r.p_max_bar * 1e5 * r.area_m2 + coil - fmag - r.weight_n
+        lo[i] = r.p_min_bar * BAR_TO_PA * r.area_m2 - coil - fmag - r.weight_n
+        hi[i] = r.p_max_bar * BAR_TO_PA * r.area_m2 + coil - fmag - r.weight_n
     return lo, hi
 
 

@@ -31,6 +31,7 @@ from lau_platform.allocation.effectiveness import (
     rate_window,
     weighted_pinv,
 )
+from lau_platform.platform_params import N_DOF
 
 
 def redistributed_pinv(b: np.ndarray, tau: np.ndarray, f_ref: np.ndarray, lo: np.ndarray,
@@ -48,7 +49,7 @@ def redistributed_pinv(b: np.ndarray, tau: np.ndarray, f_ref: np.ndarray, lo: np
         bf = b[:, idx]
         rest = tau - b[:, ~free] @ f[~free]  # remove fixed units (offset c of 3.11)
         err = rest - bf @ f_ref[idx]
-        if numerical_rank(bf) == 3:
+        if numerical_rank(bf) == N_DOF:
             f[idx] = f_ref[idx] + weighted_pinv(bf, wi[idx]) @ err  # (3.11), (3.12)
         else:
             s = np.sqrt(wi[idx])

@@ -40,11 +40,12 @@ import numpy as np
 from lau_platform.allocation import AllocationResult, AllocationWeights, check_inputs, finish
 from lau_platform.allocation.effectiveness import EffectivenessModel, rate_window
 from lau_platform.allocation.pseudo_inverse import redistributed_pinv
-from lau_platform.allocation.qp_backend import N_WRENCH, QpBackend, QpProblem
+from lau_platform.allocation.qp_backend import QpBackend, QpProblem
 from lau_platform.allocation.qp_daqp import DaqpBackend
 from lau_platform.allocation.qp_osqp import OSQP_EPS, OsqpBackend
 from lau_platform.allocation.qp_qpsolvers import QpsolversBackend
 from lau_platform.errors import AllocationError
+from lau_platform.platform_params import N_DOF
 
 #: The persistent backends by config name (module doc).
 PERSISTENT_BACKENDS: dict[str, Callable[[], QpBackend]] = {
@@ -154,7 +155,7 @@ class QpAllocator:
             tol = AT_BOUND_REL * (1.0 + np.abs(x))
             active = (x <= lo + tol) | (x >= hi - tol)
         free = ~active
-        if self._backend.exact_active_set and np.count_nonzero(free) <= N_WRENCH:
+        if self._backend.exact_active_set and np.count_nonzero(free) <= N_DOF:
             # no null space among the free forces (no more of them than wrench components):
             # H_F has the modest condition of (W B_F)^2 and the active-set solver's answer is
             # already exact to round-off

@@ -18,9 +18,6 @@ from typing import Protocol
 
 import numpy as np
 
-#: Wrench components (Fz, Mx, My): the rows of B.
-N_WRENCH = 3
-
 
 @dataclass(frozen=True)
 class QpProblem:

@@ -17,8 +17,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from lau_platform.allocation.qp_backend import N_WRENCH, QpProblem, QpSolution
+from lau_platform.allocation.qp_backend import QpProblem, QpSolution
 from lau_platform.errors import AllocationError
+from lau_platform.platform_params import N_DOF
 
 #: OSQP tolerances (absolute and relative); the active-set refinement makes the answer exact.
 OSQP_EPS = 1e-9
@@ -70,12 +71,12 @@ class OsqpBackend:
         n = problem.n
         solver: _OsqpSolver = osqp.OSQP()
         big = np.full(n, SETUP_BOUND_N)
-        p = sp.block_diag([2.0 * problem.r2 * sp.eye(n), 2.0 * sp.eye(N_WRENCH)], format="csc")
-        a = sp.bmat([[sp.csc_matrix(problem.wb), -sp.eye(N_WRENCH)],
+        p = sp.block_diag([2.0 * problem.r2 * sp.eye(n), 2.0 * sp.eye(N_DOF)], format="csc")
+        a = sp.bmat([[sp.csc_matrix(problem.wb), -sp.eye(N_DOF)],
                      [sp.eye(n), None]], format="csc")
-        solver.setup(P=sp.triu(p, format="csc"), q=np.zeros(n + N_WRENCH), A=a,
-                     l=np.concatenate([np.zeros(N_WRENCH), -big]),
-                     u=np.concatenate([np.zeros(N_WRENCH), big]),
+        solver.setup(P=sp.triu(p, format="csc"), q=np.zeros(n + N_DOF), A=a,
+                     l=np.concatenate([np.zeros(N_DOF), -big]),
+                     u=np.concatenate([np.zeros(N_DOF), big]),
                      verbose=False, eps_abs=OSQP_EPS, eps_rel=OSQP_EPS, polishing=False,
                      warm_starting=True, max_iter=MAX_ITER)
         self._solver, self._problem = solver, problem
@@ -88,13 +89,13 @@ class OsqpBackend:
         solver, problem = self._solver, self._problem
         if solver is None or problem is None:
             raise AllocationError("OSQP backend: expected setup(problem) before solve")
-        q = np.concatenate([-2.0 * problem.r2 * f_ref, np.zeros(N_WRENCH)])
+        q = np.concatenate([-2.0 * problem.r2 * f_ref, np.zeros(N_DOF)])
         wt = problem.w * tau_c
         solver.update(q=q, l=np.concatenate([wt, lo]), u=np.concatenate([wt, hi]))
         res = solver.solve(raise_error=False)
         if res.info.status not in ("solved", "solved inaccurate"):
             return None, f"osqp {res.info.status}", int(res.info.iter), None
         status = "optimal" if res.info.status == "solved" else "inaccurate"
-        y = np.asarray(res.y)[N_WRENCH:]
+        y = np.asarray(res.y)[N_DOF:]
         active = np.abs(y) > OSQP_ACTIVE_DUAL * max(1.0, float(np.max(np.abs(y))))
         return np.asarray(res.x)[:problem.n], status, int(res.info.iter), active

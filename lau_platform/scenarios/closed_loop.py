@@ -20,7 +20,7 @@ from lau_platform.disturbance_observer import PneumaticModel
 from lau_platform.frequency_split import FrequencySplit
 from lau_platform.kf_compensation import KfCompensation
 from lau_platform.lau_model import guarded_k_motor
-from lau_platform.params import BAR_TO_PA, BenchConfig
+from lau_platform.params import BAR_TO_PA, NM_OPERATING_POINT_MM, BenchConfig
 from lau_platform.plotting import figure
 from lau_platform.records import Record
 from lau_platform.rng import child_rng
@@ -50,10 +50,26 @@ def _record(ctx: RunContext, name: str, tuning: str) -> Record:
 
 
 # ------------------------------------------------------------------------ DCA open loop
+#: The square tau_c of Fig. 3.5/3.6: mean +- amplitude (N) at DCA_SQUARE_HZ, plus white noise.
+DCA_TAU_MEAN_N = 14.5
+DCA_TAU_AMPLITUDE_N = 0.5
+DCA_SQUARE_HZ = 0.5
+DCA_NOISE_STD_N = 0.05
+#: sign(sin(phase)) of the square wave is +1, not 0, at t = 0.
+_DCA_PHASE_RAD = 1e-9
+#: Mover position (mm) at which the motor factor of the coil share is evaluated.
+DCA_POSITION_MM = 2.5
+#: Recorded signals of dca-open-loop (name, unit), the columns of one tick's row.
+_DCA_SIGNALS = (("f_low_n", "N"), ("f_high_n", "N"), ("u_c_pressure_bar", "bar"),
+                ("u_pressure_bar", "bar"), ("u_current_ma", "mA"), ("p_actual_kf_bar", "bar"),
+                ("p_actual_direct_bar", "bar"), ("tau_c_n", "N"))
+
+
 @scenario("dca-open-loop", "Fig. 3.5/3.6: square tau_c with noise into the allocation stage "
           "alone; KF compensation vs direct pressure command", 4.0)
 def run_dca_open_loop(ctx: RunContext) -> ScenarioResult:
-    """Square tau_c (14.0/15.0 N at 0.5 Hz) plus white noise (0.05 N std) at x = 2.5 mm.
+    """Square tau_c (14.0/15.0 N at 0.5 Hz) plus white noise (0.05 N std) at x = 2.5 mm
+    (the ``DCA_*`` constants).
 
     The actual pressure is the nominal actuator model (2.16) (ZOH) driven by the DAC-rounded
     command; ``kf``: command from the KF compensation (3.58), ``direct``: the transformation
@@ -66,9 +82,11 @@ def run_dca_open_loop(ctx: RunContext) -> ScenarioResult:
     n = max(round(ctx.duration_s / ts), 2)
     t = np.arange(n) * ts
     rng = child_rng(ctx.seed, "dca-open-loop", "tau_noise")
-    tau = 14.5 + 0.5 * np.sign(np.sin(2 * np.pi * 0.5 * t + 1e-9)) + 0.05 * rng.standard_normal(n)
+    tau = (DCA_TAU_MEAN_N
+           + DCA_TAU_AMPLITUDE_N * np.sign(np.sin(2 * np.pi * DCA_SQUARE_HZ * t + _DCA_PHASE_RAD))
+           + DCA_NOISE_STD_N * rng.standard_normal(n))
     n_per_bar = cfg.plant.area_m2 * BAR_TO_PA
-    x_mm = 2.5
+    x_mm = DCA_POSITION_MM
     km = guarded_k_motor(x_mm)
     pd = cfg.dac.pressure_bar
 
@@ -81,7 +99,7 @@ def run_dca_open_loop(ctx: RunContext) -> ScenarioResult:
     kf = KfCompensation(d.kf, u0)
     act_kf = PneumaticModel(cfg.pneumatic, ts, u0)
     act_direct = PneumaticModel(cfg.pneumatic, ts, u0)
-    cols = np.empty((n, 8))
+    cols = np.empty((n, len(_DCA_SIGNALS)))
     for k in range(n):
         fl, fh = split.step(float(tau[k]))
         u_c = fl / n_per_bar                                   # (3.40)
@@ -94,16 +112,16 @@ def run_dca_open_loop(ctx: RunContext) -> ScenarioResult:
         cols[k] = (fl, fh, u_c, u, i_ma, p_kf, p_dir, tau[k])
     rec = _record(ctx, "dca-open-loop", tuning)
     rec.add("t_s", t, "s")
-    for j, (name, unit) in enumerate((("f_low_n", "N"), ("f_high_n", "N"),
-                                      ("u_c_pressure_bar", "bar"), ("u_pressure_bar", "bar"),
-                                      ("u_current_ma", "mA"), ("p_actual_kf_bar", "bar"),
-                                      ("p_actual_direct_bar", "bar"), ("tau_c_n", "N"))):
-        rec.add(name, cols[:, j], unit)
-    u_c_bar = cols[:, 2]
+    col: dict[str, np.ndarray] = {}
+    for j, (name, unit) in enumerate(_DCA_SIGNALS):
+        col[name] = cols[:, j]
+        rec.add(name, col[name], unit)
+    err_kf = col["u_c_pressure_bar"] - col["p_actual_kf_bar"]
+    err_direct = col["u_c_pressure_bar"] - col["p_actual_direct_bar"]
     metrics = {
-        "kf_error_rms_bar": float(np.sqrt(np.mean((u_c_bar - cols[:, 5]) ** 2))),
-        "direct_error_rms_bar": float(np.sqrt(np.mean((u_c_bar - cols[:, 6]) ** 2))),
-        "coil_current_dc_ma": float(np.mean(cols[:, 4])),
+        "kf_error_rms_bar": float(np.sqrt(np.mean(err_kf ** 2))),
+        "direct_error_rms_bar": float(np.sqrt(np.mean(err_direct ** 2))),
+        "coil_current_dc_ma": float(np.mean(col["u_current_ma"])),
     }
     notes = {"tuning": tuning, "position_mm": x_mm,
              "actual_pressure": "nominal G_pneumatic (2.16), ZOH, after 16-bit DAC rounding"}
@@ -151,6 +169,9 @@ def _coil_peaks(rec: Record, r_ohm: float) -> dict[str, float]:
 #: into the windows (docs/validation.md, "Start at the operating point").
 SETTLE_S = 1.0
 
+#: Shortest closed-loop run (ticks), so that every window below holds samples.
+_MIN_TICKS = 10
+
 
 def _plant_config(cfg: BenchConfig, x0_mm: float | None) -> BenchConfig:
     """The plant's config: at an operating point the magnetic memory starts ascending."""
@@ -168,7 +189,7 @@ def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
     unit = LauPlant(_plant_config(cfg, x0_mm), unit="unit0", seed=ctx.seed, x0_mm=x0_mm)
     if n_ticks is None:
         n_ticks = round(ctx.duration_s / cfg.simulation.ts_s)
-    n = max(n_ticks, 10)
+    n = max(n_ticks, _MIN_TICKS)
     rec = _record(ctx, name, tuning)
     rec.meta["plant_x0_mm"] = x0_mm
     rec.meta["plant_initial_pressure_bar"] = unit.initial_pressure_bar
@@ -185,25 +206,29 @@ def _pneumatic_force(cfg: BenchConfig, rec: Record, i0: int, i1: int) -> float:
     return float(np.mean(rec["p_true_bar"][i0:i1]) * cfg.plant.area_m2 * BAR_TO_PA)
 
 
-#: Start of the mm-step steady-state window after settling to +-100 nm (s).
+#: Start of the mm-step steady-state window after settling to +-MM_SETTLING_BAND_NM (s).
 SS_AFTER_SETTLING_S = 2.0
+#: The mm step of Fig. 5.1-5.5: from rest on the O-ring to this height (mm).
+MM_STEP_TARGET_MM = 2.5
+#: Settling band of the mm step around its target (nm).
+MM_SETTLING_BAND_NM = 100.0
 
 
 @scenario("mm-step", "Fig. 5.1-5.5: from rest on the O-ring to 2.5 mm and hold", 12.0)
 def run_mm_step(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
-    target_nm = 2.5e6
-    rec, tuning, n = _closed_loop(ctx, "mm-step", None, 2.5, {})
+    target_nm = MM_STEP_TARGET_MM * 1e6
+    rec, tuning, n = _closed_loop(ctx, "mm-step", None, MM_STEP_TARGET_MM, {})
     ts = cfg.simulation.ts_s
     x = rec["x_true_nm"]
     err = np.abs(x - target_nm)
-    outside = np.nonzero(err > 100.0)[0]
+    outside = np.nonzero(err > MM_SETTLING_BAND_NM)[0]
     settle_i = int(outside[-1]) + 1 if outside.size else 0
     settled = settle_i < n
     # Steady state: from SS_AFTER_SETTLING_S after settling to the end, and at least the last
     # quarter of the run. The position settles before the coil does: with the desaturation the
     # coil share of the move decays as e^(-g t) (g = 5 rad/s: ~2 mA one second after settling).
-    i0 = 3 * n // 4
+    i0 = 3 * n // 4  # the last quarter of the run
     if settled:
         i0 = min(i0, settle_i + round(SS_AFTER_SETTLING_S / ts))
     m: dict[str, Any] = {
@@ -217,11 +242,17 @@ def run_mm_step(ctx: RunContext) -> ScenarioResult:
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(ss)
     notes = {"tuning": tuning, "steady_state_window_s": [i0 * ts, n * ts],
-             "settling_band_nm": 100.0,
+             "settling_band_nm": MM_SETTLING_BAND_NM,
              "steady_state_reference": "true position (simulator) against the 2.5 mm setpoint; "
                                        "*_ifm: the same from the interferometer reading"}
     return ScenarioResult(rec, m, notes)
 
+
+#: The two nm steps of Fig. 5.6: +100 nm, then +10 nm more (mm).
+NM_STEP1_MM = 100e-6
+NM_STEP2_MM = 110e-6
+#: Shortest nm-steps run (ticks): three segments with samples in each half.
+_NM_MIN_TICKS = 40
 
 _START_NOTE = ("at rest at 2.555 mm, chamber at the holding pressure, magnetic memory on the "
                "ascending branch; the agent starts in the matching equilibrium")
@@ -232,14 +263,14 @@ _START_NOTE = ("at rest at 2.555 mm, chamber at the holding pressure, magnetic m
 def run_nm_steps(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
     ts = cfg.simulation.ts_s
-    base = 2.555
-    n = max(round(ctx.duration_s / ts), 40)
+    base = NM_OPERATING_POINT_MM
+    n = max(round(ctx.duration_s / ts), _NM_MIN_TICKS)
     # The first min(SETTLE_S, duration/4) are not evaluated; the rest is split in thirds.
-    k0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)
-    seg = (n - k0) // 3
+    k0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)  # a quarter of a short run at most
+    seg = (n - k0) // 3  # three segments: before, after +100 nm, after +10 nm
     k1, k2 = k0 + seg, k0 + 2 * seg
-    schedule = {k1: lambda c: c.units[0].set_setpoint_mm(base + 100e-6),
-                k2: lambda c: c.units[0].set_setpoint_mm(base + 110e-6)}
+    schedule = {k1: lambda c: c.units[0].set_setpoint_mm(base + NM_STEP1_MM),
+                k2: lambda c: c.units[0].set_setpoint_mm(base + NM_STEP2_MM)}
     rec, tuning, n = _closed_loop(ctx, "nm-steps", base, base, schedule, n)
     x = rec["x_true_nm"]
     half = seg // 2
@@ -269,9 +300,9 @@ def run_nm_steps(ctx: RunContext) -> ScenarioResult:
 def run_hold(ctx: RunContext) -> ScenarioResult:
     cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
     ts = cfg.simulation.ts_s
-    base = 2.555
+    base = NM_OPERATING_POINT_MM
     rec, tuning, n = _closed_loop(ctx, "hold", base, base, {}, round(ctx.duration_s / ts))
-    i0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)
+    i0 = round(min(SETTLE_S, ctx.duration_s / 4) / ts)  # a quarter of a short run at most
     m: dict[str, Any] = _ss_metrics(rec, i0, n, base * 1e6)
     m["pneumatic_force_n"] = _pneumatic_force(cfg, rec, i0, n)
     m.update(_coil_peaks(rec, cfg.plant.coil_resistance_ohm))
@@ -406,7 +437,7 @@ def fig5_6(rec: Record, fig: Any) -> None:
     base = rec["r_nm"][0]
     ax.plot(t, rec["x_ifm_nm"] - base, lw=0.3, label="interferometer")
     ax.plot(t, rec["x_true_nm"] - base, lw=0.5, label="true")
-    w = 500
+    w = 500  # samples: 50 ms at Ts = 0.1 ms
     if t.size > w:
         # Centred 50 ms average over full windows only (no zero-padded edges).
         ma = np.convolve(rec["x_ifm_nm"] - base, np.ones(w) / w, mode="valid")

@@ -29,12 +29,29 @@ from sim.plant import LauPlant
 #: Characteristic curve: staircase 0 -> 0.7 -> 0 bar in 0.001 bar steps (section 2.3.1).
 CC_STEP_BAR = 0.001
 CC_TOP_BAR = 0.7
-#: The quasi-static staircase runs the plant at 1 ms with 4 RK4 sub-steps (see docs/plant.md).
+#: The quasi-static staircase runs the plant at 1 ms with 2 RK4 sub-steps (see docs/plant.md).
 CC_TS_S = 1.0e-3
 CC_SUBSTEPS = 2
 #: A level counts as settled when |v| stayed below this over one window of CC_CHUNK_S.
 CC_SETTLE_SPEED_M_S = 2.0e-6
 CC_CHUNK_S = 0.02
+#: A level's hold lasts at least this fraction of the maximum hold (1/5) before it may end.
+CC_MIN_HOLD_DIVISOR = 5
+#: Staircase levels are rounded to this many decimals (n * step without its float residue).
+CC_LEVEL_DECIMALS = 12
+#: Characteristic-curve landmarks (docs/metrics.md): lift-off is a settled position above
+#: LIFTOFF_MM; jump and drop start above JUMP_FROM_MM; the branch gap is taken at GAP_AT_MM.
+LIFTOFF_MM = 0.1
+JUMP_FROM_MM = 1.0
+GAP_AT_MM = 3.0
+#: Float residue of ``ticks * Ts`` when comparing a hold time with the maximum hold (s).
+_TIME_EPS_S = 1e-12
+#: Sample period (s) of the constant-pressure, random-square and input-history records.
+RECORD_SAMPLE_S = 1e-3
+#: Ticks between two updates of the progress bar (an update per tick would cost more than it).
+_PROGRESS_EVERY_TICKS = 10000
+#: Resolution of the branch curves added to the records for the plots (points over the band).
+_BRANCH_POINTS = 1051
 
 
 def _progress(ctx: RunContext, total: int, desc: str) -> Any:
@@ -87,7 +104,7 @@ def drive(
             cmd = ActuatorCommand(plant.tick, p, i)
         step(cmd)
         chunk += 1
-        if progress is not None and chunk >= 10000:
+        if progress is not None and chunk >= _PROGRESS_EVERY_TICKS:
             progress.update(chunk)
             chunk = 0
     if progress is not None:
@@ -114,7 +131,7 @@ def staircase_levels(step_bar: float = CC_STEP_BAR, top_bar: float = CC_TOP_BAR)
     """Setpoints 0, step, ..., top, ..., step, 0 (bar)."""
     n = round(top_bar / step_bar)
     up = np.arange(n + 1) * step_bar
-    return np.round(np.concatenate([up, up[-2::-1]]), 12)
+    return np.round(np.concatenate([up, up[-2::-1]]), CC_LEVEL_DECIMALS)
 
 
 def characteristic_metrics(levels: np.ndarray, settled_mm: np.ndarray) -> dict[str, float]:
@@ -122,15 +139,15 @@ def characteristic_metrics(levels: np.ndarray, settled_mm: np.ndarray) -> dict[s
     n_up = int(np.argmax(levels)) + 1
     pu, xu = levels[:n_up], settled_mm[:n_up]
     pd, xd = levels[n_up - 1:], settled_mm[n_up - 1:]
-    lifted = np.nonzero(xu > 0.1)[0]
+    lifted = np.nonzero(xu > LIFTOFF_MM)[0]
     liftoff = float(pu[lifted[0]]) if lifted.size else math.nan
     # upward jump: largest rise between consecutive steps above 1 mm (lift-off excluded)
     du = np.diff(xu)
-    du[xu[:-1] < 1.0] = 0.0
+    du[xu[:-1] < JUMP_FROM_MM] = 0.0
     j = int(np.argmax(du))
     # downward drop: largest fall between consecutive steps, starting above 1 mm
     dd = np.diff(xd)
-    dd[xd[:-1] < 1.0] = 0.0
+    dd[xd[:-1] < JUMP_FROM_MM] = 0.0
     k = int(np.argmin(dd))
 
     def pressure_at(x_mm: float, p: np.ndarray, x: np.ndarray) -> float:
@@ -142,7 +159,7 @@ def characteristic_metrics(levels: np.ndarray, settled_mm: np.ndarray) -> dict[s
             return float(p[i])
         return float(p[i] + (p[i + 1] - p[i]) * (x_mm - x[i]) / (x[i + 1] - x[i]))
 
-    gap = pressure_at(3.0, pu, xu) - pressure_at(3.0, pd, xd)
+    gap = pressure_at(GAP_AT_MM, pu, xu) - pressure_at(GAP_AT_MM, pd, xd)
     return {
         "liftoff_pressure_bar": liftoff,
         "up_jump_position_mm": float(xu[j]),
@@ -168,7 +185,7 @@ def characteristic_curve(ctx: RunContext) -> ScenarioResult:
     levels = staircase_levels()
     max_ticks = max(2, round(ctx.duration_s / len(levels) / CC_TS_S))
     chunk = max(1, min(round(CC_CHUNK_S / CC_TS_S), max_ticks))
-    min_ticks = max(chunk, max_ticks // 5)
+    min_ticks = max(chunk, max_ticks // CC_MIN_HOLD_DIVISOR)
     plant = LauPlant(cfg, seed=ctx.seed)
     settled = np.empty(len(levels))
     held = np.empty(len(levels))
@@ -199,7 +216,7 @@ def characteristic_curve(ctx: RunContext) -> ScenarioResult:
             bar.update(1)
     metrics = characteristic_metrics(levels, settled)
     metrics["simulated_s"] = float(held.sum())
-    metrics["unsettled_levels"] = int(np.sum(held >= max_ticks * CC_TS_S - 1e-12))
+    metrics["unsettled_levels"] = int(np.sum(held >= max_ticks * CC_TS_S - _TIME_EPS_S))
     rec = _new_record(ctx, "characteristic-curve", cfg)
     rec.add("level_bar", levels, "bar")
     rec.add("settled_mm", settled, "mm")
@@ -217,7 +234,7 @@ def _add_branches(rec: Record, cfg: BenchConfig) -> None:
     """The simulator's branch curves as equilibrium pressures (for the plots)."""
     cur = build_curves(cfg.magnetic)
     w, a = _weight_area(cfg)
-    xs = np.linspace(cur.x_lo_mm, cur.x_hi_mm, 1051)
+    xs = np.linspace(cur.x_lo_mm, cur.x_hi_mm, _BRANCH_POINTS)
     fu = np.array([cur.f_up(x) for x in xs])
     fd = np.array([cur.f_down(x) for x in xs])
     rec.add("branch_x_mm", xs, "mm")
@@ -225,6 +242,10 @@ def _add_branches(rec: Record, cfg: BenchConfig) -> None:
     rec.add("branch_down_n", fd, "N")
     rec.add("branch_up_bar", (w + fu) / a / BAR_TO_PA, "bar")
     rec.add("branch_down_bar", (w + fd) / a / BAR_TO_PA, "bar")
+
+
+#: (pressure bar, position mm) of the lift-off, the jump and the drop in thesis Fig. 2.4.
+CC_THESIS_LANDMARKS = ((0.375, 0.374), (0.612, 6.345), (0.568, 10.11), (0.568, 4.979))
 
 
 @figure("characteristic-curve", "fig2_4_characteristic_curve.png")
@@ -236,7 +257,7 @@ def _fig_cc(rec: Record, fig: Any) -> None:
     ax.plot(rec["branch_up_bar"], rec["branch_x_mm"], "k:", lw=0.8, label="equilibria on F_up")
     ax.plot(rec["branch_down_bar"], rec["branch_x_mm"], "k--", lw=0.8,
             label="equilibria on F_down")
-    ref = [(0.375, 0.374), (0.612, 6.345), (0.568, 10.11), (0.568, 4.979)]
+    ref = CC_THESIS_LANDMARKS
     ax.plot([p for p, _ in ref], [x for _, x in ref], "rx", ms=8, label="thesis landmarks")
     ax.set_xlim(0.3, 0.72)
     ax.set_xlabel("pressure setpoint [bar]")
@@ -301,7 +322,7 @@ def constant_pressure(ctx: RunContext) -> ScenarioResult:
         "pressure_disturbance_std_bar": float(np.std(s["p_bar"] - np.mean(s["p_bar"]))),
     }
     rec = _new_record(ctx, "constant-pressure")
-    every = max(1, _ticks(cfg, 1e-3))
+    every = max(1, _ticks(cfg, RECORD_SAMPLE_S))
     dec = {k: v[::every] for k, v in s.items()}
     _add_series(rec, dec)
     rec.meta["decimation_ticks"] = every
@@ -341,8 +362,8 @@ def _settled(x: np.ndarray, n_levels: int, offset: int = 0, tail: float = 0.2) -
 def step_metrics(t: np.ndarray, y: np.ndarray, t_step: float) -> dict[str, float]:
     """Delay (2 %), 10-90 % rise time, overshoot of a step response ``y(t)`` after ``t_step``."""
     before = t < t_step
-    y0 = float(np.mean(y[before][-max(1, before.sum() // 5):]))
-    n_tail = max(1, len(y) // 10)
+    y0 = float(np.mean(y[before][-max(1, before.sum() // _INITIAL_DIVISOR):]))
+    n_tail = max(1, len(y) // _FINAL_DIVISOR)
     y1 = float(np.mean(y[-n_tail:]))
     dy = y1 - y0
     after = ~before
@@ -352,14 +373,24 @@ def step_metrics(t: np.ndarray, y: np.ndarray, t_step: float) -> dict[str, float
         idx = np.nonzero(ya >= level)[0]
         return float(ta[idx[0]]) if idx.size else math.nan
 
-    return {"change": dy, "delay_s": first(0.02), "rise_time_s": first(0.9) - first(0.1),
-            "overshoot_pct": float(max(0.0, (ya.max() - 1.0) * 100.0))}
+    lo, hi = RISE_LEVELS
+    return {"change": dy, "delay_s": first(DELAY_LEVEL), "rise_time_s": first(hi) - first(lo),
+            "overshoot_pct": float(max(0.0, (ya.max() - 1.0) * 100.0))}  # percent
 
 
 # ------------------------------------------------------------------------------------------
 # step experiments: pressure-step (Fig. 2.17) and current-step (Fig. 2.20)
 # ------------------------------------------------------------------------------------------
 PRE_STEP_S = 0.2
+#: Step metrics (docs/metrics.md): the initial value is the mean of the last fifth of the
+#: samples before the step, the final value the mean of the last tenth of the record; delay
+#: to 2 % of the change, rise time from 10 % to 90 %.
+_INITIAL_DIVISOR = 5
+_FINAL_DIVISOR = 10
+DELAY_LEVEL = 0.02
+RISE_LEVELS = (0.1, 0.9)
+#: Sample period (s) of the step records and of the pressure-step metrics.
+STEP_SAMPLE_S = 2e-4
 
 
 def _step_experiment(
@@ -401,7 +432,7 @@ def pressure_step(ctx: RunContext) -> ScenarioResult:
     p0 = holding_pressure_bar(cfg, PSTEP_AT_MM, "up")
     # sampled at 0.2 ms while driving: the metrics are taken on these samples
     cfg, s, t = _step_experiment(ctx, "pressure-step", p0, (p0, p0 + PSTEP_BAR), (0.0, 0.0),
-                                 max(1, _ticks(cfg, 2e-4)))
+                                 max(1, _ticks(cfg, STEP_SAMPLE_S)))
     pos = step_metrics(t, s["x_m"] * 1e3, PRE_STEP_S)
     prs = step_metrics(t, s["p_bar"], PRE_STEP_S)
     metrics = {
@@ -448,7 +479,7 @@ def current_step(ctx: RunContext) -> ScenarioResult:
         "current_time_constant_s": tau,
         "coil_force_change_n": k * i_final,
     }
-    return _step_result(ctx, "current-step", s, metrics, max(1, _ticks(cfg, 2e-4)))
+    return _step_result(ctx, "current-step", s, metrics, max(1, _ticks(cfg, STEP_SAMPLE_S)))
 
 
 #: Per step experiment: (setpoint key, reading key, reading scale, reading label, unit, title).
@@ -491,6 +522,11 @@ RSQ_LO_BAR = 0.36
 RSQ_HI_BAR = 0.62
 RSQ_HOLD_S = 3.0
 RSQ_FORCE_TOL_N = 0.005  # pressure noise + residual motion when classifying points
+#: Stationary points count between the O-ring and the limiter only (docs/metrics.md).
+RSQ_VALID_LO_MM = 0.4
+RSQ_VALID_HI_MM = 10.0
+#: Share of each hold over which its settled position is averaged.
+RSQ_SETTLED_TAIL = 0.1
 
 
 @scenario("random-square",
@@ -505,21 +541,21 @@ def random_square(ctx: RunContext) -> ScenarioResult:
     levels = rng.uniform(RSQ_LO_BAR, RSQ_HI_BAR, n_levels)
     plant = LauPlant(cfg, seed=ctx.seed)
     prof = _levels_profile(cfg, levels.tolist(), RSQ_HOLD_S)
-    every = max(1, _ticks(cfg, 1e-3))
+    every = max(1, _ticks(cfg, RECORD_SAMPLE_S))
     with _progress(ctx, len(prof), "random-square") as bar:
         s = drive(plant, prof, every=every, progress=bar)
-    x_st = _settled(s["x_m"] * 1e3, n_levels, tail=0.1)
+    x_st = _settled(s["x_m"] * 1e3, n_levels, tail=RSQ_SETTLED_TAIL)
     w, a = _weight_area(cfg)
     f_st = levels * BAR_TO_PA * a - w  # eq. (2.1): F_mag = F_pneumatic - F_weight
     cur = build_curves(cfg.magnetic)
-    valid = (x_st > 0.4) & (x_st < 10.0)
+    valid = (x_st > RSQ_VALID_LO_MM) & (x_st < RSQ_VALID_HI_MM)
     inside = np.array([cur.f_down(x) - RSQ_FORCE_TOL_N <= f <= cur.f_up(x) + RSQ_FORCE_TOL_N
                        for x, f in zip(x_st, f_st, strict=True)])
     metrics = {
         "n_stationary_points": int(n_levels),
         "n_valid_points": int(valid.sum()),
         "fraction_inside_loop": float(inside[valid].mean()) if valid.any() else math.nan,
-        "points_above_10mm": int(np.sum(x_st >= 10.0)),
+        "points_above_10mm": int(np.sum(x_st >= RSQ_VALID_HI_MM)),
         "position_min_mm": float(x_st.min()),
         "position_max_mm": float(x_st.max()),
     }
@@ -611,7 +647,7 @@ def input_history(ctx: RunContext) -> ScenarioResult:
     progs = _history_programs()
     n_total = sum(len(v) for v in progs.values())
     hold = ctx.duration_s / n_total
-    every = max(1, _ticks(cfg, 1e-3))
+    every = max(1, _ticks(cfg, RECORD_SAMPLE_S))
     rec = _new_record(ctx, "input-history")
     settled: dict[str, np.ndarray] = {}
     start: dict[str, float] = {}

@@ -25,10 +25,20 @@ from lau_platform.system import system_of
 from sim.platform_plant import PlatformPlant
 
 DEFAULT_CONFIG = "config/npps100_6d.toml"
-Z_OP_M = 2.5e-3          # operating height of every scenario (issue 5)
+Z_OP_M = 2.5e-3          # operating height of every scenario
 TILT_STEP_RAD = 50e-6    # platform-tilt steps
 FAULT_AT_S = 5.0         # platform-unit-out: coil of unit 0 fails here
+FAULT_AT_FRACTION = 0.6  # ... or at this fraction of a shorter run
 SETTLE_S = 0.5           # floating starts: settling before the steady-state window
+SETTLE_MAX_FRACTION = 0.25  # ... at most this fraction of a short run (or of the pre-fault time)
+SS_WINDOW_S = 1.0        # steady state: the last second of a lift ...
+SS_WINDOW_FRACTION = 0.2  # ... or this last fraction of a shorter run
+TILT_RX_AT = 0.2         # platform-tilt: rx step at this fraction of the run ...
+TILT_RY_AT = 0.5         # ... the ry step at this one ...
+TILT_WINDOW_FRACTION = 0.3  # ... and the steady state over the last 0.3 (at most SS_WINDOW_S)
+PAYLOAD_OFFSET_XY_M = (0.03, -0.02)  # platform-offset-payload: payload centre off the middle
+MIN_TICKS = 20           # shortest run, so that every window holds samples
+TIME_EPS_S = 1e-12       # float residue of tick * Ts when locating coordinator ticks
 TUNING = "improved"      # every unit's agent runs the improved tuning (docs/platform.md)
 
 
@@ -42,8 +52,9 @@ def _config(ctx: RunContext, *, floating: bool, payload_offset: bool = False) ->
         # not need to spend simulated time lifting off (platform-lift shows that part)
         cfg = dataclasses.replace(cfg, units=dataclasses.replace(cfg.units, x0_mm=Z_OP_M * 1e3))
     if payload_offset:
-        cfg = dataclasses.replace(cfg, payload=dataclasses.replace(cfg.payload, x_m=0.03,
-                                                                     y_m=-0.02))
+        x_m, y_m = PAYLOAD_OFFSET_XY_M
+        cfg = dataclasses.replace(cfg, payload=dataclasses.replace(cfg.payload, x_m=x_m,
+                                                                     y_m=y_m))
     return cfg
 
 
@@ -57,7 +68,7 @@ def _record(ctx: RunContext, name: str, cfg: PlatformConfig) -> Record:
 
 def _run(ctx: RunContext, name: str, cfg: PlatformConfig, schedule: dict[int, Any]
          ) -> tuple[Record, RunResult, int]:
-    n = max(round(ctx.duration_s / cfg.simulation.ts_s), 20)
+    n = max(round(ctx.duration_s / cfg.simulation.ts_s), MIN_TICKS)
     rec = _record(ctx, name, cfg)
 
     def target(c: Controls) -> None:
@@ -84,8 +95,8 @@ def platform_metrics(rec: Record, result: RunResult, i0: int, i1: int,
     in_service = np.column_stack([rec[f"coord_u{i}_in_service"] for i in range(n_units)]) > 0.5
     sat = np.column_stack([rec[f"coord_u{i}_saturated"] for i in range(n_units)]) > 0.5
     sat_any = np.any(sat & in_service, axis=1)
-    c0 = int(np.searchsorted(ct, i0 * ts - 1e-12))
-    c1 = int(np.searchsorted(ct, i1 * ts - 1e-12))
+    c0 = int(np.searchsorted(ct, i0 * ts - TIME_EPS_S))
+    c1 = int(np.searchsorted(ct, i1 * ts - TIME_EPS_S))
     unalloc_f, unalloc_m = unalloc_f[c0:c1], unalloc_m[c0:c1]
     qp = np.asarray(result.qp_solve_s) * 1e6
     # Solve times are wall clock: metrics (summary) yes, record no (records stay reproducible).
@@ -130,7 +141,7 @@ def run_lift(ctx: RunContext) -> ScenarioResult:
     cfg = _config(ctx, floating=False)
     rec, result, n = _run(ctx, "platform-lift", cfg, {})
     ts = cfg.simulation.ts_s
-    i0 = _window(n, ts, ctx.duration_s - min(1.0, 0.2 * ctx.duration_s))
+    i0 = _window(n, ts, ctx.duration_s - min(SS_WINDOW_S, SS_WINDOW_FRACTION * ctx.duration_s))
     m = platform_metrics(rec, result, i0, n)
     z = rec["z_true_nm"]
     m["z_final_error_nm"] = float(z[-1] - Z_OP_M * 1e9)
@@ -145,7 +156,7 @@ def run_tilt(ctx: RunContext) -> ScenarioResult:
     cfg = _config(ctx, floating=True)
     ts = cfg.simulation.ts_s
     d = ctx.duration_s
-    k_rx, k_ry = round(0.2 * d / ts), round(0.5 * d / ts)
+    k_rx, k_ry = round(TILT_RX_AT * d / ts), round(TILT_RY_AT * d / ts)
 
     def rx_step(c: Controls) -> None:
         c.coordinator.set_target(rx_rad=TILT_STEP_RAD)
@@ -154,7 +165,7 @@ def run_tilt(ctx: RunContext) -> ScenarioResult:
         c.coordinator.set_target(ry_rad=TILT_STEP_RAD)
 
     rec, result, n = _run(ctx, "platform-tilt", cfg, {k_rx: rx_step, k_ry: ry_step})
-    i0 = _window(n, ts, d - min(1.0, 0.3 * d))
+    i0 = _window(n, ts, d - min(SS_WINDOW_S, TILT_WINDOW_FRACTION * d))
     m = platform_metrics(rec, result, i0, n, (Z_OP_M, TILT_STEP_RAD, TILT_STEP_RAD))
     rx = rec["rx_true_nrad"]
     m["rx_overshoot_nrad"] = float(max(0.0, np.max(rx) - TILT_STEP_RAD * 1e9))
@@ -168,7 +179,7 @@ def run_tilt(ctx: RunContext) -> ScenarioResult:
 def run_hold(ctx: RunContext) -> ScenarioResult:
     cfg = _config(ctx, floating=True)
     rec, result, n = _run(ctx, "platform-hold", cfg, {})
-    i0 = _window(n, cfg.simulation.ts_s, min(SETTLE_S, 0.25 * ctx.duration_s))
+    i0 = _window(n, cfg.simulation.ts_s, min(SETTLE_S, SETTLE_MAX_FRACTION * ctx.duration_s))
     m = platform_metrics(rec, result, i0, n)
     return ScenarioResult(rec, m, _notes(cfg, i0, n, start="floating at 2.5 mm"))
 
@@ -179,9 +190,9 @@ def run_offset_payload(ctx: RunContext) -> ScenarioResult:
     cfg = _config(ctx, floating=False, payload_offset=True)
     rec, result, n = _run(ctx, "platform-offset-payload", cfg, {})
     ts = cfg.simulation.ts_s
-    i0 = _window(n, ts, ctx.duration_s - min(1.0, 0.2 * ctx.duration_s))
+    i0 = _window(n, ts, ctx.duration_s - min(SS_WINDOW_S, SS_WINDOW_FRACTION * ctx.duration_s))
     m = platform_metrics(rec, result, i0, n)
-    return ScenarioResult(rec, m, _notes(cfg, i0, n, payload_xy_m=[0.03, -0.02],
+    return ScenarioResult(rec, m, _notes(cfg, i0, n, payload_xy_m=list(PAYLOAD_OFFSET_XY_M),
                                          start="at rest on the O-rings, 0 bar"))
 
 
@@ -190,14 +201,14 @@ def run_offset_payload(ctx: RunContext) -> ScenarioResult:
 def run_unit_out(ctx: RunContext) -> ScenarioResult:
     cfg = _config(ctx, floating=True)
     ts = cfg.simulation.ts_s
-    t_fault = min(FAULT_AT_S, 0.6 * ctx.duration_s)
+    t_fault = min(FAULT_AT_S, FAULT_AT_FRACTION * ctx.duration_s)
     k_fault = round(t_fault / ts)
 
     def fail(c: Controls) -> None:
         c.plant.set_coil_fault(0)
 
     rec, result, n = _run(ctx, "platform-unit-out", cfg, {k_fault: fail})
-    i0 = _window(n, ts, min(SETTLE_S, 0.25 * t_fault))
+    i0 = _window(n, ts, min(SETTLE_S, SETTLE_MAX_FRACTION * t_fault))
     m = platform_metrics(rec, result, i0, k_fault)
     z_after = rec["z_true_nm"][k_fault:] - Z_OP_M * 1e9
     m["z_after_fault_max_dev_nm"] = float(np.max(np.abs(z_after)))

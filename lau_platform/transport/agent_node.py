@@ -39,11 +39,16 @@ from lau_platform.runtime.hosts import AgentHost
 from lau_platform.signals import SensorFrame
 from lau_platform.transport import codec
 from lau_platform.transport.keys import Keys
-from lau_platform.transport.node import Node, direct_callback, undeclare_all
+from lau_platform.transport.node import POLL_S, Node, direct_callback, undeclare_all, worth_logging
 from lau_platform.transport.requests import parse_setpoint_request
 from lau_platform.transport.session import congestion_of, priority_of
 
 log = logging.getLogger("lau_platform.transport")
+
+#: A force command beyond +-MAX_FORCE_N is far above what one unit can produce: refused as a
+#: corrupt frame.
+MAX_FORCE_N = 100.0
+
 
 class AgentNode(Node):
     """Zenoh front end of one agent (see module doc)."""
@@ -151,8 +156,8 @@ class AgentNode(Node):
             self.reject("force", f"force frame: expected a new coordinator tick (multiple of "
                                  f"{h.ratio}, > {h.force_tick}), got {tick}")
             return
-        if not -100.0 <= f <= 100.0:
-            self.reject("force", f"force frame: expected |f| <= 100 N, got {f!r}")
+        if not -MAX_FORCE_N <= f <= MAX_FORCE_N:
+            self.reject("force", f"force frame: expected |f| <= {MAX_FORCE_N:g} N, got {f!r}")
             return
         h.offer_force(tick, f)
         self._drain()
@@ -174,7 +179,7 @@ class AgentNode(Node):
         self._pending_deadline = 0.0
         self.force_misses += 1
         self.counters.deadline_misses += 1
-        if self.force_misses <= 10 or self.force_misses % 1000 == 0:
+        if worth_logging(self.force_misses):
             log.warning("agent/%s: tick %d: no force command in time; keeping %.6g N "
                         "(miss #%d)", self.unit, frame.tick, self.host.force_n,
                         self.force_misses)
@@ -266,9 +271,9 @@ class AgentNode(Node):
         handlers: dict[str, Callable[[Any], None]] = {
             "force": self.handle_force, "setpoint": self.handle_setpoint, "log": self.handle_log}
         while not stop.is_set():
-            timeout = 0.1
+            timeout = POLL_S
             if self._backlog:
-                timeout = min(0.1, max(0.0, self._pending_deadline - time.perf_counter()))
+                timeout = min(POLL_S, max(0.0, self._pending_deadline - time.perf_counter()))
             try:
                 kind, item = self._inbox.get(timeout=timeout)
             except queue.Empty:

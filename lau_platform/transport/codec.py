@@ -169,6 +169,8 @@ _LOG_HEAD = struct.Struct("<2sBB8sQI")
 #: Largest LOG payload (bytes): Zenoh's low-latency transport does not fragment, so a message
 #: must fit one batch (64 kB); a long run's log travels as many replies.
 LOG_CHUNK_BYTES = 40000
+#: Bytes of one logged value (float64).
+VALUE_BYTES = 8
 
 
 def encode_log(unit: str, first_row: int, rows: bytes, row_bytes: int) -> bytes:
@@ -186,10 +188,11 @@ def log_frames(unit: str, first_row: int, rows: array[float], width: int) -> Ite
         rows = array("d", rows)
         rows.byteswap()
     n = len(rows) // width
-    step = max(1, LOG_CHUNK_BYTES // (8 * width))
+    step = max(1, LOG_CHUNK_BYTES // (VALUE_BYTES * width))
     for a in range(0, max(n, 1), step):
         b = min(n, a + step)
-        yield encode_log(unit, first_row + a, rows[a * width:b * width].tobytes(), 8 * width)
+        yield encode_log(unit, first_row + a, rows[a * width:b * width].tobytes(),
+                         VALUE_BYTES * width)
 
 
 def decode_log(data: bytes, unit: str | None, row_bytes: int) -> tuple[int, bytes]:

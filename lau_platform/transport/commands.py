@@ -34,6 +34,11 @@ class _Serving(Protocol):
 
 _N = TypeVar("_N", bound=_Serving)
 
+#: How often ``launch`` looks at its children and its stop flag (s).
+_SUPERVISE_POLL_S = 0.05
+#: Tick count of a simulator run without --duration: never reached (~1.5e10 years at 10 kHz).
+_FOREVER_TICKS = 2**62
+
 
 # --- shared helpers ---------------------------------------------------------------------------
 
@@ -203,7 +208,7 @@ def _sim_free_run(args: argparse.Namespace, stop: threading.Event) -> int:
     conf = load_config(args.config or "config/thesis_bench.toml", args.seed)
     system = system_of(conf)
     tuning = args.tuning or conf.control.default_tuning
-    n = round(args.duration / system.ts_s) if args.duration else 2**62
+    n = round(args.duration / system.ts_s) if args.duration else _FOREVER_TICKS
     with zenoh_link(system, tuning=tuning, spawn=args.spawn_agents, listen=args.zenoh_listen,
                     connect=args.zenoh_connect, stop=stop) as link:
         print(f"sim: platform {system.platform!r}, {system.n} unit(s), running on "
@@ -278,7 +283,7 @@ def _cmd_launch(args: argparse.Namespace) -> int:
 
 def _supervise(children: Any, stop: threading.Event) -> str:
     """Wait until a signal, the simulator finishing, or a crash; returns why it ended."""
-    while not stop.wait(0.05):
+    while not stop.wait(_SUPERVISE_POLL_S):
         crashed = children.crashed()
         if crashed:
             for n, c in crashed.items():

@@ -37,7 +37,14 @@ from lau_platform.errors import FrameError, LauError, UsageError
 from lau_platform.runtime.hosts import CoordinatorHost, Report
 from lau_platform.transport import codec
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import Node, direct_callback, log, undeclare_all
+from lau_platform.transport.node import (
+    POLL_S,
+    Node,
+    direct_callback,
+    log,
+    undeclare_all,
+    worth_logging,
+)
 from lau_platform.transport.requests import parse_move_request
 from lau_platform.transport.session import congestion_of, priority_of
 
@@ -200,7 +207,7 @@ class CoordinatorNode(Node):
             if rep is None:   # nothing ever heard: the unit sits where it started
                 rep = Report(k, UnitReport(0.0, 0.0, 0.0, False))
             self.counters.deadline_misses += 1
-            if self.counters.deadline_misses <= 10:
+            if worth_logging(self.counters.deadline_misses):
                 log.warning("coordinator: tick %d: no report from %s (%s); using the last",
                             k, unit, "late" if late else "timeout")
         self._last_report[unit] = rep
@@ -298,7 +305,7 @@ class CoordinatorNode(Node):
         while not stop.is_set():
             try:
                 kind, unit, item = self._inbox.get(
-                    timeout=min(0.1, self.timeout_s) if self._poses else 0.1)
+                    timeout=min(POLL_S, self.timeout_s) if self._poses else POLL_S)
             except queue.Empty:
                 self.check_deadline()
                 self._answer_fetch()

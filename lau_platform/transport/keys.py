@@ -129,6 +129,7 @@ class Keys:
     def parse_alive(self, key: str) -> tuple[str, str] | None:
         """``(role, id)`` of a liveliness key of this platform, or None if it is not one."""
         parts = key.split("/")
+        # lau/<platform>/proc/<role>/<id>/alive
         if (len(parts) == 6 and parts[0] == ROOT and parts[1] == self.platform
                 and parts[2] == "proc" and parts[5] == "alive"):
             return parts[3], parts[4]

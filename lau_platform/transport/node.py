@@ -33,8 +33,20 @@ from lau_platform.transport.keys import Keys
 
 log = logging.getLogger("lau_platform.transport")
 
-#: How often the service thread looks at its stop flag when nothing arrives (s).
-_SERVICE_POLL_S = 0.1
+#: How often a waiting loop (service thread, main loops, peer waits) looks at its stop flag
+#: when nothing arrives (s).
+POLL_S = 0.1
+#: How often a wait for matching peers looks again between matching-listener events (s).
+MATCH_POLL_S = 0.05
+#: A repeated warning is logged its first LOG_FIRST times, then every LOG_EVERY-th time (a
+#: lost peer must not flood the log at the tick rate).
+LOG_FIRST = 10
+LOG_EVERY = 1000
+
+
+def worth_logging(n: int) -> bool:
+    """Whether the ``n``-th (1-based) occurrence of a repeated warning is logged."""
+    return n <= LOG_FIRST or n % LOG_EVERY == 0
 
 
 @dataclass
@@ -138,7 +150,7 @@ class Node:
                 if all(matched(e) for e in entities):
                     self.announce()
                     return True
-                changed.wait(0.05)
+                changed.wait(MATCH_POLL_S)
                 changed.clear()
             return False
         finally:
@@ -161,7 +173,7 @@ class Node:
     def _service(self) -> None:
         while not self._stop.is_set():
             try:
-                kind, item = self._svc.get(timeout=_SERVICE_POLL_S)
+                kind, item = self._svc.get(timeout=POLL_S)
             except queue.Empty:
                 continue
             try:
@@ -210,7 +222,7 @@ class Node:
                 left = deadline - time.monotonic()
                 if not missing or left <= 0 or (stop is not None and stop.is_set()):
                     return missing
-                self._peer_cond.wait(min(left, 0.1))
+                self._peer_cond.wait(min(left, POLL_S))
 
     def extra_telemetry(self) -> dict[str, Any]:
         """Role-specific telemetry fields (override)."""
@@ -231,7 +243,7 @@ class Node:
             "counters": self.counters.as_dict(),
             "peers": peers,
             "lost_peers": lost,
-            "uptime_s": round(time.time() - self.started_wall, 3),
+            "uptime_s": round(time.time() - self.started_wall, 3),  # ms resolution
             **self.extra_telemetry(),
         }
 
@@ -240,7 +252,7 @@ class Node:
         reason = str(exc)
         self.counters.reject(kind, reason)
         n = self.counters.rejected
-        if n <= 10 or n % 1000 == 0:
+        if worth_logging(n):
             log.warning("%s/%s: rejected %s message #%d: %s", self.role, self.ident, kind, n,
                         reason)
 

@@ -45,7 +45,7 @@ def check_endpoint(endpoint: str) -> str:
     m = _ENDPOINT_RE.match(endpoint)
     if not m:
         return ("an endpoint like 'tcp/127.0.0.1:7447' or 'unixsock-stream/<absolute path>'")
-    if m.group("port") is not None and not 0 <= int(m.group("port")) <= 65535:
+    if m.group("port") is not None and not 0 <= int(m.group("port")) <= 65535:  # TCP/UDP
         return "a port in [0, 65535]"
     return ""
 

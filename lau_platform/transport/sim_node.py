@@ -21,7 +21,15 @@ from lau_platform.errors import FrameError, TransportError, UsageError
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import Node, direct_callback, log, matched, undeclare_all
+from lau_platform.transport.node import (
+    MATCH_POLL_S,
+    Node,
+    direct_callback,
+    log,
+    matched,
+    undeclare_all,
+    worth_logging,
+)
 from lau_platform.transport.requests import refusal
 from lau_platform.transport.session import congestion_of, priority_of
 
@@ -114,7 +122,7 @@ class SimNode(Node):
                 left = deadline - time.monotonic()
                 if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
                     break
-                self._match.wait(min(left, 0.05))
+                self._match.wait(min(left, MATCH_POLL_S))
         if missing or unmatched:
             raise TransportError(
                 f"simulator: expected agents for units {list(self.units)} within "
@@ -190,7 +198,7 @@ class SimNode(Node):
                 self.deadline_misses_by_unit[u] += 1
                 last = self.last_cmd[u]
                 cmd = last if last is not None else hold[u]
-                if self.counters.deadline_misses <= 10 or self.counters.deadline_misses % 1000 == 0:
+                if worth_logging(self.counters.deadline_misses):
                     log.warning("sim: tick %d: no actuator frame from %s (%s); applying the last "
                                 "command (deadline miss #%d)", k, u,
                                 "agent alive" if self.peer_alive("agent", u) else "agent lost",
@@ -226,7 +234,7 @@ class SimNode(Node):
             out = np.full((n_rows, width), np.nan)
             covered = np.zeros(n_rows, dtype=bool)
             for data in replies:
-                first, rows = codec.decode_log(data, ident, 8 * width)
+                first, rows = codec.decode_log(data, ident, codec.VALUE_BYTES * width)
                 arr = np.frombuffer(rows, dtype="<f8").reshape(-1, width)
                 lo, hi = max(first, 0), min(first + len(arr), n_rows)
                 if hi > lo:
