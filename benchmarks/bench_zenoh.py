@@ -175,8 +175,8 @@ def bench_put_after_subscribe(tmp: str, trials: int) -> dict:
 
     ``put_at_once``: put right after ``declare_subscriber`` returned; ``wait_matching``: first
     wait until the publisher's matching listener reports ``MatchingStatus.matching``. Note:
-    ``Publisher.matching_status`` is a ``MatchingStatus`` object, always truthy; the earlier
-    version of this probe tested ``while not pub.matching_status`` and so never waited.
+    ``Publisher.matching_status`` is a ``MatchingStatus`` object, always truthy: a wait on
+    ``while not pub.matching_status`` would never wait.
     """
     res = {}
     for lowlat in (False, True):

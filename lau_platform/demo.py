@@ -1,4 +1,4 @@
-"""``lau-platform demo``: the README's first command (issue 5).
+"""``lau-platform demo``: the README's first command.
 
 Runs ``platform-lift`` (rest on the O-rings -> z = 2.5 mm) and then ``platform-tilt`` (rx and
 ry steps of 50 urad at 2.5 mm) in-process on ``config/npps100_6d.toml`` (or ``--config``),

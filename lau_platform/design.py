@@ -65,8 +65,8 @@ def derive_design(cfg: BenchConfig, tuning: str) -> ControlDesign:
     )
 
 
-# Numbers as printed in the thesis (equation -> values); (3.53) is garbled in the text, the
-# value below is its readable part (PARAMETERS.md). Used only for the side-by-side report.
+# Numbers as printed in the thesis (equation -> values); (3.53) is garbled in the thesis
+# text, the value below is its readable part. Used only for the side-by-side report.
 THESIS_PRINTED: dict[str, tuple[str, list[float]]] = {
     "lpf_b": ("(3.39)", [8.356e-10, 2.506e-9, 2.506e-9, 8.356e-10]),
     "lpf_a": ("(3.39)", [1.0, -2.996, 2.992, -0.996]),
@@ -89,7 +89,7 @@ FLAG_REL_DIFF = 0.01
 
 
 def design_json(d: ControlDesign) -> dict[str, Any]:
-    """The JSON keys of issue 3, from a derived design."""
+    """The design as JSON (``lau-platform design --json``), from a derived design."""
     return {
         "tuning": d.tuning_name,
         "lpf_b": list(d.split.b),
@@ -121,8 +121,8 @@ def comparison_rows(d: ControlDesign) -> list[dict[str, Any]]:
     """One row per quantity: derived, printed, equation, relative difference, flag (> 1 %).
 
     The relative difference is ``|derived - printed| / |printed|`` element-wise (the largest);
-    printed zeros compare absolutely. The profile filter is *meant* to differ (the printed
-    coefficients are rounded, PARAMETERS.md), and so are the last digits the thesis truncated.
+    printed zeros compare absolutely. The profile filter is *meant* to differ (the thesis
+    prints (4.4) with rounded coefficients), and so are the last digits the thesis truncated.
     """
     js = design_json(d)
     rows = []

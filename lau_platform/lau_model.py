@@ -4,7 +4,7 @@ These are the *controller's* model. The simulator (``sim/``) uses the same polyn
 their valid band but its own hysteretic, extended force curves outside it; the difference is
 the model uncertainty that the disturbance observer exists for.
 
-The printed coefficients are truncated to 4 decimals (PARAMETERS.md): above about 5 mm the
+The coefficients are printed truncated to 4 decimals in (2.5)-(2.7), (2.15): above about 5 mm the
 x^5, x^6 terms dominate their rounding error and K_motor turns negative. The ``guarded_*``
 functions therefore clamp the position to the band where the polynomials are consistent with
 the reported operating points and floor K_motor, which is what a controller must use.

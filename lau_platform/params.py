@@ -3,7 +3,8 @@
 Each dataclass is one TOML table of ``config/thesis_bench.toml``; :mod:`lau_platform.config`
 validates a file against these declarations. Units are SI unless the key says otherwise
 (``_mm``, ``_bar``, ``_ma``, ``_nm``), following the thesis where it works in those units.
-Table and equation numbers refer to the thesis (see ``../shared/PARAMETERS.md``).
+Table and equation numbers refer to the thesis (its parameter digest, ``PARAMETERS.md``, is
+kept beside the repository, not in it).
 """
 
 from __future__ import annotations
@@ -259,7 +260,7 @@ class BenchConfig:
 
 
 # --------------------------------------------------------------------------------------------
-# Control stack of Fig. 4.1 (issue 3). Two tunings live side by side: ``thesis`` (the published
+# Control stack of Fig. 4.1. Two tunings live side by side: ``thesis`` (the published
 # design parameters, chapters 3-5) and ``improved`` (ours). Gains and filters are *derived* from
 # these design parameters at start-up (lau_platform.lqr, .pi_lead, ...), never pasted.
 

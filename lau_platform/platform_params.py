@@ -1,4 +1,4 @@
-"""Parameters of the LAU platform (issue 5): rigid z / tip / tilt stage on N LAUs.
+"""Parameters of the LAU platform: rigid z / tip / tilt stage on N LAUs.
 
 ``PlatformConfig`` is the schema of ``config/npps100_6d.toml`` (three units at 120 deg) and
 ``config/npps100_4unit.toml``; :func:`lau_platform.system.load_config` picks it for a TOML
@@ -16,7 +16,7 @@ the same schema (errors name ``units.overrides.<table>.<key>``). ``meta``, ``sim
 ``zenoh`` are the platform's own. :meth:`PlatformConfig.unit_bench_config` returns one unit as
 a :class:`~lau_platform.params.BenchConfig`.
 
-The real NPS6D100 geometry and masses are not published (PARAMETERS.md); the chosen values
+The real NPS6D100 geometry and masses are not published in the thesis; the chosen values
 and why are in docs/platform.md.
 """
 

@@ -4,7 +4,7 @@ Block "F_magnetic" and "K_motor" of Fig. 2.3 / (2.28). Two parts:
 
 **Branch curves.** The thesis gives the up and down branches of the magnetic force as 6th-order
 polynomials (2.5), (2.6) and the motor factor as (2.15), x in mm. Their coefficients are
-truncated (PARAMETERS.md), so they are used only on ``[poly_lo_mm, poly_hi_mm]`` (0.4-4.5 mm);
+printed truncated to 4 decimals, so they are used only on ``[poly_lo_mm, poly_hi_mm]`` (0.4-4.5 mm);
 outside, monotone piecewise cubics through the ``[magnetic]`` anchor points take over. The
 anchors encode the characteristic-curve landmarks of section 2.3.1 / Fig. 2.4 (lift-off at
 0.375 bar, the up branch's maximum of 6.333 N at 6.345 mm, the down branch's 4.949 N at
@@ -160,7 +160,7 @@ def _validate_branches(mc: MagneticConfig, up: CubicHermiteSpline,
     (``MagneticConfig.validate``, ``params.check_travel_ends``); :func:`build_curves` re-runs
     the former for configs changed in code (``replace_path``), the end check below covers the
     latter without the contact table. A shape violation inside the polynomial band is the
-    band's fault (the printed polynomials cross at 5.0 mm, PARAMETERS.md), outside it the
+    band's fault ((2.5) and (2.6) as printed cross at 5.0 mm), outside it the
     anchors'.
     """
     lo = mc.up_anchor_x_mm[0]

@@ -9,7 +9,7 @@ Signal chain per sample Ts (everything held constant over the sample by the DACs
 
 Integration: the linear actuators are discretised exactly (ZOH) and evaluated at the RK4 stage
 times; the mechanics use ``substeps`` RK4 steps per sample; the Preisach memory is committed
-after every sub-step. The plant applies a command in the sample it is given (the runner, not
+after every sub-step. The plant applies a command in the sample it is given (the runtime, not
 the plant, implements ``simulation.actuation_delay_ticks``). It imports nothing from
 ``agents/``: inputs are setpoints, outputs are sensor readings, the truth is for analysis only.
 """

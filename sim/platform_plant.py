@@ -1,4 +1,4 @@
-"""``PlatformPlant``: the rigid z / tip / tilt platform on N simulated LAUs (issue 5).
+"""``PlatformPlant``: the rigid z / tip / tilt platform on N simulated LAUs.
 
 One :class:`sim.plant.LauPlant` per unit supplies everything that is the unit's own: DACs,
 pressure controller (2.16) with its seeded disturbance d_p (2.18), current controller (2.19),

@@ -84,7 +84,7 @@ def test_ekf_input_is_the_command_applied_during_the_interval(bench: BenchConfig
     np.testing.assert_array_equal(i_ekf, k_current * i_app)
     if delay == 1:
         np.testing.assert_array_equal(i_app[1:], i_cmd[:-1])      # the plant's FIFO
-        assert i_app[0] == 0.0                                    # runner's hold command
+        assert i_app[0] == 0.0                                    # the runtime's hold command
         assert np.max(np.abs(i_ekf[1:] - k_current * i_cmd[1:])) > 0.1
     else:
         np.testing.assert_array_equal(i_app, i_cmd)

@@ -158,7 +158,7 @@ def test_qp_matches_independent_solver_on_random_problems(backend: str) -> None:
         assert np.all(res.sat_low[clear_lo])
         assert not np.any(res.saturated[clear_in])
     assert n_att > n_cases // 3
-    assert worst_res <= 1e-6, worst_res  # issue 5: residual <= 1e-6 N when attainable
+    assert worst_res <= 1e-6, worst_res  # target: residual <= 1e-6 N when attainable
     assert worst_df <= 1e-5, worst_df
 
 

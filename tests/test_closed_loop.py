@@ -1,4 +1,4 @@
-"""Closed-loop targets of issue 3 on short runs against sim.plant.LauPlant."""
+"""Closed-loop targets on short runs against sim.plant.LauPlant."""
 
 from __future__ import annotations
 

@@ -13,7 +13,7 @@ from sim.current import current_zoh
 from sim.plant import LauPlant
 from sim.pneumatic import pneumatic_zoh
 
-# Thesis values (PARAMETERS.md, chapter 3.4.4 and eq. (4.23)), printed to 5 digits.
+# Thesis values (section 3.4.4 and eq. (4.23)), printed to 5 digits.
 A_TILDE = [[0.99996, 9.9418e-5], [-0.89490, 0.98836]]
 B_TILDE = [4.4832e-5, 0.89490]
 G_NUM = [4.4832e-5, 4.4658e-5]          # (4.23): (4.4832e-5 z + 4.4658e-5) / ...

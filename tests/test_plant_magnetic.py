@@ -1,4 +1,4 @@
-"""Branch curves, K_motor and every hysteresis property of issue 2 (sim.magnetic)."""
+"""Branch curves, K_motor and the hysteresis properties of sim.magnetic."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def test_extension_is_physical_on_full_travel(curves: MagneticCurves) -> None:
     # K_motor falls as the coil leaves the gap (section 2.5.1), monotonically above 4.5 mm
     beyond = km[xs >= 4.5]
     assert np.all(np.diff(beyond) < 0.0)
-    # the printed polynomials would be far off above 5 mm (PARAMETERS.md): stays bounded
+    # the printed polynomials (2.5), (2.6) would be far off above 5 mm: stays bounded
     assert np.abs(up).max() < 10 and np.abs(down).max() < 10
 
 

@@ -204,7 +204,7 @@ def test_coordinator_lifts_with_unit_speeds_under_limit(cfg3: PlatformConfig) ->
     loop.coord.set_target(z_m=2.5e-3, rx_rad=20e-6, ry_rad=-20e-6)
     loop.run(4500)  # 4.5 s: 2 mm at 0.5 mm/s + settling
     v_units = np.array([v for _, v, _ in loop.log])
-    assert np.max(np.abs(v_units)) * 1e3 <= 1.0  # mm/s, issue 5
+    assert np.max(np.abs(v_units)) * 1e3 <= 1.0  # mm/s, the platform target (docs/platform.md)
     q = loop.log[-1][0]
     np.testing.assert_allclose(q, [2.5e-3, 20e-6, -20e-6], atol=1e-9)
     res = max(np.max(np.abs(o.allocation.unallocated)) for _, _, o in loop.log[-500:])

@@ -1,4 +1,4 @@
-"""Platform simulator, agents in platform mode, in-process runner, scenarios and demo (issue 5).
+"""Platform simulator, agents in platform mode, the in-process runtime, scenarios and demo.
 
 Short simulated durations throughout; the long targets (60 s hold) are in docs/platform.md.
 """
@@ -167,7 +167,7 @@ def test_one_rk4_step_per_sample_is_enough(cfg3: PlatformConfig) -> None:
     assert np.max(np.abs(poses[0] - poses[1])) < 5e-9
 
 
-# ------------------------------------------------------------------------- agents, runner
+# ------------------------------------------------------------------------ agents, runtime
 def test_agent_platform_mode_bookkeeping(cfg3: PlatformConfig) -> None:
     rec, system, _ = _run(_floating(cfg3), 0.3)
     a = system.agents[1]
@@ -244,7 +244,7 @@ def _scenario(name: str, cfg: PlatformConfig, seconds: float):
 def test_platform_hold_short_run_meets_the_targets(cfg3: PlatformConfig) -> None:
     res = _scenario("platform-hold", cfg3, 1.5)
     m = res.metrics
-    assert m["z_ss_p2p_nm"] <= 10.0                       # issue 5 (NPS6D100: < 10 nm)
+    assert m["z_ss_p2p_nm"] <= 10.0                       # target (NPS6D100: < 10 nm)
     assert m["rx_ss_p2p_nrad"] <= 100.0 and m["ry_ss_p2p_nrad"] <= 100.0
     assert m["alloc_residual_max_n"] <= 1e-6 and m["alloc_saturated_fraction"] == 0.0
     assert m["qp_solve_p50_us"] <= 50.0 * 4  # wall clock on a shared machine: loose bound
@@ -266,7 +266,7 @@ def test_unit_out_removes_the_column_in_one_tick_and_holds_z(cfg3: PlatformConfi
     assert m["column_removed_after_s"] <= 1.0 / cfg3.coordinator.rate_hz
     assert m["held_dofs_after_fault"] == ["z", "ry"]
     assert not m["stop_contact"] and m["min_gap_to_stop_mm"] > 1.0
-    assert m["z_after_fault_max_dev_nm"] <= 1000.0         # +-1 um (issue 5)
+    assert m["z_after_fault_max_dev_nm"] <= 1000.0         # target: +-1 um
     rec = res.record
     k = round(0.9 / cfg3.simulation.ts_s)
     assert np.all(rec["u0_i_true_ma"][k + 1:] == 0.0)     # the coil is really gone

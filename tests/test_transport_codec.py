@@ -1,4 +1,4 @@
-"""Binary frames and key layout (issue 4): no Zenoh session needed."""
+"""Binary frames and key layout: no Zenoh session needed."""
 
 from __future__ import annotations
 

@@ -201,7 +201,7 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
         hub_dir: Path) -> None:
     """A real agent process (``lau-platform agent`` on the platform config) driven by the test
     as simulator and coordinator: its commands and reports equal LauAgent's in-process with
-    the force bookkeeping of the platform runner (force of tick c in force from c + 1)."""
+    the force bookkeeping of the lockstep runtime (force of tick c in force from c + 1)."""
     import subprocess
 
     from agents.lau_agent import LauAgent

@@ -1,4 +1,4 @@
-"""Closed-loop single-unit scenarios of issue 3 (thesis Fig. 3.5/3.6 and chapter 5).
+"""Closed-loop single-unit scenarios (thesis Fig. 3.5/3.6 and chapter 5).
 
 ``dca-open-loop`` runs the allocation stage alone (no plant); the others run the agent against
 ``sim.plant.LauPlant`` in the lockstep loop of :mod:`lau_platform.runtime` (in this process or
@@ -164,9 +164,9 @@ def _coil_peaks(rec: Record, r_ohm: float) -> dict[str, float]:
 #: starts in the matching equilibrium from the first frame (``LauAgent._start``). The magnetic
 #: memory is put on the ascending branch ("came up from the O-ring", as after the mm step that
 #: precedes the nm experiments in chapter 5; the same state a lift-off from rest leaves). The
-#: first ``SETTLE_S`` seconds (EKF covariance and integrator settling) are not evaluated.
-#: Before, these scenarios lifted off from the O-ring in a 6 s pre-roll; its transient leaked
-#: into the windows (docs/validation.md, "Start at the operating point").
+#: first ``SETTLE_S`` seconds (EKF covariance and integrator settling) are not evaluated. A
+#: lift-off from the O-ring would leave its transient in the windows (docs/validation.md,
+#: "Start of the nm scenarios: at the operating point").
 SETTLE_S = 1.0
 
 #: Shortest closed-loop run (ticks), so that every window below holds samples.

@@ -82,7 +82,7 @@ def _run(ctx: RunContext, name: str, cfg: PlatformConfig, schedule: dict[int, An
 def platform_metrics(rec: Record, result: RunResult, i0: int, i1: int,
                      target: tuple[float, float, float] = (Z_OP_M, 0.0, 0.0)
                      ) -> dict[str, Any]:
-    """The issue's platform metrics (docs/metrics.md) over agent ticks [i0, i1)."""
+    """The platform metrics (docs/metrics.md) over agent ticks [i0, i1)."""
     n_units = sum(1 for k in rec.signals if k.startswith("u") and k.endswith("_x_true_nm"))
     ts = float(rec["t_s"][1] - rec["t_s"][0])
     z = rec["z_true_nm"][i0:i1] - target[0] * 1e9

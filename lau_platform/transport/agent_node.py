@@ -204,7 +204,7 @@ class AgentNode(Node):
     # --- requests ---------------------------------------------------------------------------
     def handle_log(self, query: zenoh.Query) -> None:
         """``{"op": "start"}``: log from the next tick on; ``{"op": "fetch"}``: reply with the
-        log as LOG frames (several replies of at most LOG_CHUNK_TICKS ticks), then drop it."""
+        log as LOG frames (several replies of at most ``codec.LOG_CHUNK_BYTES``), then drop it."""
         key = self.keys.signal_log("agent", self.unit)
         log_ = self.host.log
         with query:

@@ -103,7 +103,7 @@ def encode_estimate(unit: str, tick: int, values: tuple[float, ...] | list[float
     return _ESTIMATE.pack(MAGIC, SCHEMA_VERSION, KIND_ESTIMATE, _unit_bytes(unit), tick, *values)
 
 
-# --- platform frames (issue 5) -----------------------------------------------------------------
+# --- platform frames ----------------------------------------------------------------------------
 #: POSE (simulator -> coordinator, id "platform"): z m, rx rad, ry rad (triple beam).
 _POSE = struct.Struct("<2sBB8sQddd")
 #: REPORT (agent -> coordinator): x_hat mm, v_hat mm/s, F_d_hat N, f_start N (the force the

@@ -32,7 +32,7 @@ ROOT = "lau"
 #: Process id of the (one) coordinator of a platform.
 COORDINATOR_ID = "coord"
 #: Roles of processes; part of the telemetry/liveliness keys.
-ROLES = ("sim", "agent", "coordinator", "client", "runner", "launcher")
+ROLES = ("sim", "agent", "coordinator")
 _CHUNK_RE = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")
 
 
