@@ -30,6 +30,7 @@ from lau_platform.platform_params import PlatformConfig, resolve_platform_data
 #: found relative to the working directory (commands work from any directory).
 REPO_CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 
+
 @dataclass(frozen=True)
 class UnitSpec:
     """One actuator unit: its id (``unit<i>``, the Zenoh key chunk), kind and parameters."""

@@ -34,8 +34,8 @@ def contact_force_n(x_m: float, v_m_s: float, c: ContactParams) -> float:
     """Upward contact force in N (>= 0 from the O-ring, <= 0 from the limiter).
 
     The single definition. The hot loops carry inlined copies (``sim.lau_dynamics.rk4_substep``,
-    ``sim.platform_plant.PlatformPlant._accel``); tests/test_plant_integration.py and
-    tests/test_platform_sim.py compare them with references built from this function.
+    ``sim.platform_plant.PlatformPlant._accel``); tests/test_lau_dynamics.py and
+    tests/test_platform_plant.py compare them with references built from this function.
     """
     if x_m < c.oring_free_m:
         f = c.oring_k * (c.oring_free_m - x_m) - c.oring_c * v_m_s

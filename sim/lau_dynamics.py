@@ -85,7 +85,7 @@ def rk4_substep(x_m: float, v_m_s: float, h_s: float,
     start, middle and end of the step (exact actuator outputs at the stage times). The four
     stage accelerations are :func:`accel` written out in line (this is the plant's hot loop):
     each ``fc`` block is an inlined copy of :func:`sim.contact.contact_force_n`, the single
-    definition of the contact force. ``tests/test_plant_integration.py``
+    definition of the contact force. ``tests/test_lau_dynamics.py``
     (``test_inlined_rk4_equals_the_reference_built_from_accel``) checks the step bit for bit
     against :func:`rk4_substep_reference`, built from :func:`accel` and ``contact_force_n``, in
     free flight and in every contact branch.

@@ -43,6 +43,7 @@ from sim.sensors import Interferometer, encoder_read_um
 _REST_ITERATIONS = 50
 _REST_TOL_M = 1e-15
 
+
 @dataclass(frozen=True, slots=True)
 class PlantTruth:
     """True state of the plant at time ``t_s`` = tick * Ts (for analysis, never for control)."""

@@ -57,6 +57,7 @@ from sim.platform_dynamics import (
 _REST_ITERATIONS = 30
 _REST_TOL_M = 1e-15
 
+
 @dataclass(frozen=True, slots=True)
 class PlatformTruth:
     """True pose, speeds and per-unit quantities at time ``t_s`` (analysis only)."""
@@ -283,7 +284,6 @@ class PlatformPlant:
         return [(z + yi * srx - xi * sry * crx,
                  vz + (yi * crx + xi * sry * srx) * vrx - xi * cry * crx * vry)
                 for xi, yi, *_ in self._unit_rows]
-
 
     # ------------------------------------------------------------------------------ truth
     #: The platform's part of a tick's row, then each unit's (:meth:`truth_row`).

@@ -1,4 +1,6 @@
-"""The command line: bad arguments give one line and exit 2; records are reproducible."""
+"""The command line: bad arguments give one line and exit 2; records are reproducible; the
+scenario list.
+"""
 
 from __future__ import annotations
 
@@ -58,3 +60,13 @@ def test_platform_record_file_is_identical_across_runs(tmp_path: Path) -> None:
         digests.append(hashlib.sha256((out / "platform-hold.npz").read_bytes()).hexdigest())
         assert '"qp_solve_p50_us"' in (out / "s.json").read_text()
     assert digests[0] == digests[1]
+
+
+def test_scenarios_are_listed_one_line_each() -> None:
+    proc = subprocess.run([sys.executable, "-m", "lau_platform.cli", "scenarios"],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT,
+                          env={"PYTHONPATH": str(ROOT)})
+    names = [ln.split()[0] for ln in proc.stdout.strip().splitlines()]
+    for n in ("characteristic-curve", "constant-pressure", "pressure-step", "current-step",
+              "random-square", "input-history"):
+        assert n in names

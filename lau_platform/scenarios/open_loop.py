@@ -267,8 +267,6 @@ def _fig_cc(rec: Record, fig: Any) -> None:
     ax.legend(loc="upper left", fontsize=8)
 
 
-
-
 # ------------------------------------------------------------------------------------------
 # helpers shared by the dynamic scenarios (run at the configured Ts)
 # ------------------------------------------------------------------------------------------

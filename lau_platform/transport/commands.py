@@ -26,7 +26,6 @@ from lau_platform.transport import codec
 log = logging.getLogger("lau_platform.transport")
 
 
-
 class _Serving(Protocol):
     def serve(self, stop: threading.Event) -> None: ...
     def close(self) -> None: ...

@@ -1,5 +1,6 @@
 """``simulation.actuation_delay_ticks = 1``: the agent's observer is driven by the command the
-plant applies during [k, k+1) (the one sent at k-1), and the loop still meets its targets."""
+plant applies during [k, k+1) (the one sent at k-1), and the loop still meets its targets.
+"""
 
 from __future__ import annotations
 

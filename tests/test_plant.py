@@ -1,4 +1,6 @@
-"""LauPlant as a whole: interface, determinism, step halving, equilibria, independence."""
+"""LauPlant as a whole (sim.plant): interface, determinism, step halving, equilibria, faults,
+independence from the agents.
+"""
 
 from __future__ import annotations
 
@@ -11,13 +13,17 @@ import numpy as np
 import pytest
 
 from lau_platform.config import replace_path
+from lau_platform.errors import UsageError
 from lau_platform.params import BenchConfig
+from lau_platform.platform_params import PlatformConfig
 from lau_platform.signals import ActuatorCommand, SensorFrame
-from sim.lau_dynamics import MechParams, rk4_substep, rk4_substep_reference
-from sim.magnetic import PreisachMagnet, build_curves
+from lau_platform.transport.codec import decode_sensor, encode_sensor
+from sim.magnetic import build_curves
 from sim.plant import LauPlant, PlantTruth
 
 W_N = 1.3174 * 9.81
+
+
 A_M2 = 3.1466e-4
 
 
@@ -88,17 +94,6 @@ def test_halving_the_sample_time_changes_1s_by_less_than_1nm(bench: BenchConfig)
     assert np.max(np.abs(xa - xb)) < 1e-9
 
 
-def test_inlined_rk4_equals_the_reference_built_from_accel(bench: BenchConfig) -> None:
-    mp = MechParams.from_config(bench)
-    mag = PreisachMagnet(build_curves(bench.magnetic), bench.magnetic, 3.0)
-    # free flight; O-ring pushing and (receding fast) clipped to 0; limiter likewise
-    for x, v in ((3.0e-3, 1e-3), (1e-5, -2e-3), (1e-5, 5.0), (10.51e-3, 5e-3),
-                 (10.51e-3, -5.0)):
-        a = rk4_substep(x, v, 5e-5, 0.5, 0.51, 0.52, 0.01, 0.02, 0.03, mag.force, mp)
-        b = rk4_substep_reference(x, v, 5e-5, 0.5, 0.51, 0.52, 0.01, 0.02, 0.03, mag.force, mp)
-        assert a == b
-
-
 def test_settles_to_the_static_balance_2_1(bench: BenchConfig) -> None:
     cfg = replace_path(bench, "pressure_disturbance.enabled", False)
     plant = LauPlant(cfg, x0_mm=3.0)
@@ -147,3 +142,23 @@ def test_plant_imports_nothing_from_agents() -> None:
     assert out.stdout.strip() == "False"
     for f in (root / "sim").glob("*.py"):
         assert "import agents" not in f.read_text() and "from agents" not in f.read_text()
+
+
+def test_bad_initial_position_is_a_usage_error(bench: BenchConfig) -> None:
+    with pytest.raises(UsageError, match="x0_mm"):
+        LauPlant(bench, x0_mm=float("nan"))
+    with pytest.raises(UsageError, match="x0_mm"):
+        LauPlant(bench, x0_mm=50.0)
+
+
+def test_coil_fault_zeroes_the_current_and_raises_the_flag(cfg3: PlatformConfig) -> None:
+    plant = LauPlant(cfg3.unit_bench_config(0), x0_mm=2.5)
+    for _ in range(50):
+        plant.step(ActuatorCommand(0, plant.initial_pressure_bar, 200.0))
+    assert plant.coil_current_a > 0.1 and not plant.measure().coil_fault
+    plant.set_coil_fault()
+    plant.step(ActuatorCommand(0, plant.initial_pressure_bar, 200.0))
+    assert plant.coil_current_a == 0.0 and plant.measure().coil_fault
+    # and the flag crosses the Zenoh codec
+    fr = SensorFrame(7, 1.0, False, 2.0, 0.4, True)
+    assert decode_sensor(encode_sensor("unit0", fr))[1] == fr

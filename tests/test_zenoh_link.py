@@ -1,26 +1,20 @@
-"""The single-unit bench distributed over real Zenoh sessions on loopback.
+"""The lockstep loop over Zenoh (lau_platform.transport.zenoh_link) on real sessions on loopback.
 
 The simulator hub listens on a unix socket in a fresh temporary directory and the agents on
 ephemeral loopback TCP ports, so parallel runs cannot collide. Every wait is on an event, a
-pipe or a Zenoh query with a timeout; every child process is stopped and checked.
+pipe or a Zenoh query with a timeout; every child process is stopped and checked. Each run is
+compared with the same system in one process, bit for bit.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
-import os
-import signal
-import subprocess
-import tempfile
-from collections.abc import Iterator
+import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zenoh
 
-from lau_platform.config import replace_path
 from lau_platform.params import BenchConfig
 from lau_platform.records import Record
 from lau_platform.runtime import Controls, InProcessLink, run
@@ -29,28 +23,15 @@ from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.system import system_of
 from lau_platform.transport import codec
 from lau_platform.transport.keys import Keys
-from lau_platform.transport.processes import child_env, cli_command
 from lau_platform.transport.requests import query_telemetry, send_setpoint
 from lau_platform.transport.session import endpoints_for, open_session
 from lau_platform.transport.zenoh_link import zenoh_link
 from sim.plant import BenchPlant, LauPlant
-from tests.conftest import BENCH_TOML, ROOT
+from sim.platform_plant import PlatformPlant
+from tests.conftest import BENCH_TOML, PLATFORM4_TOML
+from tests.zenoh_cases import TUNING, bench_on_hub, platform_on_hub
 
 N_TICKS = 600          # 60 ms simulated: enough for every path, short for 2 shared cores
-TUNING = "improved"
-
-
-@pytest.fixture
-def hub_dir() -> Iterator[Path]:
-    with tempfile.TemporaryDirectory(prefix="lz", dir="/tmp") as d:
-        yield Path(d)
-
-
-def _cfg(bench: BenchConfig, hub_dir: Path, delay: int = 0) -> BenchConfig:
-    zc = dataclasses.replace(bench.zenoh, listen=(f"unixsock-stream/{hub_dir}/hub.sock",),
-                             startup_timeout_s=60.0, lockstep_timeout_ms=5000.0)
-    cfg = dataclasses.replace(bench, zenoh=zc)
-    return replace_path(cfg, "simulation.actuation_delay_ticks", delay)
 
 
 def _plant(cfg: BenchConfig) -> BenchPlant:
@@ -83,10 +64,22 @@ def _assert_same(a: Record, b: Record) -> None:
     assert a.units == b.units
 
 
+def _both(cfg, n: int, target) -> tuple[Record, Record, dict]:  # type: ignore[no-untyped-def]
+    """The same system and schedule in one process and distributed (one agent process per
+    unit and the coordinator)."""
+    system = system_of(cfg)
+    ref = Record("t", cfg.meta.seed, {})
+    run(system, PlatformPlant(cfg), InProcessLink(system, "improved"), n, ref, setup=target)
+    rec = Record("t", cfg.meta.seed, {})
+    with zenoh_link(system, tuning="improved") as link:
+        stats = run(system, PlatformPlant(cfg), link, n, rec, setup=target).stats
+    return ref, rec, stats
+
+
 @pytest.mark.parametrize("delay", [0, 1])
 def test_distributed_run_equals_in_process_bit_for_bit(bench: BenchConfig, hub_dir: Path,
                                                        delay: int) -> None:
-    cfg = _cfg(bench, hub_dir, delay)
+    cfg = bench_on_hub(bench, hub_dir, delay)
     ref = _inprocess(cfg, 2.5)
     ctx = RunContext(config=cfg, config_path=str(BENCH_TOML), seed=cfg.meta.seed,
                      duration_s=N_TICKS * cfg.simulation.ts_s,
@@ -104,7 +97,7 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
     """Garbage injected on the sensor, actuator and setpoint keys during a lockstep run is
     rejected and counted by its receiver; the record is still bit-identical to the clean
     in-process run, so none of it reached the plant or the controller."""
-    cfg = _cfg(bench, hub_dir)
+    cfg = bench_on_hub(bench, hub_dir)
     ref = _inprocess(cfg, 2.5)
     keys = Keys(cfg.meta.platform)
     good_act = codec.encode_actuator("unit0", ActuatorCommand(3, 0.45, 0.0))
@@ -160,9 +153,8 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
 
 def test_telemetry_answered_by_every_process_while_running(bench: BenchConfig,
                                                            hub_dir: Path) -> None:
-    import threading
 
-    cfg = _cfg(bench, hub_dir)
+    cfg = bench_on_hub(bench, hub_dir)
     stop = threading.Event()
     seen: dict[str, dict] = {}
     system = system_of(cfg)
@@ -191,94 +183,6 @@ def test_telemetry_answered_by_every_process_while_running(bench: BenchConfig,
     assert seen["agent"]["id"] == "unit0" and seen["sim"]["peers"]["agent/unit0"] == "alive"
 
 
-def _launch(hub_dir: Path, *extra: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        cli_command("launch", "--config", str(BENCH_TOML), "--zenoh-listen",
-                    f"unixsock-stream/{hub_dir}/hub.sock", *extra),
-        env=child_env(), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def _cli(hub_dir: Path, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        cli_command(*args, "--config", str(BENCH_TOML), "--zenoh-connect",
-                    f"unixsock-stream/{hub_dir}/hub.sock"),
-        env=child_env(), cwd=ROOT, capture_output=True, text=True, timeout=60)
-
-
-def _running_telemetry(hub_dir: Path) -> dict[str, dict]:
-    for _ in range(60):
-        proc = _cli(hub_dir, "telemetry", "--json", "--timeout", "1")
-        rows = json.loads(proc.stdout) if proc.stdout.strip() else []
-        tel = {r["role"]: r for r in rows}
-        if tel.get("sim", {}).get("state") == "running" and "agent" in tel:
-            return tel
-    raise AssertionError("launch: simulator never reported running")
-
-
-def _gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    # A zombie is gone for our purpose only once reaped; launch must have reaped it.
-    with open(f"/proc/{pid}/stat") as fh:
-        return fh.read().split()[2] == "Z"
-
-
-def test_launch_move_and_sigterm_leave_no_orphans(hub_dir: Path) -> None:
-    proc = _launch(hub_dir)
-    try:
-        first = proc.stdout.readline()
-        assert "Zenoh endpoint" in first and "hub.sock" in first, first
-        tel = _running_telemetry(hub_dir)
-        pids = [tel["sim"]["pid"], tel["agent"]["pid"]]
-        table = _cli(hub_dir, "telemetry")
-        assert table.returncode == 0 and "sim" in table.stdout and "unit0" in table.stdout
-        bad = _cli(hub_dir, "move", "--unit", "unit0", "--to", "20mm")
-        assert bad.returncode != 0 and "inside the travel" in bad.stderr, bad.stderr
-        bad = _cli(hub_dir, "move", "--unit", "unit0", "--to", "two mm")
-        assert bad.returncode != 0 and "expected a length" in bad.stderr, bad.stderr
-        ok = _cli(hub_dir, "move", "--unit", "unit0", "--to", "0.5mm")
-        assert ok.returncode == 0 and json.loads(ok.stdout)["r_mm"] == 0.5, ok.stderr
-        after = _running_telemetry(hub_dir)["agent"]
-        assert after["setpoints"] == {"accepted": 1, "refused": 2}
-        assert after["agent"]["setpoint_mm"] == 0.5
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
-    assert "stopped by signal" in out and "sim=0" in out and "agent/unit0=0" in out, out
-    assert all(_gone(p) for p in pids)
-
-
-def test_launch_reports_a_killed_child_with_its_exit_code(hub_dir: Path) -> None:
-    proc = _launch(hub_dir)
-    try:
-        proc.stdout.readline()
-        tel = _running_telemetry(hub_dir)
-        pids = [tel["sim"]["pid"], tel["agent"]["pid"]]
-        os.kill(tel["agent"]["pid"], signal.SIGKILL)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 1
-    assert "agent/unit0 crashed with exit code -9" in err, err
-    # The simulator saw the liveliness token go and said so before launch stopped it.
-    assert "lost peer agent/unit0" in err
-    assert all(_gone(p) for p in pids)
-
-
-def test_programs_refuse_bad_endpoints_in_one_line() -> None:
-    proc = subprocess.run(
-        cli_command("telemetry", "--config", str(BENCH_TOML), "--zenoh-connect", "udp/x"),
-        env=child_env(), cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2
-    assert proc.stderr.count("\n") == 1 and "--zenoh-connect: expected an endpoint" in proc.stderr
-    assert proc.stdout == ""          # refused before any telemetry was printed
-
-
 @pytest.mark.parametrize("delay", [0, 1])
 def test_realtime_paces_to_the_wall_clock_and_reports_its_misses(bench: BenchConfig,
                                                                  hub_dir: Path,
@@ -286,7 +190,7 @@ def test_realtime_paces_to_the_wall_clock_and_reports_its_misses(bench: BenchCon
     """``--realtime``: tick k starts no earlier than t0 + k Ts; a command that is not there by
     the end of its tick is a deadline miss (the last command is applied), never a wait for the
     lockstep timeout (5 s here); the counts reach the stats and the telemetry."""
-    cfg = _cfg(bench, hub_dir, delay)
+    cfg = bench_on_hub(bench, hub_dir, delay)
     n = 300                                  # 30 ms at 10 kHz
     ts = cfg.simulation.ts_s
     system = system_of(cfg)
@@ -314,18 +218,30 @@ def test_realtime_paces_to_the_wall_clock_and_reports_its_misses(bench: BenchCon
           f"{stats['overruns']} overruns in {n} ticks")
 
 
-def test_signal_log_requests_are_checked(bench: BenchConfig, hub_dir: Path) -> None:
-    """A fetch before start or an unknown op is refused with a reason (and counted)."""
-    from lau_platform.errors import UsageError
-    from lau_platform.transport.sim_node import _log_request
+@pytest.mark.parametrize("delay", [0, 1])
+def test_distributed_platform_equals_in_process_bit_for_bit(hub_dir: Path, delay: int) -> None:
+    cfg = platform_on_hub(hub_dir, delay)
+    n = 400                                   # 40 ms: 40 coordinator ticks
 
-    cfg = _cfg(bench, hub_dir)
-    keys = Keys(cfg.meta.platform)
-    with zenoh_link(system_of(cfg), tuning=TUNING) as link:
-        sim = link.sim
-        with pytest.raises(UsageError, match="expected a started log"):
-            _log_request(sim.session, keys, "unit0", {"op": "fetch"}, 5.0)
-        with pytest.raises(UsageError, match="expected op 'start' or 'fetch'"):
-            _log_request(sim.session, keys, "unit0", {"op": "erase"}, 5.0)
-        tel = {t["role"]: t for t in query_telemetry(sim.session, keys.all_telemetry, 5.0)}
-    assert tel["agent"]["counters"]["rejected_by_kind"] == {"log": 2}
+    def target(c: Controls) -> None:
+        c.coordinator.set_target(z_m=2.5e-3, rx_rad=20e-6)
+
+    ref, rec, stats = _both(cfg, n, target)
+    assert stats["deadline_misses"] == 0 and stats["ticks"] == n
+    assert sorted(ref.signals) == sorted(rec.signals)
+    differ = [k for k in ref.signals if not np.array_equal(ref[k], rec[k])]
+    assert not differ, f"signals differ between in-process and Zenoh: {differ}"
+
+
+def test_four_unit_platform_distributed_equals_in_process(hub_dir: Path) -> None:
+    """N is not hard-coded: config/npps100_4unit.toml, four agent processes."""
+    cfg = platform_on_hub(hub_dir, toml=PLATFORM4_TOML)
+    assert cfg.n_units == 4
+
+    def target(c: Controls) -> None:
+        c.coordinator.set_target(z_m=2.5e-3, ry_rad=-10e-6)
+
+    ref, rec, stats = _both(cfg, 200, target)
+    assert stats["deadline_misses"] == 0 and stats["units"] == 4
+    assert [k for k in ref.signals if not np.array_equal(ref[k], rec[k])] == []
+    assert "coord_u3_f_cmd_n" in rec.signals

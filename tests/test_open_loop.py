@@ -1,4 +1,6 @@
-"""Open-loop scenarios: Fig. 2.4 landmarks, and each scenario end to end through the CLI."""
+"""Open-loop scenarios (lau_platform.scenarios.open_loop): Fig. 2.4 landmarks, the Fig. 2.16
+calibration, and each scenario end to end through the CLI.
+"""
 
 from __future__ import annotations
 
@@ -11,14 +13,55 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lau_platform.config import replace_path
 from lau_platform.params import BenchConfig
 from lau_platform.scenarios import RunContext, all_scenarios
-from lau_platform.scenarios.open_loop import characteristic_curve
+from lau_platform.scenarios.open_loop import characteristic_curve, constant_pressure
+from tests.conftest import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 UP = [-0.0002, 0.0061, -0.0715, 0.3441, -0.6299, 1.6490, -1.5349]     # (2.5)
+
+
 DOWN = [-0.0001, 0.0045, -0.0510, 0.2130, -0.1912, 0.9059, -1.7757]   # (2.6)
+
+
 A_M2 = 3.1466e-4
+
+
+def _cli(tmp_path: Path, name: str, duration: float) -> dict:
+    summ = tmp_path / f"{name}.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "lau_platform.cli", "run", name, "--duration", str(duration),
+         "--out", str(tmp_path), "--summary-json", str(summ), "--plot", "--quiet"],
+        capture_output=True, text=True, timeout=300, cwd=ROOT, env={"PYTHONPATH": str(ROOT),
+                                                                     "MPLBACKEND": "Agg"},
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(summ.read_text())
+    assert set(data) >= {"scenario", "config", "seed", "duration_s", "metrics"}
+    assert data["scenario"] == name and data["duration_s"] == duration
+    assert (tmp_path / f"{name}.npz").exists() and (tmp_path / f"{name}.mat").exists()
+    return data["metrics"]
+
+
+#: Fig. 2.16: open loop at 0.45 bar, position variance 14e3 nm^2 over 100 s.
+THESIS_VAR_100S_NM2 = 14e3
+
+
+CP_SHORT_S = 5.0
+
+
+def _ou_window_variance_factor(t_s: float, tau_s: float) -> float:
+    """E[sample variance over a window t_s] / stationary variance, for an Ornstein-Uhlenbeck
+    process with correlation time tau_s (autocorrelation e^(-|t|/tau)):
+    1 - (2 tau / T) (1 - (tau / T)(1 - e^(-T / tau)))."""
+    r = t_s / tau_s
+    return 1.0 - 2.0 / r * (1.0 - (1.0 - math.exp(-r)) / r)
+
+
+def _quasi(bench: BenchConfig) -> BenchConfig:
+    # the slow (< 10 Hz) position response allows Ts = 1 ms here; d_p is discretised exactly
+    return replace_path(replace_path(bench, "simulation.ts_s", 1e-3), "simulation.substeps", 2)
 
 
 def test_characteristic_curve_lands_on_the_fig_2_4_landmarks(bench: BenchConfig) -> None:
@@ -42,22 +85,6 @@ def test_characteristic_curve_lands_on_the_fig_2_4_landmarks(bench: BenchConfig)
     i = int(np.argmin(np.abs(lv[: len(lv) // 2 + 1] - 0.375)))
     assert xs[i] == pytest.approx(0.374, abs=0.01)
     assert xs[i - 1] == pytest.approx(0.0365, abs=0.002)                     # O-ring relaxed
-
-
-def _cli(tmp_path: Path, name: str, duration: float) -> dict:
-    summ = tmp_path / f"{name}.json"
-    proc = subprocess.run(
-        [sys.executable, "-m", "lau_platform.cli", "run", name, "--duration", str(duration),
-         "--out", str(tmp_path), "--summary-json", str(summ), "--plot", "--quiet"],
-        capture_output=True, text=True, timeout=300, cwd=ROOT, env={"PYTHONPATH": str(ROOT),
-                                                                     "MPLBACKEND": "Agg"},
-    )
-    assert proc.returncode == 0, proc.stderr
-    data = json.loads(summ.read_text())
-    assert set(data) >= {"scenario", "config", "seed", "duration_s", "metrics"}
-    assert data["scenario"] == name and data["duration_s"] == duration
-    assert (tmp_path / f"{name}.npz").exists() and (tmp_path / f"{name}.mat").exists()
-    return data["metrics"]
 
 
 def test_pressure_step_fig_2_17(tmp_path: Path) -> None:
@@ -101,19 +128,6 @@ def test_random_square_fig_2_11_and_2_12(tmp_path: Path) -> None:
     assert m["fraction_inside_loop"] >= 0.8          # section 2.3.3: most points inside
 
 
-#: Fig. 2.16: open loop at 0.45 bar, position variance 14e3 nm^2 over 100 s.
-THESIS_VAR_100S_NM2 = 14e3
-CP_SHORT_S = 5.0
-
-
-def _ou_window_variance_factor(t_s: float, tau_s: float) -> float:
-    """E[sample variance over a window t_s] / stationary variance, for an Ornstein-Uhlenbeck
-    process with correlation time tau_s (autocorrelation e^(-|t|/tau)):
-    1 - (2 tau / T) (1 - (tau / T)(1 - e^(-T / tau)))."""
-    r = t_s / tau_s
-    return 1.0 - 2.0 / r * (1.0 - (1.0 - math.exp(-r)) / r)
-
-
 def test_constant_pressure_and_characteristic_curve_cli_short(tmp_path: Path,
                                                               bench: BenchConfig) -> None:
     m = _cli(tmp_path, "constant-pressure", CP_SHORT_S)
@@ -134,11 +148,13 @@ def test_constant_pressure_and_characteristic_curve_cli_short(tmp_path: Path,
     assert m["liftoff_pressure_bar"] == pytest.approx(0.375, abs=0.002)
 
 
-def test_scenarios_are_listed_one_line_each() -> None:
-    proc = subprocess.run([sys.executable, "-m", "lau_platform.cli", "scenarios"],
-                          capture_output=True, text=True, timeout=60, cwd=ROOT,
-                          env={"PYTHONPATH": str(ROOT)})
-    names = [ln.split()[0] for ln in proc.stdout.strip().splitlines()]
-    for n in ("characteristic-curve", "constant-pressure", "pressure-step", "current-step",
-              "random-square", "input-history"):
-        assert n in names
+def test_constant_pressure_variance_is_calibrated_to_fig_2_16(bench: BenchConfig) -> None:
+    """Open loop at 0.45 bar for 100 s: position variance about 14e3 nm^2 (Fig. 2.16)."""
+    cfg = _quasi(bench)
+    res = constant_pressure(RunContext(cfg, "test", 11, 100.0))
+    var = res.metrics["position_variance_nm2"]
+    assert 9e3 < var < 21e3
+    assert 1.8 < res.metrics["mean_position_mm"] < 2.6
+    quiet = replace_path(cfg, "pressure_disturbance.enabled", False)
+    res0 = constant_pressure(RunContext(quiet, "test", 11, 20.0))
+    assert res0.metrics["position_variance_nm2"] < 1.0   # only the interferometer noise left

@@ -12,9 +12,17 @@ from sim.magnetic import MAX_PAIRS, MagneticCurves, PreisachMagnet, build_curves
 
 # Thesis polynomials (2.5), (2.6), (2.15), typed in from the thesis (x in mm).
 UP = [-0.0002, 0.0061, -0.0715, 0.3441, -0.6299, 1.6490, -1.5349]
+
+
 DOWN = [-0.0001, 0.0045, -0.0510, 0.2130, -0.1912, 0.9059, -1.7757]
+
+
 KM = [-0.0002, 0.0052, -0.0617, 0.3445, -0.9160, 1.1171, 2.7123]
+
+
 W_N = 1.3174 * 9.81
+
+
 A_M2 = 3.1466e-4
 
 
@@ -260,3 +268,8 @@ def test_anchors_inside_band_or_crossing_branches_are_config_errors(
     with pytest.raises(ConfigError, match="outside the polynomial band") as info:
         build_curves(dataclasses.replace(mc, kmotor_anchor_x_mm=xs, kmotor_anchor_n_a=fs))
     assert info.value.key == "magnetic.kmotor_anchor_x_mm"
+
+
+def test_configs_are_hashable_for_the_curve_cache(bench: BenchConfig) -> None:
+    m = dataclasses.replace(bench.magnetic)
+    assert hash(m) == hash(bench.magnetic)

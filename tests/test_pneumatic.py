@@ -1,4 +1,6 @@
-"""Exact ZOH of the actuators against the thesis: (3.52)/(3.53) and (4.23) from (2.16), (2.19)."""
+"""Exact ZOH of the pressure controller (sim.pneumatic) against the thesis: (3.52)/(3.53) and
+(4.23) from (2.16).
+"""
 
 from __future__ import annotations
 
@@ -9,14 +11,19 @@ import pytest
 
 from lau_platform.params import BenchConfig
 from lau_platform.signals import ActuatorCommand
-from sim.current import current_zoh
 from sim.plant import LauPlant
 from sim.pneumatic import pneumatic_zoh
 
 # Thesis values (section 3.4.4 and eq. (4.23)), printed to 5 digits.
 A_TILDE = [[0.99996, 9.9418e-5], [-0.89490, 0.98836]]
+
+
 B_TILDE = [4.4832e-5, 0.89490]
+
+
 G_NUM = [4.4832e-5, 4.4658e-5]          # (4.23): (4.4832e-5 z + 4.4658e-5) / ...
+
+
 G_DEN = [1.0, -1.9883, 0.9884]          # ... (z^2 - 1.9883 z + 0.9884)
 
 
@@ -53,15 +60,6 @@ def test_stage_matrices_compose_to_the_full_step(bench: BenchConfig) -> None:
         step = k / a0 * (1 - math.exp(sig * tau) * (math.cos(om * tau)
                                                      - sig / om * math.sin(om * tau)))
         assert gam == pytest.approx(step, rel=1e-9, abs=1e-15)
-
-
-def test_current_zoh_is_exact_first_order(bench: BenchConfig) -> None:
-    c = current_zoh(bench.current, bench.simulation.ts_s, 2)
-    a, b = 26465.29, 24159.045  # (2.19)
-    ts = bench.simulation.ts_s
-    assert c.phi == pytest.approx(math.exp(-a * ts), rel=1e-12)
-    assert c.gamma == pytest.approx(b / a * (1 - math.exp(-a * ts)), rel=1e-12)
-    assert c.stage[1][0] == pytest.approx(math.exp(-a * ts / 4), rel=1e-12)
 
 
 def test_plant_pressure_is_the_sampled_step_response_of_2_16(bench: BenchConfig) -> None:
