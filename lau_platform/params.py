@@ -3,22 +3,27 @@
 Each dataclass is one TOML table of ``config/thesis_bench.toml``; :mod:`lau_platform.config`
 validates a file against these declarations. Units are SI unless the key says otherwise
 (``_mm``, ``_bar``, ``_ma``, ``_nm``), following the thesis where it works in those units.
-Table and equation numbers refer to the thesis (see ``../shared/PARAMETERS.md``).
+Table and equation numbers refer to the thesis (its parameter digest, ``PARAMETERS.md``, is
+kept beside the repository, not in it).
 """
 
 from __future__ import annotations
 
 import itertools
 import re
-from dataclasses import dataclass, field
+from dataclasses import field
 
-from lau_platform.config import choice, quantity
+from lau_platform.config import choice, config_dataclass, quantity
 from lau_platform.errors import ConfigError
 
+#: Pa per bar.
 BAR_TO_PA = 1.0e5
 
+#: Operating point of the thesis's nanometre experiments, Sec. 5.2 and Fig. 5.6-5.8 (mm).
+NM_OPERATING_POINT_MM = 2.555
 
-@dataclass(frozen=True)
+
+@config_dataclass
 class MetaConfig:
     """Identity of a run: platform name (Zenoh key prefix) and the master random seed."""
 
@@ -27,7 +32,7 @@ class MetaConfig:
     description: str
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class SimulationConfig:
     """Fixed-step simulation settings."""
 
@@ -41,7 +46,7 @@ class SimulationConfig:
     )
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PlantConfig:
     """Rigid mover of one LAU, Table 2.1 and eq. (2.28)."""
 
@@ -57,7 +62,7 @@ class PlantConfig:
         return self.mass_kg * self.g_m_s2
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PneumaticConfig:
     """Pressure controller + air line, G_pneumatic(s) = k / (s^2 + a1 s + a0), eq. (2.16)."""
 
@@ -67,7 +72,7 @@ class PneumaticConfig:
     supply_bar: float = quantity("bar", 0.0, 10.0, "supply pressure (pressure never exceeds it)")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class CurrentConfig:
     """Current controller G_current(s) = b / (s + a), eq. (2.19)."""
 
@@ -80,7 +85,7 @@ class CurrentConfig:
         return self.gain_b_1_s / self.pole_a_1_s
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class DacChannel:
     """One 16-bit D/A channel: quantisation and clipping of a setpoint."""
 
@@ -106,7 +111,7 @@ class DacChannel:
             )
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class DacConfig:
     """The two setpoint DACs of the dSPACE DS1104 (section 2.1)."""
 
@@ -114,7 +119,7 @@ class DacConfig:
     current_a: DacChannel
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class InterferometerConfig:
     """SIOS SP-2000 laser interferometer (sections 2.1-2.2)."""
 
@@ -127,14 +132,14 @@ class InterferometerConfig:
     )
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class EncoderConfig:
     """Numerik Jena LIK4 linear encoder (section 2.1)."""
 
     resolution_um: float = quantity("um", 1e-3, 1000.0, "count size: 1")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PressureDisturbanceConfig:
     """Coloured output pressure disturbance d_p of eq. (2.18)."""
 
@@ -148,7 +153,7 @@ class PressureDisturbanceConfig:
     )
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class MagneticConfig:
     """Hysteretic magnetic force of the plant (sections 2.3.2-2.3.3) and the motor factor.
 
@@ -221,7 +226,7 @@ def check_travel_ends(mag: MagneticConfig, contact: ContactConfig, prefix: str,
                               source)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class ContactConfig:
     """End stops: the base O-ring at 0 mm and the test-frame limiter cushion at 10.5 mm."""
 
@@ -233,7 +238,7 @@ class ContactConfig:
     limiter_damping_n_s_m: float = quantity("N*s/m", 0.0, 1e6, "cushion damping")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class BenchConfig:
     """Complete configuration of one LAU on the thesis test bench."""
 
@@ -256,12 +261,12 @@ class BenchConfig:
 
 
 # --------------------------------------------------------------------------------------------
-# Control stack of Fig. 4.1 (issue 3). Two tunings live side by side: ``thesis`` (the published
+# Control stack of Fig. 4.1. Two tunings live side by side: ``thesis`` (the published
 # design parameters, chapters 3-5) and ``improved`` (ours). Gains and filters are *derived* from
 # these design parameters at start-up (lau_platform.lqr, .pi_lead, ...), never pasted.
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class ProfileConfig:
     """Setpoint profile (4.1)-(4.4): speed saturation, then a first-order low-pass."""
 
@@ -270,7 +275,7 @@ class ProfileConfig:
     omega_c_rad_s: float = quantity("rad/s", 1.0, 3000.0, "filter cut-off w_c; pole e^(-w_c Ts)")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class EkfConfig:
     """EKF disturbance observer (4.19)-(4.35), states [x nm, v nm/s, F_d N, dF_d/dt N/s]."""
 
@@ -281,7 +286,7 @@ class EkfConfig:
     r_nm2: float = quantity("nm^2", 0.0, 1e9, "measurement variance R (4.35): 1e-3", lo_open=True)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class LqrConfig:
     """LQR with integrator (4.69)-(4.75) on the nm-scaled model; weights of (4.71)-(4.72)."""
 
@@ -292,7 +297,7 @@ class LqrConfig:
     r: float = quantity("s^4/m^2", 1e-6, 1e30, "R on v (4.72): 1e15", lo_open=True)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PiLeadConfig:
     """PI with lead compensation (4.78)-(4.87); K_p = w_s^2, K_i = (C/m) K_p (4.81)-(4.82)."""
 
@@ -303,7 +308,7 @@ class PiLeadConfig:
     lead_ratio_a: float = quantity("", 1.0, 1000.0, "lead ratio a > 1 (4.87): 12", lo_open=True)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class AllocationConfig:
     """Dynamic control allocation, chapter 3: frequency split and KF compensation."""
 
@@ -320,7 +325,7 @@ class AllocationConfig:
         "(lau_platform/frequency_split.py); 0 = the thesis split (3.37)-(3.38)", default=0.0)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class OutputConfig:
     """What the agent does between its commands and the DACs (improvements, docs/validation.md).
 
@@ -337,7 +342,7 @@ class OutputConfig:
     reference_feedforward: bool
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class TuningConfig:
     """One complete set of design parameters of the control stack of Fig. 4.1."""
 
@@ -350,7 +355,7 @@ class TuningConfig:
     output: OutputConfig
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class ControlConfig:
     """The control stack: shared limits plus the two tunings."""
 
@@ -385,12 +390,12 @@ def check_endpoint(endpoint: str) -> str:
     m = _ENDPOINT_RE.match(endpoint)
     if not m:
         return ("an endpoint like 'tcp/127.0.0.1:7447' or 'unixsock-stream/<absolute path>'")
-    if m.group("port") is not None and not 0 <= int(m.group("port")) <= 65535:
+    if m.group("port") is not None and not 0 <= int(m.group("port")) <= 65535:  # TCP/UDP
         return "a port in [0, 65535]"
     return ""
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class ZenohConfig:
     """Zenoh session and distributed-runtime settings (docs/protocol.md).
 

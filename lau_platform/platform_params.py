@@ -1,4 +1,4 @@
-"""Parameters of the LAU platform (issue 5): rigid z / tip / tilt stage on N LAUs.
+"""Parameters of the LAU platform: rigid z / tip / tilt stage on N LAUs.
 
 ``PlatformConfig`` is the schema of ``config/npps100_6d.toml`` (three units at 120 deg) and
 ``config/npps100_4unit.toml``; :func:`lau_platform.system.load_config` picks it for a TOML
@@ -16,7 +16,7 @@ the same schema (errors name ``units.overrides.<table>.<key>``). ``meta``, ``sim
 ``zenoh`` are the platform's own. :meth:`PlatformConfig.unit_bench_config` returns one unit as
 a :class:`~lau_platform.params.BenchConfig`.
 
-The real NPS6D100 geometry and masses are not published (PARAMETERS.md); the chosen values
+The real NPS6D100 geometry and masses are not published in the thesis; the chosen values
 and why are in docs/platform.md.
 """
 
@@ -25,13 +25,13 @@ from __future__ import annotations
 import dataclasses
 import typing
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from lau_platform.config import build, choice, quantity, read_toml
+from lau_platform.config import build, choice, config_dataclass, quantity, read_toml
 from lau_platform.errors import ConfigError
 from lau_platform.params import (
     BenchConfig,
@@ -58,6 +58,13 @@ from lau_platform.rng import child_rng
 #: one the allocation accepts.
 RANK_TOL = 1e-9
 
+#: Vertical degrees of freedom of the rigid body, pose [z, rx, ry] and wrench [Fz, Mx, My]
+#: (thesis 3.9): also the least number of units and of interferometer beams that fix them.
+N_DOF = 3
+
+#: Spread draws are clipped at this many standard deviations (no implausible outlier unit).
+SPREAD_CLIP_SIGMA = 3.0
+
 
 def on_one_line(x_m: tuple[float, ...], y_m: tuple[float, ...]) -> bool:
     """Whether the points ``(x_i, y_i)`` lie on one line: B = [1; y; -x] has rank < 3.
@@ -66,10 +73,10 @@ def on_one_line(x_m: tuple[float, ...], y_m: tuple[float, ...]) -> bool:
     """
     b = np.vstack([np.ones(len(x_m)), np.asarray(y_m, dtype=float), -np.asarray(x_m, dtype=float)])
     s = np.linalg.svd(b, compute_uv=False)
-    return len(s) < 3 or bool(s[2] <= RANK_TOL * max(1.0, float(s[0])))
+    return len(s) < N_DOF or bool(s[N_DOF - 1] <= RANK_TOL * max(1.0, float(s[0])))
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PlatformBodyConfig:
     """The rigid platform plate (without payload and unit movers), about its own centroid."""
 
@@ -83,7 +90,7 @@ class PlatformBodyConfig:
     tilt_limit_urad: float = quantity("urad", 1.0, 1e5, "largest tip/tilt setpoint accepted")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PayloadConfig:
     """Payload on the platform: a rigid body at an offset from the reference point."""
 
@@ -94,7 +101,7 @@ class PayloadConfig:
     iyy_kg_m2: float = quantity("kg*m^2", 0.0, 100.0, "payload inertia about its centroid, y")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class UnitSpreadConfig:
     """Seeded unit-to-unit spread of the simulated units (relative standard deviations)."""
 
@@ -105,7 +112,7 @@ class UnitSpreadConfig:
     f_mag_offset_n: float = quantity("N", 0.0, 1.0, "std of a constant offset of F_magnetic")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class UnitsConfig:
     """The N LAUs: attachment points (platform frame, z up), service flags, and the bench
     file that describes one unit (module doc; ``[units.overrides]`` is consumed by
@@ -126,9 +133,9 @@ class UnitsConfig:
 
     def validate(self, prefix: str, source: str | None) -> None:
         n = len(self.x_m)
-        if n < 3:
-            raise ConfigError(f"{prefix}.x_m", "at least 3 attachment points", list(self.x_m),
-                              source)
+        if n < N_DOF:
+            raise ConfigError(f"{prefix}.x_m", f"at least {N_DOF} attachment points",
+                              list(self.x_m), source)
         for key in ("y_m", "in_service"):
             if len(getattr(self, key)) != n:
                 raise ConfigError(f"{prefix}.{key}", f"a list of {n} values (as x_m)",
@@ -138,7 +145,7 @@ class UnitsConfig:
                               list(zip(self.x_m, self.y_m, strict=True)), source)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PlatformInterferometerConfig:
     """Triple-beam interferometer under the platform (z, rx, ry from three heights)."""
 
@@ -148,15 +155,15 @@ class PlatformInterferometerConfig:
     noise_std_nm: float = quantity("nm", 0.0, 100.0, "white read noise per beam")
 
     def validate(self, prefix: str, source: str | None) -> None:
-        if len(self.beam_x_m) != 3 or len(self.beam_y_m) != 3:
-            raise ConfigError(f"{prefix}.beam_x_m", "3 beam positions in x and in y",
+        if len(self.beam_x_m) != N_DOF or len(self.beam_y_m) != N_DOF:
+            raise ConfigError(f"{prefix}.beam_x_m", f"{N_DOF} beam positions in x and in y",
                               [list(self.beam_x_m), list(self.beam_y_m)], source)
         if on_one_line(self.beam_x_m, self.beam_y_m):
             raise ConfigError(f"{prefix}.beam_x_m", "beams not on one line",
                               list(zip(self.beam_x_m, self.beam_y_m, strict=True)), source)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class DofLqrConfig:
     """LQR-with-integrator weights of one DoF (4.69-4.75): states scaled to nm or nrad."""
 
@@ -167,7 +174,7 @@ class DofLqrConfig:
                         lo_open=True)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class AllocationConfig:
     """Allocation method and weights (see lau_platform.allocation)."""
 
@@ -184,7 +191,7 @@ class AllocationConfig:
     coil_share: float = quantity("", 0.0, 1.0, "fraction of the coil range the limits count")
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class CoordinatorConfig:
     """Platform coordinator: rate, setpoint profile, LQR per DoF, anti-windup, allocation."""
 
@@ -213,7 +220,7 @@ class CoordinatorConfig:
                               total, source)
 
 
-@dataclass(frozen=True)
+@config_dataclass
 class PlatformConfig:
     """Complete configuration of the LAU platform (module doc)."""
 
@@ -263,15 +270,20 @@ class PlatformConfig:
         return BenchConfig(**kw)
 
 
+#: Standard normal draws per unit: mass, area, damping, motor factor, F_mag offset (in order).
+_SPREAD_DRAWS = 5
+
+
 def unit_spread(cfg: PlatformConfig, i: int) -> dict[str, float]:
     """Seeded multiplicative factors (and the F_mag offset, N) of unit ``i``'s parameters.
 
-    Drawn from ``child_rng(seed, "unit<i>", "spread")`` (normal, clipped at 3 sigma) so each
-    unit's spread is fixed by the master seed and independent of the other units.
+    Drawn from ``child_rng(seed, "unit<i>", "spread")`` (normal, clipped at
+    :data:`SPREAD_CLIP_SIGMA`) so each unit's spread is fixed by the master seed and independent
+    of the other units.
     """
     sp = cfg.units.spread
     rng = child_rng(cfg.meta.seed, f"unit{i}", "spread")
-    z = np.clip(rng.standard_normal(5), -3.0, 3.0)
+    z = np.clip(rng.standard_normal(_SPREAD_DRAWS), -SPREAD_CLIP_SIGMA, SPREAD_CLIP_SIGMA)
     return {
         "mass": 1.0 + sp.mass_rel * float(z[0]),
         "area": 1.0 + sp.area_rel * float(z[1]),

@@ -112,7 +112,7 @@ class Schema:
         get = operator.attrgetter(*attrs)
         if len(attrs) == 1:
             return lambda obj: (get(obj),)
-        return get  # type: ignore[return-value]
+        return get
 
 
 def _agent(name: str, unit: str, doc: str, platform: bool = False) -> Signal:

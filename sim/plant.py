@@ -9,7 +9,7 @@ Signal chain per sample Ts (everything held constant over the sample by the DACs
 
 Integration: the linear actuators are discretised exactly (ZOH) and evaluated at the RK4 stage
 times; the mechanics use ``substeps`` RK4 steps per sample; the Preisach memory is committed
-after every sub-step. The plant applies a command in the sample it is given (the runner, not
+after every sub-step. The plant applies a command in the sample it is given (the runtime, not
 the plant, implements ``simulation.actuation_delay_ticks``). It imports nothing from
 ``agents/``: inputs are setpoints, outputs are sensor readings, the truth is for analysis only.
 """
@@ -37,6 +37,11 @@ from sim.lau_dynamics import MechParams, rk4_substep
 from sim.magnetic import PreisachMagnet, build_curves
 from sim.pneumatic import pneumatic_zoh
 from sim.sensors import Interferometer, encoder_read_um
+
+#: Fixed-point iteration of the rest position on the O-ring: at most this many steps, done
+#: once a step moves less than _REST_TOL_M (the O-ring is stiff: a few steps suffice).
+_REST_ITERATIONS = 50
+_REST_TOL_M = 1e-15
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,11 +166,11 @@ class LauPlant:
         mp = self._mp
         c = mp.contact
         x = 0.0
-        for _ in range(50):
+        for _ in range(_REST_ITERATIONS):
             mag = PreisachMagnet(self._curves, self.cfg.magnetic, x * 1e3)
             f_mag, _ = mag.force(x * 1e3)
             x_new = c.oring_free_m - (mp.weight_n + f_mag) / c.oring_k
-            if abs(x_new - x) < 1e-15:
+            if abs(x_new - x) < _REST_TOL_M:
                 break
             x = x_new
         if x >= c.oring_free_m:

@@ -32,7 +32,7 @@ ROOT = "lau"
 #: Process id of the (one) coordinator of a platform.
 COORDINATOR_ID = "coord"
 #: Roles of processes; part of the telemetry/liveliness keys.
-ROLES = ("sim", "agent", "coordinator", "client", "runner", "launcher")
+ROLES = ("sim", "agent", "coordinator")
 _CHUNK_RE = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")
 
 
@@ -126,13 +126,10 @@ class Keys:
         """Liveliness selector of every process of the platform."""
         return f"{self.prefix}/proc/**/alive"
 
-    @property
-    def all_estimates(self) -> str:
-        return f"{self.prefix}/unit/*/estimate"
-
     def parse_alive(self, key: str) -> tuple[str, str] | None:
         """``(role, id)`` of a liveliness key of this platform, or None if it is not one."""
         parts = key.split("/")
+        # lau/<platform>/proc/<role>/<id>/alive
         if (len(parts) == 6 and parts[0] == ROOT and parts[1] == self.platform
                 and parts[2] == "proc" and parts[5] == "alive"):
             return parts[3], parts[4]

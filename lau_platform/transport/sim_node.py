@@ -9,7 +9,6 @@ for another unit, or carry another tick are rejected and counted: they never rea
 
 from __future__ import annotations
 
-import contextlib
 import queue
 import threading
 import time
@@ -22,7 +21,16 @@ from lau_platform.errors import FrameError, TransportError, UsageError
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import Node, direct_callback, log
+from lau_platform.transport.node import (
+    MATCH_POLL_S,
+    Node,
+    direct_callback,
+    log,
+    matched,
+    undeclare_all,
+    worth_logging,
+)
+from lau_platform.transport.requests import refusal
 from lau_platform.transport.session import congestion_of, priority_of
 
 
@@ -56,7 +64,6 @@ class SimNode(Node):
         self._cmd_next: dict[str, ActuatorCommand] = {}
         self._waiting_tick = -1
         self.deadline_misses_by_unit = {u: 0 for u in self.units}
-        self.wait_s_total = 0.0
         self.realtime = False
         self.overruns = 0
         self._setpoint_queriers = {
@@ -107,17 +114,15 @@ class SimNode(Node):
         missing = self.wait_peers(peers, timeout_s, stop)
         with self._match:
             while True:
-                # matching_status is a MatchingStatus object (always truthy): test .matching
                 unmatched = [u for u, p in self._pubs.items()
-                             if not p.matching_status.matching
-                             or not self._setpoint_queriers[u].matching_status.matching]
-                if self.coordinated and not (self._pose_pub.matching_status.matching
-                                          and self._move_querier.matching_status.matching):
+                             if not matched(p) or not matched(self._setpoint_queriers[u])]
+                if self.coordinated and not (matched(self._pose_pub)
+                                             and matched(self._move_querier)):
                     unmatched.append("coordinator")
                 left = deadline - time.monotonic()
                 if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
                     break
-                self._match.wait(min(left, 0.05))
+                self._match.wait(min(left, MATCH_POLL_S))
         if missing or unmatched:
             raise TransportError(
                 f"simulator: expected agents for units {list(self.units)} within "
@@ -185,7 +190,6 @@ class SimNode(Node):
             self._cmd_next = {}
             self._waiting_tick = k
         missing = self._wait(k, self._cmd_at, end)
-        self.wait_s_total += time.perf_counter() - t0
         out: dict[str, ActuatorCommand] = {}
         for u in self.units:
             cmd = self._cmd_at.pop(u, None)
@@ -194,7 +198,7 @@ class SimNode(Node):
                 self.deadline_misses_by_unit[u] += 1
                 last = self.last_cmd[u]
                 cmd = last if last is not None else hold[u]
-                if self.counters.deadline_misses <= 10 or self.counters.deadline_misses % 1000 == 0:
+                if worth_logging(self.counters.deadline_misses):
                     log.warning("sim: tick %d: no actuator frame from %s (%s); applying the last "
                                 "command (deadline miss #%d)", k, u,
                                 "agent alive" if self.peer_alive("agent", u) else "agent lost",
@@ -230,7 +234,7 @@ class SimNode(Node):
             out = np.full((n_rows, width), np.nan)
             covered = np.zeros(n_rows, dtype=bool)
             for data in replies:
-                first, rows = codec.decode_log(data, ident, 8 * width)
+                first, rows = codec.decode_log(data, ident, codec.VALUE_BYTES * width)
                 arr = np.frombuffer(rows, dtype="<f8").reshape(-1, width)
                 lo, hi = max(first, 0), min(first + len(arr), n_rows)
                 if hi > lo:
@@ -245,11 +249,8 @@ class SimNode(Node):
             return None
 
     def close(self) -> None:
-        extra = [e for e in (self._pose_pub, self._move_querier) if e is not None]
-        for ent in (*self._matching, *self._subs, *self._pubs.values(),
-                    *self._setpoint_queriers.values(), *extra):
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((*self._matching, *self._subs, *self._pubs.values(),
+                       *self._setpoint_queriers.values(), self._pose_pub, self._move_querier))
         super().close()
 
 
@@ -265,8 +266,7 @@ def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[st
                              consolidation=zenoh.ConsolidationMode.NONE):
         answered = True
         if reply.ok is None:
-            raise UsageError(f"unit {unit}: signal-log request refused: "
-                             + reply.err.payload.to_bytes().decode(errors="replace"))
+            raise UsageError(f"unit {unit}: signal-log request refused: {refusal(reply)}")
         if reply.ok.encoding != codec.ENCODING_JSON:
             out.append(reply.ok.payload.to_bytes())
     if not answered:
