@@ -52,3 +52,23 @@ class TransportError(LauError):
 
 class RecordError(LauError):
     """A record file could not be written or read."""
+
+
+class MoveRefused(UsageError):
+    """The running system refused a move (travel, tilt limit, unit heights): nothing moved."""
+
+
+class NotConnected(TransportError):
+    """The running system could not be reached, or none of its processes answers any more."""
+
+
+class StageTimeout(LauError, TimeoutError):
+    """A wait on the running system ran out (on target, a fresh measurement, a sample)."""
+
+
+class StageFault(LauError):
+    """The running system reports a fault; ``reasons`` names each one (one line each)."""
+
+    def __init__(self, message: str, reasons: tuple[str, ...] = ()) -> None:
+        self.reasons = reasons
+        super().__init__(message + (": " + "; ".join(reasons) if reasons else ""))

@@ -113,6 +113,7 @@ class CoordinatorNode(Node):
             "units": list(self.units), "coordinator_every_ticks": self.ratio,
             "coordinator_ticks": self.host.ticks, "last_coordinator_tick": self.last_coord_tick,
             "moves": {"accepted": self.moves_accepted, "refused": self.moves_refused},
+            "target": self.coord.target.tolist(),   # [z m, rx rad, ry rad] the profiles run to
             "qp_solve_us": {"p50": float(np.percentile(qp, 50)) if qp.size else None,
                             "p99": float(np.percentile(qp, 99)) if qp.size else None},
             "tick_us": {"p50": float(np.percentile(tk, 50)) if tk.size else None,
