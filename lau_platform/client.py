@@ -383,6 +383,7 @@ class Stage:
                    if system.coordinated else (on_target.window_m,) * system.n)
         self._feed = _Feed(system, _Tracker(on_target, windows, system.ts_s))
         self._alive = _Alive(self.keys)
+        self._move_lock = threading.Lock()
         cb = zenoh.handlers.Callback
         self._subs: list[Any] = [session.liveliness().declare_subscriber(
             self.keys.all_alive, cb(self._alive.on_token), history=True)]
@@ -426,16 +427,23 @@ class Stage:
                 f"units={self.system.unit_ids})")
 
     # --- motion -------------------------------------------------------------------------------
-    def move(self, **targets: float) -> tuple[float, ...]:
+    def move(self, *, timeout: float | None = None, **targets: float) -> tuple[float, ...]:
         """Move the given axes (SI units; e.g. ``z=2.5e-3, rx=20e-6``, or ``unit0=2.5e-3`` on
         a bench); the others keep their target. Returns the whole target in :attr:`axes`
-        order once the system acknowledged it (it acts from its next tick). Raises
-        MoveRefused with the system's reason; nothing moves then."""
+        order once the system acknowledged it (it acts from its next tick), within
+        ``timeout`` s. Raises MoveRefused with the system's reason; nothing moves then."""
         values = self._checked_targets(targets)
+        t = self.timeout if timeout is None else timeout
+        # One move at a time: each reply carries the whole target, and the tracker must end
+        # with the last one (devices of several axes may move from several threads).
+        with self._move_lock:
+            return self._move(values, t)
+
+    def _move(self, values: dict[str, float], timeout_s: float) -> tuple[float, ...]:
         tracker = self._feed.tracker
         if self.system.coordinated:
-            reply = self._request(send_move, {f"{a}_{'m' if a == 'z' else 'rad'}": v
-                                              for a, v in values.items()})
+            reply = self._request(send_move, timeout_s, {f"{a}_{'m' if a == 'z' else 'rad'}": v
+                                                         for a, v in values.items()})
             # the axes given exactly as given; the others as the reply has them (mm, urad)
             target: tuple[float, ...] = tuple(
                 values.get(a, float(reply[key]) * scale)
@@ -446,7 +454,7 @@ class Stage:
             new = dict(zip(self.axes, old, strict=True))
             from_tick = 0
             for unit, v in values.items():
-                reply = self._request(send_setpoint, unit, {"r_mm": v * 1e3})
+                reply = self._request(send_setpoint, timeout_s, unit, {"r_mm": v * 1e3})
                 new[unit] = float(reply["r_mm"]) * 1e-3
                 from_tick = max(from_tick, int(reply["from_tick"]))
             target = tuple(new[a] for a in self.axes)
@@ -454,11 +462,12 @@ class Stage:
             tracker.set_target(target, from_tick)
         return target
 
-    def stop(self) -> tuple[float, ...]:
+    def stop(self, timeout: float | None = None) -> tuple[float, ...]:
         """Hold where the stage is now: a move to the position measured at this call (the
         setpoint profile brings it back there from whatever speed it had). Returns that
         target."""
-        return self.move(**dict(zip(self.axes, self.position(), strict=True)))
+        here = self.position(timeout)
+        return self.move(timeout=timeout, **dict(zip(self.axes, here, strict=True)))
 
     def _checked_targets(self, targets: dict[str, float]) -> dict[str, float]:
         if not targets:
@@ -474,9 +483,9 @@ class Stage:
             out[axis] = float(v)
         return out
 
-    def _request(self, send: Any, *args: Any) -> dict[str, Any]:
+    def _request(self, send: Any, timeout_s: float, *args: Any) -> dict[str, Any]:
         try:
-            reply: dict[str, Any] = send(self._session, self.keys, *args, self.timeout)
+            reply: dict[str, Any] = send(self._session, self.keys, *args, timeout_s)
         except MoveRefused:
             raise
         except UsageError as exc:   # the receiver's refusal, with its reason
