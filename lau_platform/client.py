@@ -148,9 +148,8 @@ class _Tracker:
     """On-target bookkeeping over measured frames (:class:`OnTarget`)."""
 
     def __init__(self, rule: OnTarget, windows: tuple[float, ...], ts_s: float) -> None:
-        self.rule = rule
         self.windows = windows
-        self.ts_s = ts_s
+        self.dwell_ticks = round(rule.dwell_s / ts_s)   # the frames come on whole ticks
         self.target: tuple[float, ...] | None = None
         self.from_tick = 0
         self.since: int | None = None
@@ -172,8 +171,7 @@ class _Tracker:
 
     @property
     def on_target(self) -> bool:
-        return (self.since is not None
-                and (self.last - self.since) * self.ts_s >= self.rule.dwell_s - 1e-12)
+        return self.since is not None and self.last - self.since >= self.dwell_ticks
 
 
 class _Listener:
@@ -183,7 +181,19 @@ class _Listener:
         self.step = step
         self.next_tick = 0
         self.queue: queue.Queue[Sample] = queue.Queue(STREAM_BUFFER)
-        self.dropped = 0
+
+    def put(self, s: Sample) -> None:
+        """Buffer ``s`` if it is due; a full buffer loses its oldest sample."""
+        if s.tick < self.next_tick:
+            return
+        self.next_tick = s.tick + self.step
+        while True:
+            try:
+                self.queue.put_nowait(s)
+                return
+            except queue.Full:
+                with contextlib.suppress(queue.Empty):
+                    self.queue.get_nowait()
 
 
 class _Feed:
@@ -246,12 +256,7 @@ class _Feed:
             self._measured(tick, position)
         s = Sample(tick, tick * self.ts_s, tuple(position), units)
         for lis in self._listeners:
-            if tick >= lis.next_tick:
-                lis.next_tick = tick + lis.step
-                try:
-                    lis.queue.put_nowait(s)
-                except queue.Full:
-                    lis.dropped += 1
+            lis.put(s)
 
     # --- for the Stage ------------------------------------------------------------------------
     def listen(self, step: int) -> _Listener:
@@ -295,7 +300,6 @@ class _Alive:
         self.keys = keys
         self.cond = threading.Condition()
         self.alive: set[str] = set()
-        self.lost: set[str] = set()
 
     def on_token(self, sample: zenoh.Sample) -> None:
         parsed = self.keys.parse_alive(str(sample.key_expr))
@@ -305,10 +309,8 @@ class _Alive:
         with self.cond:
             if sample.kind == zenoh.SampleKind.PUT:
                 self.alive.add(name)
-                self.lost.discard(name)
             else:
                 self.alive.discard(name)
-                self.lost.add(name)
             self.cond.notify_all()
 
     def missing(self, names: Sequence[str]) -> list[str]:

@@ -90,6 +90,13 @@ def test_connect_to_nothing_fails_within_its_timeout(tmp_path: Path) -> None:
         connect(PLATFORM_TOML, endpoint="udp/x")
 
 
+def test_on_target_rule_refuses_what_it_cannot_use() -> None:
+    with pytest.raises(UsageError, match=r"OnTarget\.window_m: expected a finite number >= 0"):
+        OnTarget(window_m=-1e-9)
+    with pytest.raises(UsageError, match=r"OnTarget\.dwell_s"):
+        OnTarget(dwell_s=math.inf)
+
+
 def test_platform_axes_limits_and_state(platform: Stage) -> None:
     assert platform.axes == ("z", "rx", "ry")
     limiter_m = _toml(BENCH_TOML)["contact"]["limiter_mm"] * 1e-3
