@@ -70,11 +70,9 @@ def platform() -> Iterator[Stage]:
 
 
 @pytest.fixture(scope="module")
-def bench_stage() -> Iterator[Stage]:
-    with launched(BENCH_TOML) as (ep, _proc), \
-            connect(BENCH_TOML, endpoint=ep, timeout=STARTUP_S,
-                    on_target=BENCH_ON_TARGET) as stage:
-        yield stage
+def bench_system() -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
+    with launched(BENCH_TOML) as launch:
+        yield launch
 
 
 def _toml(path: Path) -> dict:
@@ -185,8 +183,13 @@ def test_stop_holds_where_the_stage_is(platform: Stage) -> None:
     assert abs(platform.position()[0] - held[0]) <= DEFAULT.window_m
 
 
-def test_bench_moves_per_unit(bench_stage: Stage) -> None:
-    st = bench_stage
+def test_bench_moves_per_unit(bench_system: tuple[str, subprocess.Popen[bytes]]) -> None:
+    with connect(BENCH_TOML, endpoint=bench_system[0], timeout=STARTUP_S,
+                 on_target=BENCH_ON_TARGET) as st:
+        _bench_moves(st)
+
+
+def _bench_moves(st: Stage) -> None:
     assert st.axes == ("unit0",)
     state = st.state()
     assert state.state in ("running", "degraded")
@@ -208,14 +211,17 @@ def test_bench_moves_per_unit(bench_stage: Stage) -> None:
     assert agent["agent"]["setpoint_mm"] == pytest.approx(0.3)
 
 
-def test_endpoint_only_connect_and_a_stopped_agent_is_a_fault() -> None:
+def test_a_stopped_agent_is_a_fault_and_a_stopped_system_not_connected(
+        bench_system: tuple[str, subprocess.Popen[bytes]]) -> None:
     """Connect by endpoint alone (the platform found from the simulator's telemetry); an
     agent frozen by SIGSTOP loses its liveliness token within its lease: wait_on_target
-    raises StageFault naming it; once the whole system is stopped, NotConnected."""
-    with launched(BENCH_TOML) as (ep, proc), connect(ep, timeout=STARTUP_S) as st:
+    raises StageFault naming it; once the whole system is stopped, NotConnected. It stops the
+    module's bench, so it is the module's last test."""
+    ep, proc = bench_system
+    with connect(ep, timeout=STARTUP_S, on_target=BENCH_ON_TARGET) as st:
         assert st.system.platform == _toml(BENCH_TOML)["meta"]["platform"]
         pid = {t["role"]: t for t in st.telemetry()}["agent"]["pid"]
-        st.move(unit0=0.3e-3)
+        st.move(unit0=0.35e-3)
         os.kill(pid, signal.SIGSTOP)
         try:
             t0 = time.monotonic()
