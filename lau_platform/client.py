@@ -578,22 +578,26 @@ class Stage:
             raise NotConnected(f"telemetry query failed: {exc}") from exc
 
     def _adopt_target(self, rows: Sequence[dict[str, Any]]) -> None:
+        """Take the target the system reports if it differs from the tracked one, but only
+        from a reply at or after the tick the tracked target acts from: an older (or cached)
+        reply does not know the last move yet."""
         by_name = {f"{r.get('role')}/{r.get('id')}": r for r in rows}
         if self.system.coordinated:
-            got = by_name.get(f"coordinator/{COORDINATOR_ID}", {}).get("target")
+            rows_used = [by_name.get(f"coordinator/{COORDINATOR_ID}", {})]
+            got = rows_used[0].get("target")
             reported = tuple(float(v) for v in got) if isinstance(got, list) else None
         else:
-            mm = [by_name.get(f"agent/{u}", {}).get("agent", {}).get("setpoint_mm")
-                  for u in self.axes]
+            rows_used = [by_name.get(f"agent/{u}", {}) for u in self.axes]
+            mm = [r.get("agent", {}).get("setpoint_mm") for r in rows_used]
             reported = None if None in mm else tuple(float(v) * 1e-3 for v in mm)
+        tick = min(int(r.get("tick", -1)) for r in rows_used)
         tracker = self._feed.tracker
         with self._feed.cond:
-            if reported is None or len(reported) != len(self.axes) or (
-                    tracker.target is not None and all(
-                        abs(a - b) <= SAME_TARGET
-                        for a, b in zip(reported, tracker.target, strict=True))):
+            if reported is None or len(reported) != len(self.axes) or tick < tracker.from_tick:
                 return
-            tracker.set_target(reported, 0)
+            if tracker.target is None or any(abs(a - b) > SAME_TARGET for a, b in
+                                             zip(reported, tracker.target, strict=True)):
+                tracker.set_target(reported, tick)
 
     def stream(self, rate_hz: float = 100.0, *, timeout: float | None = None
                ) -> Iterator[Sample]:
