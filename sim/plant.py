@@ -16,7 +16,7 @@ the plant, implements ``simulation.actuation_delay_ticks``). It imports nothing 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from lau_platform.errors import ModelError, UsageError
@@ -100,30 +100,13 @@ class LauPlant:
         self._u_p = 0.0
         self._u_i = 0.0
         self._dp = 0.0
-        if x0_mm is None:
-            x0 = self._rest_position_m()
-        else:
-            if not (x0_mm == x0_mm) or x0_mm < -1.0 or x0_mm > cfg.contact.limiter_mm + 1.0:
-                raise UsageError(f"x0_mm: expected a position in [-1, "
-                                 f"{cfg.contact.limiter_mm + 1.0:g}] mm, got {x0_mm!r}")
-            x0 = x0_mm * 1e-3
+        x0 = self._initial_position_m(x0_mm)
         self._x = x0
         self._v = 0.0
         self._mag = PreisachMagnet(self._curves, cfg.magnetic, x0 * 1e3)
-        # Magnetic force + motor factor as the mechanics see them; a unit of the platform may
-        # carry a seeded spread (K_motor factor, constant F_mag offset), the bench does not.
         self._k_scale = float(k_motor_scale)
         self._f_off = float(f_mag_offset_n)
-        if self._k_scale == 1.0 and self._f_off == 0.0:
-            self.mag_force = self._mag.force
-        else:
-            raw, ks, fo = self._mag.force, self._k_scale, self._f_off
-
-            def _spread_force(x_mm: float) -> tuple[float, float]:
-                fm, k = raw(x_mm)
-                return fm + fo, k * ks
-
-            self.mag_force = _spread_force
+        self.mag_force = self._spread_force()
         self.mech = self._mp
         #: the raw (spread-free) magnet for hot loops that apply the spread themselves
         self.mag_raw = self._mag.force
@@ -139,6 +122,28 @@ class LauPlant:
             mp = self._mp
             f_mag, _ = self.mag_force(x0 * 1e3)
             self.prefill(mp.weight_n + f_mag - contact_force_n(x0, 0.0, mp.contact))
+
+    def _initial_position_m(self, x0_mm: float | None) -> float:
+        """The start position: at rest on the O-ring (None) or ``x0_mm`` (checked)."""
+        if x0_mm is None:
+            return self._rest_position_m()
+        lim = self.cfg.contact.limiter_mm + 1.0
+        if not (x0_mm == x0_mm) or x0_mm < -1.0 or x0_mm > lim:
+            raise UsageError(f"x0_mm: expected a position in [-1, {lim:g}] mm, got {x0_mm!r}")
+        return x0_mm * 1e-3
+
+    def _spread_force(self) -> Callable[[float], tuple[float, float]]:
+        """Magnetic force and motor factor as the mechanics see them: a unit of the platform
+        may carry a seeded spread (K_motor factor, constant F_mag offset), the bench does not."""
+        raw, ks, fo = self._mag.force, self._k_scale, self._f_off
+        if ks == 1.0 and fo == 0.0:
+            return raw
+
+        def spread(x_mm: float) -> tuple[float, float]:
+            fm, k = raw(x_mm)
+            return fm + fo, k * ks
+
+        return spread
 
     def prefill(self, f_pneumatic_n: float) -> None:
         """Pre-fill the chamber (and the pressure controller's setpoint, rounded to a DAC code)
