@@ -24,6 +24,8 @@ from lau_platform import __version__
 from lau_platform.errors import ConfigError, LauError, RecordError, UsageError
 
 PROG = "lau-platform"
+#: Exit status after Ctrl-C: 128 + SIGINT, as a shell reports it.
+EXIT_INTERRUPTED = 130
 
 #: Modules that contribute further sub-commands (``add_parser(subparsers)``); each must be
 #: cheap to import (heavy imports inside the command functions).
@@ -238,7 +240,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

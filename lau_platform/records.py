@@ -94,7 +94,8 @@ class Record:
         meta_json = json.dumps(self.metadata(), default=_json_default)
         npz = io.BytesIO()
         arrays: dict[str, Any] = {"__meta__": np.array(meta_json), **self.signals}
-        np.savez_compressed(npz, **arrays)
+        # allow_pickle (the default) named, so that no signal name can be read as it
+        np.savez_compressed(npz, allow_pickle=True, **arrays)
         files = {stem.with_suffix(".npz"): npz.getvalue()}
         if mat:
             files[stem.with_suffix(".mat")] = _mat_bytes(

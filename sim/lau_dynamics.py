@@ -85,7 +85,7 @@ def rk4_substep(x_m: float, v_m_s: float, h_s: float,
     start, middle and end of the step (exact actuator outputs at the stage times). The four
     stage accelerations are :func:`accel` written out in line (this is the plant's hot loop):
     each ``fc`` block is an inlined copy of :func:`sim.contact.contact_force_n`, the single
-    definition of the contact force. ``tests/test_plant_integration.py``
+    definition of the contact force. ``tests/test_lau_dynamics.py``
     (``test_inlined_rk4_equals_the_reference_built_from_accel``) checks the step bit for bit
     against :func:`rk4_substep_reference`, built from :func:`accel` and ``contact_force_n``, in
     free flight and in every contact branch.
@@ -143,7 +143,7 @@ def rk4_substep(x_m: float, v_m_s: float, h_s: float,
         fc = fc if fc < 0.0 else 0.0
     a4 = (p * fa + k * i - w - fm - cd * v + fc) * inv_m
 
-    h6 = h_s / 6.0
+    h6 = h_s / 6.0  # RK4 weights h/6 (1, 2, 2, 1)
     return (x_m + h6 * (v_m_s + 2.0 * (v2 + v3) + v4),
             v_m_s + h6 * (a1 + 2.0 * (a2 + a3) + a4))
 
@@ -160,13 +160,7 @@ def rk4_substep_reference(x_m: float, v_m_s: float, h_s: float,
     a3 = accel(x3, v3, pm, im, mag, mp)
     x4, v4 = x_m + h_s * v3, v_m_s + h_s * a3
     a4 = accel(x4, v4, p1, i1, mag, mp)
-    h6 = h_s / 6.0
+    h6 = h_s / 6.0  # RK4 weights h/6 (1, 2, 2, 1)
     return (x_m + h6 * (v_m_s + 2.0 * (v2 + v3) + v4),
             v_m_s + h6 * (a1 + 2.0 * (a2 + a3) + a4))
 
-
-def static_force_balance_n(x_m: float, p_bar: float, i_a: float, f_mag_n: float,
-                           k_motor_n_a: float, mp: MechParams) -> float:
-    """Net upward force at rest (v = 0) in N; zero at an equilibrium, eq. (2.1)."""
-    return (p_bar * BAR_TO_PA * mp.area_m2 + k_motor_n_a * i_a - mp.weight_n - f_mag_n
-            + contact_force_n(x_m, 0.0, mp.contact))

@@ -1,4 +1,4 @@
-"""Closed-loop targets of issue 3 on short runs against sim.plant.LauPlant."""
+"""Closed-loop targets on short runs against sim.plant.LauPlant."""
 
 from __future__ import annotations
 
@@ -6,8 +6,6 @@ import pytest
 
 from lau_platform.scenarios import RunContext
 from lau_platform.scenarios import closed_loop as cl
-
-pytest.importorskip("sim.plant")
 
 
 def _run(fn, bench, tuning: str, dur: float):

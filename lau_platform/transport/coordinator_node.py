@@ -22,7 +22,6 @@ force command), and a lost unit is visible in telemetry.
 
 from __future__ import annotations
 
-import contextlib
 import queue
 import threading
 import time
@@ -38,7 +37,14 @@ from lau_platform.errors import FrameError, LauError, UsageError
 from lau_platform.runtime.hosts import CoordinatorHost, Report
 from lau_platform.transport import codec
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import Node, direct_callback, log
+from lau_platform.transport.node import (
+    POLL_S,
+    Node,
+    direct_callback,
+    log,
+    undeclare_all,
+    worth_logging,
+)
 from lau_platform.transport.requests import parse_move_request
 from lau_platform.transport.session import congestion_of, priority_of
 
@@ -113,6 +119,7 @@ class CoordinatorNode(Node):
             "units": list(self.units), "coordinator_every_ticks": self.ratio,
             "coordinator_ticks": self.host.ticks, "last_coordinator_tick": self.last_coord_tick,
             "moves": {"accepted": self.moves_accepted, "refused": self.moves_refused},
+            "target": self.coord.target.tolist(),   # [z m, rx rad, ry rad] the profiles run to
             "qp_solve_us": {"p50": float(np.percentile(qp, 50)) if qp.size else None,
                             "p99": float(np.percentile(qp, 99)) if qp.size else None},
             "tick_us": {"p50": float(np.percentile(tk, 50)) if tk.size else None,
@@ -123,7 +130,7 @@ class CoordinatorNode(Node):
             # wrench, allocation, residual (unallocated), saturation, in service, held DoFs
             out["coordinator"] = c
             if "unallocated" in c:
-                out["residual_norm"] = float(np.linalg.norm(c["unallocated"]))  # type: ignore[arg-type]
+                out["residual_norm"] = float(np.linalg.norm(c["unallocated"]))
         except LauError as exc:
             out["coordinator"] = {"error": str(exc)}
         return out
@@ -201,7 +208,7 @@ class CoordinatorNode(Node):
             if rep is None:   # nothing ever heard: the unit sits where it started
                 rep = Report(k, UnitReport(0.0, 0.0, 0.0, False))
             self.counters.deadline_misses += 1
-            if self.counters.deadline_misses <= 10:
+            if worth_logging(self.counters.deadline_misses):
                 log.warning("coordinator: tick %d: no report from %s (%s); using the last",
                             k, unit, "late" if late else "timeout")
         self._last_report[unit] = rep
@@ -299,7 +306,7 @@ class CoordinatorNode(Node):
         while not stop.is_set():
             try:
                 kind, unit, item = self._inbox.get(
-                    timeout=min(0.1, self.timeout_s) if self._poses else 0.1)
+                    timeout=min(POLL_S, self.timeout_s) if self._poses else POLL_S)
             except queue.Empty:
                 self.check_deadline()
                 self._answer_fetch()
@@ -318,7 +325,5 @@ class CoordinatorNode(Node):
                 self._answer_fetch()
 
     def close(self) -> None:
-        for ent in (*self._subs, *self._force_pubs.values(), self._move_q, self._log_q):
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((*self._subs, *self._force_pubs.values(), self._move_q, self._log_q))
         super().close()
