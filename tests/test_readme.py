@@ -13,8 +13,9 @@ for a user). Every line must exit 0. What the test substitutes, and nothing else
   because the README's default, tcp/127.0.0.1:7447, is shared by every run on this machine.
 
 Long-running lines (``launch``, ``sim`` without ``--scenario``, ``agent``, ``coordinator``)
-start in the background; once every process of their system answers ``telemetry``, the
-block's other lines run against them, then each is stopped with SIGTERM and must exit 0.
+start in the background; once every process of their system reports ``running`` in
+``telemetry``, the block's other lines run against them, then each is stopped with SIGTERM and
+must exit 0.
 
 The ``text`` block is a transcript: its ``$`` line runs with ``bad.toml`` the bench config with
 ``plant.mass_kg = -1.0`` (the value its error line names) and must print exactly the error
@@ -122,10 +123,11 @@ def _wait_until_up(expected: set[tuple[str, str]], endpoint: str, cwd: Path,
         assert all(p.poll() is None for p in procs), "a long-running process ended early"
         proc = _cli(["telemetry", "--json", "--timeout", "1", "--zenoh-connect", endpoint], cwd)
         if proc.returncode == 0:
-            seen = {(t["role"], t["id"]) for t in json.loads(proc.stdout)}
+            seen = {(t["role"], t["id"]) for t in json.loads(proc.stdout)
+                    if t.get("state") == "running"}
             if expected <= seen:
                 return
-    pytest.fail(f"processes up after {START_TIMEOUT_S:g} s: {sorted(seen)}, expected "
+    pytest.fail(f"processes running after {START_TIMEOUT_S:g} s: {sorted(seen)}, expected "
                 f"{sorted(expected)}")
 
 
