@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from lau_platform import lau_model
 from lau_platform.design import derive_design
 from lau_platform.disturbance_observer import PneumaticModel
 from lau_platform.errors import UsageError
@@ -22,7 +23,16 @@ from lau_platform.frequency_split import FrequencySplit
 from lau_platform.kf_compensation import KfCompensation
 from lau_platform.lau_model import guarded_k_motor
 from lau_platform.params import BAR_TO_PA, BenchConfig
-from lau_platform.plotting import figure
+from lau_platform.plotting import (
+    figure,
+    grid,
+    legend,
+    liftoff_time,
+    mark_events,
+    moving_average,
+    on_orings,
+    shade_spans,
+)
 from lau_platform.records import Record
 from lau_platform.rng import child_rng
 from lau_platform.runtime import Controls
@@ -284,96 +294,147 @@ def run_hold(ctx: RunContext) -> ScenarioResult:
 
 
 # ---------------------------------------------------------------------------------- plots
+#: Moving-average windows (s): Fig. 5.6 as the thesis processes it, the hold figure's trend.
+NM_AVERAGE_S = 0.05
+HOLD_TREND_S = 0.5
+#: Half width of Fig. 5.6's zoom on the last step (s).
+NM_ZOOM_HALF_S = 1.5
+#: Length of the hold figure's zoom on raw samples (s).
+HOLD_ZOOM_S = 0.02
+#: Fig. 5.1's lower panel zooms on the arrival: the profile is "arrived" within this of r (nm).
+ARRIVED_NM = 1000.0
+
+
 def _t(rec: Record) -> np.ndarray:
     return rec["t_s"]
+
+
+def _mark_start(rec: Record, axes: list[Any]) -> None:
+    """Shade the rest on the O-ring, mark lift-off and the setpoint steps of the notes."""
+    t = _t(rec)
+    resting = on_orings(rec, ["x_hat_nm"])
+    shade_spans(axes, t, resting, "resting on the O-ring (lift-off force ramp)")
+    events = []
+    t_lift = liftoff_time(t, resting)
+    if t_lift is not None:
+        events.append((t_lift, f"lift-off at {t_lift:.3g} s"))
+    steps = rec.meta.get("notes", {}).get("steps_at_s", [])
+    events += [(float(ts), f"setpoint step at {float(ts):.3g} s") for ts in steps]
+    mark_events(axes, events)
 
 
 @figure("dca-open-loop", "fig3_5_dca_step_response.png")
 def fig3_5(rec: Record, fig: Any) -> None:
     ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
     t = _t(rec)
-    ax1.plot(t, rec["tau_c_n"], lw=0.5, label="tau_c")
-    ax1.plot(t, rec["f_low_n"], label="f_c,l (pneumatic)")
+    ax1.plot(t, rec["tau_c_n"], "0.6", lw=0.5, label=r"$\tau_c$ (square + noise)")
+    ax1.plot(t, rec["f_low_n"], "C0", lw=1.5, label="$f_{c,l}$: pneumatic share (3.37)")
     ax1.set_ylabel("force [N]")
-    ax1.legend(fontsize=7)
-    ax2.plot(t, rec["u_pressure_bar"], lw=0.6, label="u_pressure (KF)")
-    ax2.plot(t, rec["u_c_pressure_bar"], label="u_c,pressure")
+    ax2.plot(t, rec["u_pressure_bar"], "C1", lw=0.6, label="$u_{pressure}$ (KF, 3.58)")
+    ax2.plot(t, rec["u_c_pressure_bar"], "C0", lw=1.2, label="$u_{c,pressure}$ (3.40)")
     ax2.set_ylabel("pressure [bar]")
-    ax2.legend(fontsize=7)
-    ax3.plot(t, rec["u_current_ma"], lw=0.5)
+    ax3.plot(t, rec["u_current_ma"], "C3", lw=0.5, label="$u_{current}$: coil share (3.59)")
     ax3.set_ylabel("current [mA]")
     ax3.set_xlabel("t [s]")
-    fig.suptitle("Fig. 3.5: dynamic control allocation, step response")
+    for ax in (ax1, ax2, ax3):
+        legend(ax)
+    grid(ax1, ax2, ax3)
+    fig.suptitle("Fig. 3.5: dynamic control allocation alone, step response")
 
 
 @figure("dca-open-loop", "fig3_6_kf_compensation.png")
 def fig3_6(rec: Record, fig: Any) -> None:
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     t = _t(rec)
-    ax1.plot(t, rec["u_c_pressure_bar"], label="u_c")
-    ax1.plot(t, rec["p_actual_kf_bar"], label="actual, KF stage")
-    ax1.plot(t, rec["p_actual_direct_bar"], label="actual, direct")
+    ax1.plot(t, rec["u_c_pressure_bar"], "k", lw=1.5, label="$u_c$ (3.40)")
+    ax1.plot(t, rec["p_actual_kf_bar"], "C0", lw=1.0, label="actual, KF stage (3.58)")
+    ax1.plot(t, rec["p_actual_direct_bar"], "C1--", lw=1.0, label="actual, $u_c$ sent directly")
     ax1.set_ylabel("pressure [bar]")
-    ax1.legend(fontsize=7)
-    ax2.plot(t, 1e3 * (rec["u_c_pressure_bar"] - rec["p_actual_kf_bar"]), label="KF")
-    ax2.plot(t, 1e3 * (rec["u_c_pressure_bar"] - rec["p_actual_direct_bar"]), label="direct")
-    ax2.set_ylabel("u_c - u_actual [mbar]")
+    ax2.plot(t, 1e3 * (rec["u_c_pressure_bar"] - rec["p_actual_kf_bar"]), "C0", label="KF")
+    ax2.plot(t, 1e3 * (rec["u_c_pressure_bar"] - rec["p_actual_direct_bar"]), "C1",
+             label="direct")
+    ax2.set_ylabel("$u_c - u_{actual}$ [mbar]")
     ax2.set_xlabel("t [s]")
-    ax2.legend(fontsize=7)
+    legend(ax1)
+    legend(ax2)
+    grid(ax1, ax2)
     fig.suptitle("Fig. 3.6: Kalman-filter compensation, pneumatic actuation")
-
-
-def _position_fig(rec: Record, fig: Any, title: str, scale: float, unit: str) -> None:
-    ax = fig.subplots(1, 1)
-    t = _t(rec)
-    ax.plot(t, rec["x_ifm_nm"] * scale, lw=0.4, label="interferometer")
-    ax.plot(t, rec["x_true_nm"] * scale, lw=0.6, label="true")
-    ax.plot(t, rec["r0_nm"] * scale, "--", lw=0.8, label="r0 (profile)")
-    ax.plot(t, rec["r_nm"] * scale, ":", lw=0.8, label="r")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel(f"position [{unit}]")
-    ax.legend(fontsize=7)
-    fig.suptitle(title)
 
 
 @figure("mm-step", "fig5_1_mm_step_response.png")
 def fig5_1(rec: Record, fig: Any) -> None:
-    _position_fig(rec, fig, "Fig. 5.1: step response in the millimetre range", 1e-6, "mm")
+    """Position against r0 and r in mm; below, the arrival at r in µm."""
+    ax1, ax2 = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
+    t = _t(rec)
+    r = rec["r_nm"]
+    ax1.plot(t, rec["x_true_nm"] * 1e-6, "C0", lw=1.5, label="true position")
+    ax1.plot(t, rec["r0_nm"] * 1e-6, "C1--", lw=1.0, label="$r_0$: setpoint profile (4.4)")
+    ax1.plot(t, r * 1e-6, "k:", lw=1.0, label="r: setpoint")
+    ax1.set_ylabel("position [mm]")
+    ax2.plot(t, (rec["x_true_nm"] - r) * 1e-3, "C0", lw=2.0, alpha=0.6, label="true - r")
+    ax2.plot(t, (rec["x_ifm_nm"] - r) * 1e-3, "C1", lw=0.6, label="interferometer - r")
+    arrived = np.nonzero(np.abs(rec["r0_nm"] - r) < ARRIVED_NM)[0]
+    if arrived.size:
+        dev = np.abs(rec["x_true_nm"][arrived[0]:] - r[arrived[0]:]) * 1e-3
+        lim = max(1.3 * float(np.max(dev)), 0.01)
+        ax2.set_ylim(-lim, lim)
+    ax2.set_ylabel("x - r [µm]")
+    ax2.set_title("zoom on the arrival at r (the ramp is off scale)", fontsize=8, loc="left")
+    ax2.set_xlabel("t [s]")
+    _mark_start(rec, [ax1, ax2])
+    legend(ax1)
+    legend(ax2)
+    grid(ax1, ax2)
+    fig.suptitle("Fig. 5.1: step response in the millimetre range")
 
 
 @figure("mm-step", "fig5_2_speed_and_error.png")
 def fig5_2(rec: Record, fig: Any) -> None:
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     t = _t(rec)
-    ax1.plot(t, rec["v_hat_nm_s"] * 1e-6, lw=0.5, label="estimated")
-    ax1.plot(t, rec["v_true_mm_s"], lw=0.5, label="true")
-    ax1.axhline(1.0, color="k", ls=":", lw=0.8)
+    rate = rec.config["control"][rec.meta["tuning"]]["profile"]["rate_max_mm_s"]
+    ax1.plot(t, rec["v_true_mm_s"], "C0", lw=1.0, label="true")
+    ax1.plot(t, rec["v_hat_nm_s"] * 1e-6, "C1--", lw=0.8, label="EKF estimate")
+    ax1.axhline(rate, color="k", ls=":", lw=1.0, label=f"profile rate limit {rate:g} mm/s")
     ax1.set_ylabel("speed [mm/s]")
-    ax1.legend(fontsize=7)
-    ax2.plot(t, (rec["r0_nm"] - rec["x_true_nm"]) * 1e-3, lw=0.5)
-    ax2.set_ylabel("r0 - x [um]")
+    ax2.plot(t, (rec["r0_nm"] - rec["x_true_nm"]) * 1e-3, "C0", lw=0.8, label="$r_0$ - x (true)")
+    ax2.set_ylabel("$r_0$ - x [µm]")
     ax2.set_xlabel("t [s]")
+    _mark_start(rec, [ax1, ax2])
+    legend(ax1)
+    legend(ax2)
+    grid(ax1, ax2)
     fig.suptitle("Fig. 5.2: speed and position error, millimetre range")
 
 
 @figure("mm-step", "fig5_3_pressure_step.png")
 def fig5_3(rec: Record, fig: Any) -> None:
-    ax = fig.subplots(1, 1)
+    ax1, ax2 = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     t = _t(rec)
-    ax.plot(t, rec["applied_pressure_bar"], lw=0.5, label="u_pressure (setpoint)")
-    ax.plot(t, rec["p_sensor_bar"], lw=0.5, label="sensor")
-    ax.plot(t, rec["p_true_bar"], lw=0.5, label="true chamber")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("pressure [bar]")
-    ax.legend(fontsize=7)
+    u = rec["applied_pressure_bar"]
+    ax1.plot(t, u, "k", lw=1.0, label="$u_{pressure}$: setpoint applied")
+    ax1.plot(t, rec["p_true_bar"], "C0", lw=2.0, alpha=0.6, label="true chamber")
+    ax1.plot(t, rec["p_sensor_bar"], "C1--", lw=0.8, label="sensor (ideal in the simulator)")
+    ax1.set_ylabel("pressure [bar]")
+    ax2.plot(t, (rec["p_true_bar"] - u) * 1e3, "C0", lw=2.0, alpha=0.6, label="true - setpoint")
+    ax2.plot(t, (rec["p_sensor_bar"] - u) * 1e3, "C1--", lw=0.6, label="sensor - setpoint")
+    ax2.set_ylabel("difference [mbar]")
+    ax2.set_xlabel("t [s]")
+    _mark_start(rec, [ax1, ax2])
+    legend(ax1)
+    legend(ax2)
+    grid(ax1, ax2)
     fig.suptitle("Fig. 5.3: pressure step response")
 
 
 def _fd_fig(rec: Record, fig: Any, title: str) -> None:
     ax = fig.subplots(1, 1)
-    ax.plot(_t(rec), rec["f_d_hat_n"] * 1e3, lw=0.5)
+    ax.plot(_t(rec), rec["f_d_hat_n"] * 1e3, "C0", lw=0.6, label=r"$\hat{F}_d$ (EKF, 4.19)")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("F_d estimate [mN]")
+    ax.set_ylabel(r"$\hat{F}_d$ [mN]")
+    _mark_start(rec, [ax])
+    legend(ax)
+    grid(ax)
     fig.suptitle(title)
 
 
@@ -382,19 +443,60 @@ def fig5_4(rec: Record, fig: Any) -> None:
     _fd_fig(rec, fig, "Fig. 5.4: estimated disturbance force, millimetre range")
 
 
+def _windows(rec: Record) -> list[tuple[float, float]]:
+    """The steady-state window(s) of the notes: one [t0, t1] or a list of them."""
+    w = rec.meta.get("notes", {}).get("steady_state_window_s")
+    if not w:
+        return []
+    return [tuple(x) for x in w] if isinstance(w[0], list) else [(w[0], w[1])]
+
+
 def _force_fig(rec: Record, fig: Any, title: str) -> None:
-    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    """tau_c and its pneumatic share in N (with the bookkeeping of (4.68)), the coil share in
+    mN and the coil current in mA, each on its own axes."""
+    ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True, height_ratios=(3, 2, 2))
     t = _t(rec)
-    ax1.plot(t, rec["tau_c_n"], lw=0.5, label="tau_c")
-    ax1.plot(t, rec["f_low_n"], lw=0.8, label="pneumatic share")
+    plant = rec.config["plant"]
+    ax1.plot(t, rec["tau_c_n"], "0.7", lw=0.5, label=r"$\tau_c$: total command (4.68)")
+    ax1.plot(t, rec["p_true_bar"] * plant["area_m2"] * BAR_TO_PA, "C0", lw=2.0, alpha=0.6,
+             label="pneumatic force $pA$ (true)")
+    ax1.plot(t, rec["f_low_n"], "C1", lw=0.8, label="$f_{c,l}$: pneumatic share (3.37)")
     ax1.set_ylabel("force [N]")
-    ax1.legend(fontsize=7)
-    ax2.plot(t, rec["f_high_n"] * 1e3, lw=0.5, label="coil share f_c,h [mN]")
-    ax2.plot(t, rec["applied_current_ma"], lw=0.5, label="coil current command [mA]")
-    ax2.set_ylabel("coil [mN] / [mA]")
-    ax2.set_xlabel("t [s]")
-    ax2.legend(fontsize=7)
+    ax1.set_title(_bookkeeping(rec), fontsize=8, loc="left")
+    ax2.plot(t, rec["f_high_n"] * 1e3, "C3", lw=0.8, label="$f_{c,h}$: coil share (3.38)")
+    ax2.plot(t, rec["f_coil_n"] * 1e3, "0.2", lw=0.3, label="coil force $K_{motor} i$ (true)")
+    ax2.set_ylabel("coil force [mN]")
+    i_ma = rec["i_true_ma"]
+    ax3.plot(t, i_ma, "C4", lw=0.8, label="coil current (true)")
+    ax3.set_ylabel("coil current [mA]")
+    ax3.set_xlabel("t [s]")
+    sel = np.zeros(t.shape, dtype=bool)
+    for a, b in _windows(rec):
+        sel |= (t >= a) & (t < b)
+    note = f"peak |i| {np.max(np.abs(i_ma)):.3g} mA"
+    if sel.any():
+        note += f"; mean {np.mean(i_ma[sel]) * 1e3:.3g} µA over the steady-state window"
+    ax3.set_title(note, fontsize=8, loc="left")
+    for ax in (ax2, ax3):
+        ax.axhline(0.0, color="0.4", lw=0.6)
+    _mark_start(rec, [ax1, ax2, ax3])
+    for ax in (ax1, ax2, ax3):
+        legend(ax)
+    grid(ax1, ax2, ax3)
     fig.suptitle(title)
+
+
+def _bookkeeping(rec: Record) -> str:
+    """(4.68) at the last sample: tau_c = m g + F_mag,avg(x_hat) - F_d_hat + m v."""
+    plant = rec.config["plant"]
+    m = float(plant["mass_kg"])
+    weight = m * float(plant["g_m_s2"])
+    f_mag = lau_model.guarded_f_mag_avg(float(rec["x_hat_nm"][-1]) * 1e-6)
+    f_d = float(rec["f_d_hat_n"][-1])
+    mv = m * float(rec["v_m_s2"][-1])
+    return (rf"at the end: $\tau_c$ = $mg$ {weight:.2f} + $F_{{mag,avg}}(\hat{{x}})$ "
+            rf"{f_mag:.2f} - $\hat{{F}}_d$ ({f_d:.3f}) + $mv$ {mv:.3f} = "
+            f"{weight + f_mag - f_d + mv:.2f} N (recorded {float(rec['tau_c_n'][-1]):.2f} N)")
 
 
 @figure("mm-step", "fig5_5_force_distribution.png")
@@ -404,21 +506,33 @@ def fig5_5(rec: Record, fig: Any) -> None:
 
 @figure("nm-steps", "fig5_6_nm_steps.png")
 def fig5_6(rec: Record, fig: Any) -> None:
-    ax = fig.subplots(1, 1)
+    """Both steps (top) and a zoom on the last one (bottom), where the 10 nm step shows in
+    the moving average of the interferometer reading."""
+    ax1, ax2 = fig.subplots(2, 1, height_ratios=(3, 2))
     t = _t(rec)
     base = rec["r_nm"][0]
-    ax.plot(t, rec["x_ifm_nm"] - base, lw=0.3, label="interferometer")
-    ax.plot(t, rec["x_true_nm"] - base, lw=0.5, label="true")
-    w = 500
-    if t.size > w:
-        # Centred 50 ms average over full windows only (no zero-padded edges).
-        ma = np.convolve(rec["x_ifm_nm"] - base, np.ones(w) / w, mode="valid")
-        ax.plot(t[w // 2: w // 2 + ma.size], ma, lw=1.0, label="moving average (50 ms)")
-    ax.plot(t, rec["r_nm"] - base, "k:", lw=0.8, label="r")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("position - 2.555 mm [nm]")
-    ax.legend(fontsize=7)
-    fig.suptitle("Fig. 5.6: step response in the nanometre range at 2.555 mm")
+    steps = rec.meta.get("notes", {}).get("steps_at_s", [])
+    t_last = float(steps[-1]) if steps else float(t[t.size // 2])
+    half = min(NM_ZOOM_HALF_S, float(t[-1]) - t_last, t_last)
+    zoom = (t >= t_last - half) & (t <= t_last + half)
+    for ax, sel in ((ax1, slice(None)), (ax2, zoom)):
+        ts = t[sel]
+        ax.plot(ts, rec["x_ifm_nm"][sel] - base, "0.7", lw=0.3, label="interferometer, raw")
+        ax.plot(ts, rec["x_true_nm"][sel] - base, "C0", lw=0.5, label="true position")
+        ax.plot(*moving_average(ts, rec["x_ifm_nm"][sel] - base, NM_AVERAGE_S), "C1", lw=1.5,
+                label=f"interferometer, {NM_AVERAGE_S * 1e3:g} ms moving average")
+        ax.plot(ts, rec["r_nm"][sel] - base, "k--", lw=0.8, label="r: setpoint")
+        ax.set_ylabel(f"position - {base * 1e-6:g} mm [nm]")
+        ax.set_xlabel("t [s]")
+    ax2.set_title(f"zoom on the last step ({t_last:.3g} s)", fontsize=8, loc="left")
+    m = rec.meta.get("metrics", {})
+    if "step100_measured_nm" in m:
+        ax1.set_title(f"measured steps (means of the true position): "
+                      f"{m['step100_measured_nm']:.2f} nm and {m['step10_measured_nm']:.2f} nm",
+                      fontsize=8, loc="left")
+    legend(ax1)
+    grid(ax1, ax2)
+    fig.suptitle(f"Fig. 5.6: step response in the nanometre range at {base * 1e-6:g} mm")
 
 
 @figure("nm-steps", "fig5_7_disturbance_estimate_nm.png")
@@ -433,11 +547,37 @@ def fig5_8(rec: Record, fig: Any) -> None:
 
 @figure("hold", "hold_position.png")
 def fig_hold(rec: Record, fig: Any) -> None:
-    ax = fig.subplots(1, 1)
+    """The whole hold, raw samples: the interferometer (wider band: noise and counts) behind
+    the true position, and the true position's slow trend; below, a zoom on raw samples."""
+    ax1, ax2 = fig.subplots(2, 1, height_ratios=(3, 2))
+    t = _t(rec)
     base = rec["r_nm"][0]
-    ax.plot(_t(rec), rec["x_true_nm"] - base, lw=0.4, label="true")
-    ax.plot(_t(rec), rec["x_ifm_nm"] - base, lw=0.2, alpha=0.6, label="interferometer")
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("position - 2.555 mm [nm]")
-    ax.legend(fontsize=7)
-    fig.suptitle("hold at 2.555 mm, all disturbances on")
+    x, xi = rec["x_true_nm"] - base, rec["x_ifm_nm"] - base
+    ax1.plot(t, xi, "C1", lw=0.3, label="interferometer reading")
+    ax1.plot(t, x, "C0", lw=0.3, label="true position")
+    ax1.plot(*moving_average(t, x, HOLD_TREND_S), "k", lw=1.5,
+             label=f"true position, {HOLD_TREND_S:g} s moving average")
+    ax1.set_xlabel("t [s]")
+    ax1.set_ylabel(f"position - {base * 1e-6:g} mm [nm]")
+    for a, b in _windows(rec):
+        ax1.axvspan(a, b, color="C2", alpha=0.08, lw=0, label="steady-state window")
+    m = rec.meta.get("metrics", {})
+    if "ss_error_p2p_nm" in m:
+        ax1.set_title(f"steady state: true p2p {m['ss_error_p2p_nm']:.2f} nm, std "
+                      f"{m['ss_error_std_nm']:.2f} nm; interferometer p2p "
+                      f"{m['ss_error_p2p_nm_ifm']:.2f} nm, std {m['ss_error_std_nm_ifm']:.2f} nm",
+                      fontsize=8, loc="left")
+    k0 = t.size // 2
+    zoom = slice(k0, min(t.size, k0 + max(2, round(HOLD_ZOOM_S / (t[1] - t[0])))))
+    tz = (t[zoom] - t[k0]) * 1e3
+    ax2.step(tz, xi[zoom], "C1", where="post", lw=0.8, marker=".", ms=3,
+             label=f"interferometer samples (counts of "
+                   f"{rec.config['interferometer']['resolution_nm']:g} nm)")
+    ax2.plot(tz, x[zoom], "C0", lw=1.5, label="true position")
+    ax2.set_xlabel(f"t - {t[k0]:.4g} s [ms]")
+    ax2.set_ylabel(f"position - {base * 1e-6:g} mm [nm]")
+    ax2.set_title(f"zoom: {HOLD_ZOOM_S * 1e3:g} ms of raw samples", fontsize=8, loc="left")
+    legend(ax1)
+    legend(ax2)
+    grid(ax1, ax2)
+    fig.suptitle(f"hold at {base * 1e-6:g} mm, all disturbances on")

@@ -13,7 +13,7 @@ import numpy as np
 
 from lau_platform.config import replace_path, to_dict
 from lau_platform.params import BAR_TO_PA, BenchConfig
-from lau_platform.plotting import figure
+from lau_platform.plotting import figure, legend
 from lau_platform.records import Record
 from lau_platform.scenarios import (
     RunContext,
@@ -243,7 +243,7 @@ def _fig_cc(rec: Record, fig: Any) -> None:
     ax.set_ylabel("position [mm]")
     ax.set_title("Characteristic curve, 0.001 bar staircase (cf. thesis Fig. 2.4)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8)
+    legend(ax)
 
 
 
@@ -314,13 +314,13 @@ def _fig_cp(rec: Record, fig: Any) -> None:
     x = rec["x_ifm_nm"]
     ax1 = fig.add_subplot(211)
     ax1.plot(t, x - x.mean(), lw=0.6)
-    ax1.set_ylabel("position - mean [nm]")
-    ax1.set_title(f"Constant pressure 0.45 bar (cf. thesis Fig. 2.16): "
-                  f"variance {np.var(x):.3g} nm^2")
+    ax1.set_ylabel("interferometer - mean [nm]")
+    ax1.set_title(f"Constant pressure 0.45 bar (cf. thesis Fig. 2.16): variance "
+                  f"{np.var(x):.0f} nm² (std {np.std(x):.0f} nm)")
     ax1.grid(True, alpha=0.3)
     ax2 = fig.add_subplot(212, sharex=ax1)
     ax2.plot(t, (rec["p_bar"] - rec["p_set_bar"]) * 1e3, lw=0.6)
-    ax2.set_ylabel("chamber - setpoint [mbar]")
+    ax2.set_ylabel("pressure sensor - setpoint [mbar]")
     ax2.set_xlabel("time [s]")
     ax2.grid(True, alpha=0.3)
 
@@ -471,7 +471,7 @@ def _fig_step(rec: Record, fig: Any) -> None:
     ax1.plot(t, rec[out_key] * scale, lw=0.8, label=out_label)
     ax1.set_ylabel(ylabel)
     ax1.set_title(title)
-    ax1.legend(fontsize=8)
+    legend(ax1)
     ax1.grid(True, alpha=0.3)
     ax2 = fig.add_subplot(212, sharex=ax1)
     ax2.plot(t, x - x[pre].mean(), lw=0.8)
@@ -549,7 +549,7 @@ def _fig_rs(rec: Record, fig: Any) -> None:
     ax2.plot(t_end, rec["stationary_x_mm"], "rx", label="stationary points")
     ax2.set_ylabel("position [mm]")
     ax2.set_xlabel("time [s]")
-    ax2.legend(fontsize=8)
+    legend(ax2)
     ax2.grid(True, alpha=0.3)
 
 
@@ -575,7 +575,7 @@ def _fig_rs2(rec: Record, fig: Any) -> None:
     ax.set_ylabel("magnetic force [N]")
     ax.set_title("Stationary points on the magnetic loop (cf. thesis Fig. 2.12)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    legend(ax)
 
 
 # ------------------------------------------------------------------------------------------
@@ -656,13 +656,13 @@ def input_history(ctx: RunContext) -> ScenarioResult:
 @figure("input-history", "fig2_8_input_history.png")
 def _fig_ih(rec: Record, fig: Any) -> None:
     ax1 = fig.add_subplot(211)
-    ax2 = fig.add_subplot(212)
+    ax2 = fig.add_subplot(212, sharex=ax1)
     for name, label in (("one_step", "one step"), ("staircase", "6-step staircase")):
         ax1.plot(rec[f"{name}_t_s"], rec[f"{name}_p_set_bar"], lw=0.8, label=label)
         ax2.plot(rec[f"{name}_t_s"], rec[f"{name}_x_mm"], lw=0.8, label=label)
     ax1.set_ylabel("pressure setpoint [bar]")
     ax1.set_title("Final position depends on the input history (cf. thesis Fig. 2.8)")
-    ax1.legend(fontsize=8)
+    legend(ax1)
     ax1.grid(True, alpha=0.3)
     ax2.set_ylabel("position [mm]")
     ax2.set_xlabel("time [s]")
@@ -689,4 +689,4 @@ def _fig_ih2(rec: Record, fig: Any) -> None:
     ax.set_ylabel("position [mm]")
     ax.set_title("Periodic stair input converges to a persistent loop (cf. thesis Fig. 2.9)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    legend(ax)

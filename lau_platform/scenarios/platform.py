@@ -11,13 +11,27 @@ signals (records stay deterministic).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from lau_platform import lau_model
 from lau_platform.errors import UsageError
 from lau_platform.platform_params import PlatformConfig
-from lau_platform.plotting import figure
+from lau_platform.plotting import (
+    block_max,
+    figure,
+    figure_legend,
+    grid,
+    legend,
+    liftoff_time,
+    mark_events,
+    on_orings,
+    readable_unit,
+    shade_spans,
+    si_text,
+)
 from lau_platform.records import Record
 from lau_platform.runtime import Controls, RunResult
 from lau_platform.scenarios import RunContext, ScenarioResult, run_system, scenario
@@ -222,65 +236,224 @@ def run_unit_out(ctx: RunContext) -> ScenarioResult:
 # ------------------------------------------------------------------------------- figures
 PLATFORM_SCENARIOS = ("platform-lift", "platform-tilt", "platform-hold",
                       "platform-offset-payload", "platform-unit-out")
+#: The pose DoFs as recorded: name, recorded unit, factor to SI, SI unit.
+POSE_DOFS = (("z", "nm", 1e-9, "m"), ("rx", "nrad", 1e-9, "rad"), ("ry", "nrad", 1e-9, "rad"))
+#: A DoF whose whole motion is below this fraction of its target is drawn as q - target.
+SMALL_MOTION_FRACTION = 1e-3
+#: Floor of the log-scale error axes (recorded unit): below the interferometer resolution.
+LOG_FLOOR = 1e-2
+#: The log-scale error axes draw the largest error of each block of this length (s).
+ENVELOPE_S = 0.01
+POSE_FIG_SIZE_IN = (11.0, 7.0)
 
 
 def _n_units(rec: Record) -> int:
     return sum(1 for k in rec.signals if k.startswith("u") and k.endswith("_x_true_nm"))
 
 
+def _record_notes(rec: Record) -> dict[str, Any]:
+    return dict(rec.meta.get("notes", {}))
+
+
+def pose_target(rec: Record, t: np.ndarray) -> dict[str, np.ndarray]:
+    """The scenario's pose target at times ``t`` (SI): z = Z_OP_M, level, plus the tilt steps
+    the record's notes give (``rx_step_s``, ``ry_step_s``: TILT_STEP_RAD from then on)."""
+    notes = _record_notes(rec)
+    out = {"z": np.full(t.shape, Z_OP_M), "rx": np.zeros(t.shape), "ry": np.zeros(t.shape)}
+    for dof in ("rx", "ry"):
+        t_step = notes.get(f"{dof}_step_s")
+        if t_step is not None:
+            out[dof] = np.where(t >= float(t_step) - 1e-12, TILT_STEP_RAD, 0.0)
+    return out
+
+
+def _resting(rec: Record) -> np.ndarray:
+    return on_orings(rec, [f"u{i}_x_hat_nm" for i in range(_n_units(rec))])
+
+
+def _events(rec: Record, t: np.ndarray, resting: np.ndarray) -> list[tuple[float, str]]:
+    """Lift-off, target steps and the coil fault, as (time, legend label)."""
+    events = []
+    t_lift = liftoff_time(t, resting)
+    if t_lift is not None:
+        events.append((t_lift, f"lift-off at {t_lift:.3g} s: every unit off its O-ring"))
+    notes = _record_notes(rec)
+    held = rec.meta.get("metrics", {}).get("held_dofs_after_fault")
+    after = "" if held is None else f"; then {', '.join(held) or 'no DoF'} held"
+    for key, what, tail in (("rx_step_s", "rx target step", ""),
+                            ("ry_step_s", "ry target step", ""),
+                            ("fault_s", f"coil of unit {notes.get('fault_unit', 0)} fails", after)):
+        if key in notes:
+            events.append((float(notes[key]), f"{what} at {float(notes[key]):.3g} s{tail}"))
+    return events
+
+
 def fig_pose(rec: Record, fig: Any) -> None:
-    ax1, ax_e, ax2, ax3 = fig.subplots(4, 1, sharex=True)
-    t = rec["t_s"]
-    ax1.plot(t, rec["z_true_nm"] * 1e-6, label="z (true)")
-    ax1.plot(rec["coord_t_s"], rec["coord_ref_z_nm"] * 1e-6, "--", lw=0.8, label="reference")
-    ax1.set_ylabel("z [mm]")
-    ax1.ticklabel_format(axis="y", useOffset=False)
-    ax1.legend(fontsize=7)
-    # At the nanometre scale only the error is readable (the reference is held between ticks).
-    ref_z = np.interp(t, rec["coord_t_s"], rec["coord_ref_z_nm"])
-    ax_e.plot(t, rec["z_true_nm"] - ref_z, lw=0.7)
-    ax_e.set_ylabel("z - ref [nm]")
-    for name, ax in (("rx", ax2), ("ry", ax3)):
-        ax.plot(t, rec[f"{name}_true_nrad"] * 1e-3, label=f"{name} (true)")
-        ax.plot(rec["coord_t_s"], rec[f"coord_ref_{name}_nrad"] * 1e-3, "--", lw=0.8,
-                label="reference")
-        ax.set_ylabel(f"{name} [urad]")
-        ax.legend(fontsize=7)
-    ax3.set_xlabel("t [s]")
-    fig.suptitle(f"{rec.scenario}: platform pose")
+    """True pose against the scenario's target and the coordinator's profile reference (left),
+    and on a log scale the distance to each (right). Where a unit rests on its O-ring the
+    reference waits at the measured pose, so only the distance to the target shows the
+    excursion there (shaded)."""
+    t, ct = rec["t_s"], rec["coord_t_s"]
+    target = pose_target(rec, t)
+    resting = _resting(rec)
+    axes = fig.subplots(3, 2, sharex=True)
+    for row, (dof, unit, to_si, si_unit) in enumerate(POSE_DOFS):
+        q = rec[f"{dof}_true_{unit}"]
+        ref = np.interp(t, ct, rec[f"coord_ref_{dof}_{unit}"])
+        tgt = target[dof] / to_si
+        _pose_axes(axes[row, 0], t, q, ref, tgt, dof, to_si, si_unit)
+        _error_axes(axes[row, 1], t, q, ref, tgt, resting, dof, unit, to_si, si_unit)
+    left, right = list(axes[:, 0]), list(axes[:, 1])
+    shade_spans(left + right, t, resting, "resting on the O-rings: reference = measured pose")
+    mark_events(left + right, _events(rec, t, resting))
+    figure_legend(fig, [axes[0, 0], axes[0, 1]])
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    grid(*left, *right)
+    fig.suptitle(f"{rec.scenario}: platform pose (simulator truth) against the target")
+
+
+def _pose_axes(ax: Any, t: np.ndarray, q: np.ndarray, ref: np.ndarray, tgt: np.ndarray,
+               dof: str, to_si: float, si_unit: str) -> None:
+    level = float(tgt[-1])
+    small = np.ptp(q) < SMALL_MOTION_FRACTION * abs(level)
+    base = level if small else 0.0
+    factor, label = readable_unit((q - base) * to_si, si_unit)
+    k = factor * to_si
+    ax.plot(t, (q - base) * k, "C0", lw=1.2, label="true pose")
+    ax.plot(t, (ref - base) * k, "C1--", lw=0.9, label="profile reference (coordinator)")
+    ax.plot(t, (tgt - base) * k, "k:", lw=1.2, label="target")
+    name = f"{dof} - {si_text(base * to_si, si_unit)}" if small else dof
+    ax.set_ylabel(f"{name} [{label}]")
+    ax.ticklabel_format(axis="y", useOffset=False)
+
+
+def _error_axes(ax: Any, t: np.ndarray, q: np.ndarray, ref: np.ndarray, tgt: np.ndarray,
+                resting: np.ndarray, dof: str, unit: str, to_si: float, si_unit: str) -> None:
+    e_tgt, e_ref = np.abs(q - tgt), np.abs(q - ref)
+    ms = round(ENVELOPE_S * 1e3)
+    ax.semilogy(*block_max(t, np.maximum(e_ref, LOG_FLOOR), ENVELOPE_S), "C1", lw=1.0,
+                label=f"|pose - reference|: tracking error (max per {ms} ms)")
+    ax.semilogy(*block_max(t, np.maximum(e_tgt, LOG_FLOOR), ENVELOPE_S), "k", lw=1.2,
+                label=f"|pose - target| (max per {ms} ms)")
+    ax.set_ylabel(f"|{dof} error| [{unit}]")
+    lines = []
+    if resting.any():
+        j = int(np.argmax(np.where(resting, e_tgt, -1.0)))
+        lines.append(f"resting: max |{dof} - target| {si_text(e_tgt[j] * to_si, si_unit)}"
+                     f" at {t[j]:.3g} s")
+    if (~resting).any():
+        j = int(np.argmax(np.where(resting, -1.0, e_ref)))
+        lines.append(f"floating: max |{dof} - reference| "
+                     f"{si_text(e_ref[j] * to_si, si_unit)} at {t[j]:.3g} s")
+    ax.set_title("\n".join(lines), fontsize=8, loc="left")
 
 
 def fig_force_split(rec: Record, fig: Any) -> None:
+    """Per unit: the force bookkeeping in N (left) and the coil current in mA (right)."""
     n = _n_units(rec)
-    axes = fig.subplots(n, 1, sharex=True)
     t = rec["t_s"]
-    for i, ax in enumerate(np.atleast_1d(axes)):
-        ax.plot(t, rec[f"u{i}_f_pneu_n"], label="pneumatic p A (true)")
-        ax.plot(t, rec[f"u{i}_f_low_n"], "--", lw=0.8, label="f_low (commanded)")
-        ax.plot(t, rec[f"u{i}_f_high_n"], lw=0.6, label="f_high -> coil (commanded)")
-        ax.set_ylabel(f"unit {i} [N]")
-        ax.legend(fontsize=6, loc="best")
-    np.atleast_1d(axes)[-1].set_xlabel("t [s]")
-    fig.suptitle(f"{rec.scenario}: per-unit force split (pneumatic vs coil)")
+    fig.set_size_inches(FORCE_FIG_WIDTH_IN, 1.2 + FORCE_FIG_HEIGHT_PER_UNIT_IN * n)
+    axes = np.atleast_2d(fig.subplots(n, 2, sharex=True, width_ratios=(3, 2)))
+    weight_n = float(rec.config["plant"]["mass_kg"]) * float(rec.config["plant"]["g_m_s2"])
+    window = _record_notes(rec).get("steady_state_window_s")
+    for i in range(n):
+        _force_axes(axes[i, 0], rec, i, weight_n)
+        _coil_axes(axes[i, 1], rec, i, window)
+    resting = _resting(rec)
+    every = list(axes.ravel())
+    shade_spans(every, t, resting, "resting on the O-rings (lift-off force ramp)")
+    mark_events(every, _events(rec, t, resting))
+    legend(axes[0, 1], handles=_merged_handles(axes[0, 0], axes[0, 1]))
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    grid(*every)
+    fig.suptitle(f"{rec.scenario}: per-unit force split, pneumatic side in N (left), coil "
+                 "current in mA (right)")
+
+
+def _force_axes(ax: Any, rec: Record, i: int, weight_n: float) -> None:
+    t = rec["t_s"]
+    x_hat_mm = rec[f"u{i}_x_hat_nm"] * 1e-6
+    own = weight_n + np.vectorize(lau_model.guarded_f_mag_avg)(x_hat_mm)
+    ct, f_cmd = rec["coord_t_s"], rec[f"coord_u{i}_f_cmd_n"]
+    tau = rec[f"u{i}_tau_c_n"]
+    ax.plot(t, rec[f"u{i}_f_pneu_n"], "C0", lw=2.0, label="pneumatic force $pA$ (true)")
+    ax.plot(t, tau, "k", lw=0.8, label=r"$\tau_c$: the unit's total command (agent)")
+    ax.plot(ct, f_cmd, "C2", lw=1.0, drawstyle="steps-post",
+            label="$f_{cmd}$: platform share (coordinator, QP)")
+    ax.plot(t, own, "C3-.", lw=1.0, label=rf"{OWN_LOAD}: own load (agent)")
+    ax.set_ylabel(f"unit {i} force [N]")
+    ax.set_title(f"at the end: $mg$ {weight_n:.2f} + $F_{{mag,avg}}$ {own[-1] - weight_n:.2f}"
+                 f" + $f_{{cmd}}$ {f_cmd[-1]:.2f} = {own[-1] + f_cmd[-1]:.2f} N;"
+                 rf" $\tau_c$ {tau[-1]:.2f} N", fontsize=8, loc="left")
+
+
+def _coil_axes(ax: Any, rec: Record, i: int, window: Sequence[float] | None) -> None:
+    t = rec["t_s"]
+    i_ma = rec[f"u{i}_i_true_ma"]
+    ax.plot(t, i_ma, "C4", lw=0.8, label="coil current (true)")
+    ax.axhline(0.0, color="0.4", lw=0.6)
+    ax.set_ylabel(f"unit {i} coil [mA]")
+    title = f"peak |i| {np.max(np.abs(i_ma)):.3g} mA"
+    if window is not None:
+        sel = (t >= window[0]) & (t < window[1])
+        if sel.any():
+            title += (f"; mean {si_text(float(np.mean(i_ma[sel])) * 1e-3, 'A')} over "
+                      f"{window[0]:.3g}-{window[1]:.3g} s (steady state)")
+    ax.set_title(title, fontsize=8, loc="left")
+
+
+def _merged_handles(*axes: Any) -> list[Any]:
+    handles: dict[str, Any] = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    return list(handles.values())
 
 
 def fig_allocation(rec: Record, fig: Any) -> None:
-    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    """What the allocation could not deliver (force in N, moments in N m, each on its own
+    log axes) and the unit forces it commanded."""
+    ax_f, ax_m, ax_u = fig.subplots(3, 1, sharex=True)
     t = rec["coord_t_s"]
-    for name, lab in (("unalloc_fz_n", "Fz [N]"), ("unalloc_mx_nm", "Mx [N m]"),
-                      ("unalloc_my_nm", "My [N m]")):
-        ax1.semilogy(t, np.abs(rec[f"coord_{name}"]) + 1e-16, lw=0.7, label=lab)
-    ax1.set_ylabel("|unallocated wrench|")
-    ax1.legend(fontsize=7)
+    for ax, names, unit in ((ax_f, (("fz_n", "Fz"),), "N"),
+                            (ax_m, (("mx_nm", "Mx"), ("my_nm", "My")), "N m")):
+        for j, (key, label) in enumerate(names):
+            ax.semilogy(t, np.abs(rec[f"coord_tau_{key}"]), f"C{j}", lw=0.8, alpha=0.5,
+                        ls="--", label=f"|commanded {label}|")
+            ax.semilogy(t, np.maximum(np.abs(rec[f"coord_unalloc_{key}"]), ALLOC_FLOOR),
+                        f"C{j}", lw=0.9, label=f"|unallocated {label}|")
+        ax.set_ylabel(f"[{unit}]")
+    ax_f.set_title("force", fontsize=8, loc="left")
+    ax_m.set_title("moments", fontsize=8, loc="left")
     for i in range(_n_units(rec)):
-        ax2.plot(t, rec[f"coord_u{i}_f_cmd_n"], label=f"f_{i}")
-    ax2.set_ylabel("unit force command [N]")
-    ax2.set_xlabel("t [s]")
-    ax2.legend(fontsize=7)
-    fig.suptitle(f"{rec.scenario}: allocation residual and unit forces")
+        ax_u.plot(t, rec[f"coord_u{i}_f_cmd_n"], f"C{i}", lw=1.0, label=f"unit {i}")
+    ax_u.set_ylabel("$f_{cmd}$ [N]")
+    ax_u.set_title(f"$f_{{cmd}}$: the force each unit adds to its own {OWN_LOAD} (agent)",
+                   fontsize=8, loc="left")
+    n = _n_units(rec)
+    saturated = np.any(np.column_stack([rec[f"coord_u{i}_saturated"] > 0.5
+                                        for i in range(n)]), axis=1)
+    every = [ax_f, ax_m, ax_u]
+    shade_spans(every, t, saturated, "a unit at its force or rate limit")
+    mark_events(every, _events(rec, rec["t_s"], _resting(rec)))
+    for ax in every:
+        legend(ax)
+    ax_u.set_xlabel("t [s]")
+    grid(*every)
+    fig.suptitle(f"{rec.scenario}: allocation residual (floor {ALLOC_FLOOR:g}) and unit "
+                 "force commands")
 
+
+#: The load each agent compensates itself (docs/platform.md, force bookkeeping).
+OWN_LOAD = r"$mg + F_{mag,avg}(\hat{x})$"
+#: Floor of the residual log axes: round-off of the QP solution (N, N m).
+ALLOC_FLOOR = 1e-15
+FORCE_FIG_WIDTH_IN = 11.0
+FORCE_FIG_HEIGHT_PER_UNIT_IN = 2.3
 
 for _name in PLATFORM_SCENARIOS:
-    figure(_name, f"{_name}_pose.png")(fig_pose)
+    figure(_name, f"{_name}_pose.png", POSE_FIG_SIZE_IN)(fig_pose)
     figure(_name, f"{_name}_force_split.png")(fig_force_split)
-    figure(_name, f"{_name}_allocation_residual.png")(fig_allocation)
+    figure(_name, f"{_name}_allocation_residual.png", (9.0, 7.0))(fig_allocation)
