@@ -235,7 +235,8 @@ def test_lift_off_marked_and_excursion_against_the_target(draw: Any) -> None:
 
 def test_wrench_residual_force_and_moments_on_separate_axes(draw: Any) -> None:
     _, fig = draw("platform-tilt", "platform-tilt_allocation_residual.png")
-    force, moments = _axes_by_ylabel(fig, "[N]"), _axes_by_ylabel(fig, "[N m]")
+    force = _axes_by_ylabel(fig, "|Fz| [N]")
+    moments = _axes_by_ylabel(fig, "|Mx|, |My| [N m]")
     assert {ln.get_label() for ln in force.get_lines() if "Fz" in ln.get_label()} == {
         "|commanded Fz|", "|unallocated Fz|"}
     assert not any("M" in ln.get_label() for ln in force.get_lines())

@@ -473,7 +473,7 @@ def _force_fig(rec: Record, fig: Any, title: str) -> None:
     sel = np.zeros(t.shape, dtype=bool)
     for a, b in _windows(rec):
         sel |= (t >= a) & (t < b)
-    note = f"peak |i| {np.max(np.abs(i_ma)):.3g} mA"
+    note = f"true current: peak |i| {np.max(np.abs(i_ma)):.3g} mA"
     if sel.any():
         note += f"; mean {np.mean(i_ma[sel]) * 1e3:.3g} µA over the steady-state window"
     ax3.set_title(note, fontsize=8, loc="left")

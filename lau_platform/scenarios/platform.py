@@ -395,7 +395,7 @@ def _coil_axes(ax: Any, rec: Record, i: int, window: Sequence[float] | None) -> 
     ax.plot(t, i_ma, "C4", lw=0.8, label="coil current (true)")
     ax.axhline(0.0, color="0.4", lw=0.6)
     ax.set_ylabel(f"unit {i} coil [mA]")
-    title = f"peak |i| {np.max(np.abs(i_ma)):.3g} mA"
+    title = f"true current: peak |i| {np.max(np.abs(i_ma)):.3g} mA"
     if window is not None:
         sel = (t >= window[0]) & (t < window[1])
         if sel.any():
@@ -417,16 +417,18 @@ def fig_allocation(rec: Record, fig: Any) -> None:
     log axes) and the unit forces it commanded."""
     ax_f, ax_m, ax_u = fig.subplots(3, 1, sharex=True)
     t = rec["coord_t_s"]
-    for ax, names, unit in ((ax_f, (("fz_n", "Fz"),), "N"),
-                            (ax_m, (("mx_nm", "Mx"), ("my_nm", "My")), "N m")):
+    for ax, names, ylabel in ((ax_f, (("fz_n", "Fz"),), "|Fz| [N]"),
+                              (ax_m, (("mx_nm", "Mx"), ("my_nm", "My")), "|Mx|, |My| [N m]")):
         for j, (key, label) in enumerate(names):
             ax.semilogy(t, np.abs(rec[f"coord_tau_{key}"]), f"C{j}", lw=0.8, alpha=0.5,
                         ls="--", label=f"|commanded {label}|")
             ax.semilogy(t, np.maximum(np.abs(rec[f"coord_unalloc_{key}"]), ALLOC_FLOOR),
                         f"C{j}", lw=0.9, label=f"|unallocated {label}|")
-        ax.set_ylabel(f"[{unit}]")
-    ax_f.set_title("force", fontsize=8, loc="left")
-    ax_m.set_title("moments", fontsize=8, loc="left")
+        ax.set_ylabel(ylabel)
+    ax_f.set_title("force: commanded and what the allocation could not deliver", fontsize=8,
+                   loc="left")
+    ax_m.set_title("moments: commanded and what the allocation could not deliver", fontsize=8,
+                   loc="left")
     for i in range(_n_units(rec)):
         ax_u.plot(t, rec[f"coord_u{i}_f_cmd_n"], f"C{i}", lw=1.0, label=f"unit {i}")
     ax_u.set_ylabel("$f_{cmd}$ [N]")
