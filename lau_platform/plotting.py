@@ -29,7 +29,7 @@ PLOT_MODULES: tuple[str, ...] = ("lau_platform.scenarios.open_loop",
                                  "lau_platform.scenarios.platform")
 
 PlotFn = Callable[[Record, Any], None]
-#: Default figure size (inches) and resolution of the written PNGs.
+#: Default size (inches) and resolution of a figure: 880 x 605 px, one page width.
 FIG_SIZE_IN: tuple[float, float] = (8.0, 5.5)
 FIG_DPI = 110
 LEGEND_FONTSIZE = 7

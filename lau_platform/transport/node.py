@@ -21,9 +21,9 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import zenoh
 
@@ -33,8 +33,20 @@ from lau_platform.transport.keys import Keys
 
 log = logging.getLogger("lau_platform.transport")
 
-#: How often the service thread looks at its stop flag when nothing arrives (s).
-_SERVICE_POLL_S = 0.1
+#: How often a waiting loop (service thread, main loops, peer waits) looks at its stop flag
+#: when nothing arrives (s).
+POLL_S = 0.1
+#: How often a wait for matching peers looks again between matching-listener events (s).
+MATCH_POLL_S = 0.05
+#: A repeated warning is logged its first LOG_FIRST times, then every LOG_EVERY-th time (a
+#: lost peer must not flood the log at the tick rate).
+LOG_FIRST = 10
+LOG_EVERY = 1000
+
+
+def worth_logging(n: int) -> bool:
+    """Whether the ``n``-th (1-based) occurrence of a repeated warning is logged."""
+    return n <= LOG_FIRST or n % LOG_EVERY == 0
 
 
 @dataclass
@@ -62,6 +74,31 @@ class Counters:
         }
 
 
+class Declared(Protocol):
+    """A Zenoh entity (publisher, subscriber, queryable, querier, token, listener)."""
+
+    def undeclare(self) -> Any: ...
+
+
+def undeclare_all(entities: Iterable[Declared | None]) -> None:
+    """Undeclare each entity (None: skipped); a closed session has nothing left to undeclare."""
+    for ent in entities:
+        if ent is None:
+            continue
+        with contextlib.suppress(zenoh.ZError):
+            ent.undeclare()
+
+
+def matched(entity: zenoh.Publisher | zenoh.Querier) -> bool:
+    """Whether a publisher or querier has a matching peer.
+
+    ``matching_status`` is a ``MatchingStatus`` object, always truthy (the zenoh stubs call
+    it a bool): its ``matching`` field is the answer.
+    """
+    status: Any = entity.matching_status
+    return bool(status.matching)
+
+
 def direct_callback(fn: Callable[[Any], Any]) -> zenoh.handlers.Callback:
     """A Zenoh callback run on Zenoh's receiving thread (no extra thread hop).
 
@@ -86,12 +123,10 @@ class Node:
         self.counters = Counters()
         self.started_wall = time.time()
         self.peers: dict[str, str] = {}          # "role/id" -> "alive" | "lost"
-        self.lost_events: list[str] = []
         self._peer_cond = threading.Condition()
         self._svc: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self._stop = threading.Event()
         self._closed = False
-        self.telemetry_answered = 0
         self._token: zenoh.LivelinessToken | None = None
         self._queryable = session.declare_queryable(
             keys.telemetry(role, ident), zenoh.handlers.Callback(self._enqueue_query))
@@ -103,25 +138,23 @@ class Node:
 
     def announce_when_matched(self, entities: list[Any], stop: threading.Event) -> bool:
         """Declare the liveliness token once every publisher/querier in ``entities`` has a
-        matching peer (``MatchingStatus.matching``; the status object itself is always
-        truthy). Peers link up through gossip, so a process that talks to other non-hub
-        peers (coordinator <-> agents) must not look ready before those links exist.
+        matching peer (:func:`matched`). Peers link up through gossip, so a process that talks
+        to other non-hub peers (coordinator <-> agents) must not look ready before those links
+        exist.
         Returns False if ``stop`` was set first."""
         changed = threading.Event()
         listeners = [e.declare_matching_listener(zenoh.handlers.Callback(
             lambda _s: changed.set())) for e in entities]
         try:
             while not stop.is_set():
-                if all(e.matching_status.matching for e in entities):
+                if all(matched(e) for e in entities):
                     self.announce()
                     return True
-                changed.wait(0.05)
+                changed.wait(MATCH_POLL_S)
                 changed.clear()
             return False
         finally:
-            for lis in listeners:
-                with contextlib.suppress(zenoh.ZError):
-                    lis.undeclare()
+            undeclare_all(listeners)
 
     def announce(self) -> None:
         """Declare the liveliness token: call it last, once everything the process offers is
@@ -140,7 +173,7 @@ class Node:
     def _service(self) -> None:
         while not self._stop.is_set():
             try:
-                kind, item = self._svc.get(timeout=_SERVICE_POLL_S)
+                kind, item = self._svc.get(timeout=POLL_S)
             except queue.Empty:
                 continue
             try:
@@ -157,7 +190,6 @@ class Node:
         with query:
             query.reply(self.keys.telemetry(self.role, self.ident),
                         codec.encode_json(self.telemetry()), encoding=codec.ENCODING_JSON)
-        self.telemetry_answered += 1
 
     def _book_alive(self, key: str, kind: zenoh.SampleKind) -> None:
         parsed = self.keys.parse_alive(key)
@@ -171,7 +203,6 @@ class Node:
                 self.peers[name] = "alive"
             else:
                 self.peers[name] = "lost"
-                self.lost_events.append(f"{time.time():.3f} lost {name}")
                 log.warning("%s/%s: lost peer %s (liveliness token gone)", self.role,
                             self.ident, name)
             self._peer_cond.notify_all()
@@ -191,7 +222,7 @@ class Node:
                 left = deadline - time.monotonic()
                 if not missing or left <= 0 or (stop is not None and stop.is_set()):
                     return missing
-                self._peer_cond.wait(min(left, 0.1))
+                self._peer_cond.wait(min(left, POLL_S))
 
     def extra_telemetry(self) -> dict[str, Any]:
         """Role-specific telemetry fields (override)."""
@@ -212,7 +243,7 @@ class Node:
             "counters": self.counters.as_dict(),
             "peers": peers,
             "lost_peers": lost,
-            "uptime_s": round(time.time() - self.started_wall, 3),
+            "uptime_s": round(time.time() - self.started_wall, 3),  # ms resolution
             **self.extra_telemetry(),
         }
 
@@ -221,7 +252,7 @@ class Node:
         reason = str(exc)
         self.counters.reject(kind, reason)
         n = self.counters.rejected
-        if n <= 10 or n % 1000 == 0:
+        if worth_logging(n):
             log.warning("%s/%s: rejected %s message #%d: %s", self.role, self.ident, kind, n,
                         reason)
 
@@ -233,9 +264,4 @@ class Node:
         self.state = "stopped"
         self._stop.set()
         self._thread.join(timeout=2.0)
-        for ent in (self._token, self._alive_sub, self._queryable):
-            if ent is None:
-                continue
-            # A closed session has nothing left to undeclare.
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((self._token, self._alive_sub, self._queryable))
