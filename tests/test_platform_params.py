@@ -78,5 +78,6 @@ def test_platform_refers_to_the_bench_and_validates_overrides(tmp_path: Path) ->
     with pytest.raises(ConfigError, match=r"contact: expected no such table in a platform"):
         load_config(str(bad))
     bad.write_text(text.replace('bench_config = "thesis_bench.toml"', 'bench_config = "nope.toml"'))
-    with pytest.raises(ConfigError, match="an existing TOML file"):
+    with pytest.raises(ConfigError, match=r"units\.bench_config: expected a bench TOML file "
+                       r"\(relative to this file\), got 'nope\.toml \(not found\)'"):
         load_config(str(bad))

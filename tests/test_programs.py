@@ -67,7 +67,8 @@ def test_launch_move_and_sigterm_leave_no_orphans(hub_dir: Path) -> None:
         ok = _cli(hub_dir, "move", "--unit", "unit0", "--to", "0.5mm")
         assert ok.returncode == 0 and json.loads(ok.stdout)["r_mm"] == 0.5, ok.stderr
         after = _running_telemetry(hub_dir)["agent"]
-        assert after["setpoints"] == {"accepted": 1, "refused": 2}
+        # the malformed length is refused by the client: it never reaches the agent
+        assert after["setpoints"] == {"accepted": 1, "refused": 1}
         assert after["agent"]["setpoint_mm"] == 0.5
     finally:
         proc.send_signal(signal.SIGTERM)
