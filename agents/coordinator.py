@@ -5,11 +5,14 @@ interferometer) and one :class:`UnitReport` per unit, and returns the force comm
 unit. It is built from the blocks the unit's agent uses (the setpoint profile, the LQR design)
 on the nominal platform model of :mod:`lau_platform.platform_model`. Per tick, in this order:
 
-1. Faults: a unit reporting an actuator fault (or configured out) leaves service *now*: its
-   column is removed from B, its force is frozen at its last command (the agent holds its
-   pressure; the coil is gone), and the QP redistributes in this same tick. With three units
-   the DoFs that can still be held are chosen by priority z, rx, ry
-   (:func:`~lau_platform.allocation.effectiveness.holdable_dofs`); the others get zero weight.
+1. Faults: a unit reporting an actuator fault (or configured out, or whose agent the runtime
+   lost) leaves service *now*: its column is removed from B, its force is frozen at its last
+   command (the agent holds its pressure; the coil is gone), and the QP redistributes in this
+   same tick. With three units the DoFs that can still be held are chosen by priority z, rx,
+   ry (:func:`~lau_platform.allocation.effectiveness.holdable_dofs`); the others get zero
+   weight. A unit whose reports show no fault for :data:`FAULT_CLEAR_TICKS` ticks in a row
+   returns (an agent whose coil failed reports the fault for good: only a fault flag its own
+   agent does not repeat is undone); a DoF held again starts its profile from the pose.
 2. Setpoint profile per DoF (4.1-4.4, :class:`~lau_platform.setpoint_profile.SetpointProfile`
    in m or rad): rate limit, then the first-order filter with pole e^(-w_c Ts); its output
    lags the rate limiter by one tick. The rate limits share the unit speed budget:
@@ -57,6 +60,11 @@ from lau_platform.setpoint_profile import ProfileDesign, SetpointProfile, profil
 #: Time constant (s) of the null-space hand-over after a bumpless start (N > 3): slow against
 #: the 3 Hz frequency split, so the pressures, not the coils, take it.
 NULL_HANDOVER_S = 1.0
+#: Coordinator ticks in a row without a reported fault after which a unit that left service
+#: for a reported fault returns (10 ms at 1 kHz: a fault flag that is not repeated).
+FAULT_CLEAR_TICKS = 10
+#: Why a unit can be out of service; it is in service when none applies.
+OUT_REASONS = ("config", "fault", "lost", "operator")
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,6 +139,10 @@ class Coordinator:
         self._design_lqr()
         self.profile = PoseProfile(self._profile_designs(), self.ts)
         self.in_service = np.array(cfg.units.in_service, dtype=bool)
+        self.out_reasons: list[set[str]] = [set() if ok else {"config"}
+                                            for ok in self.in_service]
+        self._fault_clear = [0] * n          # fault-free reports in a row, per unit
+        self._reheld: set[int] = set()       # DoFs held again: profile restarts at the pose
         self._oring_mm = cfg.control.oring_contact_mm
         self.coil_ok = np.ones(n, dtype=bool)
         self._make_allocator()
@@ -197,17 +209,51 @@ class Coordinator:
         """The pose target [z m, rx rad, ry rad] the profiles run to (a copy)."""
         return self.profile.target.copy()
 
-    def set_unit_out(self, i: int, out: bool = True) -> None:
-        """Take unit ``i`` out of service (its force frozen at its last command) or back."""
+    def set_unit_out(self, i: int, out: bool = True, reason: str = "operator") -> None:
+        """Take unit ``i`` out of service for ``reason`` (its force frozen at its last
+        command), or clear that reason; the unit is back in service when no reason is left
+        (:data:`OUT_REASONS`), and the DoFs it makes holdable again restart their profiles
+        from the pose at the next tick (no step back to an old reference)."""
         if not 0 <= i < self.n:
             raise UsageError(f"unit: expected an index in [0, {self.n - 1}], got {i}")
+        if reason not in OUT_REASONS:
+            raise UsageError(f"reason: expected one of {', '.join(OUT_REASONS)}, got {reason!r}")
+        reasons = self.out_reasons[i]
+        if out:
+            reasons.add(reason)
+        else:
+            reasons.discard(reason)
         mask = self.in_service.copy()
-        mask[i] = not out
+        mask[i] = not reasons
         if mask[i] == self.in_service[i]:
             return
-        self.f_held[i] = self.f_prev[i] if out else 0.0
+        self.f_held[i] = 0.0 if mask[i] else self.f_prev[i]
+        held = set(self.model.held_dofs)
         self.in_service = mask
         self._apply_model(self.model_full.with_mask(mask, allow_deficient=True))
+        self._reheld |= set(self.model.held_dofs) - held
+
+    def _book_fault(self, i: int, fault: bool) -> None:
+        """A unit's reported fault flag (module doc, 1.)."""
+        if fault:
+            self._fault_clear[i] = 0
+            if "fault" not in self.out_reasons[i]:
+                self.coil_ok[i] = False
+                self.set_unit_out(i, True, "fault")
+        elif "fault" in self.out_reasons[i]:
+            self._fault_clear[i] += 1
+            if self._fault_clear[i] >= FAULT_CLEAR_TICKS:
+                self.coil_ok[i] = True
+                self.set_unit_out(i, False, "fault")
+
+    def unit_heights_mm(self, pose: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Every unit's height (mm) at the pose [z m, rx rad, ry rad] (small angles, B^T q)."""
+        return (self.b_all.T @ np.asarray(pose, dtype=float)) * 1e3
+
+    def floating(self, reports: Sequence[UnitReport]) -> bool:
+        """Whether every unit is above the O-ring contact (``control.oring_contact_mm``): a
+        first tick then takes over from the forces the units deliver (bumpless_start)."""
+        return all(rep.x_mm >= self._oring_mm for rep in reports)
 
     def set_initial_forces(self, f_n: Sequence[float] | None = None) -> None:
         """Start from these unit forces (default: the static load share), e.g. when taking
@@ -258,7 +304,7 @@ class Coordinator:
                 raise UsageError(f"{name}: expected |{name}| <= {lim * 1e6:g} urad "
                                  f"(platform.tilt_limit_urad), got {val * 1e6:g} urad")
             new[k] = val
-        heights_mm = (self.b_all.T @ new) * 1e3
+        heights_mm = self.unit_heights_mm(new)
         if np.any(heights_mm <= travel_mm[0]) or np.any(heights_mm >= travel_mm[1]):
             raise UsageError("pose: expected every unit inside its travel, got unit heights "
                              + ", ".join(f"{h:.4g}" for h in heights_mm) + " mm")
@@ -270,9 +316,10 @@ class Coordinator:
         """One coordinator tick (module doc). ``pose`` = [z m, rx rad, ry rad]."""
         q = self._checked_pose(pose, reports)
         for i, rep in enumerate(reports):
-            if rep.fault and self.in_service[i]:
-                self.coil_ok[i] = False
-                self.set_unit_out(i)
+            self._book_fault(i, rep.fault)
+        for k in self._reheld:
+            self.profile.dofs[k].reset(float(q[k]))
+        self._reheld.clear()
         x_mm = np.array([rep.x_mm for rep in reports])
         # Resting on the O-rings (any unit in service below the contact threshold): the
         # agents ramp their force up (lift-off ramp); the reference waits at the pose and the
@@ -359,5 +406,6 @@ class Coordinator:
             "unallocated": a.unallocated.tolist(), "saturated": a.saturated.tolist(),
             "rate_limited": a.rate_limited.tolist(), "status": a.status,
             "in_service": self.in_service.tolist(), "held_dofs": list(self.held_dof_names()),
+            "out_of_service": {str(i): sorted(r) for i, r in enumerate(self.out_reasons) if r},
             "integrating": list(o.integrating), "reference": o.reference.tolist(),
         }

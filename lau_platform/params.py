@@ -370,6 +370,12 @@ class ControlConfig:
     fault_hold_omega_rad_s: float = quantity(
         "rad/s", 0.1, 100.0, "platform mode, coil failed: bandwidth of the pneumatic-only hold "
         "of the unit's own height (docs/platform.md)", lo_open=True, default=5.0)
+    coordinator_lost_hold_s: float = quantity(
+        "s", 0.0, 3600.0, "platform mode, coordinator lost: how long the unit holds its own "
+        "height before it lands (docs/platform.md)", default=5.0)
+    landing_speed_mm_s: float = quantity(
+        "mm/s", 0.0, 1.0, "platform mode, coordinator lost: speed at which the unit lands once "
+        "coordinator_lost_hold_s has passed (docs/platform.md)", lo_open=True, default=0.5)
 
 
 #: Transports accepted in endpoints. Anything else (udp multicast, serial, ...) is refused so
@@ -388,6 +394,51 @@ def check_endpoint(endpoint: str) -> str:
     if m.group("port") is not None and not 0 <= int(m.group("port")) <= 65535:
         return "a port in [0, 65535]"
     return ""
+
+
+#: Frame kinds the fault injection can act on (lau_platform.transport.faults).
+FRAME_KINDS = ("sensor", "actuator", "pose", "report", "force")
+
+
+@dataclass(frozen=True)
+class FrameFaultsConfig:
+    """Frame faults injected where frames are published (:mod:`lau_platform.transport.faults`,
+    docs/faults.md): each key of the listed kinds has its own random stream, seeded from
+    ``meta.seed``, the process and the key; one frame has at most one fault."""
+
+    kinds: tuple[str, ...] = field(default=(), metadata={
+        "choices": FRAME_KINDS, "doc": "frame kinds affected (none: injection off)"})
+    drop_fraction: float = quantity("", 0.0, 1.0, "fraction of frames never sent", default=0.0)
+    duplicate_fraction: float = quantity("", 0.0, 1.0, "fraction of frames sent twice",
+                                         default=0.0)
+    reorder_fraction: float = quantity(
+        "", 0.0, 1.0, "fraction of frames held back and sent after the next frame on the same "
+        "key", default=0.0)
+    delay_fraction: float = quantity("", 0.0, 1.0, "fraction of frames sent delay_ms late",
+                                     default=0.0)
+    delay_ms: float = quantity("ms", 0.0, 1000.0, "how late a delayed frame is sent",
+                               default=2.0)
+
+    def validate(self, prefix: str, source: str | None) -> None:
+        total = (self.drop_fraction + self.duplicate_fraction + self.reorder_fraction
+                 + self.delay_fraction)
+        if total > 1.0:
+            raise ConfigError(f"{prefix}.drop_fraction", "fractions drop + duplicate + reorder "
+                              "+ delay <= 1 (one fault per frame)", total, source)
+
+
+@dataclass(frozen=True)
+class SupervisionConfig:
+    """What ``lau-platform launch`` does when one of its children exits on its own
+    (docs/platform.md, supervision)."""
+
+    restart: str = choice("on_failure", "never", doc="on_failure: restart an agent or the "
+                          "coordinator that exited with a non-zero code or a signal",
+                          default="on_failure")
+    max_restarts: int = quantity("", 0, 1000, "restarts of one child before launch gives it up",
+                                 default=3)
+    restart_delay_s: float = quantity("s", 0.0, 60.0, "wait before a child is restarted",
+                                      default=0.5)
 
 
 @dataclass(frozen=True)
@@ -426,6 +477,12 @@ class ZenohConfig:
         "ticks", 1, 100000, "an agent publishes an ESTIMATE frame on ticks k with k % this == 0 "
         "(10 = 1 kHz at Ts = 0.1 ms, the coordinator rate); records use the agent's signal log",
         default=10)
+    signal_log_max_mb: float = quantity(
+        "MB", 1.0, 65536.0, "largest signal log one process keeps for a recorded run (a longer "
+        "distributed run fails with an incomplete log instead of growing without bound)",
+        default=1024.0)
+    faults: FrameFaultsConfig = field(default_factory=lambda: FrameFaultsConfig())
+    supervision: SupervisionConfig = field(default_factory=lambda: SupervisionConfig())
 
     def validate(self, prefix: str, source: str | None) -> None:
         for name in ("listen", "connect", "peer_listen"):

@@ -73,12 +73,6 @@ class System:
     def delay_ticks(self) -> int:
         return self.config.simulation.actuation_delay_ticks
 
-    @property
-    def floating_start(self) -> bool:
-        """A platform that starts floating: the coordinator takes over from the forces the
-        units deliver at tick 0 (bumpless), instead of from rest on the O-rings."""
-        return isinstance(self.config, PlatformConfig) and self.config.units.x0_mm > 0
-
     def record_prefix(self, i: int) -> str:
         """Record-name prefix of unit ``i``: none for a lone unit, ``u<i>_`` on a platform."""
         return f"u{i}_" if self.coordinated else ""

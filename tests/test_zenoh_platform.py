@@ -109,8 +109,9 @@ def test_move_requests_parse_units_and_refuse_malformed_ones() -> None:
 # --- coordinator node ------------------------------------------------------------------------
 
 def _reports(c: int, n: int) -> list[UnitReport]:
-    """Deterministic unit reports of coordinator tick c (movers lifting off)."""
-    return [UnitReport(0.05 + 1e-4 * c + 0.01 * i, 0.1 + 0.01 * i, 0.02 * (i - 1), False)
+    """Deterministic unit reports of coordinator tick c (movers lifting off: unit 0 starts
+    below the O-ring contact, so the coordinator does not take over a floating platform)."""
+    return [UnitReport(0.04 + 1e-4 * c + 0.01 * i, 0.1 + 0.01 * i, 0.02 * (i - 1), False)
             for i in range(n)]
 
 
@@ -248,7 +249,8 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
                 (k, want.pressure_bar, want.current_ma)
             if k % ratio == 0:
                 tick, rep = codec.decode_report(reps.get(timeout=30), unit)
-                assert tick == k and rep[:4] == ref.report() and rep[4] == 0.0
+                # the last field is the force the unit delivers: the command in force
+                assert tick == k and rep[:4] == ref.report() and rep[4] == f_cmd
                 f_cmd = 0.5 + 0.1 * k            # the "coordinator" answers for tick k
                 ref.set_platform_command_n(f_cmd)
                 if k == 0:

@@ -2,33 +2,78 @@
 
 :class:`AgentHost` wraps one unit's agent with what the runtime adds around its ``tick``: which
 coordinator force command is in force at tick k, the floating start, the unit's report to the
-coordinator and the signal log. :class:`CoordinatorHost` wraps the coordinator with the
-floating start and its row log. The in-process link (:mod:`lau_platform.runtime.lockstep`) and
-the Zenoh processes (:mod:`lau_platform.transport.agent_node`, ``coordinator_node``) both run
-these objects, so the order of operations, and with it the record, is the same bit for bit.
+coordinator, the local hold when the coordinator is lost and the signal log.
+:class:`CoordinatorHost` wraps the coordinator with the floating start, units lost and back,
+and its row log. The in-process link (:mod:`lau_platform.runtime.lockstep`) and the Zenoh
+processes (:mod:`lau_platform.transport.agent_node`, ``coordinator_node``) both run these
+objects, so the order of operations, and with it the record, is the same bit for bit.
 
 Timing on a platform (``ratio`` agent ticks per coordinator tick): the coordinator's tick c
 (c a multiple of ``ratio``) uses the pose at c and every unit's report after its agent tick c;
 its force commands act from agent tick c + 1 on (:func:`force_tick_for`).
+
+Every frame is untrusted input (docs/protocol.md, untrusted frames), so the rules for what a
+receiver accepts live here, once, for both links:
+
+* :class:`TickWindow`: only ticks a little ahead of the last accepted one; a far-future or
+  far-past tick is rejected, never adopted;
+* :class:`SensorLimits`: what a unit's sensors can physically read. An implausible sensor frame
+  never reaches the estimator: the agent ticks on its own prediction instead (the position
+  the EKF predicted for this tick, the last plausible pressure): one tick of prediction without
+  correction, and the command goes out as on any tick, so the loop does not stall;
+* the floating start is decided from what the units measure on their first frame (the same
+  rule in one process and distributed, for a fresh or a restarted process).
 """
 
 from __future__ import annotations
 
+import math
 import operator
 from array import array
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
 
 from agents.coordinator import Coordinator, UnitReport
-from lau_platform.errors import UsageError
+from lau_platform.errors import FrameError, UsageError
+from lau_platform.params import BenchConfig
 from lau_platform.signals import ActuatorCommand, Schema, SensorFrame, coordinator_signals
 
 #: Force commands an agent keeps for coordinator ticks it has not reached yet: the next one
-#: and one spare (a fast coordinator may be one tick ahead); older or further ones are dropped.
+#: and one spare (a fast coordinator may be one tick ahead); further ones are dropped, the
+#: farthest first, so a flood of future ticks cannot push out the one needed next.
 MAX_PENDING_FORCES = 2
+#: Steps (agent ticks for SENSOR frames, coordinator ticks for POSE / REPORT / FORCE) a tick
+#: may lie ahead of the last accepted one: frames lost in a row leave a gap, a tick further
+#: ahead is not one the sender can have reached.
+TICK_WINDOW = 100
+#: Out-of-window ticks, one step apart, after which a receiver whose stream has stalled
+#: re-syncs to them (a restarted simulator, or a spoofed first tick); a lone far tick, or a
+#: flood of unrelated ones, is never adopted.
+RESYNC_RUN = 3
+#: Margin beyond the travel [0, limiter] inside which a position reading is plausible (mm):
+#: the O-ring compresses below 0, the limiter cushion above its surface, by far less.
+PLAUSIBLE_MARGIN_MM = 1.0
+#: An interferometer reading that moved faster than this many times its count-loss speed
+#: since the last plausible one, without the count-loss flag, cannot be a real reading.
+IFM_SPEED_FACTOR = 2.0
+#: Jitter allowed on top of the interferometer's speed bound (nm): read noise and counts.
+IFM_JITTER_NM = 50.0
+#: The encoder has no speed limit of its own; a mover faster than this (mm/s) is not physical
+#: (free fall over the whole 10.5 mm travel reaches 0.45 m/s).
+ENCODER_MAX_SPEED_MM_S = 1000.0
+#: Encoder counts of jitter allowed on top of its speed bound.
+ENCODER_JITTER_COUNTS = 2.0
+#: Margin around the pressure sensor range [DAC minimum, max(DAC maximum, supply)] (bar).
+PRESSURE_MARGIN_BAR = 0.5
+#: Largest force a unit can report (N): disturbance estimate or delivered force, as the
+#: agent's own bound on a force command.
+MAX_REPORT_FORCE_N = 100.0
+#: Local hold: integral gain K_i = K_p w / HOLD_KI_RATIO (the PI's zero at a quarter of the
+#: crossover, as the pneumatic hold after a coil fault in the platform loop).
+HOLD_KI_RATIO = 4.0
 
 
 class UnitAgent(Protocol):
@@ -47,12 +92,14 @@ class UnitAgent(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class Report:
-    """A unit's report of coordinator tick ``tick``: the estimates the coordinator uses, and
-    (tick 0 of a floating start) the force the unit delivered when the coordinator took over."""
+    """A unit's report of coordinator tick ``tick``: the estimates the coordinator uses, and the
+    force the unit delivers (its force command in force, the local hold included; at its first
+    tick the force it delivered when it started), for a bumpless take-over by a coordinator
+    that (re)starts."""
 
     tick: int
     unit: UnitReport
-    f_start_n: float = 0.0
+    f_unit_n: float = 0.0
 
 
 def force_tick_for(k: int, ratio: int) -> int:
@@ -60,26 +107,200 @@ def force_tick_for(k: int, ratio: int) -> int:
     return -1 if k == 0 else ((k - 1) // ratio) * ratio
 
 
-class SignalLog:
-    """Per-tick rows of a schema in one flat float64 buffer, started and taken on request."""
+def position_nm(frame: SensorFrame) -> float:
+    """The position a frame gives: the interferometer, or the encoder once counts are lost."""
+    if frame.ifm_fault or not math.isfinite(frame.x_ifm_nm):
+        return frame.x_enc_um * 1e3
+    return frame.x_ifm_nm
 
-    def __init__(self, schema: Schema) -> None:
+
+class TickWindow:
+    """Which ticks of a stream a receiver accepts (module doc): new ones on the stream's grid
+    (multiples of ``step``), at most :data:`TICK_WINDOW` steps after the last accepted one. The
+    first tick syncs the window; a receiver whose stream has stalled (its owner says so)
+    re-syncs to :data:`RESYNC_RUN` consecutive out-of-window ticks."""
+
+    __slots__ = ("_run", "_run_last", "last", "span", "step")
+
+    def __init__(self, step: int = 1, ahead: int = TICK_WINDOW) -> None:
+        self.step = step
+        self.span = ahead * step
+        self.last = -1                      # last accepted tick; -1: not synced yet
+        self._run_last = -1
+        self._run = 0
+
+    def admit(self, tick: int, stalled: bool = False) -> str:
+        """Accept ``tick`` (returns ``""``) or say why not (it is then not adopted)."""
+        if tick % self.step:
+            return f"expected a tick that is a multiple of {self.step}, got {tick}"
+        last = self.last
+        if last < 0 or last < tick <= last + self.span:
+            self.last = tick
+            self._run = 0
+            return ""
+        if stalled and self._completes_run(tick):
+            self.last = tick
+            return ""
+        what = "stale or duplicate" if tick <= last else "too far ahead"
+        return f"expected a tick in ({last}, {last + self.span}], got {tick} ({what})"
+
+    def _completes_run(self, tick: int) -> bool:
+        self._run = self._run + 1 if self._run and tick == self._run_last + self.step else 1
+        self._run_last = tick
+        if self._run < RESYNC_RUN:
+            return False
+        self._run = 0
+        return True
+
+
+@dataclass(frozen=True, slots=True)
+class SensorLimits:
+    """What one unit's sensors can physically read (module doc): positions (nm) inside the
+    travel plus :data:`PLAUSIBLE_MARGIN_MM`; per tick since the last plausible frame, an
+    interferometer step below :data:`IFM_SPEED_FACTOR` times its count-loss speed (unless the
+    frame flags the count loss) and an encoder step below :data:`ENCODER_MAX_SPEED_MM_S`;
+    pressure inside the sensor range plus :data:`PRESSURE_MARGIN_BAR`."""
+
+    x_lo_nm: float
+    x_hi_nm: float
+    ifm_nm_per_tick: float
+    enc_nm_per_tick: float
+    enc_jitter_nm: float
+    p_lo_bar: float
+    p_hi_bar: float
+
+    @classmethod
+    def of(cls, cfg: BenchConfig) -> SensorLimits:
+        ts = cfg.simulation.ts_s
+        p = cfg.dac.pressure_bar
+        return cls(-PLAUSIBLE_MARGIN_MM * 1e6, (cfg.contact.limiter_mm + PLAUSIBLE_MARGIN_MM) * 1e6,
+                   IFM_SPEED_FACTOR * cfg.interferometer.max_speed_mm_s * 1e6 * ts,
+                   ENCODER_MAX_SPEED_MM_S * 1e6 * ts,
+                   ENCODER_JITTER_COUNTS * cfg.encoder.resolution_um * 1e3,
+                   p.min_value - PRESSURE_MARGIN_BAR,
+                   max(p.max_value, cfg.pneumatic.supply_bar) + PRESSURE_MARGIN_BAR)
+
+    def check(self, f: SensorFrame, last: SensorFrame | None) -> str:
+        """``""`` if frame ``f`` is plausible after ``last`` (the last plausible frame, None at
+        the first), else why not."""
+        p, enc = f.p_sensor_bar, f.x_enc_um * 1e3
+        if not self.p_lo_bar <= p <= self.p_hi_bar:
+            return (f"expected a pressure in [{self.p_lo_bar:g}, {self.p_hi_bar:g}] bar, got "
+                    f"{p!r}")
+        lo, hi = self.x_lo_nm, self.x_hi_nm
+        ifm = not (f.ifm_fault or not math.isfinite(f.x_ifm_nm))
+        if not lo <= enc <= hi or (ifm and not lo <= f.x_ifm_nm <= hi):
+            return (f"expected positions in [{lo * 1e-6:g}, {hi * 1e-6:g}] mm, got "
+                    f"interferometer {f.x_ifm_nm!r} nm, encoder {f.x_enc_um!r} um")
+        dk = 0 if last is None else f.tick - last.tick
+        if last is None or dk <= 0:      # nothing to compare with (first or re-synced frame)
+            return ""
+        if abs(enc - last.x_enc_um * 1e3) > dk * self.enc_nm_per_tick + self.enc_jitter_nm:
+            return (f"expected an encoder step below {ENCODER_MAX_SPEED_MM_S:g} mm/s, got "
+                    f"{last.x_enc_um!r} -> {f.x_enc_um!r} um in {dk} ticks")
+        if (ifm and not last.ifm_fault and abs(f.x_ifm_nm - last.x_ifm_nm)
+                > dk * self.ifm_nm_per_tick + IFM_JITTER_NM):
+            return (f"expected an interferometer step below its count-loss speed, got "
+                    f"{last.x_ifm_nm!r} -> {f.x_ifm_nm!r} nm in {dk} ticks without a count loss")
+        return ""
+
+
+@dataclass(frozen=True, slots=True)
+class HoldDesign:
+    """The unit's local hold when its coordinator is lost (docs/platform.md): a PI on its own
+    height, ``K_p = C w``, ``K_i = K_p w / 4`` (``control.fault_hold_omega_rad_s``), added to
+    the last force command; after ``hold_ticks`` the held height descends at
+    ``land_nm_per_tick`` to the O-ring."""
+
+    kp_n_per_nm: float
+    ki_n_per_nm_tick: float
+    hold_ticks: int
+    land_nm_per_tick: float
+    oring_nm: float
+
+    @classmethod
+    def of(cls, cfg: BenchConfig) -> HoldDesign:
+        ts = cfg.simulation.ts_s
+        c = cfg.control
+        kp = cfg.plant.c_damp_n_s_m * c.fault_hold_omega_rad_s * 1e-9
+        return cls(kp, kp * c.fault_hold_omega_rad_s / HOLD_KI_RATIO * ts,
+                   round(c.coordinator_lost_hold_s / ts), c.landing_speed_mm_s * 1e6 * ts,
+                   c.oring_contact_mm * 1e6)
+
+
+class LocalHold:
+    """The hold of :class:`HoldDesign` in action: bumpless (the PI starts at zero error at the
+    height the unit has), then landing."""
+
+    __slots__ = ("_int", "design", "f_base_n", "target_nm", "ticks")
+
+    def __init__(self, design: HoldDesign, x_nm: float, f_base_n: float) -> None:
+        self.design = design
+        self.target_nm = x_nm
+        self.f_base_n = f_base_n
+        self._int = 0.0
+        self.ticks = 0
+
+    @property
+    def landing(self) -> bool:
+        return self.ticks > self.design.hold_ticks
+
+    def force_n(self, x_nm: float) -> float:
+        """The force command of the next tick, from the predicted height ``x_nm``."""
+        d = self.design
+        self.ticks += 1
+        if self.landing and self.target_nm > 0.0:
+            self.target_nm = max(0.0, self.target_nm - d.land_nm_per_tick)
+        e = self.target_nm - x_nm
+        if x_nm >= d.oring_nm:        # resting on the O-ring the integrator would wind up
+            self._int += e
+        return self.f_base_n + d.kp_n_per_nm * e + d.ki_n_per_nm_tick * self._int
+
+
+@dataclass(frozen=True, slots=True)
+class UnitRules:
+    """A unit's rules in the runtime: sensor plausibility, the height above which it starts
+    floating (the O-ring contact, ``control.oring_contact_mm``), and its local hold."""
+
+    limits: SensorLimits
+    floating_above_nm: float
+    hold: HoldDesign
+
+    @classmethod
+    def of(cls, cfg: BenchConfig) -> UnitRules:
+        return cls(SensorLimits.of(cfg), cfg.control.oring_contact_mm * 1e6, HoldDesign.of(cfg))
+
+
+class SignalLog:
+    """Per-tick rows of a schema in one flat float64 buffer, started and taken on request;
+    at most ``max_rows`` rows (a longer log stops growing and reports it)."""
+
+    def __init__(self, schema: Schema, max_rows: int = 2**62) -> None:
         self.schema = schema
         self._rows: array[float] | None = None
         self.first = 0
+        self.max_rows = max_rows
+        self.overflow = False
 
     @property
     def active(self) -> bool:
         return self._rows is not None
 
-    def start(self, first: int) -> None:
-        """Log from row ``first`` (tick or coordinator-tick count) on."""
+    def start(self, first: int, max_rows: int | None = None) -> None:
+        """Log from row ``first`` (tick or coordinator-tick count) on, at most ``max_rows``."""
         self._rows = array("d")
         self.first = first
+        self.overflow = False
+        if max_rows is not None:
+            self.max_rows = max_rows
 
     def append(self, values: Sequence[float]) -> None:
-        if self._rows is not None:
-            self._rows.extend(values)
+        rows = self._rows
+        if rows is not None:
+            if len(rows) >= self.max_rows * len(self.schema):
+                self.overflow = True
+                return
+            rows.extend(values)
 
     def append_at(self, row: int, values: Sequence[float]) -> None:
         """Log ``values`` as row ``row``; rows skipped since the last one (a lost frame) repeat
@@ -87,8 +308,14 @@ class SignalLog:
         rows = self._rows
         if rows is None:
             return
+        rel = row - self.first
+        if rel >= self.max_rows:
+            self.overflow = True
+            return
         width = len(self.schema)
-        missing = row - self.first - len(rows) // width
+        missing = rel - len(rows) // width
+        if missing < 0:               # a row already logged
+            return
         if missing > 0 and rows:
             rows.extend(rows[-width:] * missing)
         rows.extend(values)
@@ -107,11 +334,11 @@ class AgentHost:
     """One unit's agent in the runtime (module doc)."""
 
     def __init__(self, agent: UnitAgent, signals: Schema, logged: Schema, ratio: int | None,
-                 floating_start: bool = False) -> None:
+                 rules: UnitRules | None = None) -> None:
         self.agent = agent
         self.unit = agent.unit
         self.ratio = ratio                  # None: no coordinator (the position loop)
-        self.floating_start = floating_start
+        self.rules = rules
         self.log = SignalLog(logged)
         # ``logged`` is ``signals`` or a subset of it (a platform records fewer per unit)
         self._pick: Callable[[tuple[float, ...]], tuple[float, ...]] | None = None
@@ -122,6 +349,10 @@ class AgentHost:
         self.force_tick = -1                # coordinator tick of the command in force
         self._forces: dict[int, float] = {}
         self.last_tick = -1
+        self._good: SensorFrame | None = None   # last plausible frame
+        self.implausible = 0                # frames replaced by the prediction
+        self.last_rejection = ""            # why the last frame was replaced ("" if it was not)
+        self.hold: LocalHold | None = None  # the local hold while the coordinator is lost
         if ratio is not None:
             agent.set_platform_command_n(0.0)
 
@@ -130,16 +361,32 @@ class AgentHost:
         return self.ratio is not None
 
     # --- force commands ----------------------------------------------------------------
-    def offer_force(self, c_tick: int, f_n: float) -> None:
-        """The coordinator's force command of its tick ``c_tick`` (kept until it acts)."""
-        self._forces[c_tick] = f_n
-        if len(self._forces) > MAX_PENDING_FORCES:
-            del self._forces[min(self._forces)]
+    def offer_force(self, c_tick: int, f_n: float) -> str:
+        """The coordinator's force command of its tick ``c_tick`` (kept until it acts);
+        returns ``""`` or why it is refused (module doc: ticks it cannot need, a second
+        command for the same tick)."""
+        ratio = self.ratio
+        if ratio is None:
+            return "expected no force commands (no coordinator)"
+        if c_tick % ratio or c_tick <= self.force_tick:
+            return (f"expected a new coordinator tick (a multiple of {ratio}, > "
+                    f"{self.force_tick}), got {c_tick}")
+        if self.last_tick >= 0 and c_tick > self.last_tick + TICK_WINDOW * ratio:
+            return (f"expected a coordinator tick <= {self.last_tick + TICK_WINDOW * ratio}, "
+                    f"got {c_tick} (too far ahead)")
+        forces = self._forces
+        if c_tick in forces:
+            return f"expected one force command of tick {c_tick}, got a second one"
+        forces[c_tick] = f_n
+        if len(forces) > MAX_PENDING_FORCES:
+            del forces[max(forces)]
+        return ""
 
     def force_ready(self, k: int) -> bool:
         """Install the force command that acts at tick ``k`` if it is here (always True
-        without a coordinator); False while it is still missing."""
-        if self.ratio is None:
+        without a coordinator, or before the first tick: the start force acts then); False
+        while it is still missing."""
+        if self.ratio is None or self.last_tick < 0:
             return True
         need = force_tick_for(k, self.ratio)
         if need <= self.force_tick:
@@ -147,6 +394,7 @@ class AgentHost:
         f = self._forces.get(need)
         if f is None:
             return False
+        self.hold = None
         self._install(need, f)
         return True
 
@@ -154,6 +402,17 @@ class AgentHost:
         """The command for tick ``k`` did not come in time: tick with the one in force."""
         if self.ratio is not None:
             self._install(force_tick_for(k, self.ratio), self.force_n)
+
+    def hold_locally(self, k: int) -> None:
+        """The coordinator is lost: from tick ``k`` on, hold the unit's own height on top of
+        the last force command, then land (:class:`LocalHold`); a command that arrives ends
+        it (:meth:`force_ready`)."""
+        rules = self.rules
+        if self.ratio is None or rules is None or self.last_tick < 0:
+            return
+        if self.hold is None:
+            self.hold = LocalHold(rules.hold, self.agent.report()[0] * 1e6, self.force_n)
+        self._install(force_tick_for(k, self.ratio), self.force_n)
 
     def _install(self, c_tick: int, f_n: float) -> None:
         for t in [t for t in self._forces if t <= c_tick]:
@@ -164,45 +423,92 @@ class AgentHost:
 
     # --- the tick ----------------------------------------------------------------------
     def tick(self, frame: SensorFrame) -> tuple[ActuatorCommand, Report | None]:
-        """Run the agent on ``frame``; returns its command and, on a coordinator tick, the
-        report the coordinator needs (module doc)."""
+        """Run the agent on ``frame`` (or on its prediction if the frame is implausible,
+        module doc); returns its command and, on a coordinator tick, the report the
+        coordinator needs. FrameError for an implausible first frame (nothing to predict)."""
         agent = self.agent
-        if self.floating_start and frame.tick == 0:
-            self.f_start_n = self.force_n = agent.platform_force_from_frame_n(frame)
-            agent.set_platform_command_n(self.force_n)
+        frame = self._checked(frame)
+        if self.last_tick < 0 and self.ratio is not None:
+            self._start(frame)
         cmd = agent.tick(frame)
         self.last_tick = frame.tick
         if self.log.active:
             values = agent.signal_values()
             self.log.append_at(frame.tick, values if self._pick is None else self._pick(values))
+        hold = self.hold
+        if hold is not None:
+            self.force_n = hold.force_n(agent.report()[0] * 1e6)
+            agent.set_platform_command_n(self.force_n)
         if self.ratio is None or frame.tick % self.ratio:
             return cmd, None
         x, v, f_d, fault = agent.report()
-        return cmd, Report(frame.tick, UnitReport(x, v, f_d, fault), self.f_start_n)
+        return cmd, Report(frame.tick, UnitReport(x, v, f_d, fault), self.force_n)
+
+    def _checked(self, frame: SensorFrame) -> SensorFrame:
+        """``frame`` if plausible, else the agent's prediction for its tick (module doc)."""
+        rules = self.rules
+        reason = "" if rules is None else rules.limits.check(frame, self._good)
+        self.last_rejection = reason
+        if not reason:
+            self._good = frame
+            return frame
+        good = self._good
+        if good is None or self.last_tick < 0:
+            raise FrameError(f"sensor frame {frame.tick}: {reason} (first frame: nothing to "
+                             "predict from)")
+        self.implausible += 1
+        x_nm = self.agent.report()[0] * 1e6
+        return replace(good, tick=frame.tick, x_ifm_nm=x_nm, x_enc_um=x_nm * 1e-3)
+
+    def _start(self, frame: SensorFrame) -> None:
+        """The first frame: floating (above the O-ring contact) the unit starts from the force
+        it delivers now, for a bumpless hand-over; resting it starts from zero."""
+        rules = self.rules
+        if rules is not None and position_nm(frame) >= rules.floating_above_nm:
+            self.f_start_n = self.force_n = self.agent.platform_force_from_frame_n(frame)
+            self.agent.set_platform_command_n(self.force_n)
+        self.force_tick = force_tick_for(frame.tick, self.ratio or 1)
 
 
 class CoordinatorHost:
-    """The coordinator in the runtime (module doc): floating start and the row log."""
+    """The coordinator in the runtime (module doc): plausible poses and reports, floating
+    start, units lost and back, and the row log.
 
-    def __init__(self, coordinator: Coordinator, ts_s: float, ratio: int,
-                 floating_start: bool = False) -> None:
+    A pose whose unit heights lie outside the travel plus :data:`PLAUSIBLE_MARGIN_MM`, or moved
+    faster than :data:`ENCODER_MAX_SPEED_MM_S` since the last plausible one, is replaced by the
+    last plausible pose; a report outside the travel, faster than that, or with a force beyond
+    :data:`MAX_REPORT_FORCE_N`, by the unit's last plausible report (``last_rejection`` says
+    why, ``implausible`` counts them)."""
+
+    def __init__(self, coordinator: Coordinator, ts_s: float, ratio: int) -> None:
         self.coord = coordinator
         self.ts_s = ts_s                     # agent sample time: row times are c * ts_s
         self.ratio = ratio
-        self.floating_start = floating_start
         self.schema = coordinator_signals(coordinator.n)
         self.log = SignalLog(self.schema)
         self.qp_solve_s: array[float] = array("d")   # of the logged ticks (wall clock)
         self.last_solve_time_s = 0.0
         self.ticks = 0
+        self._x_hi_mm = coordinator.cfg.contact.limiter_mm + PLAUSIBLE_MARGIN_MM
+        self._good_pose: tuple[int, np.ndarray] | None = None
+        self._good: list[Report | None] = [None] * coordinator.n
+        self.implausible = 0
+        self.last_rejection = ""
 
     def tick(self, c_tick: int, pose: Sequence[float], reports: Sequence[Report]) -> np.ndarray:
-        """One coordinator tick: unit force commands (N) from the pose and the reports."""
+        """One coordinator tick: unit force commands (N) from the pose and the reports. The
+        first tick of a platform that floats (every unit above the O-ring contact) takes over
+        from the forces the units deliver (bumpless). FrameError for an implausible first
+        pose (nothing to replace it with)."""
         if len(reports) != self.coord.n:
             raise UsageError(f"coordinator: expected {self.coord.n} reports, got {len(reports)}")
-        if self.floating_start and self.ticks == 0:
-            self.coord.bumpless_start([r.f_start_n for r in reports])
-        out = self.coord.tick(pose, [r.unit for r in reports])
+        self.last_rejection = ""
+        pose = self._checked_pose(c_tick, pose)
+        reports = [self._checked_report(i, r) for i, r in enumerate(reports)]
+        units = [r.unit for r in reports]
+        if self.ticks == 0 and self.coord.floating(units):
+            self.coord.bumpless_start([r.f_unit_n for r in reports])
+        out = self.coord.tick(pose, units)
         self.ticks += 1
         res = out.allocation
         self.last_solve_time_s = res.solve_time_s
@@ -214,6 +520,59 @@ class CoordinatorHost:
             self.qp_solve_s.append(res.solve_time_s)
         return out.f_cmd
 
-    def start_log(self) -> None:
-        self.log.start(self.ticks)
+    def _checked_pose(self, c_tick: int, pose: Sequence[float]) -> Sequence[float]:
+        heights = self.coord.unit_heights_mm(pose)
+        reason = ""
+        if not np.all((heights >= -PLAUSIBLE_MARGIN_MM) & (heights <= self._x_hi_mm)):
+            reason = (f"expected unit heights in [{-PLAUSIBLE_MARGIN_MM:g}, {self._x_hi_mm:g}] "
+                      f"mm, got {np.round(heights, 6).tolist()}")
+        elif self._good_pose is not None:
+            c0, q0 = self._good_pose
+            step = np.max(np.abs(heights - self.coord.unit_heights_mm(q0)))
+            if c0 < c_tick and step > ENCODER_MAX_SPEED_MM_S * (c_tick - c0) * self.ts_s:
+                reason = (f"expected unit heights moving below {ENCODER_MAX_SPEED_MM_S:g} mm/s, "
+                          f"got a step of {step:.6g} mm in {c_tick - c0} ticks")
+        if not reason:
+            self._good_pose = (c_tick, np.asarray(pose, dtype=float))
+            return pose
+        if self._good_pose is None:
+            raise FrameError(f"pose of tick {c_tick}: {reason} (first pose: nothing to hold)")
+        self._reject(f"pose of tick {c_tick}: {reason}; the last plausible pose is used")
+        return tuple(float(v) for v in self._good_pose[1])
+
+    def _checked_report(self, i: int, rep: Report) -> Report:
+        u = rep.unit
+        if (-PLAUSIBLE_MARGIN_MM <= u.x_mm <= self._x_hi_mm
+                and abs(u.v_mm_s) <= ENCODER_MAX_SPEED_MM_S
+                and abs(u.f_dist_n) <= MAX_REPORT_FORCE_N
+                and abs(rep.f_unit_n) <= MAX_REPORT_FORCE_N):
+            self._good[i] = rep
+            return rep
+        good = self._good[i]
+        self._reject(f"report of unit {i}, tick {rep.tick}: expected x in "
+                     f"[{-PLAUSIBLE_MARGIN_MM:g}, {self._x_hi_mm:g}] mm, |v| <= "
+                     f"{ENCODER_MAX_SPEED_MM_S:g} mm/s, forces within {MAX_REPORT_FORCE_N:g} N, "
+                     f"got {u}, f_unit {rep.f_unit_n!r}; "
+                     + ("the last plausible one is used" if good else "the unit is taken as lost"))
+        return good if good is not None else self.lost_report(i, rep.tick, None)
+
+    def _reject(self, reason: str) -> None:
+        self.implausible += 1
+        self.last_rejection = reason
+
+    def lost_report(self, i: int, c_tick: int, pose: Sequence[float] | None) -> Report:
+        """What stands in for unit ``i``'s report while its agent is lost: its height from the
+        pose (the last plausible one without ``pose``), at rest, no disturbance estimate, and
+        the force frozen for it."""
+        q = pose if pose is not None else (
+            self._good_pose[1] if self._good_pose is not None else (0.0, 0.0, 0.0))
+        x_mm = float(self.coord.unit_heights_mm(q)[i])
+        return Report(c_tick, UnitReport(x_mm, 0.0, 0.0, False), float(self.coord.f_prev[i]))
+
+    def set_unit_lost(self, i: int, lost: bool) -> None:
+        """Unit ``i``'s agent is lost (out of service, its last command a known load) or back."""
+        self.coord.set_unit_out(i, lost, reason="lost")
+
+    def start_log(self, max_rows: int | None = None) -> None:
+        self.log.start(self.ticks, max_rows)
         self.qp_solve_s = array("d")

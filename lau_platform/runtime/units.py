@@ -14,7 +14,7 @@ from agents.coordinator import Coordinator
 from agents.lau_agent import TUNINGS, LauAgent
 from lau_platform.errors import UsageError
 from lau_platform.platform_params import PlatformConfig
-from lau_platform.runtime.hosts import AgentHost, CoordinatorHost, UnitAgent
+from lau_platform.runtime.hosts import AgentHost, CoordinatorHost, UnitAgent, UnitRules
 from lau_platform.signals import AGENT_SIGNALS, Schema
 from lau_platform.system import System, UnitSpec
 
@@ -52,7 +52,7 @@ def agent_host(system: System, i: int, tuning: str) -> AgentHost:
     kind = KINDS[spec.kind]
     agent = kind.make_agent(spec, check_tuning(tuning))
     return AgentHost(agent, kind.signals, kind.recorded(system.coordinated),
-                     system.ratio if system.coordinated else None, system.floating_start)
+                     system.ratio if system.coordinated else None, UnitRules.of(spec.config))
 
 
 def coordinator_host(system: System) -> CoordinatorHost:
@@ -61,4 +61,4 @@ def coordinator_host(system: System) -> CoordinatorHost:
     if not system.coordinated or not isinstance(cfg, PlatformConfig):
         raise UsageError("coordinator: expected a platform config (with [units] and "
                          "[coordinator]), got a single-unit config")
-    return CoordinatorHost(Coordinator(cfg), system.ts_s, system.ratio, system.floating_start)
+    return CoordinatorHost(Coordinator(cfg), system.ts_s, system.ratio)

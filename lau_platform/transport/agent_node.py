@@ -9,17 +9,29 @@ makes distributed runs with setpoint schedules deterministic).
 
 On a platform the agent also takes FORCE frames from the coordinator and sends it a REPORT
 frame every coordinator tick; a sensor frame whose force command is not here yet waits for it
-(lockstep) at most ``zenoh.lockstep_timeout_ms``, then ticks with the command in force (a
-deadline miss). The agent itself runs inside :class:`~lau_platform.runtime.hosts.AgentHost`,
-as in one process, so both give the same commands bit for bit.
+(lockstep) at most ``zenoh.lockstep_timeout_ms``. The agent itself runs inside
+:class:`~lau_platform.runtime.hosts.AgentHost`, as in one process, so both give the same
+commands bit for bit.
+
+Faults (docs/platform.md): a force command that misses its deadline, or the coordinator's
+liveliness token gone, makes the agent hold its unit's own height locally (bumpless, on top of
+the last force command) and, after ``control.coordinator_lost_hold_s``, land at
+``control.landing_speed_mm_s``; it no longer waits for force commands until the coordinator is
+heard again, and the first command that arrives in time ends the hold. The simulator's token
+gone (or no sensor frame for :data:`SIM_SILENT_S`) stops the agent commanding: frames waiting
+for their command are dropped and telemetry says ``simulator lost``. Every frame is untrusted
+(:mod:`lau_platform.runtime.hosts`): ticks outside the window are rejected, an implausible
+sensor frame is replaced by the agent's prediction, the inbox is bounded
+(:mod:`lau_platform.transport.guards`).
 
 Per tick only the ACTUATOR frame is required; the ESTIMATE stream is decimated
 (``zenoh.estimate_every_ticks``, default every 10th tick = 1 kHz, what a coordinator or a
 monitor needs). A recording simulator asks for the agent's *signal log* instead: ``{"op":
-"start"}`` on ``proc/agent/<unit>/log`` before the clock starts, ``{"op": "fetch"}`` after the
-last tick; the host keeps every tick's recorded signals in a compact float64 array and the
-agent replies with LOG frames. This halves the per-tick messages of a recorded run
-(docs/performance.md).
+"start", "token": T}`` on ``proc/agent/<unit>/log`` before the clock starts, ``{"op": "fetch",
+"token": T}`` after the last tick (T: the run's token; while the run records nobody else may
+start or fetch the log); the host keeps every tick's recorded signals in a compact float64
+array and the agent replies with LOG frames. This halves the per-tick messages of a recorded
+run (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -30,26 +42,37 @@ import queue
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
 from lau_platform.errors import FrameError, LauError
-from lau_platform.runtime.hosts import AgentHost
+from lau_platform.runtime.hosts import TICK_WINDOW, AgentHost, TickWindow
 from lau_platform.signals import SensorFrame
 from lau_platform.transport import codec
-from lau_platform.transport.keys import Keys
+from lau_platform.transport.guards import Inbox, LogAccess, guarded, log_request, refuse
+from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import Node, direct_callback
 from lau_platform.transport.requests import parse_setpoint_request
 from lau_platform.transport.session import congestion_of, priority_of
 
 log = logging.getLogger("lau_platform.transport")
 
+#: No sensor frame for this long (s) after the first: the simulator counts as silent.
+SIM_SILENT_S = 1.0
+#: Largest force command accepted (N), as the agent's own check (LauAgent).
+MAX_FORCE_N = 100.0
+#: Frames at most waiting for their force command; beyond, the oldest ticks on the command in
+#: force (a deadline miss) so that a lost coordinator cannot make the backlog grow.
+MAX_BACKLOG = 1000
+
+
 class AgentNode(Node):
     """Zenoh front end of one agent (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, host: AgentHost, *, zc: Any,
-                 ts_s: float) -> None:
+                 ts_s: float, injector: Any = None) -> None:
         super().__init__(session, keys, "agent", host.unit, ts_s=ts_s)
         self.unit = host.unit
         self.host = host
@@ -58,11 +81,18 @@ class AgentNode(Node):
         self.setpoints_accepted = 0
         self.setpoints_refused = 0
         self.force_misses = 0
+        self.coordinator = "present"        # present | late | lost
+        self.simulator = "present"          # present | lost | silent
+        self._window = TickWindow()
+        self._last_frame_t = 0.0
+        self._stall_s = zc.lockstep_timeout_ms * 1e-3
+        self._log_access = LogAccess()
+        self._log_max_rows = int(zc.signal_log_max_mb * 2**20) // (8 * len(host.log.schema))
         self._est_every = int(zc.estimate_every_ticks)
         self._backlog: deque[SensorFrame] = deque()   # frames waiting for their command
         self._pending_deadline = 0.0
         self._force_timeout_s = zc.lockstep_timeout_ms * 1e-3
-        self._inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._inbox = Inbox()
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
                "congestion_control": congestion_of(zc.congestion_control)}
         unit = self.unit
@@ -70,15 +100,20 @@ class AgentNode(Node):
             keys.actuator(unit), encoding=codec.ENCODING_FRAME, **qos)
         self._est_pub = session.declare_publisher(
             keys.estimate(unit), encoding=codec.ENCODING_FRAME, **qos)
+        self._put_act = self._act_pub.put if injector is None else injector.wrap(
+            "actuator", self._act_pub.put)
         self._setpoint_q = session.declare_queryable(
             keys.setpoint(unit), zenoh.handlers.Callback(self._enqueue("setpoint")))
         self._log_q = session.declare_queryable(
             keys.signal_log("agent", unit), zenoh.handlers.Callback(self._enqueue("log")))
         self._platform_ents: list[Any] = []
         self._report_pub: Any = None
+        self._put_report: Any = None
         if host.coordinated:
             self._report_pub = session.declare_publisher(
                 keys.report(unit), encoding=codec.ENCODING_FRAME, **qos)
+            self._put_report = self._report_pub.put if injector is None else injector.wrap(
+                "report", self._report_pub.put)
             self._platform_ents = [self._report_pub, session.declare_subscriber(
                 keys.force(unit), direct_callback(self._enqueue_bytes("force")))]
         self._sensor_sub = session.declare_subscriber(
@@ -104,15 +139,29 @@ class AgentNode(Node):
             put((kind, query))
         return cb
 
+    def _book_alive(self, key: str, kind: zenoh.SampleKind) -> None:
+        # (service thread) the coordinator's and the simulator's tokens also reach the main
+        # loop, which reacts to their loss (module doc)
+        super()._book_alive(key, kind)
+        peer = self.keys.parse_alive(key)
+        if peer in (("coordinator", COORDINATOR_ID), ("sim", "sim")):
+            self._inbox.put(("peer", (peer[0], kind == zenoh.SampleKind.PUT)))
+
     def extra_telemetry(self) -> dict[str, Any]:
         h = self.host
-        out: dict[str, Any] = {"unit": self.unit, "frame_gaps": self.gaps,
-                               "platform": None if h.ratio is None else {
-                                   "coordinator_every_ticks": h.ratio,
-                                   "force_n": h.force_n, "force_tick": h.force_tick,
-                                   "force_misses": self.force_misses},
-                               "setpoints": {"accepted": self.setpoints_accepted,
-                                             "refused": self.setpoints_refused}}
+        hold = h.hold
+        out: dict[str, Any] = {
+            "unit": self.unit, "frame_gaps": self.gaps, "simulator": self.simulator,
+            "frames": {"implausible": h.implausible, "inbox_dropped": self._inbox.dropped},
+            "platform": None if h.ratio is None else {
+                "coordinator_every_ticks": h.ratio, "coordinator": self.coordinator,
+                "force_n": h.force_n, "force_tick": h.force_tick,
+                "force_misses": self.force_misses,
+                "local_hold": None if hold is None else {
+                    "ticks": hold.ticks, "landing": hold.landing,
+                    "target_mm": hold.target_nm * 1e-6}},
+            "setpoints": {"accepted": self.setpoints_accepted,
+                          "refused": self.setpoints_refused}}
         try:
             out["agent"] = h.agent.telemetry()
         except LauError as exc:
@@ -127,16 +176,21 @@ class AgentNode(Node):
         except FrameError as exc:
             self.reject("sensor", exc)
             return
-        if frame.tick <= self.last_tick:
-            self.reject("sensor", f"sensor frame: expected tick > {self.last_tick}, got "
-                                  f"{frame.tick} (stale or duplicate)")
+        now = time.perf_counter()
+        reason = self._window.admit(frame.tick, now - self._last_frame_t > self._stall_s)
+        if reason:
+            self.reject("sensor", f"sensor frame: {reason}")
             return
         if frame.tick != self.last_tick + 1 and self.last_tick >= 0:
-            self.gaps += frame.tick - self.last_tick - 1
+            self.gaps += abs(frame.tick - self.last_tick - 1)
+        self._last_frame_t = now
         self.last_tick = frame.tick
         self.tick = frame.tick
         self.state = "running"
+        self.simulator = "present"
         self._backlog.append(frame)
+        if len(self._backlog) > MAX_BACKLOG:
+            self._force_deadline()
         self._drain()
 
     def handle_force(self, data: bytes) -> None:
@@ -146,81 +200,125 @@ class AgentNode(Node):
         except FrameError as exc:
             self.reject("force", exc)
             return
-        h = self.host
-        if h.ratio is None or tick % h.ratio or tick <= h.force_tick:
-            self.reject("force", f"force frame: expected a new coordinator tick (multiple of "
-                                 f"{h.ratio}, > {h.force_tick}), got {tick}")
+        if not -MAX_FORCE_N <= f <= MAX_FORCE_N:
+            self.reject("force", f"force frame: expected |f| <= {MAX_FORCE_N:g} N, got {f!r}")
             return
-        if not -100.0 <= f <= 100.0:
-            self.reject("force", f"force frame: expected |f| <= 100 N, got {f!r}")
+        if self.coordinator == "late" and abs(tick - self.last_tick) <= \
+                TICK_WINDOW * (self.host.ratio or 1):
+            self.coordinator = "present"     # it is heard again: wait for its commands
+        reason = self.host.offer_force(tick, f)
+        if reason:
+            self.reject("force", f"force frame: {reason}")
             return
-        h.offer_force(tick, f)
         self._drain()
 
     def _drain(self) -> None:
-        """Run the queued frames whose force command is here, in tick order."""
+        """Run the queued frames whose force command is here (or, the coordinator absent,
+        on the local hold), in tick order."""
         bl = self._backlog
-        while bl and self.host.force_ready(bl[0].tick):
+        host = self.host
+        while bl:
+            k = bl[0].tick
+            if not host.force_ready(k):
+                if self.coordinator == "present":
+                    break
+                host.hold_locally(k)
             self._run(bl.popleft())
             self._pending_deadline = 0.0
         if bl and not self._pending_deadline:
             self._pending_deadline = time.perf_counter() + self._force_timeout_s
 
     def _force_deadline(self) -> None:
-        """The pending frame's command did not come in time: tick with the one in force."""
+        """The pending frame's command did not come in time: the coordinator counts as late,
+        the unit holds locally (module doc)."""
         if not self._backlog:
             return
         frame = self._backlog.popleft()
         self._pending_deadline = 0.0
         self.force_misses += 1
         self.counters.deadline_misses += 1
+        if self.coordinator == "present":
+            self.coordinator = "late"
         if self.force_misses <= 10 or self.force_misses % 1000 == 0:
-            log.warning("agent/%s: tick %d: no force command in time; keeping %.6g N "
-                        "(miss #%d)", self.unit, frame.tick, self.host.force_n,
+            log.warning("agent/%s: tick %d: no force command in time; holding locally on "
+                        "%.6g N (miss #%d)", self.unit, frame.tick, self.host.force_n,
                         self.force_misses)
-        self.host.keep_last_force(frame.tick)
+        self.host.hold_locally(frame.tick)
         self._run(frame)
         self._drain()
 
     def _run(self, frame: SensorFrame) -> None:
-        cmd, report = self.host.tick(frame)
-        self._act_pub.put(codec.encode_actuator(self.unit, cmd))
+        try:
+            cmd, report = self.host.tick(frame)
+        except FrameError as exc:        # an implausible first frame: nothing to predict from
+            self.reject("sensor", exc)
+            return
+        if self.host.last_rejection:
+            self.reject("sensor", f"sensor frame {frame.tick}: {self.host.last_rejection}; "
+                                  "ticked on the prediction")
+        self._put_act(codec.encode_actuator(self.unit, cmd))
         self.counters.published += 1
         if report is not None:
             r = report.unit
-            self._report_pub.put(codec.encode_report(self.unit, report.tick, r.x_mm, r.v_mm_s,
-                                                     r.f_dist_n, r.fault, report.f_start_n))
+            self._put_report(codec.encode_report(self.unit, report.tick, r.x_mm, r.v_mm_s,
+                                                 r.f_dist_n, r.fault, report.f_unit_n))
             self.counters.published += 1
         if frame.tick % self._est_every == 0:
             self._est_pub.put(codec.encode_estimate(self.unit, frame.tick,
                                                     self.host.agent.signal_values()))
             self.counters.published += 1
 
+    def handle_peer(self, item: tuple[str, bool]) -> None:
+        """The coordinator's or the simulator's liveliness token appeared or went (module
+        doc)."""
+        role, alive = item
+        if role == "coordinator":
+            if not alive:
+                self.coordinator = "lost"
+                log.warning("agent/%s: coordinator lost: holding locally", self.unit)
+                self._drain()
+            elif self.coordinator == "lost":
+                self.coordinator = "present"
+            return
+        if not alive:
+            self._simulator_lost("lost")
+        elif self.simulator != "present":
+            self.simulator = "present"
+
+    def _simulator_lost(self, how: str) -> None:
+        if self.simulator == "present":
+            log.log(logging.WARNING if how == "lost" else logging.INFO,
+                    "agent/%s: simulator %s after tick %d: not commanding", self.unit, how,
+                    self.last_tick)
+        self.simulator = how
+        self.state = f"simulator {how}"
+        self._backlog.clear()
+        self._pending_deadline = 0.0
+
     # --- requests ---------------------------------------------------------------------------
     def handle_log(self, query: zenoh.Query) -> None:
-        """``{"op": "start"}``: log from the next tick on; ``{"op": "fetch"}``: reply with the
-        log as LOG frames (several replies of at most LOG_CHUNK_TICKS ticks), then drop it."""
+        """``{"op": "start", "token": T}``: log from the next tick on; ``{"op": "fetch",
+        "token": T}``: reply with the log as LOG frames (several replies of at most
+        LOG_CHUNK_BYTES), then drop it (module doc: only the run's token)."""
         key = self.keys.signal_log("agent", self.unit)
         log_ = self.host.log
+        try:
+            req = log_request(query)
+            op = req.get("op")
+            if op not in ("start", "fetch"):
+                raise FrameError(f"signal-log request: expected op 'start' or 'fetch', "
+                                 f"got {op!r}")
+            if op == "fetch" and not log_.active:
+                raise FrameError("signal-log fetch: expected a started log, got none "
+                                 "(send {\"op\": \"start\"} before the run)")
+            self._log_access.admit(req, log_.active)
+        except FrameError as exc:
+            self.reject("log", exc)
+            refuse(query, str(exc), unit=self.unit)
+            return
         with query:
-            try:
-                req = codec.decode_json_object(query.payload.to_bytes() if query.payload
-                                               else None, "signal-log request")
-                op = req.get("op")
-                if op not in ("start", "fetch"):
-                    raise FrameError(f"signal-log request: expected op 'start' or 'fetch', "
-                                     f"got {op!r}")
-                if op == "fetch" and not log_.active:
-                    raise FrameError("signal-log fetch: expected a started log, got none "
-                                     "(send {\"op\": \"start\"} before the run)")
-            except FrameError as exc:
-                self.reject("log", exc)
-                query.reply_err(codec.encode_json({"ok": False, "unit": self.unit,
-                                                   "error": str(exc)}),
-                                encoding=codec.ENCODING_JSON)
-                return
             if op == "start":
-                log_.start(self.last_tick + 1)
+                log_.start(self.last_tick + 1, self._log_max_rows)
                 query.reply(key, codec.encode_json({"ok": True, "unit": self.unit,
                                                     "from_tick": log_.first}),
                             encoding=codec.ENCODING_JSON)
@@ -263,8 +361,9 @@ class AgentNode(Node):
         if (self.host.coordinated and self._token is None
                 and not self.announce_when_matched([self._report_pub], stop)):
             return
-        handlers = {"force": self.handle_force, "setpoint": self.handle_setpoint,
-                    "log": self.handle_log}
+        handlers: dict[str, Callable[[Any], None]] = {
+            "force": self.handle_force, "setpoint": self.handle_setpoint, "log": self.handle_log,
+            "peer": self.handle_peer, "sensor": self.handle_sensor}
         while not stop.is_set():
             timeout = 0.1
             if self._backlog:
@@ -272,16 +371,21 @@ class AgentNode(Node):
             try:
                 kind, item = self._inbox.get(timeout=timeout)
             except queue.Empty:
-                if self._backlog and time.perf_counter() >= self._pending_deadline:
-                    self._force_deadline()
+                self._idle()
                 continue
-            if kind != "sensor":
-                handlers[kind](item)
-                continue
-            self.handle_sensor(item)
-            handled += 1
-            if max_ticks is not None and handled >= max_ticks and not self._backlog:
-                return
+            guarded(self.reject, kind, handlers[kind], item)
+            if kind == "sensor":
+                handled += 1
+                if max_ticks is not None and handled >= max_ticks and not self._backlog:
+                    return
+
+    def _idle(self) -> None:
+        """Nothing arrived: a pending frame past its deadline, a silent simulator."""
+        if self._backlog and time.perf_counter() >= self._pending_deadline:
+            guarded(self.reject, "force", lambda _: self._force_deadline(), None)
+        elif (self.simulator == "present" and self.last_tick >= 0
+              and time.perf_counter() - self._last_frame_t > SIM_SILENT_S):
+            self._simulator_lost("silent")
 
     def close(self) -> None:
         for ent in (self._sensor_sub, self._setpoint_q, self._log_q, self._act_pub,

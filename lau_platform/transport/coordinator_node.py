@@ -15,19 +15,28 @@ every unit inside its travel) and a refused request moves nothing and gets an er
 the reason. A request acknowledged before the pose frame of tick c left the simulator is in
 force at coordinator tick c (one queue for frames and requests, as in the agent).
 
-A report or pose that does not come within ``zenoh.lockstep_timeout_ms`` is a deadline miss:
-the coordinator ticks with the last report of that unit (its agents, meanwhile, keep their last
-force command), and a lost unit is visible in telemetry.
+Faults (docs/platform.md): a unit whose agent is lost - its liveliness token gone, or its
+report missing at the deadline (``zenoh.lockstep_timeout_ms``) - is taken out of service at
+that tick, its last command a known load (:meth:`agents.coordinator.Coordinator.set_unit_out`);
+the remaining units hold what they can. It is not waited for again until its token is there
+and a report from it arrives; from the next tick on it is awaited, and its first report of a
+tick brings it back into service (no bump: the coordinator's rate limit counts from the frozen
+force). Every frame is untrusted (:mod:`lau_platform.runtime.hosts`): poses and reports
+outside the tick window are rejected, only the first report of a tick counts, the buffers of
+pending poses and reports are bounded, a pose that no report of its tick ever joins is
+dropped instead of run (a spoofed tick is never adopted), implausible poses and reports are
+replaced by the last plausible ones.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import queue
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -35,8 +44,9 @@ import zenoh
 
 from agents.coordinator import UnitReport
 from lau_platform.errors import FrameError, LauError, UsageError
-from lau_platform.runtime.hosts import CoordinatorHost, Report
+from lau_platform.runtime.hosts import TICK_WINDOW, CoordinatorHost, Report, TickWindow
 from lau_platform.transport import codec
+from lau_platform.transport.guards import Inbox, LogAccess, guarded, log_request, refuse
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import Node, direct_callback, log
 from lau_platform.transport.requests import parse_move_request
@@ -44,13 +54,16 @@ from lau_platform.transport.session import congestion_of, priority_of
 
 #: Coordinator ticks over which telemetry reports tick and QP solve-time percentiles.
 TIMING_WINDOW = 1000
+#: Poses, and reports per unit, kept for coordinator ticks not run yet; beyond, the farthest
+#: tick is dropped, so a flood of future ticks cannot push out the ones needed next.
+MAX_PENDING = 4
 
 
 class CoordinatorNode(Node):
     """Zenoh front end of the coordinator (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, host: CoordinatorHost,
-                 units: Sequence[str], *, zc: Any, ts_s: float) -> None:
+                 units: Sequence[str], *, zc: Any, ts_s: float, injector: Any = None) -> None:
         super().__init__(session, keys, "coordinator", COORDINATOR_ID, ts_s=ts_s)
         self.host = host
         self.coord = host.coord
@@ -60,21 +73,32 @@ class CoordinatorNode(Node):
                              f"{list(self.units)}")
         self.ratio = host.ratio
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
-        self._inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
+        self._inbox = Inbox()
+        self._window = TickWindow(self.ratio)
+        self._last_pose_t = 0.0
         self._poses: dict[int, tuple[float, float, float]] = {}
         self._reports: dict[str, dict[int, Report]] = {u: {} for u in self.units}
         self._last_report: dict[str, Report | None] = {u: None for u in self.units}
+        self._alive = {u: True for u in self.units}     # liveliness token seen (or assumed)
+        self.lost: dict[str, str] = {}                  # unit -> why it is lost
+        self._heard: set[str] = set()                   # lost units heard from again
+        self.lost_at: dict[str, int] = {}               # unit -> coordinator tick taken out
         self._waiting_since = 0.0
         self.last_coord_tick = -1
         self.moves_accepted = 0
         self.moves_refused = 0
+        self.poses_dropped = 0
         self.qp_solve_us: deque[float] = deque(maxlen=TIMING_WINDOW)
         self.tick_us: deque[float] = deque(maxlen=TIMING_WINDOW)
+        self._log_access = LogAccess()
+        self._log_max_rows = int(zc.signal_log_max_mb * 2**20) // (8 * len(host.schema))
         self._pending_fetch: tuple[zenoh.Query, int, float] | None = None
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
                "congestion_control": congestion_of(zc.congestion_control)}
         self._force_pubs = {u: session.declare_publisher(
             keys.force(u), encoding=codec.ENCODING_FRAME, **qos) for u in self.units}
+        self._put_force = {u: p.put if injector is None else injector.wrap("force", p.put)
+                           for u, p in self._force_pubs.items()}
         self._subs = [session.declare_subscriber(keys.pose, direct_callback(self._on_pose))]
         for u in self.units:
             self._subs.append(session.declare_subscriber(
@@ -105,6 +129,14 @@ class CoordinatorNode(Node):
             put((kind, None, query))
         return cb
 
+    def _book_alive(self, key: str, kind: zenoh.SampleKind) -> None:
+        # (service thread) agents' and the simulator's tokens also reach the main loop
+        super()._book_alive(key, kind)
+        peer = self.keys.parse_alive(key)
+        if peer is not None and (peer[0] == "sim" or (peer[0] == "agent"
+                                                      and peer[1] in self.units)):
+            self._inbox.put(("peer", peer, kind == zenoh.SampleKind.PUT))
+
     # --- telemetry ----------------------------------------------------------------------------
     def extra_telemetry(self) -> dict[str, Any]:
         qp = np.array(self.qp_solve_us)
@@ -113,6 +145,10 @@ class CoordinatorNode(Node):
             "units": list(self.units), "coordinator_every_ticks": self.ratio,
             "coordinator_ticks": self.host.ticks, "last_coordinator_tick": self.last_coord_tick,
             "moves": {"accepted": self.moves_accepted, "refused": self.moves_refused},
+            "units_lost": {u: {"why": why, "at_coordinator_tick": self.lost_at.get(u)}
+                           for u, why in self.lost.items()},
+            "frames": {"implausible": self.host.implausible, "poses_dropped": self.poses_dropped,
+                       "inbox_dropped": self._inbox.dropped},
             "qp_solve_us": {"p50": float(np.percentile(qp, 50)) if qp.size else None,
                             "p99": float(np.percentile(qp, 99)) if qp.size else None},
             "tick_us": {"p50": float(np.percentile(tk, 50)) if tk.size else None,
@@ -123,7 +159,8 @@ class CoordinatorNode(Node):
             # wrench, allocation, residual (unallocated), saturation, in service, held DoFs
             out["coordinator"] = c
             if "unallocated" in c:
-                out["residual_norm"] = float(np.linalg.norm(c["unallocated"]))  # type: ignore[arg-type]
+                out["residual_norm"] = float(np.linalg.norm(np.asarray(c["unallocated"],
+                                                                      dtype=float)))
         except LauError as exc:
             out["coordinator"] = {"error": str(exc)}
         return out
@@ -136,50 +173,107 @@ class CoordinatorNode(Node):
         except FrameError as exc:
             self.reject("pose", exc)
             return
-        if tick % self.ratio or tick <= self.last_coord_tick or tick in self._poses:
-            self.reject("pose", f"pose frame: expected a new coordinator tick (multiple of "
-                                f"{self.ratio}, > {self.last_coord_tick}), got {tick}")
+        now = time.perf_counter()
+        reason = self._window.admit(tick, now - self._last_pose_t > self.timeout_s)
+        if reason:
+            self.reject("pose", f"pose frame: {reason}")
             return
+        self._last_pose_t = now
         # A newer pose while an older one still waits: the older tick runs now (a miss).
         for old in sorted(t for t in self._poses if t < tick):
-            self._run(old, late=True)
+            self._run_late(old)
         self._poses[tick] = pose
+        _bound(self._poses)
         if not self._waiting_since:
-            self._waiting_since = time.perf_counter()
+            self._waiting_since = now
         self._try_run()
 
     def handle_report(self, unit: str, data: bytes) -> None:
         self.counters.received += 1
         try:
-            tick, (x, v, f, fault, f0) = codec.decode_report(data, unit)
+            tick, (x, v, f, fault, f_unit) = codec.decode_report(data, unit)
         except FrameError as exc:
             self.reject("report", exc)
             return
-        if tick % self.ratio or tick <= self.last_coord_tick:
-            self.reject("report", f"report frame of {unit}: expected a new coordinator tick "
-                                  f"(multiple of {self.ratio}, > {self.last_coord_tick}), "
-                                  f"got {tick}")
+        if unit in self.lost and self._alive[unit]:
+            self._heard.add(unit)            # a sign of life: wait for it from the next tick
+        reason = self._report_tick_refused(unit, tick)
+        if reason:
+            self.reject("report", f"report frame of {unit}: {reason}")
             return
-        self._reports[unit][tick] = Report(tick, UnitReport(x, v, f, fault), f0)
+        pending = self._reports[unit]
+        pending[tick] = Report(tick, UnitReport(x, v, f, fault), f_unit)
+        _bound(pending)
         self._try_run()
+
+    def _report_tick_refused(self, unit: str, tick: int) -> str:
+        last = self.last_coord_tick
+        ahead = max(last, self._window.last)
+        if tick % self.ratio or tick <= last:
+            return (f"expected a new coordinator tick (multiple of {self.ratio}, > {last}), "
+                    f"got {tick}")
+        if ahead >= 0 and tick > ahead + TICK_WINDOW * self.ratio:
+            return (f"expected a coordinator tick <= {ahead + TICK_WINDOW * self.ratio}, got "
+                    f"{tick} (too far ahead)")
+        if tick in self._reports[unit]:
+            return f"expected one report of tick {tick}, got a second one"
+        return ""
+
+    def _awaited(self) -> list[str]:
+        """Units whose report a tick waits for: not lost, or lost but alive and heard from
+        again (module doc)."""
+        return [u for u in self.units if u not in self.lost or u in self._heard]
 
     def _try_run(self) -> None:
         while self._poses:
             k = min(self._poses)
-            if not all(k in self._reports[u] for u in self.units):
+            if not all(k in self._reports[u] for u in self._awaited()):
                 return
             self._run(k)
 
     def check_deadline(self) -> None:
         """Called by the main loop: a pose that waited longer than the timeout runs now."""
         if self._poses and time.perf_counter() - self._waiting_since > self.timeout_s:
-            self._run(min(self._poses), late=True)
+            self._run_late(min(self._poses))
 
-    def _run(self, k: int, late: bool = False) -> None:
+    def _run_late(self, k: int) -> None:
+        """Pose ``k``'s deadline passed: units whose report is missing are lost; a pose that
+        no report of its tick joined is dropped (module doc)."""
+        if not any(k in self._reports[u] for u in self.units):
+            del self._poses[k]
+            self.poses_dropped += 1
+            self.counters.deadline_misses += 1
+            self._waiting_since = time.perf_counter() if self._poses else 0.0
+            return
+        for u in self._awaited():
+            if k not in self._reports[u]:
+                self._lose(u, "no report at the deadline")
+        self._run(k)
+
+    def _lose(self, unit: str, why: str) -> None:
+        self._heard.discard(unit)
+        if unit in self.lost:
+            return
+        self.lost[unit] = why
+        self.lost_at[unit] = self.last_coord_tick + self.ratio
+        self.counters.deadline_misses += 1
+        self.host.set_unit_lost(self.units.index(unit), True)
+        log.warning("coordinator: unit %s out of service from tick %d: agent lost (%s)", unit,
+                    self.lost_at[unit], why)
+
+    def _run(self, k: int) -> None:
         pose = self._poses.pop(k)
-        reports = [self._report_of(u, k, late) for u in self.units]
+        reports = [self._report_of(u, k, pose) for u in self.units]
         t0 = time.perf_counter()
-        forces = self.host.tick(k, pose, reports)
+        try:
+            forces = self.host.tick(k, pose, reports)
+        except FrameError as exc:          # an implausible first pose: nothing to hold
+            self.reject("pose", exc)
+            return
+        finally:
+            self._waiting_since = time.perf_counter() if self._poses else 0.0
+        if self.host.last_rejection:
+            self.reject("plausibility", self.host.last_rejection)
         self.tick_us.append((time.perf_counter() - t0) * 1e6)
         self.qp_solve_us.append(self.host.last_solve_time_s * 1e6)
         # State first, then the forces: whoever has received tick k's forces and then queries
@@ -188,27 +282,46 @@ class CoordinatorNode(Node):
         self.tick = k
         self.state = "running"
         for u, f in zip(self.units, forces, strict=True):
-            self._force_pubs[u].put(codec.encode_force(u, k, float(f)))
+            self._put_force[u](codec.encode_force(u, k, float(f)))
         self.counters.published += len(self.units)
         self._answer_fetch()
-        self._waiting_since = time.perf_counter() if self._poses else 0.0
 
-    def _report_of(self, unit: str, k: int, late: bool) -> Report:
-        """Unit ``unit``'s report of tick ``k``, or its last one (a deadline miss)."""
-        rep = self._reports[unit].pop(k, None)
-        if rep is None:
-            rep = self._last_report[unit]
-            if rep is None:   # nothing ever heard: the unit sits where it started
-                rep = Report(k, UnitReport(0.0, 0.0, 0.0, False))
+    def _report_of(self, unit: str, k: int, pose: Sequence[float]) -> Report:
+        """Unit ``unit``'s report of tick ``k``; a lost unit's stand-in, or - a lost unit
+        whose token is back and whose report came - the report, and the unit is back."""
+        pending = self._reports[unit]
+        rep = pending.pop(k, None)
+        for t in [t for t in pending if t < k]:      # older reports are of no use any more
+            del pending[t]
+        i = self.units.index(unit)
+        if unit in self.lost:
+            if rep is None or not self._alive[unit]:
+                return self.host.lost_report(i, k, pose)
+            log.warning("coordinator: unit %s back in service at tick %d", unit, k)
+            del self.lost[unit]
+            self._heard.discard(unit)
+            self.host.set_unit_lost(i, False)
+        if rep is None:     # not awaited in time although not lost: the last one
+            rep = self._last_report[unit] or self.host.lost_report(i, k, pose)
             self.counters.deadline_misses += 1
-            if self.counters.deadline_misses <= 10:
-                log.warning("coordinator: tick %d: no report from %s (%s); using the last",
-                            k, unit, "late" if late else "timeout")
         self._last_report[unit] = rep
-        # reports older than k are of no use any more
-        for t in [t for t in self._reports[unit] if t < k]:
-            del self._reports[unit][t]
         return rep
+
+    def handle_peer(self, peer: tuple[str, str], alive: bool) -> None:
+        """An agent's or the simulator's liveliness token appeared or went (module doc)."""
+        role, ident = peer
+        if role == "sim":
+            if not alive:
+                log.warning("coordinator: simulator lost: dropping %d pending poses",
+                            len(self._poses))
+                self.state = "simulator lost"
+                self._poses.clear()
+                self._waiting_since = 0.0
+            return
+        self._alive[ident] = alive
+        if not alive:
+            self._lose(ident, "liveliness token gone")
+            self._try_run()
 
     # --- requests -----------------------------------------------------------------------------
     def handle_move(self, query: zenoh.Query) -> None:
@@ -239,23 +352,21 @@ class CoordinatorNode(Node):
                 encoding=codec.ENCODING_JSON)
 
     def handle_log(self, query: zenoh.Query) -> None:
-        """Signal log of the coordinator rows (the agents' protocol; ``{"op": "fetch", "rows":
-        n}`` waits until n rows are logged, at most the lockstep timeout)."""
+        """Signal log of the coordinator rows (the agents' protocol and token rule; ``{"op":
+        "fetch", "rows": n}`` waits until n rows are logged, at most the lockstep timeout)."""
         key = self.keys.signal_log("coordinator", COORDINATOR_ID)
         try:
-            req = codec.decode_json_object(query.payload.to_bytes() if query.payload
-                                           else None, "signal-log request")
+            req = log_request(query)
             op = req.get("op")
             if op not in ("start", "fetch", "qp_times"):
                 raise FrameError(f"signal-log request: expected op 'start', 'fetch' or "
                                  f"'qp_times', got {op!r}")
             if op == "fetch" and not self.host.log.active:
                 raise FrameError("signal-log fetch: expected a started log, got none")
+            self._log_access.admit(req, self.host.log.active)
         except FrameError as exc:
             self.reject("log", exc)
-            with query:
-                query.reply_err(codec.encode_json({"ok": False, "error": str(exc)}),
-                                encoding=codec.ENCODING_JSON)
+            refuse(query, str(exc))
             return
         if op == "qp_times":
             # wall-clock solve times of the logged run: for metrics, never for the record
@@ -264,12 +375,14 @@ class CoordinatorNode(Node):
                     self.host.qp_solve_s)}), encoding=codec.ENCODING_JSON)
             return
         if op == "start":
-            self.host.start_log()
+            self.host.start_log(self._log_max_rows)
             with query:
                 query.reply(key, codec.encode_json({"ok": True}), encoding=codec.ENCODING_JSON)
             return
         want = req.get("rows")
         want = want if isinstance(want, int) and not isinstance(want, bool) else 0
+        if self._pending_fetch is not None:
+            refuse(self._pending_fetch[0], "signal-log fetch: superseded by a later fetch")
         # The last reports may still be on their way: the reply waits for the rows (not
         # finalised until then; the querier's own timeout bounds it).
         self._pending_fetch = (query, want, time.perf_counter() + self.timeout_s)
@@ -296,29 +409,38 @@ class CoordinatorNode(Node):
         if self._token is None and not self.announce_when_matched(
                 list(self._force_pubs.values()), stop):
             return
+        handlers: dict[str, Callable[[Any, Any], None]] = {
+            "pose": lambda _u, item: self.handle_pose(item), "report": self.handle_report,
+            "move": lambda _u, item: self.handle_move(item),
+            "log": lambda _u, item: self.handle_log(item), "peer": self.handle_peer}
+        reject = self.reject
         while not stop.is_set():
             try:
                 kind, unit, item = self._inbox.get(
                     timeout=min(0.1, self.timeout_s) if self._poses else 0.1)
             except queue.Empty:
-                self.check_deadline()
-                self._answer_fetch()
+                guarded(reject, "deadline", lambda _: self._on_idle(), None)
                 continue
-            if kind == "pose":
-                self.handle_pose(item)
-            elif kind == "report":
-                self.handle_report(unit, item)
-            elif kind == "move":
-                self.handle_move(item)
-            else:
-                self.handle_log(item)
-            if self._poses:
-                self.check_deadline()
-            if self._pending_fetch is not None:
-                self._answer_fetch()
+            handler = handlers[kind]
+            guarded(reject, kind, functools.partial(handler, unit), item)
+            if self._poses or self._pending_fetch is not None:
+                guarded(reject, "deadline", lambda _: self._on_idle(), None)
+
+    def _on_idle(self) -> None:
+        self.check_deadline()
+        self._answer_fetch()
 
     def close(self) -> None:
-        for ent in (*self._subs, *self._force_pubs.values(), self._move_q, self._log_q):
+        ents: list[Any] = [*self._subs, *self._force_pubs.values(), self._move_q, self._log_q]
+        for ent in ents:
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
+        if self._pending_fetch is not None:
+            refuse(self._pending_fetch[0], "coordinator stopping")
         super().close()
+
+
+def _bound(pending: dict[int, Any]) -> None:
+    """Keep at most MAX_PENDING entries, dropping the farthest ticks (module doc)."""
+    while len(pending) > MAX_PENDING:
+        del pending[max(pending)]

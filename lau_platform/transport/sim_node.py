@@ -3,14 +3,20 @@
 Per tick k the simulator publishes every unit's SENSOR frame k, then (lockstep) waits for each
 unit's ACTUATOR frame k until ``zenoh.lockstep_timeout_ms``; a unit that misses it gets its last
 command again (or the hold command before the first one) and a deadline miss is counted. An
-agent whose liveliness token is gone is not waited for at all. Frames that do not decode, are
-for another unit, or carry another tick are rejected and counted: they never reach the plant.
+agent whose liveliness token is gone is not waited for at all, nor is one that missed its
+deadline until a frame from it arrives again (a hung agent costs one deadline, not one per
+tick). Frames that do not decode, are for another unit, or carry another tick are rejected and
+counted: they never reach the plant; the inbox is bounded (:mod:`lau_platform.transport.guards`).
+
+A recording run names a fresh token in its signal-log requests (``{"op": "start", "token":
+T}``; docs/protocol.md): while it records, nobody without T can restart or fetch the logs.
 """
 
 from __future__ import annotations
 
 import contextlib
 import queue
+import secrets
 import threading
 import time
 from typing import Any
@@ -21,6 +27,7 @@ import zenoh
 from lau_platform.errors import FrameError, TransportError, UsageError
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
+from lau_platform.transport.guards import Inbox
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import Node, direct_callback, log
 from lau_platform.transport.session import congestion_of, priority_of
@@ -30,21 +37,27 @@ class SimNode(Node):
     """Zenoh front end of the simulator (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, units: list[str] | tuple[str, ...],
-                 *, zc: Any, ts_s: float, coordinated: bool = False) -> None:
+                 *, zc: Any, ts_s: float, coordinated: bool = False,
+                 injector: Any = None) -> None:
         super().__init__(session, keys, "sim", "sim", ts_s=ts_s)
         self.units = tuple(units)
         self.zc = zc
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
-        self._inbox: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
+        self._inbox = Inbox()
+        self._late: set[str] = set()     # missed a deadline, not heard from since
+        self.log_token = secrets.token_urlsafe(24)   # this run's signal-log token
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
                "congestion_control": congestion_of(zc.congestion_control)}
         self._match = threading.Condition()
         self._pubs = {}
+        self._put_sensor: dict[str, Any] = {}
         self._subs = []
         self._matching = []
         for u in self.units:
             pub = session.declare_publisher(keys.sensor(u), encoding=codec.ENCODING_FRAME, **qos)
             self._pubs[u] = pub
+            self._put_sensor[u] = pub.put if injector is None else injector.wrap("sensor",
+                                                                                 pub.put)
             self._matching.append(pub.declare_matching_listener(
                 zenoh.handlers.Callback(self._on_matching)))
             self._subs.append(session.declare_subscriber(
@@ -69,6 +82,8 @@ class SimNode(Node):
         if coordinated:
             self._pose_pub = session.declare_publisher(keys.pose, encoding=codec.ENCODING_FRAME,
                                                        **qos)
+            self._put_pose = self._pose_pub.put if injector is None else injector.wrap(
+                "pose", self._pose_pub.put)
             self._matching.append(self._pose_pub.declare_matching_listener(
                 zenoh.handlers.Callback(self._on_matching)))
             self._move_querier = session.declare_querier(keys.move,
@@ -91,6 +106,7 @@ class SimNode(Node):
     def extra_telemetry(self) -> dict[str, Any]:
         return {"units": list(self.units), "lockstep_timeout_ms": self.zc.lockstep_timeout_ms,
                 "deadline_misses_by_unit": dict(self.deadline_misses_by_unit),
+                "late_units": sorted(self._late), "inbox_dropped": self._inbox.dropped,
                 "realtime": self.realtime, "overruns": self.overruns}
 
     # --- start-up ---------------------------------------------------------------------------
@@ -109,10 +125,9 @@ class SimNode(Node):
             while True:
                 # matching_status is a MatchingStatus object (always truthy): test .matching
                 unmatched = [u for u, p in self._pubs.items()
-                             if not p.matching_status.matching
-                             or not self._setpoint_queriers[u].matching_status.matching]
-                if self.coordinated and not (self._pose_pub.matching_status.matching
-                                          and self._move_querier.matching_status.matching):
+                             if not _matched(p) or not _matched(self._setpoint_queriers[u])]
+                if self.coordinated and not (_matched(self._pose_pub)
+                                             and _matched(self._move_querier)):
                     unmatched.append("coordinator")
                 left = deadline - time.monotonic()
                 if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
@@ -128,13 +143,13 @@ class SimNode(Node):
     # --- per tick ---------------------------------------------------------------------------
     def publish(self, frames: dict[str, SensorFrame]) -> None:
         for u, f in frames.items():
-            self._pubs[u].put(codec.encode_sensor(u, f))
+            self._put_sensor[u](codec.encode_sensor(u, f))
         self.counters.published += len(frames)
         self.tick = next(iter(frames.values())).tick if frames else self.tick
 
     def publish_pose(self, tick: int, pose: tuple[float, float, float]) -> None:
         """POSE frame of coordinator tick ``tick`` (platform runs)."""
-        self._pose_pub.put(codec.encode_pose(tick, pose))
+        self._put_pose(codec.encode_pose(tick, pose))
         self.counters.published += 1
 
     def _book(self, kind: int, unit: str, data: bytes, k: int) -> None:
@@ -144,6 +159,7 @@ class SimNode(Node):
         except FrameError as exc:
             self.reject(codec.KIND_NAMES.get(kind, "frame"), exc)
             return
+        self._late.discard(unit)       # heard from: waited for again
         if cmd.tick == k + 1 and unit not in self._cmd_next:
             self._cmd_next[unit] = cmd
             return
@@ -161,8 +177,8 @@ class SimNode(Node):
             missing = [u for u in self.units if u not in have]
             if not missing:
                 return []
-            # An agent known to be gone is not waited for (liveliness layer).
-            if not any(self.peer_alive("agent", u) for u in missing):
+            # An agent known to be gone, or late, is not waited for (module doc).
+            if not any(u not in self._late and self.peer_alive("agent", u) for u in missing):
                 return missing
             left = deadline - time.perf_counter()
             if left <= 0:
@@ -185,6 +201,8 @@ class SimNode(Node):
             self._cmd_next = {}
             self._waiting_tick = k
         missing = self._wait(k, self._cmd_at, end)
+        if deadline is None:          # a full lockstep timeout passed (not a realtime tick end)
+            self._late.update(missing)
         self.wait_s_total += time.perf_counter() - t0
         out: dict[str, ActuatorCommand] = {}
         for u in self.units:
@@ -209,12 +227,13 @@ class SimNode(Node):
     def start_signal_logs(self, timeout_s: float = 5.0) -> None:
         """Ask every agent to log its signals from its next tick on (before the clock starts)."""
         for u in self.units:
-            _log_request(self.session, self.keys, u, {"op": "start"}, timeout_s)
+            _log_request(self.session, self.keys, u, {"op": "start", "token": self.log_token},
+                         timeout_s)
 
     def start_coordinator_log(self, timeout_s: float = 5.0) -> None:
         """Ask the coordinator to log its rows from its next tick on."""
-        _log_request(self.session, self.keys, COORDINATOR_ID, {"op": "start"}, timeout_s,
-                     role="coordinator")
+        _log_request(self.session, self.keys, COORDINATOR_ID,
+                     {"op": "start", "token": self.log_token}, timeout_s, role="coordinator")
 
     def fetch_signal_log(self, ident: str, n_rows: int, width: int, timeout_s: float = 30.0,
                          *, role: str = "agent") -> np.ndarray | None:
@@ -223,7 +242,9 @@ class SimNode(Node):
         by tick; the coordinator from the start of its log, and its reply waits for
         ``n_rows`` rows."""
         try:
-            req: dict[str, Any] = {"op": "fetch"}
+            if not self.peer_alive(role, ident):
+                raise TransportError(f"{role}/{ident} is gone (liveliness token lost)")
+            req: dict[str, Any] = {"op": "fetch", "token": self.log_token}
             if role == "coordinator":
                 req["rows"] = n_rows
             replies = _log_request(self.session, self.keys, ident, req, timeout_s, role=role)
@@ -253,6 +274,12 @@ class SimNode(Node):
         super().close()
 
 
+def _matched(ent: Any) -> bool:
+    """Whether a publisher or querier has a matching peer (``matching_status`` is an object,
+    always truthy: its ``matching`` says it)."""
+    return bool(ent.matching_status.matching)
+
+
 def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any],
                  timeout_s: float, role: str = "agent") -> list[bytes]:
     """Query the signal log of process ``role/unit``; the binary replies (JSON ok replies are
@@ -265,8 +292,8 @@ def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[st
                              consolidation=zenoh.ConsolidationMode.NONE):
         answered = True
         if reply.ok is None:
-            raise UsageError(f"unit {unit}: signal-log request refused: "
-                             + reply.err.payload.to_bytes().decode(errors="replace"))
+            why = reply.err.payload.to_bytes().decode(errors="replace") if reply.err else "?"
+            raise UsageError(f"unit {unit}: signal-log request refused: {why}")
         if reply.ok.encoding != codec.ENCODING_JSON:
             out.append(reply.ok.payload.to_bytes())
     if not answered:

@@ -86,7 +86,8 @@ class RemoteCoordinator:
         """Solve times of every QP of the logged run (wall clock; metrics only)."""
         for reply in self.sim.session.get(
                 self.sim.keys.signal_log("coordinator", COORDINATOR_ID),
-                payload=codec.encode_json({"op": "qp_times"}), timeout=REQUEST_TIMEOUT_S):
+                payload=codec.encode_json({"op": "qp_times", "token": self.sim.log_token}),
+                timeout=REQUEST_TIMEOUT_S):
             if reply.ok is not None:
                 return [float(v) for v in codec.decode_json_object(
                     reply.ok.payload.to_bytes(), "qp times").get("qp_solve_s", [])]
@@ -101,7 +102,6 @@ class ZenohLink:
         self.sim = sim
         self.units = system.unit_ids
         self.coordinator = RemoteCoordinator(sim) if system.coordinated else None
-        self.missing_logs: list[str] = []
 
     def controls(self, plant: Any) -> Controls:
         return Controls(plant, [RemoteUnit(self.sim, u) for u in self.units], self.coordinator)
@@ -136,31 +136,31 @@ class ZenohLink:
         self.sim.state = "finished"
 
     def agent_logs(self, n_ticks: int) -> list[np.ndarray]:
-        out = []
+        """Every agent's signal log of the run; TransportError (one line, no record) if one is
+        incomplete: a record never holds columns the run did not produce."""
+        out: list[np.ndarray] = []
+        missing: list[str] = []
         for spec in self.system.units:
             width = len(KINDS[spec.kind].recorded(self.system.coordinated))
             rows = self.sim.fetch_signal_log(spec.ident, n_ticks, width)
-            if rows is None:   # keep what the simulator has; the agent's part is unknown
-                rows = np.full((n_ticks, width), np.nan)
-                self.missing_logs.append(f"agent/{spec.ident}")
-            out.append(rows)
+            if rows is None:
+                missing.append(f"agent/{spec.ident}")
+            else:
+                out.append(rows)
+        if missing:
+            raise _incomplete(missing)
         return out
 
     def coordinator_log(self, n_rows: int) -> np.ndarray:
         width = len(coordinator_signals(self.system.n))
         rows = self.sim.fetch_signal_log(COORDINATOR_ID, n_rows, width, role="coordinator")
         if rows is None:
-            self.missing_logs.append(f"coordinator/{COORDINATOR_ID}")
-            return np.full((n_rows, width), np.nan)
+            raise _incomplete([f"coordinator/{COORDINATOR_ID}"])
         return rows
 
     def stats(self) -> dict[str, Any]:
         c = self.sim.counters
-        out: dict[str, Any] = {"kind": "zenoh", "deadline_misses": c.deadline_misses,
-                               "rejected": c.rejected}
-        if self.missing_logs:
-            out["signal_logs_missing"] = list(self.missing_logs)
-        return out
+        return {"kind": "zenoh", "deadline_misses": c.deadline_misses, "rejected": c.rejected}
 
     def qp_solve_times(self) -> list[float]:
         return self.coordinator.qp_solve_times_s() if self.coordinator is not None else []
@@ -192,6 +192,13 @@ def zenoh_link(system: System, *, tuning: str, spawn: bool = True,
         finally:
             sim.close()
             children.stop()
+
+
+def _incomplete(missing: list[str]) -> TransportError:
+    return TransportError(
+        "distributed run: incomplete signal log of " + ", ".join(missing) + " (a process was "
+        "lost or restarted during the run, or its log outgrew zenoh.signal_log_max_mb); no "
+        "record written")
 
 
 def _check_children(children: Children, when: str) -> None:
