@@ -370,12 +370,17 @@ class ControlConfig:
     fault_hold_omega_rad_s: float = quantity(
         "rad/s", 0.1, 100.0, "platform mode, coil failed: bandwidth of the pneumatic-only hold "
         "of the unit's own height (docs/platform.md)", lo_open=True, default=5.0)
+    local_hold_omega_rad_s: float = quantity(
+        "rad/s", 1.0, 200.0, "platform mode, coordinator lost: crossover of the unit's local "
+        "height hold (docs/platform.md)", default=50.0)
     coordinator_lost_hold_s: float = quantity(
         "s", 0.0, 3600.0, "platform mode, coordinator lost: how long the unit holds its own "
         "height before it lands (docs/platform.md)", default=5.0)
     landing_speed_mm_s: float = quantity(
-        "mm/s", 0.0, 1.0, "platform mode, coordinator lost: speed at which the unit lands once "
-        "coordinator_lost_hold_s has passed (docs/platform.md)", lo_open=True, default=0.5)
+        "mm/s", 0.0, 0.75, "platform mode, coordinator lost: speed at which the held height "
+        "descends to the O-ring once coordinator_lost_hold_s has passed; the units follow it up "
+        "to 30 % faster (docs/platform.md), so at most 0.75 keeps the landing below 1 mm/s",
+        lo_open=True, default=0.5)
 
 
 #: Transports accepted in endpoints. Anything else (udp multicast, serial, ...) is refused so

@@ -2,21 +2,25 @@
 
 Every program takes ``--config FILE`` (TOML, or the JSON a parent process wrote) and the Zenoh
 endpoint overrides ``--zenoh-listen`` / ``--zenoh-connect``; SIGTERM and Ctrl-C end it cleanly
-(sessions closed, children stopped). Errors are one line; see :mod:`lau_platform.cli`.
+(sessions closed, children stopped), and within :data:`SHUTDOWN_GRACE_S` whatever its peers do
+(:func:`stop_on_signals`). ``launch`` supervises its children (:func:`_supervise`,
+``[zenoh.supervision]``). Errors are one line; see :mod:`lau_platform.cli`.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import logging
+import os
 import signal
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from lau_platform.errors import UsageError
@@ -24,6 +28,14 @@ from lau_platform.system import load_config, system_of
 from lau_platform.transport import codec
 
 log = logging.getLogger("lau_platform.transport")
+
+#: After SIGTERM / SIGINT a program that has not ended within this long (s) exits at once:
+#: every process ends within a second of the signal, whatever its peers are doing.
+SHUTDOWN_GRACE_S = 0.8
+#: ``launch``: its own grace, after its children's (it stops them first).
+LAUNCH_GRACE_S = 0.95
+#: ``launch``: how often it looks at its children (s).
+SUPERVISE_POLL_S = 0.05
 
 
 # --- shared helpers ---------------------------------------------------------------------------
@@ -34,20 +46,83 @@ def _setup_logging(level: str) -> None:
 
 
 @contextlib.contextmanager
-def stop_on_signals() -> Iterator[threading.Event]:
-    """An Event set by SIGTERM / SIGINT (restored on exit)."""
+def stop_on_signals(grace_s: float = SHUTDOWN_GRACE_S) -> Iterator[threading.Event]:
+    """An Event set by SIGTERM / SIGINT (restored on exit); ``grace_s`` after the signal the
+    process exits whatever it is doing (a session close or a peer that never answers cannot
+    keep it alive).
+
+    The signal reaches a watcher thread through :func:`signal.set_wakeup_fd`, written by the
+    interpreter's C-level handler at once, so the watchdog is armed even while the main thread
+    is stuck inside a call that does not return to Python.
+    """
     stop = threading.Event()
 
     def handler(signum: int, _frame: Any) -> None:
         log.info("received %s, stopping", signal.Signals(signum).name)
         stop.set()
 
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    done = threading.Event()
     old = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    watcher = threading.Thread(target=_watchdog, args=(r, stop, done, grace_s), daemon=True,
+                               name="shutdown-watchdog")
+    watcher.start()
     try:
         yield stop
     finally:
+        done.set()
+        signal.set_wakeup_fd(old_fd)
         for s, h in old.items():
             signal.signal(s, h)
+        with contextlib.suppress(OSError):     # (the watcher is gone if a signal came)
+            os.write(w, b"\0")                 # no signal: let the watcher go
+        os.close(w)
+
+
+def _watchdog(r: int, stop: threading.Event, done: threading.Event, grace_s: float) -> None:
+    """Wait for a signal number on ``r``; then give the program ``grace_s`` to end before the
+    process exits (:func:`exits_promptly` ends it sooner)."""
+    try:
+        got = os.read(r, 1)
+    finally:
+        os.close(r)
+    if got in (b"", b"\0"):
+        return
+    _SIGNALLED.set()
+    stop.set()
+    time.sleep(grace_s)
+    if not done.is_set():
+        print(f"stopping: not ended {grace_s:g} s after the signal; exiting now",
+              file=sys.stderr, flush=True)
+    _exit_now(0)
+
+
+#: Set once a SIGTERM / SIGINT reached :func:`stop_on_signals`.
+_SIGNALLED = threading.Event()
+
+
+def _exit_now(code: int) -> None:
+    """Flush and end the process without interpreter finalisation."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
+def exits_promptly(fn: Callable[[argparse.Namespace], int]
+                   ) -> Callable[[argparse.Namespace], int]:
+    """A long-running program stopped by a signal ends as soon as its work is done: tearing
+    down the interpreter with the Zenoh runtime and the numerical libraries loaded can take
+    seconds on a loaded machine, and every process ends within a second of SIGTERM."""
+    @functools.wraps(fn)
+    def run(args: argparse.Namespace) -> int:
+        code = fn(args)
+        if _SIGNALLED.is_set():
+            _exit_now(code)
+        return code
+    return run
 
 
 def _common(p: argparse.ArgumentParser, config_required: bool = True) -> None:
@@ -83,9 +158,11 @@ def _client_session(args: argparse.Namespace) -> tuple[Any, Any, Any]:
 
 # --- agent ------------------------------------------------------------------------------------
 
+@exits_promptly
 def _cmd_agent(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import agent_host
     from lau_platform.transport.agent_node import AgentNode
+    from lau_platform.transport.faults import FrameFaults
     from lau_platform.transport.keys import Keys, check_chunk
     from lau_platform.transport.session import ZenohSession, endpoints_for
 
@@ -98,7 +175,9 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
                        connect=args.zenoh_connect)
     with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
-        node = AgentNode(session, Keys(system.platform), host, zc=conf.zenoh, ts_s=system.ts_s)
+        node = AgentNode(session, Keys(system.platform), host, zc=conf.zenoh, ts_s=system.ts_s,
+                         injector=FrameFaults.of(conf.zenoh, conf.meta.seed,
+                                                 f"agent/{args.unit}"))
         log.info("agent/%s: up (tuning %s), connecting to %s", args.unit, tuning,
                  ", ".join(ep.connect) or "-")
         try:
@@ -114,9 +193,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
 # --- coordinator ------------------------------------------------------------------------------
 
+@exits_promptly
 def _cmd_coordinator(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import coordinator_host
     from lau_platform.transport.coordinator_node import CoordinatorNode
+    from lau_platform.transport.faults import FrameFaults
     from lau_platform.transport.keys import Keys
     from lau_platform.transport.session import ZenohSession, endpoints_for
 
@@ -128,7 +209,9 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
                        connect=args.zenoh_connect)
     with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
         node = CoordinatorNode(session, Keys(system.platform), host, system.unit_ids,
-                               zc=conf.zenoh, ts_s=system.ts_s)
+                               zc=conf.zenoh, ts_s=system.ts_s,
+                               injector=FrameFaults.of(conf.zenoh, conf.meta.seed,
+                                                       "coordinator/coord"))
         log.info("coordinator: up, %d units, every %d ticks", system.n, system.ratio)
         try:
             node.serve(stop)
@@ -143,6 +226,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
 
 # --- sim --------------------------------------------------------------------------------------
 
+@exits_promptly
 def _cmd_sim(args: argparse.Namespace) -> int:
     _setup_logging(args.log_level)
     with stop_on_signals() as stop:
@@ -229,6 +313,7 @@ def _launch_common(args: argparse.Namespace) -> list[str]:
     return out + (["--seed", str(args.seed)] if args.seed is not None else [])
 
 
+@exits_promptly
 def _cmd_launch(args: argparse.Namespace) -> int:
     from lau_platform.transport.processes import Children
     from lau_platform.transport.session import endpoints_for
@@ -242,7 +327,8 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     extra = _launch_common(args)[2:]   # log level and seed; each child names its own config
     children = Children()
     t0 = time.monotonic()
-    with stop_on_signals() as stop, tempfile.TemporaryDirectory(prefix="lau-launch-") as sock:
+    with stop_on_signals(LAUNCH_GRACE_S) as stop, \
+            tempfile.TemporaryDirectory(prefix="lau-launch-") as sock:
         try:
             children.start("sim", _launch_sim_argv(args, hub, tuning))
             children.start_controllers(system, args.config, tuning, hub, sock, extra)
@@ -250,28 +336,68 @@ def _cmd_launch(args: argparse.Namespace) -> int:
                   f"{' + coordinator' if system.coordinated else ''}; Zenoh endpoint: "
                   f"{', '.join(hub.listen)} (clients: --zenoh-connect "
                   f"{hub.listen[0] if hub.listen else '?'})", flush=True)
-            reason = _supervise(children, stop)
+            reason, code = _supervise(children, stop, conf.zenoh.supervision)
         finally:
             codes = children.stop()
     wall = time.monotonic() - t0
-    crashed = {n: c for n, c in codes.items() if c not in (0, None)}
     print(f"launch: {reason} after {wall:.1f} s; exit codes: "
           + ", ".join(f"{n}={c}" for n, c in codes.items()), flush=True)
-    return 1 if crashed else 0
+    return code
 
 
-def _supervise(children: Any, stop: threading.Event) -> str:
-    """Wait until a signal, the simulator finishing, or a crash; returns why it ended."""
-    while not stop.wait(0.05):
-        crashed = children.crashed()
-        if crashed:
-            for n, c in crashed.items():
-                print(f"launch: {n} crashed with exit code {c}", file=sys.stderr, flush=True)
-            return "crash of " + ", ".join(crashed)
-        sim = children.procs["sim"]
+def _supervise(children: Any, stop: threading.Event, policy: Any) -> tuple[str, int]:
+    """Watch the children until a signal or the simulator's end; returns why it ended and
+    launch's exit code.
+
+    A child that exits on its own is reported with its exit code and, by ``policy``
+    (``[zenoh.supervision]``: ``restart = "on_failure"`` for a non-zero code or a signal, at
+    most ``max_restarts`` times, ``restart_delay_s`` apart), started again; the platform
+    runs on meanwhile (the coordinator takes a lost unit out of service, the agents hold
+    locally while the coordinator is away). launch ends non-zero only when the platform can no
+    longer be held: the simulator (the I/O side) failed, the coordinator is gone for good, or
+    no agent is left.
+    """
+    restarts: dict[str, int] = {}
+    gone: set[str] = set()
+    sim = children.procs["sim"]
+    while not stop.wait(SUPERVISE_POLL_S):
         if sim.poll() is not None:
-            return "simulator finished"
-    return "stopped by signal"
+            if sim.returncode == 0:
+                return "simulator finished", 0
+            return (f"simulator exited with code {sim.returncode}: the platform can no longer "
+                    "be held", 1)
+        for name, code in children.exited().items():
+            if name == "sim" or name in gone:
+                continue
+            print(f"launch: {name} exited with code {code}", file=sys.stderr, flush=True)
+            n = restarts.get(name, 0)
+            if policy.restart == "never" or code == 0 or n >= policy.max_restarts:
+                gone.add(name)
+                lost = _platform_lost(children, gone)
+                print(f"launch: {name} not restarted ({n} restarts so far)"
+                      + (f"; {lost}" if lost else "; the platform runs on without it"),
+                      file=sys.stderr, flush=True)
+                if lost:
+                    return lost, 1
+                continue
+            if stop.wait(policy.restart_delay_s):
+                break
+            restarts[name] = n + 1
+            children.restart(name)
+            print(f"launch: restarted {name} (restart {n + 1} of {policy.max_restarts})",
+                  file=sys.stderr, flush=True)
+    return "stopped by signal", 0
+
+
+def _platform_lost(children: Any, gone: set[str]) -> str:
+    """Why the platform can no longer be held without the children in ``gone`` ("" if it
+    can)."""
+    if "coordinator" in gone:
+        return "the coordinator is gone for good: the units land"
+    agents = [n for n in children.procs if n.startswith("agent/")]
+    if all(a in gone for a in agents):
+        return "no agent is left"
+    return ""
 
 
 # --- telemetry --------------------------------------------------------------------------------

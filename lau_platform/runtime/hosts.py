@@ -48,7 +48,7 @@ MAX_PENDING_FORCES = 2
 #: Steps (agent ticks for SENSOR frames, coordinator ticks for POSE / REPORT / FORCE) a tick
 #: may lie ahead of the last accepted one: frames lost in a row leave a gap, a tick further
 #: ahead is not one the sender can have reached.
-TICK_WINDOW = 100
+TICK_WINDOW = 16
 #: Out-of-window ticks, one step apart, after which a receiver whose stream has stalled
 #: re-syncs to them (a restarted simulator, or a spoofed first tick); a lone far tick, or a
 #: flood of unrelated ones, is never adopted.
@@ -69,8 +69,12 @@ ENCODER_JITTER_COUNTS = 2.0
 #: Margin around the pressure sensor range [DAC minimum, max(DAC maximum, supply)] (bar).
 PRESSURE_MARGIN_BAR = 0.5
 #: Largest force a unit can report (N): disturbance estimate or delivered force, as the
-#: agent's own bound on a force command.
+#: agent's own bound on a force command (the local hold stays within it too).
 MAX_REPORT_FORCE_N = 100.0
+#: Local hold: the damping it adds, as a multiple of the unit's own C: the loop stays damping-
+#: dominated (C_tot > m w for the unit's share of the platform, about 1.2 kg) at a crossover
+#: w of tens of rad/s, where a PI on the bare C would need w < C / m = 22 rad/s.
+HOLD_DAMPING_RATIO = 10.0
 #: Local hold: integral gain K_i = K_p w / HOLD_KI_RATIO (the PI's zero at a quarter of the
 #: crossover, as the pneumatic hold after a coil fault in the platform loop).
 HOLD_KI_RATIO = 4.0
@@ -207,12 +211,19 @@ class SensorLimits:
 
 @dataclass(frozen=True, slots=True)
 class HoldDesign:
-    """The unit's local hold when its coordinator is lost (docs/platform.md): a PI on its own
-    height, ``K_p = C w``, ``K_i = K_p w / 4`` (``control.fault_hold_omega_rad_s``), added to
-    the last force command; after ``hold_ticks`` the held height descends at
-    ``land_nm_per_tick`` to the O-ring."""
+    """The unit's local hold when its coordinator is lost (docs/platform.md): a PID on its own
+    height added to the last force command, ``f = f_last + K_p e + K_d (v_ref - v) + K_i
+    int e`` with ``K_d = (HOLD_DAMPING_RATIO - 1) C``, ``K_p = HOLD_DAMPING_RATIO C w``,
+    ``K_i = K_p w / 4`` (``control.local_hold_omega_rad_s``); after ``hold_ticks`` the held
+    height descends at ``land_nm_per_tick`` (``v_ref``, fed forward) to 0, onto the O-ring.
+
+    The height is the measured one (:func:`position_nm` of the last plausible frame) and
+    ``v`` its backward difference, not the EKF's estimates: below the contact height (above
+    the O-ring's surface) the agent takes the mover as resting and clips the EKF's downward
+    speed, which would kick the hold and take its damping away just before the touch-down."""
 
     kp_n_per_nm: float
+    kd_n_per_nm_tick: float
     ki_n_per_nm_tick: float
     hold_ticks: int
     land_nm_per_tick: float
@@ -222,39 +233,50 @@ class HoldDesign:
     def of(cls, cfg: BenchConfig) -> HoldDesign:
         ts = cfg.simulation.ts_s
         c = cfg.control
-        kp = cfg.plant.c_damp_n_s_m * c.fault_hold_omega_rad_s * 1e-9
-        return cls(kp, kp * c.fault_hold_omega_rad_s / HOLD_KI_RATIO * ts,
-                   round(c.coordinator_lost_hold_s / ts), c.landing_speed_mm_s * 1e6 * ts,
-                   c.oring_contact_mm * 1e6)
+        w = c.local_hold_omega_rad_s
+        damp = cfg.plant.c_damp_n_s_m
+        kp = HOLD_DAMPING_RATIO * damp * w * 1e-9
+        return cls(kp, (HOLD_DAMPING_RATIO - 1.0) * damp * 1e-9 / ts,
+                   kp * w / HOLD_KI_RATIO * ts, round(c.coordinator_lost_hold_s / ts),
+                   c.landing_speed_mm_s * 1e6 * ts, c.oring_contact_mm * 1e6)
 
 
 class LocalHold:
-    """The hold of :class:`HoldDesign` in action: bumpless (the PI starts at zero error at the
-    height the unit has), then landing."""
+    """The hold of :class:`HoldDesign` in action: bumpless (it starts at zero error at the
+    height the unit has, at rest), then landing."""
 
-    __slots__ = ("_int", "design", "f_base_n", "target_nm", "ticks")
+    __slots__ = ("_int", "_x_prev", "design", "f_base_n", "target_nm", "ticks")
 
     def __init__(self, design: HoldDesign, x_nm: float, f_base_n: float) -> None:
         self.design = design
         self.target_nm = x_nm
         self.f_base_n = f_base_n
         self._int = 0.0
+        self._x_prev = x_nm
         self.ticks = 0
 
     @property
     def landing(self) -> bool:
-        return self.ticks > self.design.hold_ticks
+        return self.ticks > self.design.hold_ticks and self.target_nm > 0.0
 
     def force_n(self, x_nm: float) -> float:
-        """The force command of the next tick, from the predicted height ``x_nm``."""
+        """The force command of the next tick, from the measured height ``x_nm``."""
         d = self.design
         self.ticks += 1
-        if self.landing and self.target_nm > 0.0:
-            self.target_nm = max(0.0, self.target_nm - d.land_nm_per_tick)
+        dx_ref = 0.0
+        if self.landing:
+            dx_ref = -min(d.land_nm_per_tick, self.target_nm)
+            self.target_nm += dx_ref
         e = self.target_nm - x_nm
-        if x_nm >= d.oring_nm:        # resting on the O-ring the integrator would wind up
+        dx = x_nm - self._x_prev
+        self._x_prev = x_nm
+        # Landed (the target at the O-ring) or resting on it, the integrator would wind up
+        # against the stop, or against the plate that the other units' O-rings hold.
+        if self.target_nm > 0.0 and x_nm >= d.oring_nm:
             self._int += e
-        return self.f_base_n + d.kp_n_per_nm * e + d.ki_n_per_nm_tick * self._int
+        f = (self.f_base_n + d.kp_n_per_nm * e + d.kd_n_per_nm_tick * (dx_ref - dx)
+             + d.ki_n_per_nm_tick * self._int)
+        return min(max(f, -MAX_REPORT_FORCE_N), MAX_REPORT_FORCE_N)
 
 
 @dataclass(frozen=True, slots=True)
@@ -410,8 +432,8 @@ class AgentHost:
         rules = self.rules
         if self.ratio is None or rules is None or self.last_tick < 0:
             return
-        if self.hold is None:
-            self.hold = LocalHold(rules.hold, self.agent.report()[0] * 1e6, self.force_n)
+        if self.hold is None and self._good is not None:
+            self.hold = LocalHold(rules.hold, position_nm(self._good), self.force_n)
         self._install(force_tick_for(k, self.ratio), self.force_n)
 
     def _install(self, c_tick: int, f_n: float) -> None:
@@ -437,7 +459,7 @@ class AgentHost:
             self.log.append_at(frame.tick, values if self._pick is None else self._pick(values))
         hold = self.hold
         if hold is not None:
-            self.force_n = hold.force_n(agent.report()[0] * 1e6)
+            self.force_n = hold.force_n(position_nm(frame))
             agent.set_platform_command_n(self.force_n)
         if self.ratio is None or frame.tick % self.ratio:
             return cmd, None

@@ -73,6 +73,7 @@ class AgentNode(Node):
 
     def __init__(self, session: zenoh.Session, keys: Keys, host: AgentHost, *, zc: Any,
                  ts_s: float, injector: Any = None) -> None:
+        self._inbox = Inbox()            # before Node's liveliness callbacks can use it
         super().__init__(session, keys, "agent", host.unit, ts_s=ts_s)
         self.unit = host.unit
         self.host = host
@@ -92,7 +93,6 @@ class AgentNode(Node):
         self._backlog: deque[SensorFrame] = deque()   # frames waiting for their command
         self._pending_deadline = 0.0
         self._force_timeout_s = zc.lockstep_timeout_ms * 1e-3
-        self._inbox = Inbox()
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
                "congestion_control": congestion_of(zc.congestion_control)}
         unit = self.unit
@@ -100,8 +100,9 @@ class AgentNode(Node):
             keys.actuator(unit), encoding=codec.ENCODING_FRAME, **qos)
         self._est_pub = session.declare_publisher(
             keys.estimate(unit), encoding=codec.ENCODING_FRAME, **qos)
+        self._injector = injector
         self._put_act = self._act_pub.put if injector is None else injector.wrap(
-            "actuator", self._act_pub.put)
+            "actuator", keys.actuator(unit), self._act_pub.put)
         self._setpoint_q = session.declare_queryable(
             keys.setpoint(unit), zenoh.handlers.Callback(self._enqueue("setpoint")))
         self._log_q = session.declare_queryable(
@@ -113,7 +114,7 @@ class AgentNode(Node):
             self._report_pub = session.declare_publisher(
                 keys.report(unit), encoding=codec.ENCODING_FRAME, **qos)
             self._put_report = self._report_pub.put if injector is None else injector.wrap(
-                "report", self._report_pub.put)
+                "report", keys.report(unit), self._report_pub.put)
             self._platform_ents = [self._report_pub, session.declare_subscriber(
                 keys.force(unit), direct_callback(self._enqueue_bytes("force")))]
         self._sensor_sub = session.declare_subscriber(
@@ -162,6 +163,8 @@ class AgentNode(Node):
                     "target_mm": hold.target_nm * 1e-6}},
             "setpoints": {"accepted": self.setpoints_accepted,
                           "refused": self.setpoints_refused}}
+        if self._injector is not None:
+            out["faults_injected"] = dict(self._injector.counts)
         try:
             out["agent"] = h.agent.telemetry()
         except LauError as exc:
@@ -392,4 +395,6 @@ class AgentNode(Node):
                     self._est_pub, *self._platform_ents):
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
+        if self._injector is not None:
+            self._injector.close()
         super().close()

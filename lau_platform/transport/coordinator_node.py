@@ -64,16 +64,16 @@ class CoordinatorNode(Node):
 
     def __init__(self, session: zenoh.Session, keys: Keys, host: CoordinatorHost,
                  units: Sequence[str], *, zc: Any, ts_s: float, injector: Any = None) -> None:
+        self.units = tuple(units)        # before Node's liveliness callbacks can use them
+        self._inbox = Inbox()
         super().__init__(session, keys, "coordinator", COORDINATOR_ID, ts_s=ts_s)
         self.host = host
         self.coord = host.coord
-        self.units = tuple(units)
         if len(self.units) != self.coord.n:
             raise UsageError(f"coordinator: expected {self.coord.n} units, got "
                              f"{list(self.units)}")
         self.ratio = host.ratio
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
-        self._inbox = Inbox()
         self._window = TickWindow(self.ratio)
         self._last_pose_t = 0.0
         self._poses: dict[int, tuple[float, float, float]] = {}
@@ -97,8 +97,9 @@ class CoordinatorNode(Node):
                "congestion_control": congestion_of(zc.congestion_control)}
         self._force_pubs = {u: session.declare_publisher(
             keys.force(u), encoding=codec.ENCODING_FRAME, **qos) for u in self.units}
-        self._put_force = {u: p.put if injector is None else injector.wrap("force", p.put)
-                           for u, p in self._force_pubs.items()}
+        self._injector = injector
+        self._put_force = {u: p.put if injector is None else injector.wrap(
+            "force", keys.force(u), p.put) for u, p in self._force_pubs.items()}
         self._subs = [session.declare_subscriber(keys.pose, direct_callback(self._on_pose))]
         for u in self.units:
             self._subs.append(session.declare_subscriber(
@@ -154,6 +155,8 @@ class CoordinatorNode(Node):
             "tick_us": {"p50": float(np.percentile(tk, 50)) if tk.size else None,
                         "p99": float(np.percentile(tk, 99)) if tk.size else None},
         }
+        if self._injector is not None:
+            out["faults_injected"] = dict(self._injector.counts)
         try:
             c = self.coord.telemetry()
             # wrench, allocation, residual (unallocated), saturation, in service, held DoFs
@@ -238,8 +241,11 @@ class CoordinatorNode(Node):
 
     def _run_late(self, k: int) -> None:
         """Pose ``k``'s deadline passed: units whose report is missing are lost; a pose that
-        no report of its tick joined is dropped (module doc)."""
-        if not any(k in self._reports[u] for u in self.units):
+        no report of its tick joined is dropped (module doc), and so is one that not every
+        unit's report joined before the first tick: a (re)started coordinator takes over only
+        once it knows what every unit delivers."""
+        have = [k in self._reports[u] for u in self.units]
+        if not any(have) or (self.host.ticks == 0 and not all(have)):
             del self._poses[k]
             self.poses_dropped += 1
             self.counters.deadline_misses += 1
@@ -437,6 +443,8 @@ class CoordinatorNode(Node):
                 ent.undeclare()
         if self._pending_fetch is not None:
             refuse(self._pending_fetch[0], "coordinator stopping")
+        if self._injector is not None:
+            self._injector.close()
         super().close()
 
 

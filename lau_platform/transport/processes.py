@@ -12,6 +12,7 @@ late under load and fail a start-up).
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import signal
 import subprocess
@@ -70,17 +71,42 @@ def direct_links(socket_dir: str, units: Sequence[str]) -> tuple[dict[str, list[
             [arg for ep in eps.values() for arg in ("--zenoh-connect", ep)])
 
 
+#: How long ``Children.stop`` waits after SIGTERM before it kills (s): every program ends
+#: within a second of SIGTERM (lau_platform.programs.SHUTDOWN_GRACE_S), so this is spare.
+STOP_TIMEOUT_S = 0.9
+
+
 class Children:
-    """Child processes of a run: started together, stopped together, none left behind."""
+    """Child processes of a run: started together, stopped together, none left behind; one
+    that exited can be started again with the same command line (:meth:`restart`)."""
 
     def __init__(self) -> None:
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.argv: dict[str, list[str]] = {}
+        self._kw: dict[str, dict[str, Any]] = {}
 
     def start(self, name: str, argv: Sequence[str], **kw: Any) -> subprocess.Popen[bytes]:
         # Own process group: a Ctrl-C in the terminal reaches us, and we forward it in order.
         proc = subprocess.Popen(list(argv), env=child_env(), start_new_session=True, **kw)
         self.procs[name] = proc
+        self.argv[name] = list(argv)
+        self._kw[name] = kw
         return proc
+
+    def restart(self, name: str) -> subprocess.Popen[bytes]:
+        """Start child ``name`` again with its command line; a unix socket it listened on is
+        removed first (the dead process left it behind, and a listen on it would fail)."""
+        argv = self.argv[name]
+        for flag, ep in itertools.pairwise(argv):
+            if flag == "--zenoh-listen" and ep.startswith("unixsock-stream/"):
+                with contextlib.suppress(OSError):
+                    Path(ep.removeprefix("unixsock-stream")).unlink()
+        return self.start(name, argv, **self._kw[name])
+
+    def exited(self) -> dict[str, int]:
+        """Children that have exited on their own (not stopped by us): name -> exit code
+        (negative: killed by that signal)."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
     def start_controllers(self, system: System, config_path: str | Path, tuning: str,
                           hub: Endpoints, socket_dir: str, extra: Sequence[str] = ()) -> None:
@@ -100,7 +126,7 @@ class Children:
         return {n: p.returncode for n, p in self.procs.items()
                 if p.poll() is not None and p.returncode != 0}
 
-    def stop(self, timeout_s: float = 5.0) -> dict[str, int]:
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> dict[str, int]:
         """SIGTERM every running child, wait, SIGKILL stragglers; returns exit codes."""
         for p in self.procs.values():
             if p.poll() is None:

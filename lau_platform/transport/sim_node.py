@@ -44,6 +44,7 @@ class SimNode(Node):
         self.zc = zc
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
         self._inbox = Inbox()
+        self._injector = injector
         self._late: set[str] = set()     # missed a deadline, not heard from since
         self.log_token = secrets.token_urlsafe(24)   # this run's signal-log token
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
@@ -56,8 +57,8 @@ class SimNode(Node):
         for u in self.units:
             pub = session.declare_publisher(keys.sensor(u), encoding=codec.ENCODING_FRAME, **qos)
             self._pubs[u] = pub
-            self._put_sensor[u] = pub.put if injector is None else injector.wrap("sensor",
-                                                                                 pub.put)
+            self._put_sensor[u] = pub.put if injector is None else injector.wrap(
+                "sensor", keys.sensor(u), pub.put)
             self._matching.append(pub.declare_matching_listener(
                 zenoh.handlers.Callback(self._on_matching)))
             self._subs.append(session.declare_subscriber(
@@ -78,12 +79,13 @@ class SimNode(Node):
         # Platform: the coordinator reads the POSE stream and answers move requests.
         self.coordinated = coordinated
         self._pose_pub: Any = None
+        self._put_pose: Any = None
         self._move_querier: Any = None
         if coordinated:
             self._pose_pub = session.declare_publisher(keys.pose, encoding=codec.ENCODING_FRAME,
                                                        **qos)
             self._put_pose = self._pose_pub.put if injector is None else injector.wrap(
-                "pose", self._pose_pub.put)
+                "pose", keys.pose, self._pose_pub.put)
             self._matching.append(self._pose_pub.declare_matching_listener(
                 zenoh.handlers.Callback(self._on_matching)))
             self._move_querier = session.declare_querier(keys.move,
@@ -107,7 +109,8 @@ class SimNode(Node):
         return {"units": list(self.units), "lockstep_timeout_ms": self.zc.lockstep_timeout_ms,
                 "deadline_misses_by_unit": dict(self.deadline_misses_by_unit),
                 "late_units": sorted(self._late), "inbox_dropped": self._inbox.dropped,
-                "realtime": self.realtime, "overruns": self.overruns}
+                "realtime": self.realtime, "overruns": self.overruns,
+                **({"faults_injected": dict(self._injector.counts)} if self._injector else {})}
 
     # --- start-up ---------------------------------------------------------------------------
     def wait_ready(self, timeout_s: float, stop: threading.Event | None = None) -> None:
@@ -271,6 +274,8 @@ class SimNode(Node):
                     *self._setpoint_queriers.values(), *extra):
             with contextlib.suppress(zenoh.ZError):
                 ent.undeclare()
+        if self._injector is not None:
+            self._injector.close()
         super().close()
 
 

@@ -35,6 +35,7 @@ from lau_platform.runtime.units import KINDS
 from lau_platform.signals import ActuatorCommand, SensorFrame, coordinator_signals
 from lau_platform.system import System, write_config_json
 from lau_platform.transport import codec
+from lau_platform.transport.faults import FrameFaults
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.processes import Children
 from lau_platform.transport.requests import query_telemetry, send_move, send_setpoint
@@ -97,9 +98,10 @@ class RemoteCoordinator:
 class ZenohLink:
     """The simulator's side of the lockstep protocol (module doc)."""
 
-    def __init__(self, system: System, sim: SimNode) -> None:
+    def __init__(self, system: System, sim: SimNode, children: Children | None = None) -> None:
         self.system = system
         self.sim = sim
+        self.children = children if children is not None else Children()  # spawned here
         self.units = system.unit_ids
         self.coordinator = RemoteCoordinator(sim) if system.coordinated else None
 
@@ -181,13 +183,14 @@ def zenoh_link(system: System, *, tuning: str, spawn: bool = True,
     with tempfile.TemporaryDirectory(prefix="lau-run-") as tmp, \
             ZenohSession(cfg.zenoh, ep) as session:
         sim = SimNode(session, Keys(system.platform), list(system.unit_ids), zc=cfg.zenoh,
-                      ts_s=system.ts_s, coordinated=system.coordinated)
+                      ts_s=system.ts_s, coordinated=system.coordinated,
+                      injector=FrameFaults.of(cfg.zenoh, cfg.meta.seed, "sim/sim"))
         try:
             if spawn:
                 children.start_controllers(system, write_config_json(cfg, tmp), tuning, ep,
                                            tmp)
             _wait_ready(sim, children, cfg.zenoh.startup_timeout_s, stop)
-            yield ZenohLink(system, sim)
+            yield ZenohLink(system, sim, children)
             _check_children(children, "")
         finally:
             sim.close()
