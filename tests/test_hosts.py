@@ -276,7 +276,7 @@ def test_coordinator_lost_units_hold_then_land_and_a_new_coordinator_takes_over(
     steady = v[k_land + 1000:k_back]                            # after the speed step
     assert np.mean(steady) == pytest.approx(-speed, rel=0.15)
     after = z_um[k_back:] - z_um[k_back]
-    assert -5.0 < np.min(after) and np.max(after) < 5.0        # stops where it is
+    assert np.min(after) > -5.0 and np.max(after) < 5.0        # stops where it is
     assert np.max(np.abs(v[k_back:])) <= np.max(np.abs(v[k_back - 10:k_back])) + 0.05
     assert np.max(np.abs(rows[:, 2:])) < 5e-6                   # tip and tilt stay level
 
