@@ -38,7 +38,7 @@ class SimNode(Node):
 
     def __init__(self, session: zenoh.Session, keys: Keys, units: list[str] | tuple[str, ...],
                  *, zc: Any, ts_s: float, coordinated: bool = False,
-                 injector: Any = None) -> None:
+                 early_commands: bool = False, injector: Any = None) -> None:
         super().__init__(session, keys, "sim", "sim", ts_s=ts_s)
         self.units = tuple(units)
         self.zc = zc
@@ -67,6 +67,8 @@ class SimNode(Node):
         self._cmd_at: dict[str, ActuatorCommand] = {}
         # With several units and the one-tick delay, a fast agent's command k+1 can arrive
         # while the simulator still waits for another unit's command k: kept for tick k+1.
+        # Without the delay no agent can have sent it (frame k+1 is not out yet): refused.
+        self._early_ok = early_commands
         self._cmd_next: dict[str, ActuatorCommand] = {}
         self._waiting_tick = -1
         self.deadline_misses_by_unit = {u: 0 for u in self.units}
@@ -163,7 +165,7 @@ class SimNode(Node):
             self.reject(codec.KIND_NAMES.get(kind, "frame"), exc)
             return
         self._late.discard(unit)       # heard from: waited for again
-        if cmd.tick == k + 1 and unit not in self._cmd_next:
+        if self._early_ok and cmd.tick == k + 1 and unit not in self._cmd_next:
             self._cmd_next[unit] = cmd
             return
         if cmd.tick != k:

@@ -184,6 +184,7 @@ def zenoh_link(system: System, *, tuning: str, spawn: bool = True,
             ZenohSession(cfg.zenoh, ep) as session:
         sim = SimNode(session, Keys(system.platform), list(system.unit_ids), zc=cfg.zenoh,
                       ts_s=system.ts_s, coordinated=system.coordinated,
+                      early_commands=system.delay_ticks == 1,
                       injector=FrameFaults.of(cfg.zenoh, cfg.meta.seed, "sim/sim"))
         try:
             if spawn:
