@@ -172,6 +172,14 @@ def foreign_client(cfg: PlatformConfig) -> Iterator[zenoh.Session]:
         session.close()
 
 
+def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """A publisher whose frames are not dropped on the way (a client's default drops them when
+    a queue is full), matched with a subscriber before it is returned."""
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    wait_matching(pub)
+    return pub
+
+
 def wait_matching(ent: Any, timeout_s: float = WAIT_S) -> None:
     """Wait until a publisher or querier has a matching peer."""
     got: queue.SimpleQueue[Any] = queue.SimpleQueue()

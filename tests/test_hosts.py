@@ -163,7 +163,7 @@ def test_force_commands_are_bounded_and_the_next_one_is_never_pushed_out(
     host.tick(SensorFrame(0, 30.0, False, 0.0, 0.0))
     assert host.offer_force(0, 1.5) == ""
     assert "second one" in host.offer_force(0, -40.0)            # the first of a tick counts
-    assert "too far ahead" in host.offer_force(10**15, 5.0)
+    assert "ahead" in host.offer_force(10**15, 5.0)
     assert "multiple" in host.offer_force(ratio + 3, 5.0)
     for c in range(ratio, ratio * (TICK_WINDOW + 1), ratio):     # a flood inside the window
         host.offer_force(c, 99.0)

@@ -32,7 +32,7 @@ from tests.platform_harness import (
     foreign_client,
     platform_config,
     poll,
-    wait_matching,
+    publisher,
 )
 
 N_TICKS = 500
@@ -71,10 +71,8 @@ class Attack:
         self.pubs = {}
         for u in units:
             for kind in ("sensor", "actuator", "force", "report"):
-                self.pubs[kind, u] = session.declare_publisher(getattr(keys, kind)(u))
-        self.pubs["pose", ""] = session.declare_publisher(keys.pose)
-        for p in self.pubs.values():
-            wait_matching(p)
+                self.pubs[kind, u] = publisher(session, getattr(keys, kind)(u))
+        self.pubs["pose", ""] = publisher(session, keys.pose)
 
     def __call__(self, c: Controls) -> None:
         k = ATTACK_AT
@@ -114,6 +112,11 @@ class Attack:
                 self.refusals += _log_answers(self.session, key, req)
 
 
+def _refused(tel: dict[str, Any], kind: str) -> int:
+    return int(tel["counters"]["rejected_by_kind"].get(kind, 0)
+               + tel["frames"]["prefiltered"].get(kind, 0))
+
+
 def sim_received(sim: Any) -> int:
     return int(sim.counters.received)
 
@@ -140,13 +143,15 @@ def test_foreign_frames_and_log_requests_during_a_recorded_run_change_nothing(
     assert len(attack.refusals) == 7 * n_procs
     for why in ("run token", "the token of the run", "a run is recording", "bytes"):
         assert sum(why in r for r in attack.refusals) >= n_procs, (why, attack.refusals)
-    # and every frame rejected and counted by its receiver
-    assert tel["sim/sim"]["counters"]["rejected_by_kind"]["actuator"] == 4 * n_units
+    # and every frame refused and counted by its receiver: rejected by its main loop, or
+    # already by its callback (a tick it cannot use)
+    sim = tel["sim/sim"]
+    assert sim["counters"]["rejected_by_kind"]["actuator"] + sim["prefiltered"] == 4 * n_units
     for u in system.unit_ids:
-        c = tel[f"agent/{u}"]["counters"]["rejected_by_kind"]
-        assert c["sensor"] == 4 and c["force"] == 3 and c["log"] == 7
-    c = tel["coordinator/coord"]["counters"]["rejected_by_kind"]
-    assert c["report"] == 2 * n_units and c["pose"] == 2 and c["log"] == 7
+        t = tel[f"agent/{u}"]
+        assert [_refused(t, kind) for kind in ("sensor", "force", "log")] == [4, 3, 7]
+    t = tel["coordinator/coord"]
+    assert [_refused(t, kind) for kind in ("report", "pose", "log")] == [2 * n_units, 2, 7]
     assert tel["coordinator/coord"]["coordinator"]["in_service"] == [True] * n_units
 
 

@@ -20,7 +20,9 @@ receiver accepts live here, once, for both links:
 * :class:`SensorLimits`: what a unit's sensors can physically read. An implausible sensor frame
   never reaches the estimator: the agent ticks on its own prediction instead (the position
   the EKF predicted for this tick, the last plausible pressure): one tick of prediction without
-  correction, and the command goes out as on any tick, so the loop does not stall;
+  correction, and the command goes out as on any tick, so the loop does not stall; the
+  disturbance it reports stays at its last value from a plausible frame (without a pressure
+  reading it is not measured);
 * the floating start is decided from what the units measure on their first frame (the same
   rule in one process and distributed, for a fresh or a restarted process).
 """
@@ -373,6 +375,7 @@ class AgentHost:
         self.last_tick = -1
         self._good: SensorFrame | None = None   # last plausible frame
         self.implausible = 0                # frames replaced by the prediction
+        self._f_d_good = 0.0                # reported disturbance of the last plausible tick
         self.last_rejection = ""            # why the last frame was replaced ("" if it was not)
         self.hold: LocalHold | None = None  # the local hold while the coordinator is lost
         if ratio is not None:
@@ -385,17 +388,18 @@ class AgentHost:
     # --- force commands ----------------------------------------------------------------
     def offer_force(self, c_tick: int, f_n: float) -> str:
         """The coordinator's force command of its tick ``c_tick`` (kept until it acts);
-        returns ``""`` or why it is refused (module doc: ticks it cannot need, a second
-        command for the same tick)."""
+        returns ``""`` or why it is refused: a tick already in force, one this unit has not
+        reported yet (the coordinator computes tick c from the unit's report of c, so no
+        real command can be for a later tick), a second command for the same tick."""
         ratio = self.ratio
         if ratio is None:
             return "expected no force commands (no coordinator)"
         if c_tick % ratio or c_tick <= self.force_tick:
             return (f"expected a new coordinator tick (a multiple of {ratio}, > "
                     f"{self.force_tick}), got {c_tick}")
-        if self.last_tick >= 0 and c_tick > self.last_tick + TICK_WINDOW * ratio:
-            return (f"expected a coordinator tick <= {self.last_tick + TICK_WINDOW * ratio}, "
-                    f"got {c_tick} (too far ahead)")
+        if self.last_tick >= 0 and c_tick > self.last_tick:
+            return (f"expected a coordinator tick this unit has reported (<= "
+                    f"{self.last_tick}), got {c_tick} (ahead)")
         forces = self._forces
         if c_tick in forces:
             return f"expected one force command of tick {c_tick}, got a second one"
@@ -464,6 +468,10 @@ class AgentHost:
         if self.ratio is None or frame.tick % self.ratio:
             return cmd, None
         x, v, f_d, fault = agent.report()
+        if self.last_rejection:
+            f_d = self._f_d_good
+        else:
+            self._f_d_good = f_d
         return cmd, Report(frame.tick, UnitReport(x, v, f_d, fault), self.force_n)
 
     def _checked(self, frame: SensorFrame) -> SensorFrame:

@@ -51,7 +51,14 @@ from lau_platform.errors import FrameError, LauError
 from lau_platform.runtime.hosts import TICK_WINDOW, AgentHost, TickWindow
 from lau_platform.signals import SensorFrame
 from lau_platform.transport import codec
-from lau_platform.transport.guards import Inbox, LogAccess, guarded, log_request, refuse
+from lau_platform.transport.guards import (
+    Inbox,
+    LogAccess,
+    frame_tick,
+    guarded,
+    log_request,
+    refuse,
+)
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import Node, direct_callback
 from lau_platform.transport.requests import parse_setpoint_request
@@ -74,6 +81,7 @@ class AgentNode(Node):
     def __init__(self, session: zenoh.Session, keys: Keys, host: AgentHost, *, zc: Any,
                  ts_s: float, injector: Any = None) -> None:
         self._inbox = Inbox()            # before Node's liveliness callbacks can use it
+        self.prefiltered: dict[str, int] = {}    # frames of unusable ticks, by kind
         super().__init__(session, keys, "agent", host.unit, ts_s=ts_s)
         self.unit = host.unit
         self.host = host
@@ -128,10 +136,27 @@ class AgentNode(Node):
     # --- callbacks: enqueue only ------------------------------------------------------------
     def _enqueue_bytes(self, kind: str) -> Any:
         put = self._inbox.put
+        usable = self._sensor_usable if kind == "sensor" else self._force_usable
+        dropped = self.prefiltered
 
         def cb(sample: zenoh.Sample) -> None:
-            put((kind, sample.payload.to_bytes()))
+            data = sample.payload.to_bytes()
+            if usable(frame_tick(data)):
+                put((kind, data))
+            else:
+                dropped[kind] = dropped.get(kind, 0) + 1
         return cb
+
+    def _sensor_usable(self, tick: int) -> bool:
+        """(Zenoh's thread) a sensor tick the window may admit (a stalled stream: any)."""
+        w = self._window
+        return (w.last < 0 or w.last < tick <= w.last + w.span
+                or time.perf_counter() - self._last_frame_t > self._stall_s)
+
+    def _force_usable(self, tick: int) -> bool:
+        """(Zenoh's thread) a force tick the host may take (hosts.AgentHost.offer_force)."""
+        h = self.host
+        return h.last_tick < 0 or h.force_tick < tick <= h.last_tick
 
     def _enqueue(self, kind: str) -> Any:
         put = self._inbox.put
@@ -153,7 +178,8 @@ class AgentNode(Node):
         hold = h.hold
         out: dict[str, Any] = {
             "unit": self.unit, "frame_gaps": self.gaps, "simulator": self.simulator,
-            "frames": {"implausible": h.implausible, "inbox_dropped": self._inbox.dropped},
+            "frames": {"implausible": h.implausible, "inbox_dropped": self._inbox.dropped,
+                       "prefiltered": dict(self.prefiltered)},
             "platform": None if h.ratio is None else {
                 "coordinator_every_ticks": h.ratio, "coordinator": self.coordinator,
                 "force_n": h.force_n, "force_tick": h.force_tick,

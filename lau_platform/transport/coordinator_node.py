@@ -44,9 +44,16 @@ import zenoh
 
 from agents.coordinator import UnitReport
 from lau_platform.errors import FrameError, LauError, UsageError
-from lau_platform.runtime.hosts import TICK_WINDOW, CoordinatorHost, Report, TickWindow
+from lau_platform.runtime.hosts import CoordinatorHost, Report, TickWindow
 from lau_platform.transport import codec
-from lau_platform.transport.guards import Inbox, LogAccess, guarded, log_request, refuse
+from lau_platform.transport.guards import (
+    Inbox,
+    LogAccess,
+    frame_tick,
+    guarded,
+    log_request,
+    refuse,
+)
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import Node, direct_callback, log
 from lau_platform.transport.requests import parse_move_request
@@ -66,6 +73,7 @@ class CoordinatorNode(Node):
                  units: Sequence[str], *, zc: Any, ts_s: float, injector: Any = None) -> None:
         self.units = tuple(units)        # before Node's liveliness callbacks can use them
         self._inbox = Inbox()
+        self.prefiltered: dict[str, int] = {}    # frames of unusable ticks, by kind
         super().__init__(session, keys, "coordinator", COORDINATOR_ID, ts_s=ts_s)
         self.host = host
         self.coord = host.coord
@@ -114,13 +122,29 @@ class CoordinatorNode(Node):
 
     # --- callbacks: enqueue only ------------------------------------------------------------
     def _on_pose(self, sample: zenoh.Sample) -> None:
-        self._inbox.put(("pose", None, sample.payload.to_bytes()))
+        data = sample.payload.to_bytes()
+        tick, w = frame_tick(data), self._window
+        if (w.last < 0 or w.last < tick <= w.last + w.span
+                or time.perf_counter() - self._last_pose_t > self.timeout_s):
+            self._inbox.put(("pose", None, data))
+        else:
+            self.prefiltered["pose"] = self.prefiltered.get("pose", 0) + 1
 
     def _on_report(self, unit: str) -> Any:
         put = self._inbox.put
+        dropped = self.prefiltered
 
         def cb(sample: zenoh.Sample) -> None:
-            put(("report", unit, sample.payload.to_bytes()))
+            # (Zenoh's thread) a report of a tick already run, or ahead of the pose, is of
+            # no use (_report_tick_refused); a lost unit's is a sign of life: kept
+            data = sample.payload.to_bytes()
+            tick = frame_tick(data)
+            ahead = max(self.last_coord_tick, self._window.last)
+            if unit in self.lost or (tick > self.last_coord_tick
+                                     and (ahead < 0 or tick <= ahead + self.ratio)):
+                put(("report", unit, data))
+            else:
+                dropped["report"] = dropped.get("report", 0) + 1
         return cb
 
     def _on_query(self, kind: str) -> Any:
@@ -149,7 +173,8 @@ class CoordinatorNode(Node):
             "units_lost": {u: {"why": why, "at_coordinator_tick": self.lost_at.get(u)}
                            for u, why in self.lost.items()},
             "frames": {"implausible": self.host.implausible, "poses_dropped": self.poses_dropped,
-                       "inbox_dropped": self._inbox.dropped},
+                       "inbox_dropped": self._inbox.dropped,
+                       "prefiltered": dict(self.prefiltered)},
             "qp_solve_us": {"p50": float(np.percentile(qp, 50)) if qp.size else None,
                             "p99": float(np.percentile(qp, 99)) if qp.size else None},
             "tick_us": {"p50": float(np.percentile(tk, 50)) if tk.size else None,
@@ -210,14 +235,17 @@ class CoordinatorNode(Node):
         self._try_run()
 
     def _report_tick_refused(self, unit: str, tick: int) -> str:
+        """Why a report of ``tick`` is refused (module doc): not a new coordinator tick, or
+        ahead of the pose by more than one tick (an agent reports tick c after the
+        simulator's frames of c, which the pose of c follows at once)."""
         last = self.last_coord_tick
         ahead = max(last, self._window.last)
         if tick % self.ratio or tick <= last:
             return (f"expected a new coordinator tick (multiple of {self.ratio}, > {last}), "
                     f"got {tick}")
-        if ahead >= 0 and tick > ahead + TICK_WINDOW * self.ratio:
-            return (f"expected a coordinator tick <= {ahead + TICK_WINDOW * self.ratio}, got "
-                    f"{tick} (too far ahead)")
+        if ahead >= 0 and tick > ahead + self.ratio:
+            return (f"expected a coordinator tick <= {ahead + self.ratio}, got {tick} "
+                    "(ahead of the pose)")
         if tick in self._reports[unit]:
             return f"expected one report of tick {tick}, got a second one"
         return ""

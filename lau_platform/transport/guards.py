@@ -3,7 +3,10 @@ the signal-log access rule (docs/protocol.md, untrusted frames).
 
 * :class:`Inbox`: the queue between the Zenoh callbacks and a process's main loop holds at
   most :data:`INBOX_LIMIT` items; beyond that an arriving frame is dropped and counted (a
-  flood costs frames, never memory) and an arriving query is refused at once.
+  flood costs frames, never memory) and an arriving query is refused at once. Before that, a
+  callback may drop a frame whose tick its receiver cannot use (:func:`frame_tick`, a peek
+  at the header), so a flood of wrong ticks never reaches the main loop; the main loop
+  checks every frame it gets in full.
 * :func:`guarded`: a handler that raises anything not foreseen is logged and counted as a
   rejected message; no input ends a process.
 * :class:`LogAccess`: a signal log that records a run is started and fetched only by the run's
@@ -33,6 +36,17 @@ INBOX_LIMIT = 10000
 MAX_LOG_REQUEST_BYTES = 1024
 #: A run token: 16 to 128 characters of A-Z a-z 0-9 _ -.
 TOKEN_RE = re.compile(r"^[A-Za-z0-9_\-]{16,128}$")
+
+
+def frame_tick(data: bytes) -> int:
+    """The tick field of a binary frame's header (codec layout), -1 if there is none."""
+    if len(data) < codec.HEADER_SIZE:
+        return -1
+    return int.from_bytes(data[TICK_OFFSET:TICK_OFFSET + 8], "little")
+
+
+#: Offset of the tick in a frame header (docs/protocol.md: magic, version, kind, unit id).
+TICK_OFFSET = 12
 
 
 class Inbox:

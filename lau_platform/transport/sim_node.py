@@ -27,10 +27,14 @@ import zenoh
 from lau_platform.errors import FrameError, TransportError, UsageError
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
-from lau_platform.transport.guards import Inbox
+from lau_platform.transport.guards import Inbox, frame_tick
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import Node, direct_callback, log
 from lau_platform.transport.session import congestion_of, priority_of
+
+#: Actuator frames are let into the inbox for the tick waited for and the next ones (an agent
+#: may answer frame k before the simulator starts waiting for it).
+EARLIEST_TICKS = 2
 
 
 class SimNode(Node):
@@ -44,6 +48,7 @@ class SimNode(Node):
         self.zc = zc
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
         self._inbox = Inbox()
+        self.prefiltered = 0             # actuator frames of ticks not waited for
         self._injector = injector
         self._late: set[str] = set()     # missed a deadline, not heard from since
         self.log_token = secrets.token_urlsafe(24)   # this run's signal-log token
@@ -100,7 +105,12 @@ class SimNode(Node):
         put = self._inbox.put
 
         def cb(sample: zenoh.Sample) -> None:
-            put((kind, unit, sample.payload.to_bytes()))
+            # (Zenoh's thread) only the ticks the simulator waits for, or the next ones
+            data = sample.payload.to_bytes()
+            if 0 <= frame_tick(data) - self._waiting_tick <= EARLIEST_TICKS:
+                put((kind, unit, data))
+            else:
+                self.prefiltered += 1
         return cb
 
     def _on_matching(self, _status: zenoh.MatchingStatus) -> None:
@@ -111,6 +121,7 @@ class SimNode(Node):
         return {"units": list(self.units), "lockstep_timeout_ms": self.zc.lockstep_timeout_ms,
                 "deadline_misses_by_unit": dict(self.deadline_misses_by_unit),
                 "late_units": sorted(self._late), "inbox_dropped": self._inbox.dropped,
+                "prefiltered": self.prefiltered,
                 "realtime": self.realtime, "overruns": self.overruns,
                 **({"faults_injected": dict(self._injector.counts)} if self._injector else {})}
 

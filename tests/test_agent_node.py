@@ -1,0 +1,251 @@
+"""Platform agents under foreign traffic and without their coordinator (transport.agent_node).
+
+A distributed platform floats at 2.5 mm (simulator in this process, one process per agent,
+the coordinator process); a foreign Zenoh client of its own sends what the receivers must
+refuse or survive. Each test checks the counters that say what was refused and that the pose
+stays inside its hold band. The last test kills the coordinator: the units hold, then land at
+most at 1 mm/s, and a restarted coordinator takes over where the platform is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import queue
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from lau_platform.signals import SensorFrame
+from lau_platform.transport import codec
+from tests.platform_harness import (
+    WAIT_S,
+    RunningPlatform,
+    foreign_client,
+    platform_config,
+    poll,
+    publisher,
+    rss_kb,
+)
+
+#: The hold band of the floating platform under attack (from its 2.5 mm and level start):
+#: far above its nm-level steady state, far below what the attacks did before (mm, mrad).
+Z_BAND_NM = 100.0
+TILT_BAND_NRAD = 1000.0
+#: Resident memory a flood or a fuzz run may add to a process (kB).
+RSS_GROWTH_KB = 20000
+FUZZ_MESSAGES = 10000
+#: An oversized frame: a thousand times a SENSOR frame, still inside one 64 kB batch of the
+#: low-latency transport (which drops a larger message silently, and with it the link).
+OVERSIZED = 50000
+
+
+@pytest.fixture(scope="module")
+def platform() -> Iterator[RunningPlatform]:
+    with tempfile.TemporaryDirectory(prefix="lza", dir="/tmp") as d:
+        cfg = platform_config(Path(d), lockstep_timeout_ms=1000.0)
+        with RunningPlatform(cfg) as p:
+            p.wait_tick(300)
+            yield p
+
+
+def _in_band(p: RunningPlatform, since: int) -> None:
+    pose = p.plant.pose_array(since)
+    assert pose.shape[0] > 0
+    z = pose[:, 1] - 2.5e6
+    assert np.max(np.abs(z)) < Z_BAND_NM, f"z left its band: {z.min():.1f}..{z.max():.1f} nm"
+    assert np.max(np.abs(pose[:, 2:])) < TILT_BAND_NRAD
+
+
+def _rejected(p: RunningPlatform, proc: str, kind: str) -> int:
+    return int(p.telemetry()[proc]["counters"]["rejected_by_kind"].get(kind, 0))
+
+
+def test_absurd_sensor_values_never_reach_the_estimator(platform: RunningPlatform) -> None:
+    """A foreign client answers every SENSOR frame k of unit0 with one of tick k + 1 carrying
+    x = 1e300 (or an absurd pressure), before the simulator's frame k + 1: the agent ticks on
+    its prediction, the estimate stays at the unit's height and the pose in its band."""
+    p = platform
+    since = len(p.plant.trace)
+    seen: queue.SimpleQueue[int] = queue.SimpleQueue()
+    n_spoofs = 15          # each one that wins costs the simulator a deadline
+    before = _rejected(p, "agent/unit0", "sensor")
+    with foreign_client(p.cfg) as client:
+        pub = publisher(client, p.keys.sensor("unit0"))
+
+        def real(sample: zenoh.Sample) -> None:    # the simulator's frames, not our own
+            frame = codec.decode_sensor(sample.payload.to_bytes())[1]
+            if frame.x_ifm_nm < 1e12 and frame.p_sensor_bar < 10.0:
+                seen.put(frame.tick)
+
+        sub = client.declare_subscriber(p.keys.sensor("unit0"), real)
+        for i in range(n_spoofs):
+            k = seen.get(timeout=WAIT_S)
+            bad = SensorFrame(k + 1, 1e300, False, 2500.0, 0.45) if i % 2 else \
+                SensorFrame(k + 1, 2.5e6, False, 2500.0, 40.0)
+            pub.put(codec.encode_sensor("unit0", bad))
+        sub.undeclare()
+    p.wait_tick(p.tick + 100)
+    tel = p.telemetry()["agent/unit0"]
+    assert tel["frames"]["implausible"] > 0          # some spoofs won the race ...
+    assert tel["counters"]["rejected_by_kind"]["sensor"] - before >= n_spoofs
+    assert abs(tel["agent"]["x_hat_mm"] - 2.5) < 1e-3  # ... none reached the estimator
+    assert "sensor frame" in tel["counters"]["last_rejection"]
+    _in_band(p, since)
+
+
+def test_a_flood_of_future_force_commands_costs_no_memory_and_no_speed(
+        platform: RunningPlatform) -> None:
+    """100 000 FORCE frames of future coordinator ticks to unit1 (none of which the run
+    reaches while it lasts: a command for the tick in force is a foreign writer's race,
+    which access control closes): refused and counted; the agent's memory stays bounded and
+    the loop as fast as before."""
+    p = platform
+    pid = p.child_pid("agent/unit1")
+    ratio = p.system.ratio
+
+    def rate() -> float:
+        k0, t0 = p.tick, time.monotonic()
+        p.wait_tick(k0 + 200)
+        return (p.tick - k0) / (time.monotonic() - t0)
+
+    rate_before, rss_before = rate(), rss_kb(pid)
+    since = len(p.plant.trace)
+    before = _rejected(p, "agent/unit1", "force")
+    with foreign_client(p.cfg) as client:
+        pub = publisher(client, p.keys.force("unit1"))
+        k = p.tick
+        for i in range(100000):
+            pub.put(codec.encode_force("unit1", (k // ratio + 10**5 + i) * ratio, 30.0))
+    p.wait_tick(p.tick + 300)
+    tel = p.telemetry()["agent/unit1"]
+    dropped = tel["frames"]["inbox_dropped"]
+    refused = (tel["counters"]["rejected_by_kind"].get("force", 0) - before + dropped
+               + tel["frames"]["prefiltered"].get("force", 0))
+    assert refused >= 100000
+    assert rss_kb(pid) - rss_before < RSS_GROWTH_KB
+    assert tel["platform"]["coordinator"] == "present"
+    assert rate() > 0.3 * rate_before, "the loop stayed slow after the flood"
+    _in_band(p, since)
+
+
+def _fuzz_payloads(rng: np.random.Generator, unit: str, k: int, ratio: int) -> Iterator[
+        tuple[str, bytes]]:
+    """(kind, payload) of FUZZ_MESSAGES frames: random bytes, truncated or corrupted frames,
+    NaN, future and past ticks, extreme finite values, oversized payloads."""
+    good = codec.encode_sensor(unit, SensorFrame(k, 2.5e6, False, 2500.0, 0.45))
+    extreme = (1e308, -1e308, 1e-308, 5e15)
+    for i in range(FUZZ_MESSAGES):
+        r = i % 8
+        if r == 0:
+            yield "sensor", rng.bytes(int(rng.integers(0, 80)))
+        elif r == 1:
+            yield "sensor", good[:int(rng.integers(0, len(good)))]
+        elif r == 2:
+            bad = bytearray(good)
+            bad[int(rng.integers(0, len(bad)))] ^= 0xFF
+            yield "sensor", bytes(bad)
+        elif r == 3:
+            yield "sensor", codec.encode_sensor(unit, SensorFrame(
+                int(rng.integers(k + 10**6, 2**63 - 1)), float(rng.choice(extreme)), False,
+                2500.0, 0.45))
+        elif r == 4:
+            yield "force", codec.encode_force(unit, int(rng.integers(0, 2**59)) * ratio,
+                                              float(rng.choice(extreme)))
+        elif r == 5:
+            yield "force", codec.encode_force(unit, (k // ratio + 1) * ratio, float("nan"))
+        elif r == 6:
+            yield "sensor", rng.bytes(OVERSIZED) if i % 80 == 6 else good + b"\0"
+        else:
+            yield "force", codec.encode_pose(k, (1e308, 0.0, 0.0))
+
+
+def test_fuzzing_an_agent_ends_nothing_and_moves_nothing(platform: RunningPlatform) -> None:
+    p = platform
+    pid = p.child_pid("agent/unit2")
+    rss_before = rss_kb(pid)
+    since = len(p.plant.trace)
+    tel0 = p.telemetry()["agent/unit2"]
+    refused_before = (tel0["counters"]["rejected"] + tel0["frames"]["inbox_dropped"]
+                      + sum(tel0["frames"]["prefiltered"].values()))
+    rng = np.random.default_rng(20261215)
+    with foreign_client(p.cfg) as client:
+        pubs = {kind: publisher(client, getattr(p.keys, kind)("unit2"))
+                for kind in ("sensor", "force")}
+        for kind, data in _fuzz_payloads(rng, "unit2", p.tick, p.system.ratio):
+            pubs[kind].put(data)
+        # and requests: oversized, deeply nested, huge numbers, on its log key
+        for payload in (b"[" * 3000 + b"]" * 3000, b'{"op": ' + b"9" * 400 + b"}",
+                        json.dumps({"op": "fetch", "token": "x" * 200}).encode(),
+                        b"\xff\xfe" * 5000):
+            for reply in client.get(p.keys.signal_log("agent", "unit2"), payload=payload,
+                                    timeout=WAIT_S):
+                assert reply.ok is None
+    p.wait_tick(p.tick + 300)
+    tel = p.telemetry()["agent/unit2"]
+    assert tel["state"] == "running"
+    refused = (tel["counters"]["rejected"] + tel["frames"]["inbox_dropped"]
+               + sum(tel["frames"]["prefiltered"].values()) - refused_before)
+    assert refused >= FUZZ_MESSAGES
+    assert rss_kb(pid) - rss_before < RSS_GROWTH_KB
+    _in_band(p, since)
+
+
+# --- the coordinator lost ----------------------------------------------------------------
+
+@pytest.fixture
+def landing_platform() -> Iterator[RunningPlatform]:
+    with tempfile.TemporaryDirectory(prefix="lzl", dir="/tmp") as d:
+        cfg = platform_config(Path(d), lockstep_timeout_ms=2000.0)
+        cfg = dataclasses.replace(cfg, control=dataclasses.replace(
+            cfg.control, coordinator_lost_hold_s=0.02, landing_speed_mm_s=0.5))
+        with RunningPlatform(cfg) as p:
+            p.wait_tick(200)
+            yield p
+
+
+def test_coordinator_killed_units_hold_then_land_and_a_restarted_one_takes_over(
+        landing_platform: RunningPlatform) -> None:
+    p = landing_platform
+    ts = p.cfg.simulation.ts_s
+    hold_ticks = round(p.cfg.control.coordinator_lost_hold_s / ts)
+    k_kill = p.tick + 20
+    killed = threading.Event()
+
+    def kill(_c: object) -> None:
+        p.kill("coordinator")
+        killed.set()
+
+    p.schedule[k_kill] = kill
+    p.wait_tick(k_kill + hold_ticks + 1500)
+    assert killed.is_set()
+    tel = p.telemetry()
+    for u in p.system.unit_ids:
+        plat = tel[f"agent/{u}"]["platform"]
+        assert plat["coordinator"] == "lost" and plat["local_hold"]["landing"], plat
+    trace = p.plant.pose_array()
+    t, z = trace[:, 0], trace[:, 1]
+    hold = z[(t > k_kill) & (t <= k_kill + hold_ticks)]
+    assert np.max(np.abs(hold - z[t == k_kill][0])) < 20.0           # held, no bump (nm)
+    v_mm_s = np.diff(z) / ts * 1e-6
+    assert -np.min(v_mm_s) < 1.0                                        # landing <= 1 mm/s
+    tail = (t[1:] > k_kill + hold_ticks + 1000)
+    assert np.mean(v_mm_s[tail]) < -0.3                                 # it does land
+    # a restarted coordinator takes over where the platform is
+    p.restart("coordinator")
+    poll(lambda: all(p.telemetry()[f"agent/{u}"]["platform"]["local_hold"] is None
+                     for u in p.system.unit_ids), what="the agents following again")
+    k_back = p.tick
+    p.wait_tick(k_back + 500)
+    after = p.plant.pose_array()
+    after = after[after[:, 0] >= k_back]
+    v_after = np.diff(after[:, 1]) / ts * 1e-6
+    assert np.max(np.abs(v_after)) < 1.0                                # no kick
+    assert np.ptp(after[-100:, 1]) < Z_BAND_NM                          # and it holds
+    assert np.max(np.abs(after[:, 2:])) < 10 * TILT_BAND_NRAD
