@@ -38,8 +38,13 @@ from tests.platform_harness import (
 #: far above its nm-level steady state, far below what the attacks did before (mm, mrad).
 Z_BAND_NM = 100.0
 TILT_BAND_NRAD = 1000.0
-#: Resident memory a flood or a fuzz run may add to a process (kB).
+#: Resident memory a flood may add to a process (kB).
 RSS_GROWTH_KB = 20000
+#: A fuzz run's oversized payloads grow the allocator's and Zenoh's buffer pools once (about
+#: 36 MB measured, then flat): its first round may add this much (kB), a second round of the
+#: same size next to nothing (FUZZ_ROUND_KB): memory bounded, not growing with the messages.
+FUZZ_FIRST_KB = 64000
+FUZZ_ROUND_KB = 8000
 FUZZ_MESSAGES = 10000
 #: An oversized frame: a thousand times a SENSOR frame, still inside one 64 kB batch of the
 #: low-latency transport (which drops a larger message silently, and with it the link).
@@ -175,11 +180,15 @@ def test_fuzzing_an_agent_ends_nothing_and_moves_nothing(platform: RunningPlatfo
     refused_before = (tel0["counters"]["rejected"] + tel0["frames"]["inbox_dropped"]
                       + sum(tel0["frames"]["prefiltered"].values()))
     rng = np.random.default_rng(20261215)
+    rss_round = []
     with foreign_client(p.cfg) as client:
         pubs = {kind: publisher(client, getattr(p.keys, kind)("unit2"))
                 for kind in ("sensor", "force")}
-        for kind, data in _fuzz_payloads(rng, "unit2", p.tick, p.system.ratio):
-            pubs[kind].put(data)
+        for _ in range(2):
+            for kind, data in _fuzz_payloads(rng, "unit2", p.tick, p.system.ratio):
+                pubs[kind].put(data)
+            p.wait_tick(p.tick + 50)
+            rss_round.append(rss_kb(pid))
         # and requests: oversized, deeply nested, huge numbers, on its log key
         for payload in (b"[" * 3000 + b"]" * 3000, b'{"op": ' + b"9" * 400 + b"}",
                         json.dumps({"op": "fetch", "token": "x" * 200}).encode(),
@@ -192,8 +201,9 @@ def test_fuzzing_an_agent_ends_nothing_and_moves_nothing(platform: RunningPlatfo
     assert tel["state"] == "running"
     refused = (tel["counters"]["rejected"] + tel["frames"]["inbox_dropped"]
                + sum(tel["frames"]["prefiltered"].values()) - refused_before)
-    assert refused >= FUZZ_MESSAGES
-    assert rss_kb(pid) - rss_before < RSS_GROWTH_KB
+    assert refused >= 2 * FUZZ_MESSAGES
+    assert rss_round[0] - rss_before < FUZZ_FIRST_KB
+    assert rss_round[1] - rss_round[0] < FUZZ_ROUND_KB
     _in_band(p, since)
 
 

@@ -39,14 +39,17 @@ TOKEN_RE = re.compile(r"^[A-Za-z0-9_\-]{16,128}$")
 
 
 def frame_tick(data: bytes) -> int:
-    """The tick field of a binary frame's header (codec layout), -1 if there is none."""
-    if len(data) < codec.HEADER_SIZE:
+    """The tick field of a binary frame's header (codec layout); -1 if there is none or the
+    payload is longer than any per-tick frame (:data:`MAX_FRAME_BYTES`)."""
+    if not codec.HEADER_SIZE <= len(data) <= MAX_FRAME_BYTES:
         return -1
     return int.from_bytes(data[TICK_OFFSET:TICK_OFFSET + 8], "little")
 
 
 #: Offset of the tick in a frame header (docs/protocol.md: magic, version, kind, unit id).
 TICK_OFFSET = 12
+#: Longest per-tick frame (bytes): ESTIMATE, 188 B; SENSOR, POSE, REPORT and FORCE are shorter.
+MAX_FRAME_BYTES = 256
 
 
 class Inbox:
@@ -90,7 +93,9 @@ def guarded(reject: Callable[[str, str], None], kind: str, fn: Callable[[Any], N
     try:
         fn(item)
     except Exception as exc:   # the process must survive any input: count it, go on
-        log.exception("%s message broke its handler", kind)
+        # one line, no traceback: a message must not be able to flood the log either
+        log.error("%s message broke its handler: %s: %s", kind, type(exc).__name__,
+                  str(exc)[:200])
         reject(kind, f"internal error handling a {kind} message: {type(exc).__name__}")
         if isinstance(item, zenoh.Query):
             refuse(item, f"internal error: {type(exc).__name__}")

@@ -1,0 +1,215 @@
+"""The platform coordinator under foreign traffic and with a lost agent
+(transport.coordinator_node).
+
+A distributed platform floats at 2.5 mm (simulator in this process, one process per agent,
+the coordinator process). A foreign Zenoh client of its own sends POSE and REPORT frames and
+requests; the counters say what was refused and the pose stays in its hold band. Then an
+agent is killed: its unit is out of service within two coordinator ticks, z is held within
++-1 um, nothing touches a stop; restarted, the agent brings its unit back into service.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import tempfile
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.coordinator import FAULT_CLEAR_TICKS
+from lau_platform.transport import codec
+from lau_platform.transport.keys import COORDINATOR_ID
+from tests.platform_harness import (
+    WAIT_S,
+    RunningPlatform,
+    foreign_client,
+    platform_config,
+    poll,
+    publisher,
+    rss_kb,
+)
+from tests.test_agent_node import (
+    FUZZ_FIRST_KB,
+    FUZZ_MESSAGES,
+    FUZZ_ROUND_KB,
+    OVERSIZED,
+    RSS_GROWTH_KB,
+    TILT_BAND_NRAD,
+    Z_BAND_NM,
+)
+
+
+#: A tilt the platform does not hold (a unit out) may drift: a tenth of the tilt limit.
+UNHELD_TILT_NRAD = 100e3
+
+
+@pytest.fixture(scope="module")
+def platform() -> Iterator[RunningPlatform]:
+    with tempfile.TemporaryDirectory(prefix="lzc", dir="/tmp") as d:
+        cfg = platform_config(Path(d), lockstep_timeout_ms=1000.0)
+        with RunningPlatform(cfg) as p:
+            p.wait_tick(300)
+            yield p
+
+
+def _in_band(p: RunningPlatform, since: int, z_band_nm: float = Z_BAND_NM,
+             tilt_band_nrad: float = TILT_BAND_NRAD) -> np.ndarray:
+    pose = p.plant.pose_array(since)
+    z = pose[:, 1] - 2.5e6
+    assert np.max(np.abs(z)) < z_band_nm, f"z left its band: {z.min():.1f}..{z.max():.1f} nm"
+    assert np.max(np.abs(pose[:, 2:])) < tilt_band_nrad
+    return pose
+
+
+def _coord(p: RunningPlatform) -> dict:
+    return p.telemetry()["coordinator/coord"]
+
+
+def _refused(tel: dict, kind: str) -> int:
+    return int(tel["counters"]["rejected_by_kind"].get(kind, 0)
+               + tel["frames"]["prefiltered"].get(kind, 0))
+
+
+def test_floods_of_far_poses_and_reports_are_refused_at_no_cost(
+        platform: RunningPlatform) -> None:
+    """A POSE of tick 10^15 (it once made the coordinator reject every real pose) and 100 000
+    REPORT frames of far ticks: refused and counted; memory bounded; the coordinator keeps
+    ticking on the real frames."""
+    p = platform
+    pid = p.child_pid("coordinator")
+    rss_before, since = rss_kb(pid), len(p.plant.trace)
+    before = _coord(p)
+    with foreign_client(p.cfg) as client:
+        pose = publisher(client, p.keys.pose)
+        reps = {u: publisher(client, p.keys.report(u)) for u in p.system.unit_ids}
+        pose.put(codec.encode_pose(10**15, (2.5e-3, 0.0, 0.0)))
+        k = p.tick
+        for i in range(100000):
+            u = p.system.unit_ids[i % 3]
+            t = (k // p.system.ratio + 10**5 + i) * p.system.ratio
+            reps[u].put(codec.encode_report(u, t, 2.5, 0.0, 0.0, i % 2 == 0))
+    k_after = p.tick
+    p.wait_tick(k_after + 300)
+    tel = _coord(p)
+    assert _refused(tel, "pose") - _refused(before, "pose") == 1
+    assert _refused(tel, "report") - _refused(before, "report") == 100000
+    assert tel["last_coordinator_tick"] > k_after
+    assert tel["coordinator"]["in_service"] == [True, True, True]
+    assert rss_kb(pid) - rss_before < RSS_GROWTH_KB
+    _in_band(p, since)
+
+
+def test_a_fault_flag_from_a_foreign_client_does_not_take_a_unit_out_for_good(
+        platform: RunningPlatform) -> None:
+    """Right after each POSE frame the client sends unit1's REPORT of that tick with the
+    fault flag, racing unit1's agent: a report that wins takes the unit out (a real coil fault
+    must be answered at once), but its agent's own fault-free reports bring it back; while it
+    is out a tilt is not held, so the band is ten times wider than under the other attacks."""
+    p = platform
+    since = len(p.plant.trace)
+    poses: queue.SimpleQueue[int] = queue.SimpleQueue()
+    with foreign_client(p.cfg) as client:
+        rep = publisher(client, p.keys.report("unit1"))
+        sub = client.declare_subscriber(p.keys.pose, lambda s: poses.put(
+            codec.decode_pose(s.payload.to_bytes())[0]))
+        for _ in range(30):
+            c = poses.get(timeout=WAIT_S)
+            rep.put(codec.encode_report("unit1", c, 2.5, 0.0, 0.0, True))
+        sub.undeclare()
+    p.wait_tick(p.tick + (FAULT_CLEAR_TICKS + 5) * p.system.ratio)
+    tel = _coord(p)
+    assert tel["coordinator"]["in_service"] == [True, True, True]
+    assert tel["coordinator"]["out_of_service"] == {}
+    _in_band(p, since, 10 * Z_BAND_NM, 10 * TILT_BAND_NRAD)
+
+
+def test_fuzzing_the_coordinator_ends_nothing_and_moves_nothing(
+        platform: RunningPlatform) -> None:
+    p = platform
+    pid = p.child_pid("coordinator")
+    rss_before, since = rss_kb(pid), len(p.plant.trace)
+    before = _coord(p)
+    rng = np.random.default_rng(5)
+    ratio = p.system.ratio
+    rss_round = []
+    with foreign_client(p.cfg) as client:
+        pose = publisher(client, p.keys.pose)
+        rep = publisher(client, p.keys.report("unit2"))
+        k = p.tick
+        good = codec.encode_report("unit2", k, 2.5, 0.0, 0.0, False)
+        for i in range(2 * FUZZ_MESSAGES):
+            if i == FUZZ_MESSAGES:
+                p.wait_tick(p.tick + 50)
+                rss_round.append(rss_kb(pid))
+            r = i % 6
+            if r == 0:
+                pose.put(rng.bytes(int(rng.integers(0, 60))))
+            elif r == 1:
+                pose.put(codec.encode_pose(int(rng.integers(k + 10**6, 2**59)) * ratio,
+                                           (float(rng.choice((1e308, -1e308))), 0.0, 0.0)))
+            elif r == 2:
+                rep.put(good[:int(rng.integers(0, len(good)))])
+            elif r == 3:
+                rep.put(codec.encode_report("unit2", int(rng.integers(0, k // ratio)) * ratio,
+                                            1e308, -1e308, 1e308, True))
+            elif r == 4:
+                rep.put(rng.bytes(OVERSIZED) if i % 60 == 4 else good + b"\x01")
+            else:
+                rep.put(codec.encode_pose(k, (0.0, 0.0, 0.0)))
+        p.wait_tick(p.tick + 50)
+        rss_round.append(rss_kb(pid))
+        # requests: nested, huge numbers, oversized (inside one 64 kB batch), not UTF-8
+        for key in (p.keys.move, p.keys.signal_log("coordinator", COORDINATOR_ID)):
+            for payload in (b"[" * 3000 + b"]" * 3000, b'{"z": ' + b"9" * 400 + b"}",
+                            json.dumps({"z": "2.5mm" * 9000}).encode(), b"\xff" * 1000):
+                for reply in client.get(key, payload=payload, timeout=WAIT_S):
+                    assert reply.ok is None, (key, payload[:40])
+    p.wait_tick(p.tick + 300)
+    tel = _coord(p)
+    assert tel["state"] == "running"
+    refused = sum(_refused(tel, kind) - _refused(before, kind) for kind in ("pose", "report"))
+    assert refused >= 2 * FUZZ_MESSAGES
+    assert tel["moves"]["accepted"] == before["moves"]["accepted"]   # nothing moved it
+    assert rss_round[0] - rss_before < FUZZ_FIRST_KB
+    assert rss_round[1] - rss_round[0] < FUZZ_ROUND_KB
+    _in_band(p, since)
+
+
+def test_a_killed_agent_takes_its_unit_out_within_two_ticks_and_back_when_restarted(
+        platform: RunningPlatform) -> None:
+    p = platform
+    ratio = p.system.ratio
+    c = p.cfg.contact
+    killed = threading.Event()
+    k_kill = (p.tick // ratio + 5) * ratio + 3        # between two coordinator ticks
+
+    def kill(_c: object) -> None:
+        p.kill("agent/unit0")
+        killed.set()
+
+    since = len(p.plant.trace)
+    p.schedule[k_kill] = kill
+    tel = poll(lambda: (t := _coord(p))["units_lost"].get("unit0") and t, what="unit0 out")
+    assert killed.is_set()
+    out_at = tel["units_lost"]["unit0"]["at_coordinator_tick"]
+    assert out_at - k_kill <= 2 * ratio, (k_kill, out_at)
+    assert tel["units_lost"]["unit0"]["why"] == "liveliness token gone"
+    assert tel["coordinator"]["held_dofs"] == ["z", "ry"]   # unit0 alone on +y drives rx
+    p.wait_tick(out_at + 500)
+    # z within +-1 um; rx is not held without unit0: it may drift, far inside the tilt limit
+    pose = _in_band(p, since, 1000.0, UNHELD_TILT_NRAD)
+    heights = np.array([h for *_, h in p.plant.trace[since:]])
+    assert np.min(heights) * 1e3 > c.oring_free_mm and np.max(heights) * 1e3 < c.limiter_mm
+    assert pose.shape[0] >= 500
+    # restarted, the agent rejoins from the unit's state and the unit is back in service
+    p.restart("agent/unit0")
+    poll(lambda: _coord(p)["coordinator"]["in_service"] == [True, True, True],
+         what="unit0 back in service")
+    back = p.tick
+    p.wait_tick(back + 300)
+    _in_band(p, back - 10, 1000.0, UNHELD_TILT_NRAD)
+    assert _coord(p)["units_lost"] == {}
