@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -30,9 +29,10 @@ from lau_platform.transport.requests import query_telemetry
 from lau_platform.transport.session import endpoints_for, open_session
 from lau_platform.transport.zenoh_link import ZenohLink, zenoh_link
 from sim.platform_plant import PlatformPlant
-from tests.conftest import ROOT
+from tests.conftest import PLATFORM_TOML
+from tests.platform_cases import floating
+from tests.zenoh_cases import wait_matching
 
-PLATFORM_TOML = ROOT / "config" / "npps100_6d.toml"
 Z_OP_MM = 2.5
 #: Generous waits: two shared cores, several sessions running tests at once.
 WAIT_S = 120.0
@@ -44,8 +44,7 @@ def platform_config(hub_dir: Path, **zenoh: Any) -> PlatformConfig:
     assert isinstance(cfg, PlatformConfig)
     zc = dataclasses.replace(cfg.zenoh, listen=(f"unixsock-stream/{hub_dir}/hub.sock",),
                              startup_timeout_s=90.0, **zenoh)
-    return dataclasses.replace(cfg, zenoh=zc,
-                               units=dataclasses.replace(cfg.units, x0_mm=Z_OP_MM))
+    return floating(dataclasses.replace(cfg, zenoh=zc), Z_OP_MM)
 
 
 class TracedPlant(PlatformPlant):
@@ -178,18 +177,6 @@ def publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
     wait_matching(pub)
     return pub
-
-
-def wait_matching(ent: Any, timeout_s: float = WAIT_S) -> None:
-    """Wait until a publisher or querier has a matching peer."""
-    got: queue.SimpleQueue[Any] = queue.SimpleQueue()
-    lis = ent.declare_matching_listener(zenoh.handlers.Callback(got.put))
-    try:
-        end = time.monotonic() + timeout_s
-        while not ent.matching_status.matching:
-            got.get(timeout=max(0.01, end - time.monotonic()))
-    finally:
-        lis.undeclare()
 
 
 def rss_kb(pid: int) -> int:

@@ -29,22 +29,13 @@ from lau_platform.runtime.hosts import (
 )
 from lau_platform.runtime.units import agent_host, coordinator_host
 from lau_platform.signals import AGENT_SIGNALS, SensorFrame
-from lau_platform.system import load_config, system_of
+from lau_platform.system import system_of
 from sim.platform_plant import PlatformPlant
-from tests.conftest import ROOT
-
-PLATFORM_TOML = ROOT / "config" / "npps100_6d.toml"
-
-
-@pytest.fixture(scope="module")
-def pcfg() -> PlatformConfig:
-    cfg = load_config(str(PLATFORM_TOML))
-    assert isinstance(cfg, PlatformConfig)
-    return cfg
+from tests.platform_cases import floating
 
 
 def _floating(cfg: PlatformConfig, x0_mm: float, **control: float) -> PlatformConfig:
-    return dataclasses.replace(cfg, units=dataclasses.replace(cfg.units, x0_mm=x0_mm),
+    return dataclasses.replace(floating(cfg, x0_mm),
                                control=dataclasses.replace(cfg.control, **control))
 
 
@@ -137,17 +128,17 @@ def test_an_implausible_frame_never_reaches_the_estimator(bench: BenchConfig) ->
 
 # --- floating start and force bookkeeping ----------------------------------------------------
 
-def test_floating_start_is_decided_from_the_first_measurement(pcfg: PlatformConfig) -> None:
+def test_floating_start_is_decided_from_the_first_measurement(cfg3: PlatformConfig) -> None:
     """Above the O-ring contact height a unit starts from the force it delivers (also when its
     first frame is not tick 0: a restarted agent); resting, from zero."""
-    system = system_of(pcfg)
-    contact_nm = pcfg.control.oring_contact_mm * 1e6
-    for tick, x_nm, floating in ((0, 2.5e6, True), (123450, 2.5e6, True),
-                                 (123457, contact_nm * 0.5, False)):
+    system = system_of(cfg3)
+    contact_nm = cfg3.control.oring_contact_mm * 1e6
+    for tick, x_nm, afloat in ((0, 2.5e6, True), (123450, 2.5e6, True),
+                               (123457, contact_nm * 0.5, False)):
         host = agent_host(system, 1, "improved")
         frame = SensorFrame(tick, x_nm, False, x_nm * 1e-3, 0.38)
-        ref = LauAgent(pcfg.unit_bench_config(1), tuning="improved", unit="unit1")
-        want = ref.platform_force_from_frame_n(frame) if floating else 0.0
+        ref = LauAgent(cfg3.unit_bench_config(1), tuning="improved", unit="unit1")
+        want = ref.platform_force_from_frame_n(frame) if afloat else 0.0
         assert host.force_ready(tick)         # the first frame never waits for a force
         _, rep = host.tick(frame)
         assert host.f_start_n == want and host.force_n == want
@@ -156,8 +147,8 @@ def test_floating_start_is_decided_from_the_first_measurement(pcfg: PlatformConf
 
 
 def test_force_commands_are_bounded_and_the_next_one_is_never_pushed_out(
-        pcfg: PlatformConfig) -> None:
-    system = system_of(pcfg)
+        cfg3: PlatformConfig) -> None:
+    system = system_of(cfg3)
     ratio = system.ratio
     host = agent_host(system, 0, "improved")
     host.tick(SensorFrame(0, 30.0, False, 0.0, 0.0))
@@ -171,7 +162,7 @@ def test_force_commands_are_bounded_and_the_next_one_is_never_pushed_out(
     assert host.force_ready(1) and host.force_n == 1.5           # the one needed next survived
 
 
-def test_signal_log_is_bounded_and_says_so(pcfg: PlatformConfig) -> None:
+def test_signal_log_is_bounded_and_says_so(cfg3: PlatformConfig) -> None:
     log = SignalLog(AGENT_SIGNALS)
     log.start(10, max_rows=5)
     row = tuple(float(i) for i in range(len(AGENT_SIGNALS)))
@@ -188,9 +179,9 @@ def _reports(x_mm: float, n: int, tick: int = 0) -> list[Report]:
 
 
 def test_implausible_poses_and_reports_are_replaced_by_the_last_plausible_ones(
-        pcfg: PlatformConfig) -> None:
+        cfg3: PlatformConfig) -> None:
     """A replaced pose or report gives exactly the commands of the last plausible one."""
-    system = system_of(pcfg)
+    system = system_of(cfg3)
     ratio = system.ratio
     pose = (2.5e-3, 1e-6, -1e-6)
     bad_inputs = [((5.0, 0.0, 0.0), None, 1),                        # z = 5 m
@@ -208,13 +199,13 @@ def test_implausible_poses_and_reports_are_replaced_by_the_last_plausible_ones(
         coordinator_host(system).tick(0, (5.0, 0.0, 0.0), _reports(2.5, 3))
 
 
-def test_a_lost_unit_stands_in_with_its_height_from_the_pose(pcfg: PlatformConfig) -> None:
-    system = system_of(pcfg)
+def test_a_lost_unit_stands_in_with_its_height_from_the_pose(cfg3: PlatformConfig) -> None:
+    system = system_of(cfg3)
     host = coordinator_host(system)
     pose = (2.5e-3, 20e-6, -10e-6)
     host.tick(0, pose, _reports(2.5, 3))
     rep = host.lost_report(1, system.ratio, pose)
-    x, y = pcfg.units.x_m[1], pcfg.units.y_m[1]
+    x, y = cfg3.units.x_m[1], cfg3.units.y_m[1]
     assert rep.unit.x_mm == pytest.approx((2.5e-3 + y * 20e-6 + x * 10e-6) * 1e3, abs=1e-12)
     assert rep.unit.v_mm_s == 0.0 and rep.unit.f_dist_n == 0.0
     assert rep.f_unit_n == host.coord.f_prev[1]
@@ -257,14 +248,14 @@ def _run(cfg: PlatformConfig, n: int, k_lost: int, k_back: int) -> np.ndarray:
 
 
 def test_coordinator_lost_units_hold_then_land_and_a_new_coordinator_takes_over(
-        pcfg: PlatformConfig) -> None:
+        cfg3: PlatformConfig) -> None:
     """Floating at 0.3 mm; coordinator lost at tick 200: the units hold their heights (z
     within +-20 nm of where it was for the 10 ms hold), then land at the configured 0.5 mm/s
     (never faster than 1 mm/s), and a coordinator that comes back mid-descent takes over
     where the platform is: it stops within a few um, no bump."""
-    ts = pcfg.simulation.ts_s
+    ts = cfg3.simulation.ts_s
     hold_s, speed = 0.01, 0.5
-    cfg = _floating(pcfg, 0.3, coordinator_lost_hold_s=hold_s, landing_speed_mm_s=speed)
+    cfg = _floating(cfg3, 0.3, coordinator_lost_hold_s=hold_s, landing_speed_mm_s=speed)
     k_lost, k_land = 200, 200 + round(hold_s / ts)
     k_back = k_land + 1500
     rows = _run(cfg, k_back + 600, k_lost, k_back)
@@ -281,11 +272,11 @@ def test_coordinator_lost_units_hold_then_land_and_a_new_coordinator_takes_over(
     assert np.max(np.abs(rows[:, 2:])) < 5e-6                   # tip and tilt stay level
 
 
-def test_landing_ends_on_the_o_rings_below_1_mm_s(pcfg: PlatformConfig) -> None:
-    ts = pcfg.simulation.ts_s
-    cfg = _floating(pcfg, 0.08, coordinator_lost_hold_s=0.005, landing_speed_mm_s=0.5)
+def test_landing_ends_on_the_o_rings_below_1_mm_s(cfg3: PlatformConfig) -> None:
+    ts = cfg3.simulation.ts_s
+    cfg = _floating(cfg3, 0.08, coordinator_lost_hold_s=0.005, landing_speed_mm_s=0.5)
     rows = _run(cfg, 2400, 100, 10**9)
     v = np.diff(rows[:, 1]) / ts * 1e3
     assert -np.min(v) < 1.0
     z_um = rows[-1, 1] * 1e6
-    assert z_um < pcfg.contact.oring_free_mm * 1e3 and np.max(np.abs(v[-200:])) < 0.01
+    assert z_um < cfg3.contact.oring_free_mm * 1e3 and np.max(np.abs(v[-200:])) < 0.01

@@ -6,9 +6,7 @@ a run whose logs are incomplete fails in one line instead of writing NaN columns
 from __future__ import annotations
 
 import json
-import tempfile
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,12 +36,6 @@ from tests.platform_harness import (
 N_TICKS = 500
 ATTACK_AT = 200
 FAR = (10**15, 2**63 - 1)
-
-
-@pytest.fixture
-def hub_dir() -> Iterator[Path]:
-    with tempfile.TemporaryDirectory(prefix="lzs", dir="/tmp") as d:
-        yield Path(d)
 
 
 def _target(c: Controls) -> None:

@@ -198,6 +198,9 @@ def run(system: System, plant: SimPlant, link: Link, n_ticks: int,
         if stats["kind"] != "inprocess":
             record.meta["transport"] = {k: v for k, v in stats.items() if k not in WALL_CLOCK}
             record.timing.update({k: stats[k] for k in WALL_CLOCK})
+    if record is None:
+        # a free run has no metrics: its peers may already be stopping, ask them nothing more
+        return RunResult(stats)
     return RunResult(stats, link.qp_solve_times(), link.held_dofs())
 
 

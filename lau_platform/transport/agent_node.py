@@ -36,7 +36,6 @@ run (docs/performance.md).
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import queue
 import threading
@@ -60,7 +59,7 @@ from lau_platform.transport.guards import (
     refuse,
 )
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import Node, direct_callback
+from lau_platform.transport.node import POLL_S, Node, direct_callback, undeclare_all, worth_logging
 from lau_platform.transport.requests import parse_setpoint_request
 from lau_platform.transport.session import congestion_of, priority_of
 
@@ -68,7 +67,8 @@ log = logging.getLogger("lau_platform.transport")
 
 #: No sensor frame for this long (s) after the first: the simulator counts as silent.
 SIM_SILENT_S = 1.0
-#: Largest force command accepted (N), as the agent's own check (LauAgent).
+#: A force command beyond +-MAX_FORCE_N is far above what one unit can produce: refused as a
+#: corrupt frame.
 MAX_FORCE_N = 100.0
 #: Frames at most waiting for their force command; beyond, the oldest ticks on the command in
 #: force (a deadline miss) so that a lost coordinator cannot make the backlog grow.
@@ -268,7 +268,7 @@ class AgentNode(Node):
         self.counters.deadline_misses += 1
         if self.coordinator == "present":
             self.coordinator = "late"
-        if self.force_misses <= 10 or self.force_misses % 1000 == 0:
+        if worth_logging(self.force_misses):
             log.warning("agent/%s: tick %d: no force command in time; holding locally on "
                         "%.6g N (miss #%d)", self.unit, frame.tick, self.host.force_n,
                         self.force_misses)
@@ -328,7 +328,7 @@ class AgentNode(Node):
     def handle_log(self, query: zenoh.Query) -> None:
         """``{"op": "start", "token": T}``: log from the next tick on; ``{"op": "fetch",
         "token": T}``: reply with the log as LOG frames (several replies of at most
-        LOG_CHUNK_BYTES), then drop it (module doc: only the run's token)."""
+        ``codec.LOG_CHUNK_BYTES``), then drop it (module doc: only the run's token)."""
         key = self.keys.signal_log("agent", self.unit)
         log_ = self.host.log
         try:
@@ -394,9 +394,9 @@ class AgentNode(Node):
             "force": self.handle_force, "setpoint": self.handle_setpoint, "log": self.handle_log,
             "peer": self.handle_peer, "sensor": self.handle_sensor}
         while not stop.is_set():
-            timeout = 0.1
+            timeout = POLL_S
             if self._backlog:
-                timeout = min(0.1, max(0.0, self._pending_deadline - time.perf_counter()))
+                timeout = min(POLL_S, max(0.0, self._pending_deadline - time.perf_counter()))
             try:
                 kind, item = self._inbox.get(timeout=timeout)
             except queue.Empty:
@@ -417,10 +417,8 @@ class AgentNode(Node):
             self._simulator_lost("silent")
 
     def close(self) -> None:
-        for ent in (self._sensor_sub, self._setpoint_q, self._log_q, self._act_pub,
-                    self._est_pub, *self._platform_ents):
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((self._sensor_sub, self._setpoint_q, self._log_q, self._act_pub,
+                       self._est_pub, *self._platform_ents))
         if self._injector is not None:
             self._injector.close()
         super().close()

@@ -30,7 +30,6 @@ replaced by the last plausible ones.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import queue
 import threading
@@ -55,7 +54,13 @@ from lau_platform.transport.guards import (
     refuse,
 )
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import Node, direct_callback, log
+from lau_platform.transport.node import (
+    POLL_S,
+    Node,
+    direct_callback,
+    log,
+    undeclare_all,
+)
 from lau_platform.transport.requests import parse_move_request
 from lau_platform.transport.session import congestion_of, priority_of
 
@@ -170,6 +175,7 @@ class CoordinatorNode(Node):
             "units": list(self.units), "coordinator_every_ticks": self.ratio,
             "coordinator_ticks": self.host.ticks, "last_coordinator_tick": self.last_coord_tick,
             "moves": {"accepted": self.moves_accepted, "refused": self.moves_refused},
+            "target": self.coord.target.tolist(),   # [z m, rx rad, ry rad] the profiles run to
             "units_lost": {u: {"why": why, "at_coordinator_tick": self.lost_at.get(u)}
                            for u, why in self.lost.items()},
             "frames": {"implausible": self.host.implausible, "poses_dropped": self.poses_dropped,
@@ -187,8 +193,7 @@ class CoordinatorNode(Node):
             # wrench, allocation, residual (unallocated), saturation, in service, held DoFs
             out["coordinator"] = c
             if "unallocated" in c:
-                out["residual_norm"] = float(np.linalg.norm(np.asarray(c["unallocated"],
-                                                                      dtype=float)))
+                out["residual_norm"] = float(np.linalg.norm(c["unallocated"]))
         except LauError as exc:
             out["coordinator"] = {"error": str(exc)}
         return out
@@ -451,7 +456,7 @@ class CoordinatorNode(Node):
         while not stop.is_set():
             try:
                 kind, unit, item = self._inbox.get(
-                    timeout=min(0.1, self.timeout_s) if self._poses else 0.1)
+                    timeout=min(POLL_S, self.timeout_s) if self._poses else POLL_S)
             except queue.Empty:
                 guarded(reject, "deadline", lambda _: self._on_idle(), None)
                 continue
@@ -465,10 +470,7 @@ class CoordinatorNode(Node):
         self._answer_fetch()
 
     def close(self) -> None:
-        ents: list[Any] = [*self._subs, *self._force_pubs.values(), self._move_q, self._log_q]
-        for ent in ents:
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((*self._subs, *self._force_pubs.values(), self._move_q, self._log_q))
         if self._pending_fetch is not None:
             refuse(self._pending_fetch[0], "coordinator stopping")
         if self._injector is not None:

@@ -14,7 +14,6 @@ T}``; docs/protocol.md): while it records, nobody without T can restart or fetch
 
 from __future__ import annotations
 
-import contextlib
 import queue
 import secrets
 import threading
@@ -29,7 +28,16 @@ from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
 from lau_platform.transport.guards import Inbox, frame_tick
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import Node, direct_callback, log
+from lau_platform.transport.node import (
+    MATCH_POLL_S,
+    Node,
+    direct_callback,
+    log,
+    matched,
+    undeclare_all,
+    worth_logging,
+)
+from lau_platform.transport.requests import refusal
 from lau_platform.transport.session import congestion_of, priority_of
 
 #: Actuator frames are let into the inbox for the tick waited for and the next ones (an agent
@@ -77,7 +85,6 @@ class SimNode(Node):
         self._cmd_next: dict[str, ActuatorCommand] = {}
         self._waiting_tick = -1
         self.deadline_misses_by_unit = {u: 0 for u in self.units}
-        self.wait_s_total = 0.0
         self.realtime = False
         self.overruns = 0
         self._setpoint_queriers = {
@@ -139,16 +146,15 @@ class SimNode(Node):
         missing = self.wait_peers(peers, timeout_s, stop)
         with self._match:
             while True:
-                # matching_status is a MatchingStatus object (always truthy): test .matching
                 unmatched = [u for u, p in self._pubs.items()
-                             if not _matched(p) or not _matched(self._setpoint_queriers[u])]
-                if self.coordinated and not (_matched(self._pose_pub)
-                                             and _matched(self._move_querier)):
+                             if not matched(p) or not matched(self._setpoint_queriers[u])]
+                if self.coordinated and not (matched(self._pose_pub)
+                                             and matched(self._move_querier)):
                     unmatched.append("coordinator")
                 left = deadline - time.monotonic()
                 if not unmatched or left <= 0 or (stop is not None and stop.is_set()):
                     break
-                self._match.wait(min(left, 0.05))
+                self._match.wait(min(left, MATCH_POLL_S))
         if missing or unmatched:
             raise TransportError(
                 f"simulator: expected agents for units {list(self.units)} within "
@@ -219,7 +225,6 @@ class SimNode(Node):
         missing = self._wait(k, self._cmd_at, end)
         if deadline is None:          # a full lockstep timeout passed (not a realtime tick end)
             self._late.update(missing)
-        self.wait_s_total += time.perf_counter() - t0
         out: dict[str, ActuatorCommand] = {}
         for u in self.units:
             cmd = self._cmd_at.pop(u, None)
@@ -228,7 +233,7 @@ class SimNode(Node):
                 self.deadline_misses_by_unit[u] += 1
                 last = self.last_cmd[u]
                 cmd = last if last is not None else hold[u]
-                if self.counters.deadline_misses <= 10 or self.counters.deadline_misses % 1000 == 0:
+                if worth_logging(self.counters.deadline_misses):
                     log.warning("sim: tick %d: no actuator frame from %s (%s); applying the last "
                                 "command (deadline miss #%d)", k, u,
                                 "agent alive" if self.peer_alive("agent", u) else "agent lost",
@@ -267,7 +272,7 @@ class SimNode(Node):
             out = np.full((n_rows, width), np.nan)
             covered = np.zeros(n_rows, dtype=bool)
             for data in replies:
-                first, rows = codec.decode_log(data, ident, 8 * width)
+                first, rows = codec.decode_log(data, ident, codec.VALUE_BYTES * width)
                 arr = np.frombuffer(rows, dtype="<f8").reshape(-1, width)
                 lo, hi = max(first, 0), min(first + len(arr), n_rows)
                 if hi > lo:
@@ -282,20 +287,11 @@ class SimNode(Node):
             return None
 
     def close(self) -> None:
-        extra = [e for e in (self._pose_pub, self._move_querier) if e is not None]
-        for ent in (*self._matching, *self._subs, *self._pubs.values(),
-                    *self._setpoint_queriers.values(), *extra):
-            with contextlib.suppress(zenoh.ZError):
-                ent.undeclare()
+        undeclare_all((*self._matching, *self._subs, *self._pubs.values(),
+                       *self._setpoint_queriers.values(), self._pose_pub, self._move_querier))
         if self._injector is not None:
             self._injector.close()
         super().close()
-
-
-def _matched(ent: Any) -> bool:
-    """Whether a publisher or querier has a matching peer (``matching_status`` is an object,
-    always truthy: its ``matching`` says it)."""
-    return bool(ent.matching_status.matching)
 
 
 def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[str, Any],
@@ -310,8 +306,7 @@ def _log_request(session: zenoh.Session, keys: Keys, unit: str, request: dict[st
                              consolidation=zenoh.ConsolidationMode.NONE):
         answered = True
         if reply.ok is None:
-            why = reply.err.payload.to_bytes().decode(errors="replace") if reply.err else "?"
-            raise UsageError(f"unit {unit}: signal-log request refused: {why}")
+            raise UsageError(f"unit {unit}: signal-log request refused: {refusal(reply)}")
         if reply.ok.encoding != codec.ENCODING_JSON:
             out.append(reply.ok.payload.to_bytes())
     if not answered:
