@@ -230,8 +230,7 @@ def test_a_flood_of_future_force_commands_costs_no_memory_and_no_speed(
     p.wait_tick(p.tick + 300)
     tel = p.telemetry()["agent/unit1"]
     dropped = tel["frames"]["inbox_dropped"]
-    refused = (tel["counters"]["rejected_by_kind"].get("force", 0) - before + dropped
-               + tel["frames"]["prefiltered"].get("force", 0))
+    refused = tel["counters"]["rejected_by_kind"].get("force", 0) - before + dropped
     assert refused >= 100000
     assert rss_kb(pid) - rss_before < RSS_GROWTH_KB
     assert tel["platform"]["coordinator"] == "present"
@@ -276,8 +275,7 @@ def test_fuzzing_an_agent_ends_nothing_and_moves_nothing(platform: RunningPlatfo
     rss_before = rss_kb(pid)
     since = len(p.plant.trace)
     tel0 = p.telemetry()["agent/unit2"]
-    refused_before = (tel0["counters"]["rejected"] + tel0["frames"]["inbox_dropped"]
-                      + sum(tel0["frames"]["prefiltered"].values()))
+    refused_before = tel0["counters"]["rejected"] + tel0["frames"]["inbox_dropped"]
     rng = np.random.default_rng(20261215)
     rss_round = []
     with foreign_client(p.cfg) as client:
@@ -298,8 +296,7 @@ def test_fuzzing_an_agent_ends_nothing_and_moves_nothing(platform: RunningPlatfo
     p.wait_tick(p.tick + 300)
     tel = p.telemetry()["agent/unit2"]
     assert tel["state"] == "running"
-    refused = (tel["counters"]["rejected"] + tel["frames"]["inbox_dropped"]
-               + sum(tel["frames"]["prefiltered"].values()) - refused_before)
+    refused = tel["counters"]["rejected"] + tel["frames"]["inbox_dropped"] - refused_before
     assert refused >= 2 * FUZZ_MESSAGES
     assert rss_round[0] - rss_before < FUZZ_FIRST_KB
     assert rss_round[1] - rss_round[0] < FUZZ_ROUND_KB

@@ -167,8 +167,7 @@ def _coord(p: RunningPlatform) -> dict:
 
 
 def _refused(tel: dict, kind: str) -> int:
-    return int(tel["counters"]["rejected_by_kind"].get(kind, 0)
-               + tel["frames"]["prefiltered"].get(kind, 0))
+    return int(tel["counters"]["rejected_by_kind"].get(kind, 0))
 
 
 def test_floods_of_far_poses_and_reports_are_refused_at_no_cost(
@@ -291,7 +290,7 @@ def test_a_killed_agent_takes_its_unit_out_within_two_ticks_and_back_when_restar
     since = len(p.plant.trace)
     p.schedule[k_kill] = kill
     tel = poll(lambda: (t := _coord(p))["units_lost"].get("unit0") and t, what="unit0 out")
-    assert killed.is_set()
+    assert killed.wait(WAIT_S)
     out_at = tel["units_lost"]["unit0"]["at_coordinator_tick"]
     assert out_at - k_kill <= 2 * ratio, (k_kill, out_at)
     assert tel["units_lost"]["unit0"]["why"] == "liveliness token gone"

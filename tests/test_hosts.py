@@ -152,14 +152,15 @@ def test_force_commands_are_bounded_and_the_next_one_is_never_pushed_out(
     ratio = system.ratio
     host = agent_host(system, 0, "improved")
     host.tick(SensorFrame(0, 30.0, False, 0.0, 0.0))
-    assert host.offer_force(0, 1.5) == ""
-    assert "second one" in host.offer_force(0, -40.0)            # the first of a tick counts
-    assert "ahead" in host.offer_force(10**15, 5.0)
+    assert host.offer_force(0, 40.0) == ""                       # waiting for the real one
+    assert host.offer_force(0, 1.5) == ""                        # the newest of a tick counts
+    assert "too far ahead" in host.offer_force(10**15, 5.0)
     assert "multiple" in host.offer_force(ratio + 3, 5.0)
     for c in range(ratio, ratio * (TICK_WINDOW + 1), ratio):     # a flood inside the window
         host.offer_force(c, 99.0)
     assert len(host._forces) <= MAX_PENDING_FORCES
     assert host.force_ready(1) and host.force_n == 1.5           # the one needed next survived
+    assert "new coordinator tick" in host.offer_force(0, 7.0)    # in force: not replaced
 
 
 def test_signal_log_is_bounded_and_says_so(cfg3: PlatformConfig) -> None:

@@ -69,7 +69,7 @@ class Attack:
     def __call__(self, c: Controls) -> None:
         k = ATTACK_AT
         inbox = self.sim._inbox
-        before = inbox.qsize() + sim_received(self.sim)
+        before = inbox.qsize() + sim_seen(self.sim)
         for u in self.units:
             # the simulator: commands for ticks it is not waiting for (k + 1 with no delay)
             for t in (k + 1, k + 1000, *FAR):
@@ -88,7 +88,7 @@ class Attack:
             self.pubs["pose", ""].put(codec.encode_pose(t, (5e-3, 0.0, 0.0)))
         # wait until the simulator has the k + 1 commands in its inbox (it books them while it
         # waits for tick k): their place in the run is then fixed
-        poll(lambda: inbox.qsize() + sim_received(self.sim) >= before + 4 * len(self.units),
+        poll(lambda: inbox.qsize() + sim_seen(self.sim) >= before + 4 * len(self.units),
              what="the foreign commands at the simulator")
         self._logs()
 
@@ -105,12 +105,12 @@ class Attack:
 
 
 def _refused(tel: dict[str, Any], kind: str) -> int:
-    return int(tel["counters"]["rejected_by_kind"].get(kind, 0)
-               + tel["frames"]["prefiltered"].get(kind, 0))
+    return int(tel["counters"]["rejected_by_kind"].get(kind, 0))
 
 
-def sim_received(sim: Any) -> int:
-    return int(sim.counters.received)
+def sim_seen(sim: Any) -> int:
+    """Actuator frames the simulator has booked or refused on arrival."""
+    return int(sim.counters.received + sim.counters.rejected)
 
 
 def test_foreign_frames_and_log_requests_during_a_recorded_run_change_nothing(
@@ -135,10 +135,9 @@ def test_foreign_frames_and_log_requests_during_a_recorded_run_change_nothing(
     assert len(attack.refusals) == 7 * n_procs
     for why in ("run token", "the token of the run", "a run is recording", "bytes"):
         assert sum(why in r for r in attack.refusals) >= n_procs, (why, attack.refusals)
-    # and every frame refused and counted by its receiver: rejected by its main loop, or
-    # already by its callback (a tick it cannot use)
-    sim = tel["sim/sim"]
-    assert sim["counters"]["rejected_by_kind"]["actuator"] + sim["prefiltered"] == 4 * n_units
+    # and every frame rejected and counted by its receiver (by its main loop, or on arrival
+    # for a tick it cannot use)
+    assert tel["sim/sim"]["counters"]["rejected_by_kind"]["actuator"] == 4 * n_units
     for u in system.unit_ids:
         t = tel[f"agent/{u}"]
         assert [_refused(t, kind) for kind in ("sensor", "force", "log")] == [4, 3, 7]

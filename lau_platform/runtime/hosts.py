@@ -150,6 +150,12 @@ class TickWindow:
         what = "stale or duplicate" if tick <= last else "too far ahead"
         return f"expected a tick in ({last}, {last + self.span}], got {tick} ({what})"
 
+    def pass_over(self, tick: int) -> None:
+        """A tick of the stream, newer than the last, that the receiver skips without using
+        it: the window moves on past it."""
+        if tick > self.last:
+            self.last = tick
+
     def _completes_run(self, tick: int) -> bool:
         self._run = self._run + 1 if self._run and tick == self._run_last + self.step else 1
         self._run_last = tick
@@ -388,21 +394,20 @@ class AgentHost:
     # --- force commands ----------------------------------------------------------------
     def offer_force(self, c_tick: int, f_n: float) -> str:
         """The coordinator's force command of its tick ``c_tick`` (kept until it acts);
-        returns ``""`` or why it is refused: a tick already in force, one this unit has not
-        reported yet (the coordinator computes tick c from the unit's report of c, so no
-        real command can be for a later tick), a second command for the same tick."""
+        returns ``""`` or why it is refused: a tick already in force, or one further than
+        the tick window ahead (a unit out of service, or restarted, lags the coordinator by
+        less). The newest command of a tick counts: the coordinator's, sent after the unit's
+        report of that tick, replaces one that was waiting for it."""
         ratio = self.ratio
         if ratio is None:
             return "expected no force commands (no coordinator)"
         if c_tick % ratio or c_tick <= self.force_tick:
             return (f"expected a new coordinator tick (a multiple of {ratio}, > "
                     f"{self.force_tick}), got {c_tick}")
-        if self.last_tick >= 0 and c_tick > self.last_tick:
-            return (f"expected a coordinator tick this unit has reported (<= "
-                    f"{self.last_tick}), got {c_tick} (ahead)")
+        if self.last_tick >= 0 and c_tick > self.last_tick + TICK_WINDOW * ratio:
+            return (f"expected a coordinator tick <= {self.last_tick + TICK_WINDOW * ratio}, "
+                    f"got {c_tick} (too far ahead)")
         forces = self._forces
-        if c_tick in forces:
-            return f"expected one force command of tick {c_tick}, got a second one"
         forces[c_tick] = f_n
         if len(forces) > MAX_PENDING_FORCES:
             del forces[max(forces)]

@@ -73,6 +73,11 @@ MAX_FORCE_N = 100.0
 #: Frames at most waiting for their force command; beyond, the oldest ticks on the command in
 #: force (a deadline miss) so that a lost coordinator cannot make the backlog grow.
 MAX_BACKLOG = 1000
+#: A sensor frame this many ticks older than the newest one that arrived is skipped: the
+#: simulator has given up waiting for its command (with the one-tick actuation delay it still
+#: waits for the previous tick's, hence two), so ticking on it only delays the frames that
+#: count. A restarted agent, or one that fell behind, starts again at the newest frame.
+STALE_BEHIND = 2
 
 
 class AgentNode(Node):
@@ -81,7 +86,8 @@ class AgentNode(Node):
     def __init__(self, session: zenoh.Session, keys: Keys, host: AgentHost, *, zc: Any,
                  ts_s: float, injector: Any = None) -> None:
         self._inbox = Inbox()            # before Node's liveliness callbacks can use it
-        self.prefiltered: dict[str, int] = {}    # frames of unusable ticks, by kind
+        self._injector = injector        # (and before its telemetry can be asked for)
+        self._reject_lock = threading.Lock()     # rejects come from Zenoh's threads too
         super().__init__(session, keys, "agent", host.unit, ts_s=ts_s)
         self.unit = host.unit
         self.host = host
@@ -93,6 +99,8 @@ class AgentNode(Node):
         self.coordinator = "present"        # present | late | lost
         self.simulator = "present"          # present | lost | silent
         self._window = TickWindow()
+        self._arrived = -1               # newest sensor tick let into the inbox
+        self.skipped = 0                 # frames skipped for a newer one (STALE_BEHIND)
         self._last_frame_t = 0.0
         self._stall_s = zc.lockstep_timeout_ms * 1e-3
         self._log_access = LogAccess()
@@ -108,7 +116,6 @@ class AgentNode(Node):
             keys.actuator(unit), encoding=codec.ENCODING_FRAME, **qos)
         self._est_pub = session.declare_publisher(
             keys.estimate(unit), encoding=codec.ENCODING_FRAME, **qos)
-        self._injector = injector
         self._put_act = self._act_pub.put if injector is None else injector.wrap(
             "actuator", keys.actuator(unit), self._act_pub.put)
         self._setpoint_q = session.declare_queryable(
@@ -137,26 +144,38 @@ class AgentNode(Node):
     def _enqueue_bytes(self, kind: str) -> Any:
         put = self._inbox.put
         usable = self._sensor_usable if kind == "sensor" else self._force_usable
-        dropped = self.prefiltered
 
         def cb(sample: zenoh.Sample) -> None:
             data = sample.payload.to_bytes()
-            if usable(frame_tick(data)):
+            tick = frame_tick(data)
+            if usable(tick):
                 put((kind, data))
             else:
-                dropped[kind] = dropped.get(kind, 0) + 1
+                self.reject(kind, f"{kind} frame ({len(data)} B, tick {tick}): refused on "
+                                  "arrival, not a tick this agent can use")
         return cb
 
+    def reject(self, kind: str, exc: FrameError | str) -> None:
+        with self._reject_lock:
+            super().reject(kind, exc)
+
     def _sensor_usable(self, tick: int) -> bool:
-        """(Zenoh's thread) a sensor tick the window may admit (a stalled stream: any)."""
+        """(Zenoh's thread) a sensor tick the window may admit: newer than the last one
+        handled, not far ahead of the last one let in (frames may wait in the inbox: an agent
+        slower than the simulator's clock); a stalled stream: any."""
         w = self._window
-        return (w.last < 0 or w.last < tick <= w.last + w.span
-                or time.perf_counter() - self._last_frame_t > self._stall_s)
+        if (w.last < 0 or (w.last < tick <= self._arrived + w.span)
+                or time.perf_counter() - self._last_frame_t > self._stall_s):
+            self._arrived = max(self._arrived, tick)
+            return True
+        return False
 
     def _force_usable(self, tick: int) -> bool:
-        """(Zenoh's thread) a force tick the host may take (hosts.AgentHost.offer_force)."""
+        """(Zenoh's thread) a force tick the host may take (hosts.AgentHost.offer_force), or
+        one already past: a sign that the coordinator is there (handle_force)."""
         h = self.host
-        return h.last_tick < 0 or h.force_tick < tick <= h.last_tick
+        ratio = h.ratio or 1
+        return h.last_tick < 0 or tick <= h.last_tick + TICK_WINDOW * ratio
 
     def _enqueue(self, kind: str) -> Any:
         put = self._inbox.put
@@ -179,7 +198,7 @@ class AgentNode(Node):
         out: dict[str, Any] = {
             "unit": self.unit, "frame_gaps": self.gaps, "simulator": self.simulator,
             "frames": {"implausible": h.implausible, "inbox_dropped": self._inbox.dropped,
-                       "prefiltered": dict(self.prefiltered)},
+                       "skipped": self.skipped},
             "platform": None if h.ratio is None else {
                 "coordinator_every_ticks": h.ratio, "coordinator": self.coordinator,
                 "force_n": h.force_n, "force_tick": h.force_tick,
@@ -204,6 +223,10 @@ class AgentNode(Node):
             _, frame = codec.decode_sensor(data, self.unit)
         except FrameError as exc:
             self.reject("sensor", exc)
+            return
+        if frame.tick < self._arrived - STALE_BEHIND and self._window.last < frame.tick:
+            self._window.pass_over(frame.tick)
+            self.skipped += 1
             return
         now = time.perf_counter()
         reason = self._window.admit(frame.tick, now - self._last_frame_t > self._stall_s)
@@ -232,8 +255,7 @@ class AgentNode(Node):
         if not -MAX_FORCE_N <= f <= MAX_FORCE_N:
             self.reject("force", f"force frame: expected |f| <= {MAX_FORCE_N:g} N, got {f!r}")
             return
-        if self.coordinator == "late" and abs(tick - self.last_tick) <= \
-                TICK_WINDOW * (self.host.ratio or 1):
+        if self.coordinator == "late":
             self.coordinator = "present"     # it is heard again: wait for its commands
         reason = self.host.offer_force(tick, f)
         if reason:

@@ -22,7 +22,7 @@ the remaining units hold what they can. It is not waited for again until its tok
 and a report from it arrives; from the next tick on it is awaited, and its first report of a
 tick brings it back into service (no bump: the coordinator's rate limit counts from the frozen
 force). Every frame is untrusted (:mod:`lau_platform.runtime.hosts`): poses and reports
-outside the tick window are rejected, only the first report of a tick counts, the buffers of
+outside the tick window are rejected, the newest report of a tick counts, the buffers of
 pending poses and reports are bounded, a pose that no report of its tick ever joins is
 dropped instead of run (a spoofed tick is never adopted), implausible poses and reports are
 replaced by the last plausible ones.
@@ -69,6 +69,10 @@ TIMING_WINDOW = 1000
 #: Poses, and reports per unit, kept for coordinator ticks not run yet; beyond, the farthest
 #: tick is dropped, so a flood of future ticks cannot push out the ones needed next.
 MAX_PENDING = 4
+#: A pose this many coordinator ticks older than the newest one that arrived is skipped: a
+#: coordinator that fell behind (restarted while the agents held on their own) goes on from
+#: the present, where the agents are, instead of working through a backlog they are past.
+STALE_POSES = 1
 
 
 class CoordinatorNode(Node):
@@ -78,7 +82,7 @@ class CoordinatorNode(Node):
                  units: Sequence[str], *, zc: Any, ts_s: float, injector: Any = None) -> None:
         self.units = tuple(units)        # before Node's liveliness callbacks can use them
         self._inbox = Inbox()
-        self.prefiltered: dict[str, int] = {}    # frames of unusable ticks, by kind
+        self._reject_lock = threading.Lock()     # rejects come from Zenoh's threads too
         super().__init__(session, keys, "coordinator", COORDINATOR_ID, ts_s=ts_s)
         self.host = host
         self.coord = host.coord
@@ -88,6 +92,7 @@ class CoordinatorNode(Node):
         self.ratio = host.ratio
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
         self._window = TickWindow(self.ratio)
+        self._pose_arrived = -1          # newest pose tick let into the inbox
         self._last_pose_t = 0.0
         self._poses: dict[int, tuple[float, float, float]] = {}
         self._reports: dict[str, dict[int, Report]] = {u: {} for u in self.units}
@@ -101,6 +106,7 @@ class CoordinatorNode(Node):
         self.moves_accepted = 0
         self.moves_refused = 0
         self.poses_dropped = 0
+        self.poses_skipped = 0
         self.qp_solve_us: deque[float] = deque(maxlen=TIMING_WINDOW)
         self.tick_us: deque[float] = deque(maxlen=TIMING_WINDOW)
         self._log_access = LogAccess()
@@ -127,30 +133,38 @@ class CoordinatorNode(Node):
 
     # --- callbacks: enqueue only ------------------------------------------------------------
     def _on_pose(self, sample: zenoh.Sample) -> None:
+        # (Zenoh's thread) newer than the last pose handled, not far ahead of the last one
+        # let in (poses may wait in the inbox); a stalled stream: any
         data = sample.payload.to_bytes()
         tick, w = frame_tick(data), self._window
-        if (w.last < 0 or w.last < tick <= w.last + w.span
+        if (w.last < 0 or w.last < tick <= self._pose_arrived + w.span
                 or time.perf_counter() - self._last_pose_t > self.timeout_s):
+            self._pose_arrived = max(self._pose_arrived, tick)
             self._inbox.put(("pose", None, data))
         else:
-            self.prefiltered["pose"] = self.prefiltered.get("pose", 0) + 1
+            self.reject("pose", f"pose frame ({len(data)} B, tick {tick}): refused on arrival, "
+                                "outside the tick window")
 
     def _on_report(self, unit: str) -> Any:
         put = self._inbox.put
-        dropped = self.prefiltered
 
         def cb(sample: zenoh.Sample) -> None:
             # (Zenoh's thread) a report of a tick already run, or ahead of the pose, is of
             # no use (_report_tick_refused); a lost unit's is a sign of life: kept
             data = sample.payload.to_bytes()
             tick = frame_tick(data)
-            ahead = max(self.last_coord_tick, self._window.last)
+            ahead = max(self.last_coord_tick, self._pose_arrived)
             if unit in self.lost or (tick > self.last_coord_tick
-                                     and (ahead < 0 or tick <= ahead + self.ratio)):
+                                     and (ahead < 0 or tick <= ahead + self._window.span)):
                 put(("report", unit, data))
             else:
-                dropped["report"] = dropped.get("report", 0) + 1
+                self.reject("report", f"report frame of {unit} ({len(data)} B, tick {tick}): "
+                                      "refused on arrival, not a tick to come")
         return cb
+
+    def reject(self, kind: str, exc: FrameError | str) -> None:
+        with self._reject_lock:
+            super().reject(kind, exc)
 
     def _on_query(self, kind: str) -> Any:
         put = self._inbox.put
@@ -179,8 +193,8 @@ class CoordinatorNode(Node):
             "units_lost": {u: {"why": why, "at_coordinator_tick": self.lost_at.get(u)}
                            for u, why in self.lost.items()},
             "frames": {"implausible": self.host.implausible, "poses_dropped": self.poses_dropped,
-                       "inbox_dropped": self._inbox.dropped,
-                       "prefiltered": dict(self.prefiltered)},
+                       "poses_skipped": self.poses_skipped,
+                       "inbox_dropped": self._inbox.dropped},
             "qp_solve_us": {"p50": float(np.percentile(qp, 50)) if qp.size else None,
                             "p99": float(np.percentile(qp, 99)) if qp.size else None},
             "tick_us": {"p50": float(np.percentile(tk, 50)) if tk.size else None,
@@ -205,6 +219,10 @@ class CoordinatorNode(Node):
             tick, pose = codec.decode_pose(data)
         except FrameError as exc:
             self.reject("pose", exc)
+            return
+        if tick < self._pose_arrived - STALE_POSES * self.ratio and self._window.last < tick:
+            self._window.pass_over(tick)       # a newer pose is here: this one is stale
+            self.poses_skipped += 1
             return
         now = time.perf_counter()
         reason = self._window.admit(tick, now - self._last_pose_t > self.timeout_s)
@@ -241,18 +259,16 @@ class CoordinatorNode(Node):
 
     def _report_tick_refused(self, unit: str, tick: int) -> str:
         """Why a report of ``tick`` is refused (module doc): not a new coordinator tick, or
-        ahead of the pose by more than one tick (an agent reports tick c after the
-        simulator's frames of c, which the pose of c follows at once)."""
+        more than the tick window ahead of the newest pose (agents that hold locally run
+        ahead of a coordinator that is catching up, by less than that)."""
         last = self.last_coord_tick
-        ahead = max(last, self._window.last)
+        ahead = max(last, self._pose_arrived)
         if tick % self.ratio or tick <= last:
             return (f"expected a new coordinator tick (multiple of {self.ratio}, > {last}), "
                     f"got {tick}")
-        if ahead >= 0 and tick > ahead + self.ratio:
-            return (f"expected a coordinator tick <= {ahead + self.ratio}, got {tick} "
+        if ahead >= 0 and tick > ahead + self._window.span:
+            return (f"expected a coordinator tick <= {ahead + self._window.span}, got {tick} "
                     "(ahead of the pose)")
-        if tick in self._reports[unit]:
-            return f"expected one report of tick {tick}, got a second one"
         return ""
 
     def _awaited(self) -> list[str]:

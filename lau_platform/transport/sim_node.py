@@ -56,7 +56,7 @@ class SimNode(Node):
         self.zc = zc
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
         self._inbox = Inbox()
-        self.prefiltered = 0             # actuator frames of ticks not waited for
+        self._reject_lock = threading.Lock()     # rejects come from Zenoh's threads too
         self._injector = injector
         self._late: set[str] = set()     # missed a deadline, not heard from since
         self.log_token = secrets.token_urlsafe(24)   # this run's signal-log token
@@ -114,11 +114,17 @@ class SimNode(Node):
         def cb(sample: zenoh.Sample) -> None:
             # (Zenoh's thread) only the ticks the simulator waits for, or the next ones
             data = sample.payload.to_bytes()
-            if 0 <= frame_tick(data) - self._waiting_tick <= EARLIEST_TICKS:
+            tick = frame_tick(data)
+            if 0 <= tick - self._waiting_tick <= EARLIEST_TICKS:
                 put((kind, unit, data))
             else:
-                self.prefiltered += 1
+                self.reject("actuator", f"actuator frame of {unit} ({len(data)} B, tick "
+                                        f"{tick}): refused on arrival, not a tick waited for")
         return cb
+
+    def reject(self, kind: str, exc: FrameError | str) -> None:
+        with self._reject_lock:
+            super().reject(kind, exc)
 
     def _on_matching(self, _status: zenoh.MatchingStatus) -> None:
         with self._match:
@@ -128,7 +134,6 @@ class SimNode(Node):
         return {"units": list(self.units), "lockstep_timeout_ms": self.zc.lockstep_timeout_ms,
                 "deadline_misses_by_unit": dict(self.deadline_misses_by_unit),
                 "late_units": sorted(self._late), "inbox_dropped": self._inbox.dropped,
-                "prefiltered": self.prefiltered,
                 "realtime": self.realtime, "overruns": self.overruns,
                 **({"faults_injected": dict(self._injector.counts)} if self._injector else {})}
 
