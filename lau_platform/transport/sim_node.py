@@ -3,13 +3,19 @@
 Per tick k the simulator publishes every unit's SENSOR frame k, then (lockstep) waits for each
 unit's ACTUATOR frame k until ``zenoh.lockstep_timeout_ms``; a unit that misses it gets its last
 command again (or the hold command before the first one) and a deadline miss is counted. An
-agent whose liveliness token is gone is not waited for at all. Frames that do not decode, are
-for another unit, or carry another tick are rejected and counted: they never reach the plant.
+agent whose liveliness token is gone is not waited for at all, nor is one that missed its
+deadline until a frame from it arrives again (a hung agent costs one deadline, not one per
+tick). Frames that do not decode, are for another unit, or carry another tick are rejected and
+counted: they never reach the plant; the inbox is bounded (:mod:`lau_platform.transport.guards`).
+
+A recording run names a fresh token in its signal-log requests (``{"op": "start", "token":
+T}``; docs/protocol.md): while it records, nobody without T can restart or fetch the logs.
 """
 
 from __future__ import annotations
 
 import queue
+import secrets
 import threading
 import time
 from typing import Any
@@ -20,6 +26,7 @@ import zenoh
 from lau_platform.errors import FrameError, TransportError, UsageError
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
+from lau_platform.transport.guards import Inbox, frame_tick
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import (
     MATCH_POLL_S,
@@ -33,26 +40,38 @@ from lau_platform.transport.node import (
 from lau_platform.transport.requests import refusal
 from lau_platform.transport.session import congestion_of, priority_of
 
+#: Actuator frames are let into the inbox for the tick waited for and the next ones (an agent
+#: may answer frame k before the simulator starts waiting for it).
+EARLIEST_TICKS = 2
+
 
 class SimNode(Node):
     """Zenoh front end of the simulator (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, units: list[str] | tuple[str, ...],
-                 *, zc: Any, ts_s: float, coordinated: bool = False) -> None:
+                 *, zc: Any, ts_s: float, coordinated: bool = False,
+                 early_commands: bool = False, injector: Any = None) -> None:
         super().__init__(session, keys, "sim", "sim", ts_s=ts_s)
         self.units = tuple(units)
         self.zc = zc
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
-        self._inbox: queue.SimpleQueue[tuple[int, str, bytes]] = queue.SimpleQueue()
+        self._inbox = Inbox()
+        self._reject_lock = threading.Lock()     # rejects come from Zenoh's threads too
+        self._injector = injector
+        self._late: set[str] = set()     # missed a deadline, not heard from since
+        self.log_token = secrets.token_urlsafe(24)   # this run's signal-log token
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
                "congestion_control": congestion_of(zc.congestion_control)}
         self._match = threading.Condition()
         self._pubs = {}
+        self._put_sensor: dict[str, Any] = {}
         self._subs = []
         self._matching = []
         for u in self.units:
             pub = session.declare_publisher(keys.sensor(u), encoding=codec.ENCODING_FRAME, **qos)
             self._pubs[u] = pub
+            self._put_sensor[u] = pub.put if injector is None else injector.wrap(
+                "sensor", keys.sensor(u), pub.put)
             self._matching.append(pub.declare_matching_listener(
                 zenoh.handlers.Callback(self._on_matching)))
             self._subs.append(session.declare_subscriber(
@@ -61,6 +80,8 @@ class SimNode(Node):
         self._cmd_at: dict[str, ActuatorCommand] = {}
         # With several units and the one-tick delay, a fast agent's command k+1 can arrive
         # while the simulator still waits for another unit's command k: kept for tick k+1.
+        # Without the delay no agent can have sent it (frame k+1 is not out yet): refused.
+        self._early_ok = early_commands
         self._cmd_next: dict[str, ActuatorCommand] = {}
         self._waiting_tick = -1
         self.deadline_misses_by_unit = {u: 0 for u in self.units}
@@ -72,10 +93,13 @@ class SimNode(Node):
         # Platform: the coordinator reads the POSE stream and answers move requests.
         self.coordinated = coordinated
         self._pose_pub: Any = None
+        self._put_pose: Any = None
         self._move_querier: Any = None
         if coordinated:
             self._pose_pub = session.declare_publisher(keys.pose, encoding=codec.ENCODING_FRAME,
                                                        **qos)
+            self._put_pose = self._pose_pub.put if injector is None else injector.wrap(
+                "pose", keys.pose, self._pose_pub.put)
             self._matching.append(self._pose_pub.declare_matching_listener(
                 zenoh.handlers.Callback(self._on_matching)))
             self._move_querier = session.declare_querier(keys.move,
@@ -88,8 +112,19 @@ class SimNode(Node):
         put = self._inbox.put
 
         def cb(sample: zenoh.Sample) -> None:
-            put((kind, unit, sample.payload.to_bytes()))
+            # (Zenoh's thread) only the ticks the simulator waits for, or the next ones
+            data = sample.payload.to_bytes()
+            tick = frame_tick(data)
+            if 0 <= tick - self._waiting_tick <= EARLIEST_TICKS:
+                put((kind, unit, data))
+            else:
+                self.reject("actuator", f"actuator frame of {unit} ({len(data)} B, tick "
+                                        f"{tick}): refused on arrival, not a tick waited for")
         return cb
+
+    def reject(self, kind: str, exc: FrameError | str) -> None:
+        with self._reject_lock:
+            super().reject(kind, exc)
 
     def _on_matching(self, _status: zenoh.MatchingStatus) -> None:
         with self._match:
@@ -98,7 +133,9 @@ class SimNode(Node):
     def extra_telemetry(self) -> dict[str, Any]:
         return {"units": list(self.units), "lockstep_timeout_ms": self.zc.lockstep_timeout_ms,
                 "deadline_misses_by_unit": dict(self.deadline_misses_by_unit),
-                "realtime": self.realtime, "overruns": self.overruns}
+                "late_units": sorted(self._late), "inbox_dropped": self._inbox.dropped,
+                "realtime": self.realtime, "overruns": self.overruns,
+                **({"faults_injected": dict(self._injector.counts)} if self._injector else {})}
 
     # --- start-up ---------------------------------------------------------------------------
     def wait_ready(self, timeout_s: float, stop: threading.Event | None = None) -> None:
@@ -133,13 +170,13 @@ class SimNode(Node):
     # --- per tick ---------------------------------------------------------------------------
     def publish(self, frames: dict[str, SensorFrame]) -> None:
         for u, f in frames.items():
-            self._pubs[u].put(codec.encode_sensor(u, f))
+            self._put_sensor[u](codec.encode_sensor(u, f))
         self.counters.published += len(frames)
         self.tick = next(iter(frames.values())).tick if frames else self.tick
 
     def publish_pose(self, tick: int, pose: tuple[float, float, float]) -> None:
         """POSE frame of coordinator tick ``tick`` (platform runs)."""
-        self._pose_pub.put(codec.encode_pose(tick, pose))
+        self._put_pose(codec.encode_pose(tick, pose))
         self.counters.published += 1
 
     def _book(self, kind: int, unit: str, data: bytes, k: int) -> None:
@@ -149,7 +186,8 @@ class SimNode(Node):
         except FrameError as exc:
             self.reject(codec.KIND_NAMES.get(kind, "frame"), exc)
             return
-        if cmd.tick == k + 1 and unit not in self._cmd_next:
+        self._late.discard(unit)       # heard from: waited for again
+        if self._early_ok and cmd.tick == k + 1 and unit not in self._cmd_next:
             self._cmd_next[unit] = cmd
             return
         if cmd.tick != k:
@@ -166,8 +204,8 @@ class SimNode(Node):
             missing = [u for u in self.units if u not in have]
             if not missing:
                 return []
-            # An agent known to be gone is not waited for (liveliness layer).
-            if not any(self.peer_alive("agent", u) for u in missing):
+            # An agent known to be gone, or late, is not waited for (module doc).
+            if not any(u not in self._late and self.peer_alive("agent", u) for u in missing):
                 return missing
             left = deadline - time.perf_counter()
             if left <= 0:
@@ -190,6 +228,8 @@ class SimNode(Node):
             self._cmd_next = {}
             self._waiting_tick = k
         missing = self._wait(k, self._cmd_at, end)
+        if deadline is None:          # a full lockstep timeout passed (not a realtime tick end)
+            self._late.update(missing)
         out: dict[str, ActuatorCommand] = {}
         for u in self.units:
             cmd = self._cmd_at.pop(u, None)
@@ -213,12 +253,13 @@ class SimNode(Node):
     def start_signal_logs(self, timeout_s: float = 5.0) -> None:
         """Ask every agent to log its signals from its next tick on (before the clock starts)."""
         for u in self.units:
-            _log_request(self.session, self.keys, u, {"op": "start"}, timeout_s)
+            _log_request(self.session, self.keys, u, {"op": "start", "token": self.log_token},
+                         timeout_s)
 
     def start_coordinator_log(self, timeout_s: float = 5.0) -> None:
         """Ask the coordinator to log its rows from its next tick on."""
-        _log_request(self.session, self.keys, COORDINATOR_ID, {"op": "start"}, timeout_s,
-                     role="coordinator")
+        _log_request(self.session, self.keys, COORDINATOR_ID,
+                     {"op": "start", "token": self.log_token}, timeout_s, role="coordinator")
 
     def fetch_signal_log(self, ident: str, n_rows: int, width: int, timeout_s: float = 30.0,
                          *, role: str = "agent") -> np.ndarray | None:
@@ -227,7 +268,9 @@ class SimNode(Node):
         by tick; the coordinator from the start of its log, and its reply waits for
         ``n_rows`` rows."""
         try:
-            req: dict[str, Any] = {"op": "fetch"}
+            if not self.peer_alive(role, ident):
+                raise TransportError(f"{role}/{ident} is gone (liveliness token lost)")
+            req: dict[str, Any] = {"op": "fetch", "token": self.log_token}
             if role == "coordinator":
                 req["rows"] = n_rows
             replies = _log_request(self.session, self.keys, ident, req, timeout_s, role=role)
@@ -251,6 +294,8 @@ class SimNode(Node):
     def close(self) -> None:
         undeclare_all((*self._matching, *self._subs, *self._pubs.values(),
                        *self._setpoint_queriers.values(), self._pose_pub, self._move_querier))
+        if self._injector is not None:
+            self._injector.close()
         super().close()
 
 
