@@ -398,7 +398,12 @@ class ZenohConfig:
     every other process listens on ``peer_listen`` (port 0: any free port) and connects to
     ``listen`` (+ ``connect``). With ``gossip`` the peers learn each other's listen locators
     through the simulator and link up directly (Zenoh peers do not forward for one another).
-    Moving a process to another machine is a change of these endpoints only.
+    That mesh is the open mode (``--open``, loopback only). Secured (the default of
+    ``launch``; docs/security.md) every process but the simulator opens a Zenoh *client*
+    session to ``listen`` with its credential (``--credentials`` or ``credentials``, a folder
+    made by ``lau-platform credentials``; relative to this config file), and the simulator,
+    the hub, checks each message against the access-control table. Moving a process to another
+    machine is a change of these endpoints (and a copy of its credential) only.
     """
 
     mode: str = choice("peer", doc="Zenoh session mode (peer-to-peer, no router needed)",
@@ -426,6 +431,13 @@ class ZenohConfig:
         "ticks", 1, 100000, "an agent publishes an ESTIMATE frame on ticks k with k % this == 0 "
         "(10 = 1 kHz at Ts = 0.1 ms, the coordinator rate); records use the agent's signal log",
         default=10)
+    credentials: str = ""   # credentials folder (docs/security.md), relative to this file
+    telemetry_cache_ms: float = quantity(
+        "ms", 0.0, 10000.0, "a process answers telemetry queries from a copy at most this old",
+        default=100.0)
+    telemetry_rate_hz: float = quantity(
+        "1/s", 1.0, 100000.0, "telemetry queries a process answers per second at most; the "
+        "others get a 'busy' error reply", default=50.0)
 
     def validate(self, prefix: str, source: str | None) -> None:
         for name in ("listen", "connect", "peer_listen"):

@@ -50,7 +50,7 @@ class AgentNode(Node):
 
     def __init__(self, session: zenoh.Session, keys: Keys, host: AgentHost, *, zc: Any,
                  ts_s: float) -> None:
-        super().__init__(session, keys, "agent", host.unit, ts_s=ts_s)
+        super().__init__(session, keys, "agent", host.unit, ts_s=ts_s, zc=zc)
         self.unit = host.unit
         self.host = host
         self.last_tick = -1
@@ -231,6 +231,13 @@ class AgentNode(Node):
 
     def handle_setpoint(self, query: zenoh.Query) -> None:
         with query:  # always finalised, whatever the outcome
+            if self.host.coordinated:
+                # On a platform the unit's motion comes from the coordinator's force
+                # commands only: a position setpoint would fight the other units.
+                self._refuse_setpoint(query, f"unit {self.unit} is part of platform "
+                                      f"{self.keys.platform!r}: its agent takes no setpoints; "
+                                      "move the platform (move --z / --rx / --ry)")
+                return
             try:
                 r_mm = parse_setpoint_request(query.payload.to_bytes() if query.payload
                                               else None)
@@ -251,7 +258,7 @@ class AgentNode(Node):
                                            "from_tick": self.last_tick + 1}),
                         encoding=codec.ENCODING_JSON)
 
-    def _refuse_setpoint(self, query: zenoh.Query, exc: Exception) -> None:
+    def _refuse_setpoint(self, query: zenoh.Query, exc: Exception | str) -> None:
         self.setpoints_refused += 1
         query.reply_err(codec.encode_json({"ok": False, "unit": self.unit, "error": str(exc)}),
                         encoding=codec.ENCODING_JSON)

@@ -273,25 +273,76 @@ def decode_estimate(data: bytes, unit: str | None = None) -> Estimate:
 
 
 # --- JSON messages ----------------------------------------------------------------------------
+#: Limits of a JSON message (every JSON payload is untrusted input): bytes (the largest message
+#: the low-latency transport carries, one 64 kB batch), nesting depth (telemetry replies nest
+#: 3 deep), characters of one number literal (float64 needs 24; a 400-digit integer would
+#: overflow float() later). Requests use the tighter REQUEST_MAX_BYTES.
+JSON_MAX_BYTES = 65536
+REQUEST_MAX_BYTES = 4096
+JSON_MAX_DEPTH = 16
+JSON_MAX_NUMBER_CHARS = 32
+
 
 def encode_json(obj: Any) -> bytes:
     """Compact UTF-8 JSON (NaN/inf are not JSON: refused)."""
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
-def decode_json_object(data: bytes | None, what: str) -> dict[str, Any]:
-    """Parse a JSON object; FrameError naming ``what`` if it is not one."""
+def decode_json_object(data: bytes | None, what: str, *,
+                       max_bytes: int = JSON_MAX_BYTES) -> dict[str, Any]:
+    """Parse a JSON object of at most ``max_bytes`` bytes, :data:`JSON_MAX_DEPTH` levels and
+    finite numbers of at most :data:`JSON_MAX_NUMBER_CHARS` characters; FrameError naming
+    ``what`` and the reason otherwise (never another exception, whatever the input)."""
     if not data:
         raise FrameError(f"{what}: expected a JSON object, got an empty payload")
+    if len(data) > max_bytes:
+        raise FrameError(f"{what}: expected at most {max_bytes} bytes, got {len(data)}")
     try:
-        obj = json.loads(bytes(data).decode("utf-8"), parse_constant=_no_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
+        obj = json.loads(bytes(data).decode("utf-8"), parse_constant=_no_constant,
+                         parse_int=_bounded_int, parse_float=_bounded_float)
+    except RecursionError as exc:
+        raise FrameError(f"{what}: expected at most {JSON_MAX_DEPTH} levels of nesting, got "
+                         "far more") from exc
+    except (UnicodeDecodeError, ValueError) as exc:   # JSONDecodeError is a ValueError
         shown = bytes(data[:40])
         raise FrameError(f"{what}: expected a JSON object, got {shown!r} ({exc})") from exc
     if not isinstance(obj, dict):
         raise FrameError(f"{what}: expected a JSON object, got {type(obj).__name__}")
+    depth = _depth(obj)
+    if depth > JSON_MAX_DEPTH:
+        raise FrameError(f"{what}: expected at most {JSON_MAX_DEPTH} levels of nesting, got "
+                         f"{depth}")
     return obj
+
+
+def _depth(obj: Any) -> int:
+    """Nesting depth of parsed JSON (iterative: no recursion on untrusted input)."""
+    best = 0
+    stack = [(obj, 1)]
+    while stack:
+        item, level = stack.pop()
+        best = max(best, level)
+        children = item.values() if isinstance(item, dict) else item
+        stack.extend((c, level + 1) for c in children if isinstance(c, dict | list))
+    return best
 
 
 def _no_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a number")
+
+
+def _bounded_int(text: str) -> int:
+    if len(text) > JSON_MAX_NUMBER_CHARS:
+        raise ValueError(f"a number of at most {JSON_MAX_NUMBER_CHARS} characters expected, "
+                         f"got one of {len(text)}")
+    return int(text)
+
+
+def _bounded_float(text: str) -> float:
+    if len(text) > JSON_MAX_NUMBER_CHARS:
+        raise ValueError(f"a number of at most {JSON_MAX_NUMBER_CHARS} characters expected, "
+                         f"got one of {len(text)}")
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"a finite number expected, got {text}")
+    return value

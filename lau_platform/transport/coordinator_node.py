@@ -51,7 +51,7 @@ class CoordinatorNode(Node):
 
     def __init__(self, session: zenoh.Session, keys: Keys, host: CoordinatorHost,
                  units: Sequence[str], *, zc: Any, ts_s: float) -> None:
-        super().__init__(session, keys, "coordinator", COORDINATOR_ID, ts_s=ts_s)
+        super().__init__(session, keys, "coordinator", COORDINATOR_ID, ts_s=ts_s, zc=zc)
         self.host = host
         self.coord = host.coord
         self.units = tuple(units)

@@ -8,6 +8,10 @@ A :class:`Node` declares, on an open session,
 * a liveliness subscriber on every process of the platform, so that a lost peer (killed: seen
   within milliseconds; frozen: when its lease expires) is logged and shown in telemetry.
 
+Telemetry answers are cheap whatever the load: the encoded reply is reused for
+``zenoh.telemetry_cache_ms``, and beyond ``zenoh.telemetry_rate_hz`` answers per second a query
+gets a fixed "busy" error reply (measured effect of a query storm: docs/performance.md).
+
 Zenoh callbacks here only enqueue (:class:`queue.SimpleQueue.put`); a service thread answers
 queries and books liveliness changes, and the owner's main loop does the real work. Calling
 back into the session or blocking inside a callback can stall Zenoh's own threads.
@@ -28,6 +32,7 @@ from typing import Any
 import zenoh
 
 from lau_platform.errors import FrameError
+from lau_platform.params import ZenohConfig
 from lau_platform.transport import codec
 from lau_platform.transport.keys import Keys
 
@@ -62,6 +67,24 @@ class Counters:
         }
 
 
+class _RateBudget:
+    """At most ``rate_hz`` events per second on average, bursts of up to one second's worth
+    (a token bucket)."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate = rate_hz
+        self.tokens = rate_hz
+        self.last = time.monotonic()
+
+    def take(self, now: float) -> bool:
+        self.tokens = min(self.rate, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+
 def direct_callback(fn: Callable[[Any], Any]) -> zenoh.handlers.Callback:
     """A Zenoh callback run on Zenoh's receiving thread (no extra thread hop).
 
@@ -75,7 +98,7 @@ class Node:
     """Telemetry, liveliness and peer monitoring of one runtime process (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, role: str, ident: str, *,
-                 ts_s: float) -> None:
+                 ts_s: float, zc: Any = None) -> None:
         self.session = session
         self.keys = keys
         self.role = role
@@ -92,6 +115,13 @@ class Node:
         self._stop = threading.Event()
         self._closed = False
         self.telemetry_answered = 0
+        self.telemetry_busy = 0
+        limits = zc if zc is not None else ZenohConfig()
+        self._telemetry_cache_s = limits.telemetry_cache_ms * 1e-3
+        self._telemetry_budget = _RateBudget(limits.telemetry_rate_hz)
+        self._telemetry_reply: tuple[float, bytes] | None = None   # (monotonic time, JSON)
+        self._busy_reply = codec.encode_json({"ok": False, "role": role, "id": ident,
+                                              "error": "busy: too many telemetry queries"})
         self._token: zenoh.LivelinessToken | None = None
         self._queryable = session.declare_queryable(
             keys.telemetry(role, ident), zenoh.handlers.Callback(self._enqueue_query))
@@ -154,9 +184,18 @@ class Node:
     def _answer(self, query: zenoh.Query) -> None:
         # `with query:` finalises the query as soon as it is answered; without it the querier
         # waits for its full timeout (docs/protocol.md, pitfall 1).
+        now = time.monotonic()
         with query:
-            query.reply(self.keys.telemetry(self.role, self.ident),
-                        codec.encode_json(self.telemetry()), encoding=codec.ENCODING_JSON)
+            if not self._telemetry_budget.take(now):
+                self.telemetry_busy += 1
+                query.reply_err(self._busy_reply, encoding=codec.ENCODING_JSON)
+                return
+            cached = self._telemetry_reply
+            if cached is None or now - cached[0] > self._telemetry_cache_s:
+                cached = (now, codec.encode_json(self.telemetry()))
+                self._telemetry_reply = cached
+            query.reply(self.keys.telemetry(self.role, self.ident), cached[1],
+                        encoding=codec.ENCODING_JSON)
         self.telemetry_answered += 1
 
     def _book_alive(self, key: str, kind: zenoh.SampleKind) -> None:
@@ -213,6 +252,8 @@ class Node:
             "peers": peers,
             "lost_peers": lost,
             "uptime_s": round(time.time() - self.started_wall, 3),
+            "telemetry_queries": {"answered": self.telemetry_answered,
+                                  "busy": self.telemetry_busy},
             **self.extra_telemetry(),
         }
 

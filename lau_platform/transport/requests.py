@@ -3,7 +3,10 @@
 The parsers are used by the receiving process (agent, coordinator) and by the ``move``
 program, so a malformed value is refused in the same words on both sides; the senders are
 what the ``move`` / ``telemetry`` programs and the simulator's schedules call. Every request
-is JSON (``application/json``), so any Zenoh client can send it.
+is JSON (``application/json``), so any Zenoh client can send it, and untrusted: at most
+:data:`~lau_platform.transport.codec.REQUEST_MAX_BYTES` bytes, bounded nesting and number
+literals, finite values (:func:`~lau_platform.transport.codec.decode_json_object`); a refused
+request gets an error reply saying why.
 """
 
 from __future__ import annotations
@@ -30,22 +33,35 @@ def parse_length_mm(value: Any) -> float:
     """Setpoint value in mm from ``2.555``, ``"2.555mm"``, ``"2555 um"``; FrameError otherwise."""
     if isinstance(value, bool):
         raise FrameError(f"setpoint: expected a length like 2.555 or '2.555mm', got {value!r}")
+    out: float | None = None
     if isinstance(value, int | float):
-        return float(value)
-    if isinstance(value, str):
+        out = float(value)
+    elif isinstance(value, str) and len(value) <= codec.JSON_MAX_NUMBER_CHARS:
         m = _LENGTH_RE.match(value)
         if m:
-            return float(m.group(1)) * _TO_MM[m.group(2)]
-    raise FrameError(f"setpoint: expected a length like 2.555 or '2.555mm', got {value!r}")
+            out = float(m.group(1)) * _TO_MM[m.group(2)]
+    if out is None:
+        raise FrameError(f"setpoint: expected a length like 2.555 or '2.555mm', got "
+                         f"{_shown(value)}")
+    if not math.isfinite(out):
+        raise FrameError(f"setpoint: expected a finite length, got {_shown(value)}")
+    return out
+
+
+def _shown(value: Any) -> str:
+    """A request value for an error message, cut short (requests are untrusted)."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def parse_setpoint_request(payload: bytes | None) -> float:
     """Target in mm from a setpoint request ``{"r_mm": 2.555}`` or ``{"to": "2.555mm"}``."""
-    obj = codec.decode_json_object(payload, "setpoint request")
+    obj = codec.decode_json_object(payload, "setpoint request",
+                                   max_bytes=codec.REQUEST_MAX_BYTES)
     keys = set(obj) & {"r_mm", "to"}
-    if len(keys) != 1:
+    if len(keys) != 1 or len(obj) != 1:
         raise FrameError("setpoint request: expected exactly one of 'r_mm' (number, mm) or "
-                         f"'to' (e.g. '2.555mm'), got keys {sorted(obj)}")
+                         f"'to' (e.g. '2.555mm'), got keys {_shown(sorted(obj))}")
     return parse_length_mm(obj[keys.pop()])
 
 
@@ -63,23 +79,25 @@ def parse_angle_rad(value: Any, what: str) -> float:
         raise FrameError(f"{what}: expected an angle like 20e-6 or '20urad', got {value!r}")
     if isinstance(value, int | float):
         out = float(value)
-    elif isinstance(value, str) and (m := _ANGLE_RE.match(value)):
+    elif (isinstance(value, str) and len(value) <= codec.JSON_MAX_NUMBER_CHARS
+          and (m := _ANGLE_RE.match(value))):
         out = float(m.group(1)) * _TO_RAD[m.group(2)]
     else:
-        raise FrameError(f"{what}: expected an angle like 20e-6 or '20urad', got {value!r}")
+        raise FrameError(f"{what}: expected an angle like 20e-6 or '20urad', got "
+                         f"{_shown(value)}")
     if not math.isfinite(out):
-        raise FrameError(f"{what}: expected a finite angle, got {value!r}")
+        raise FrameError(f"{what}: expected a finite angle, got {_shown(value)}")
     return out
 
 
 def parse_move_request(payload: bytes | None) -> dict[str, float]:
     """``{"z": m, "rx": rad, "ry": rad}`` (only the given DoFs) from a JSON move request
     ``{"z": "2.5mm", "rx": "20urad"}`` (numbers: z in mm, angles in rad)."""
-    obj = codec.decode_json_object(payload, "move request")
+    obj = codec.decode_json_object(payload, "move request", max_bytes=codec.REQUEST_MAX_BYTES)
     unknown = sorted(set(obj) - set(MOVE_KEYS))
     if unknown or not obj:
         raise FrameError(f"move request: expected one or more of {list(MOVE_KEYS)}, got keys "
-                         f"{sorted(obj)}")
+                         f"{_shown(sorted(obj))}")
     out: dict[str, float] = {}
     for k, v in obj.items():
         dof = k.split("_")[0]
@@ -87,13 +105,10 @@ def parse_move_request(payload: bytes | None) -> dict[str, float]:
             raise FrameError(f"move request: {dof} given twice (as {dof!r} and with its unit)")
         if k in ("z_m", "rx_rad", "ry_rad"):
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise FrameError(f"{k}: expected a finite number, got {v!r}")
+                raise FrameError(f"{k}: expected a finite number, got {_shown(v)}")
             out[dof] = float(v)
         elif k == "z":
-            z_mm = parse_length_mm(v)
-            if not math.isfinite(z_mm):
-                raise FrameError(f"z: expected a finite length, got {v!r}")
-            out["z"] = z_mm * 1e-3
+            out["z"] = parse_length_mm(v) * 1e-3
         else:
             out[k] = parse_angle_rad(v, k)
     return out

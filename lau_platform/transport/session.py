@@ -1,10 +1,18 @@
-"""Zenoh sessions built from the validated ``[zenoh]`` config table.
+"""Zenoh sessions built from the validated ``[zenoh]`` config table and a process's security.
 
-Peer mode, multicast (and gossip) scouting off, explicit listen/connect endpoints, and a short
-transport lease so that a frozen peer (SIGSTOP, hung machine) is dropped within about a second
-(``lease_ms``; killed processes are seen at once because their TCP/unix socket closes).
-Every program accepts ``--zenoh-listen ENDPOINT`` / ``--zenoh-connect ENDPOINT`` overrides
-(:func:`add_endpoint_args`, :func:`apply_overrides`).
+Open mode (``--open``, loopback only): peer mode, multicast scouting off, explicit
+listen/connect endpoints, every process a peer. Secured (docs/security.md,
+:mod:`lau_platform.transport.security`): the simulator is the hub, a peer that authenticates
+every session by user and password and enforces the access-control table; every other process
+is a Zenoh *client* of the hub, listening on nothing. A short transport lease drops a frozen
+peer within about a second (``lease_ms``; killed processes are seen at once because their
+TCP/unix socket closes). Every program accepts ``--zenoh-listen ENDPOINT`` /
+``--zenoh-connect ENDPOINT`` overrides (:func:`add_endpoint_args`) and ``--credentials DIR`` /
+``--open`` (:func:`add_security_args`).
+
+Opening a session never blocks a program beyond what it asked: the open runs on a helper
+thread while the caller waits for it, its ``stop`` event or Ctrl-C (a client session retries
+its connection until the hub is up: ``connect_timeout_s`` bounds that).
 
 Sessions must be closed explicitly (:class:`ZenohSession` is a context manager): a session left
 to the garbage collector at interpreter exit can make shutdown hang.
@@ -15,13 +23,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-from collections.abc import Sequence
-from typing import Any
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 import zenoh
 
 from lau_platform.errors import TransportError, UsageError
 from lau_platform.params import check_endpoint
+from lau_platform.transport import security as sec
+from lau_platform.transport.security import OPEN, Security
+
+T = TypeVar("T")
+#: How often a caller waiting for a session (or a query) looks at its stop flag (s).
+_WAIT_POLL_S = 0.05
 
 _PRIORITY = {
     "real_time": zenoh.Priority.REAL_TIME,
@@ -52,16 +67,23 @@ class Endpoints:
 
 
 def endpoints_for(zc: Any, hub: bool, listen: Sequence[str] | None = None,
-                  connect: Sequence[str] | None = None) -> Endpoints:
-    """Endpoints of a process: the hub (simulator) listens on ``zc.listen``; the others listen
-    on ``zc.peer_listen`` and connect to ``zc.listen + zc.connect``. ``listen``/``connect``
-    (command-line overrides, validated) replace the respective list."""
+                  connect: Sequence[str] | None = None, *,
+                  security: Security = OPEN) -> Endpoints:
+    """Endpoints of a process: the hub (simulator) listens on ``zc.listen``; in the open mode
+    the others listen on ``zc.peer_listen`` and connect to ``zc.listen + zc.connect``, secured
+    they only connect (clients of the hub). ``listen``/``connect`` (command-line overrides,
+    validated) replace the respective list."""
+    client = not hub and not security.is_open
     if hub:
         ep = Endpoints(tuple(zc.listen), tuple(zc.connect))
     else:
-        ep = Endpoints(tuple(zc.peer_listen), tuple(zc.listen) + tuple(zc.connect))
+        ep = Endpoints(() if client else tuple(zc.peer_listen),
+                       tuple(zc.listen) + tuple(zc.connect))
     if listen:
         ep = Endpoints(_checked("--zenoh-listen", listen), ep.connect)
+        if client and ep.listen:
+            raise UsageError("--zenoh-listen: expected none for a secured agent, coordinator "
+                             f"or client (a Zenoh client of the hub), got {list(ep.listen)}")
     if connect:
         ep = Endpoints(ep.listen, _checked("--zenoh-connect", connect))
     if not ep.listen and not ep.connect:
@@ -69,52 +91,188 @@ def endpoints_for(zc: Any, hub: bool, listen: Sequence[str] | None = None,
     return ep
 
 
-def zenoh_config(zc: Any, ep: Endpoints, mode: str | None = None) -> zenoh.Config:
-    """Build a :class:`zenoh.Config` from a validated :class:`~lau_platform.params.ZenohConfig`.
-
-    ``mode="client"`` is only used by the one-shot tools (telemetry, move)."""
+def zenoh_config(zc: Any, ep: Endpoints, mode: str | None = None,
+                 security: Security = OPEN, connect_timeout_s: float | None = None
+                 ) -> zenoh.Config:
+    """Build a :class:`zenoh.Config` from a validated :class:`~lau_platform.params.ZenohConfig`
+    and a process's security (module doc). ``mode="client"`` is used by the one-shot tools
+    (telemetry, move) and by every secured process but the hub; ``connect_timeout_s`` makes
+    opening fail after that long without a connection (default: retry until stopped)."""
+    if not security.is_open and security.acl is None:
+        mode = "client"
     conf = zenoh.Config()
     try:
-        conf.insert_json5("mode", json.dumps(mode or zc.mode))
-        conf.insert_json5("listen/endpoints", json.dumps(list(ep.listen)))
-        conf.insert_json5("connect/endpoints", json.dumps(list(ep.connect)))
-        conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(zc.multicast_scouting)))
-        # Gossip only passes on locators the peers themselves listen on (configured above).
-        conf.insert_json5("scouting/gossip/enabled", json.dumps(bool(zc.gossip)))
-        conf.insert_json5("transport/link/tx/lease", json.dumps(int(zc.lease_ms)))
-        conf.insert_json5("transport/link/tx/keep_alive", json.dumps(int(zc.keep_alive)))
-        # Low-latency transport: one priority lane, no batching; every peer must agree
-        # (all read the same [zenoh] table). Measured effect in docs/protocol.md.
-        conf.insert_json5("transport/unicast/lowlatency", json.dumps(bool(zc.lowlatency)))
-        conf.insert_json5("transport/unicast/qos/enabled", json.dumps(not zc.lowlatency))
-        # A peer that is not up yet is retried instead of failing the whole program.
-        conf.insert_json5("connect/timeout_ms", "-1")
-        conf.insert_json5("connect/exit_on_failure", "false")
-        conf.insert_json5("listen/exit_on_failure", "true")
+        _insert(conf, {
+            "mode": mode or zc.mode,
+            "listen/endpoints": list(ep.listen),
+            "connect/endpoints": list(ep.connect),
+            "scouting/multicast/enabled": bool(zc.multicast_scouting),
+            # Gossip only passes on locators the peers themselves listen on (configured above).
+            "scouting/gossip/enabled": bool(zc.gossip),
+            "transport/link/tx/lease": int(zc.lease_ms),
+            "transport/link/tx/keep_alive": int(zc.keep_alive),
+            # Low-latency transport: one priority lane, no batching; every peer must agree
+            # (all read the same [zenoh] table). Measured effect in docs/protocol.md.
+            "transport/unicast/lowlatency": bool(zc.lowlatency),
+            "transport/unicast/qos/enabled": not zc.lowlatency,
+            # Without a timeout a peer that is not up yet is retried instead of failing the
+            # whole program (and a client's open waits for it: see open_session).
+            "connect/timeout_ms": -1 if connect_timeout_s is None else
+            max(1, round(connect_timeout_s * 1e3)),
+            "connect/exit_on_failure": connect_timeout_s is not None,
+            "listen/exit_on_failure": True,
+        })
+        _insert(conf, _security_settings(security, ep))
     except zenoh.ZError as exc:
         raise TransportError(f"invalid Zenoh configuration: {exc}") from exc
     return conf
 
 
-def open_session(zc: Any, ep: Endpoints, mode: str | None = None) -> zenoh.Session:
-    """Open a Zenoh session; a failure (e.g. port in use) becomes one-line TransportError."""
+def _insert(conf: zenoh.Config, items: dict[str, Any]) -> None:
+    for path, value in items.items():
+        conf.insert_json5(path, json.dumps(value))
+
+
+def _security_settings(security: Security, ep: Endpoints) -> dict[str, Any]:
+    """Zenoh settings of a secured session: user/password, and for the hub the user
+    dictionary, the ACL and its TLS certificate; for a client the CA that checks the hub."""
+    me = security.identity
+    if me is None:
+        return {}
+    out: dict[str, Any] = {"transport/auth/usrpwd/user": me.user,
+                           "transport/auth/usrpwd/password": me.password}
+    tls_listen = any(e.startswith(("tls/", "quic/")) for e in ep.listen)
+    tls_connect = any(e.startswith(("tls/", "quic/")) for e in ep.connect)
+    if security.acl is not None:
+        out["transport/auth/usrpwd/dictionary_file"] = str(me.file(sec.DICTIONARY_FILE))
+        out["access_control"] = dict(security.acl)
+        cert, key = me.file(sec.HUB_CERT_FILE), me.file(sec.HUB_KEY_FILE)
+        if tls_listen and (cert is None or key is None):
+            raise UsageError(f"--credentials: a tls/ listen endpoint needs {sec.HUB_CERT_FILE}"
+                             f" and {sec.HUB_KEY_FILE} in {me.directory} (credentials "
+                             "--tls-host HOST), found none")
+        if cert is not None and key is not None:
+            out["transport/link/tls/listen_certificate"] = str(cert)
+            out["transport/link/tls/listen_private_key"] = str(key)
+    ca = me.file(sec.CA_FILE)
+    if tls_connect and ca is None:
+        raise UsageError(f"--credentials: a tls/ endpoint needs {sec.CA_FILE} in "
+                         f"{me.directory} (credentials --tls-host HOST), found none")
+    if ca is not None:
+        out["transport/link/tls/root_ca_certificate"] = str(ca)
+    return out
+
+
+def open_session(zc: Any, ep: Endpoints, mode: str | None = None, security: Security = OPEN,
+                 *, connect_timeout_s: float | None = None,
+                 stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a Zenoh session (module doc); a failure (port in use, no hub within
+    ``connect_timeout_s``, refused credentials) becomes a one-line TransportError, and
+    ``stop`` or Ctrl-C ends the wait."""
+    sec.check_endpoints(security, (*ep.listen, *ep.connect))
+    conf = zenoh_config(zc, ep, mode, security, connect_timeout_s)
+    box: dict[str, Any] = {}
+    lock = threading.Lock()
+
+    def work() -> None:
+        try:
+            session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            box["error"] = exc
+            return
+        with lock:
+            if box.get("cancelled"):   # the caller gave up: nobody else will close it
+                session.close()
+            else:
+                box["session"] = session
+
+    thread = threading.Thread(target=work, name="zenoh-open", daemon=True)
+    thread.start()
     try:
-        return zenoh.open(zenoh_config(zc, ep, mode))
-    except zenoh.ZError as exc:
+        while thread.is_alive():
+            thread.join(_WAIT_POLL_S)
+            if stop is not None and stop.is_set() and thread.is_alive():
+                raise TransportError("stopped while opening the Zenoh session")
+    except BaseException:
+        with lock:
+            box["cancelled"] = True
+            leftover = box.pop("session", None)
+        if leftover is not None:
+            leftover.close()
+        raise
+    if "error" in box:
         eps = ", ".join(ep.listen) or "(none)"
-        raise TransportError(f"cannot open Zenoh session listening on {eps}: {exc}") from exc
+        if ep.listen:
+            raise TransportError(f"cannot open Zenoh session listening on {eps}: "
+                                 f"{_first_line(box['error'])}")
+        raise TransportError(f"no Zenoh session to {', '.join(ep.connect)}"
+                             f"{_refusal_hint(security)}: {_first_line(box['error'])}")
+    return box["session"]  # type: ignore[no-any-return]
+
+
+def _first_line(exc: Exception) -> str:
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+
+
+def _refusal_hint(security: Security) -> str:
+    if security.is_open:
+        return " (nothing listening, or the hub wants credentials: --credentials DIR)"
+    return " (nothing listening, or the hub refused this credential)"
+
+
+def open_client_session(conf: Any, security: Security, *, timeout_s: float,
+                        connect: Sequence[str] | None = None,
+                        listen: Sequence[str] | None = None) -> zenoh.Session:
+    """A one-shot client's session (``telemetry``, ``move``, :mod:`lau_platform.client`).
+
+    A Zenoh *client* session to the simulator's endpoint (``connect`` overrides it): the hub
+    forwards for its clients, so the first query already reaches every process. ``security``
+    is :data:`~lau_platform.transport.security.OPEN` or the operator's, e.g.
+    ``Security(security.client_credentials(conf, credentials_dir))``. Fails with a one-line
+    TransportError after ``timeout_s`` if nothing accepts the session; Ctrl-C ends the wait.
+    With ``listen`` (open mode only) it is a peer that also listens there."""
+    ep = endpoints_for(conf.zenoh, hub=False, listen=listen or ["none"], connect=connect,
+                       security=security)
+    return open_session(conf.zenoh, ep, mode=None if ep.listen else "client",
+                        security=security, connect_timeout_s=timeout_s)
+
+
+def interruptible(fn: Callable[[], T], stop: threading.Event | None = None) -> T:
+    """``fn()`` on a helper thread while this thread waits (so Ctrl-C and ``stop`` are seen at
+    once); its result, or its exception re-raised. ``fn`` must end by itself (a query with a
+    timeout): on Ctrl-C it is left to finish alone."""
+    box: dict[str, Any] = {}
+
+    def work() -> None:
+        try:
+            box["value"] = fn()
+        except BaseException as exc:   # handed to the caller below
+            box["error"] = exc
+
+    thread = threading.Thread(target=work, name="zenoh-wait", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(_WAIT_POLL_S)
+        if stop is not None and stop.is_set() and thread.is_alive():
+            raise TransportError("stopped while waiting for a reply")
+    if "error" in box:
+        raise box["error"]
+    return box["value"]  # type: ignore[no-any-return]
 
 
 class ZenohSession:
     """Context manager owning one Zenoh session; closes it on exit, whatever happened."""
 
-    def __init__(self, zc: Any, ep: Endpoints) -> None:
+    def __init__(self, zc: Any, ep: Endpoints, security: Security = OPEN, *,
+                 stop: threading.Event | None = None) -> None:
         self.zc = zc
         self.ep = ep
+        self.security = security
+        self.stop = stop
         self.session: zenoh.Session | None = None
 
     def __enter__(self) -> zenoh.Session:
-        self.session = open_session(self.zc, self.ep)
+        self.session = open_session(self.zc, self.ep, security=self.security, stop=self.stop)
         return self.session
 
     def __exit__(self, *_exc: object) -> None:
@@ -131,6 +289,17 @@ def add_endpoint_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
                         help="connect to ENDPOINT instead of the config's zenoh.connect "
                              "(repeatable)")
+
+
+def add_security_args(parser: argparse.ArgumentParser) -> None:
+    """Add ``--credentials DIR`` and ``--open`` to a program's parser (docs/security.md)."""
+    parser.add_argument("--credentials", metavar="DIR",
+                        help="credentials folder made by 'lau-platform credentials' (the whole "
+                             "set or this process's own folder; default: the config's "
+                             "zenoh.credentials)")
+    parser.add_argument("--open", action="store_true",
+                        help="open mode: no authentication, no access control (loopback "
+                             "endpoints only; any local process can then move the platform)")
 
 
 def _checked(flag: str, endpoints: Sequence[str]) -> tuple[str, ...]:

@@ -31,7 +31,7 @@ class SimNode(Node):
 
     def __init__(self, session: zenoh.Session, keys: Keys, units: list[str] | tuple[str, ...],
                  *, zc: Any, ts_s: float, coordinated: bool = False) -> None:
-        super().__init__(session, keys, "sim", "sim", ts_s=ts_s)
+        super().__init__(session, keys, "sim", "sim", ts_s=ts_s, zc=zc)
         self.units = tuple(units)
         self.zc = zc
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
