@@ -1,8 +1,12 @@
 """Programs of the distributed runtime: ``sim``, ``agent``, ``launch``, ``telemetry``, ``move``.
 
-Every program takes ``--config FILE`` (TOML, or the JSON a parent process wrote) and the Zenoh
-endpoint overrides ``--zenoh-listen`` / ``--zenoh-connect``; SIGTERM and Ctrl-C end it cleanly
-(sessions closed, children stopped). Errors are one line; see :mod:`lau_platform.cli`.
+Every program takes ``--config FILE`` (TOML, or the JSON a parent process wrote), the Zenoh
+endpoint overrides ``--zenoh-listen`` / ``--zenoh-connect`` and its security, ``--credentials
+DIR`` (made by ``credentials``; else the config's ``zenoh.credentials``) or ``--open`` (no
+authentication, loopback only, announced on stderr); ``launch`` and a spawning ``sim`` make a
+private credentials set for the run when given none (docs/security.md). SIGTERM and Ctrl-C end
+it cleanly (sessions closed, children stopped), also while a session is still connecting.
+Errors are one line; see :mod:`lau_platform.cli`.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import signal
 import sys
 import tempfile
@@ -51,34 +56,79 @@ def stop_on_signals() -> Iterator[threading.Event]:
 
 
 def _common(p: argparse.ArgumentParser, config_required: bool = True) -> None:
-    from lau_platform.transport.session import add_endpoint_args
+    from lau_platform.transport.session import add_endpoint_args, add_security_args
 
     p.add_argument("--config", required=config_required,
                    default=None if config_required else "config/thesis_bench.toml",
                    help="TOML config" + ("" if config_required else
                                          " (default: config/thesis_bench.toml)"))
     add_endpoint_args(p)
+    add_security_args(p)
     p.add_argument("--log-level", default="warning",
                    choices=("debug", "info", "warning", "error"), help="stderr log level")
 
 
-def _client_session(args: argparse.Namespace) -> tuple[Any, Any, Any]:
-    """(config, keys, session) of a one-shot client (telemetry, move).
+def _security(args: argparse.Namespace, conf: Any, role: str, ident: str, *,
+              hub: bool = False, who: str | None = None) -> Any:
+    """The :class:`~lau_platform.transport.security.Security` of a program: ``--open``
+    (announced on stderr; the loopback check is made when the session opens), else its role's
+    credential from ``--credentials`` or the config's ``zenoh.credentials``."""
+    from lau_platform.system import system_of
+    from lau_platform.transport import security as sec
 
-    Clients open a Zenoh *client* session to the simulator's endpoint: a peer forwards for its
-    clients, so the first query already reaches every process (a peer would first have to
-    gossip its way into the mesh).
-    """
+    if args.open:
+        if args.credentials:
+            raise UsageError("expected --credentials DIR or --open, got both")
+        print(f"{who or role}: OPEN MODE: no authentication and no access control; any "
+              "process that reaches the endpoint can command the platform (loopback only)",
+              file=sys.stderr, flush=True)
+        return sec.OPEN
+    path = sec.credentials_path(conf, args.config, args.credentials)
+    if path is None:
+        raise UsageError(sec.no_credentials_message())
+    identity = sec.load_identity(path, platform=conf.meta.platform, role=role, ident=ident)
+    return sec.hub_security(identity, system_of(conf)) if hub else sec.Security(identity)
+
+
+def _client_session(args: argparse.Namespace, who: str) -> tuple[Any, Any, Any]:
+    """(config, keys, session) of a one-shot client (telemetry, move): the operator's
+    credential (or the open mode), a Zenoh client session to the simulator's endpoint that
+    fails within ``--timeout`` when nothing accepts it
+    (:func:`~lau_platform.transport.session.open_client_session`)."""
+    from lau_platform.system import load_config
     from lau_platform.transport.keys import Keys
-    from lau_platform.transport.session import endpoints_for, open_session
+    from lau_platform.transport.security import OPERATOR_ID
+    from lau_platform.transport.session import open_client_session
 
+    timeout = _timeout(args.timeout)
     conf = load_config(args.config)
-    ep = endpoints_for(conf.zenoh, hub=False, listen=["none"], connect=args.zenoh_connect)
-    if args.zenoh_listen and args.zenoh_listen != ["none"]:
-        ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
-                           connect=args.zenoh_connect)
-    session = open_session(conf.zenoh, ep, mode="client" if not ep.listen else None)
+    security = _security(args, conf, "operator", OPERATOR_ID, who=who)
+    listen = args.zenoh_listen if args.zenoh_listen != ["none"] else None
+    session = open_client_session(conf, security, timeout_s=timeout, connect=args.zenoh_connect,
+                                  listen=listen)
     return conf, Keys(conf.meta.platform), session
+
+
+def _timeout(value: float) -> float:
+    """``--timeout`` in s: a finite number > 0 (UsageError otherwise)."""
+    if not (math.isfinite(value) and 0.0 < value <= MAX_TIMEOUT_S):
+        raise UsageError(f"--timeout: expected seconds in (0, {MAX_TIMEOUT_S:g}], got {value!r}")
+    return value
+
+
+#: Longest client wait accepted (s): a day; anything longer is a typo.
+MAX_TIMEOUT_S = 86400.0
+
+
+@contextlib.contextmanager
+def _stop_quietly() -> Iterator[None]:
+    """A signal that ends the wait for the hub ends the program normally (exit 0)."""
+    from lau_platform.transport.session import SessionStopped
+
+    try:
+        yield
+    except SessionStopped:
+        log.info("stopped before the session was open")
 
 
 # --- agent ------------------------------------------------------------------------------------
@@ -93,11 +143,15 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     conf = load_config(args.config, args.seed)
     check_chunk("--unit", args.unit)
     system = system_of(conf)
+    index = system.unit_index(args.unit)
+    security = _security(args, conf, "agent", args.unit, who=f"agent/{args.unit}")
     tuning = args.tuning or conf.control.default_tuning
-    host = agent_host(system, system.unit_index(args.unit), tuning)
+    host = agent_host(system, index, tuning)
     ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
-                       connect=args.zenoh_connect)
-    with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
+                       connect=args.zenoh_connect, security=security)
+    node: AgentNode | None = None
+    with stop_on_signals() as stop, _stop_quietly(), \
+            ZenohSession(conf.zenoh, ep, security, stop=stop) as session:
         node = AgentNode(session, Keys(system.platform), host, zc=conf.zenoh, ts_s=system.ts_s)
         log.info("agent/%s: up (tuning %s), connecting to %s", args.unit, tuning,
                  ", ".join(ep.connect) or "-")
@@ -105,6 +159,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
             node.serve(stop, args.max_ticks)
         finally:
             node.close()
+    if node is None:   # stopped while waiting for the hub
+        return 0
     c = node.counters
     print(f"agent/{args.unit}: {node.last_tick + 1} ticks, received {c.received}, rejected "
           f"{c.rejected}, setpoints {node.setpoints_accepted} accepted / "
@@ -117,16 +173,19 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 def _cmd_coordinator(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import coordinator_host
     from lau_platform.transport.coordinator_node import CoordinatorNode
-    from lau_platform.transport.keys import Keys
+    from lau_platform.transport.keys import COORDINATOR_ID, Keys
     from lau_platform.transport.session import ZenohSession, endpoints_for
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
     system = system_of(conf)
+    security = _security(args, conf, "coordinator", COORDINATOR_ID)
     host = coordinator_host(system)
     ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
-                       connect=args.zenoh_connect)
-    with stop_on_signals() as stop, ZenohSession(conf.zenoh, ep) as session:
+                       connect=args.zenoh_connect, security=security)
+    node: CoordinatorNode | None = None
+    with stop_on_signals() as stop, _stop_quietly(), \
+            ZenohSession(conf.zenoh, ep, security, stop=stop) as session:
         node = CoordinatorNode(session, Keys(system.platform), host, system.unit_ids,
                                zc=conf.zenoh, ts_s=system.ts_s)
         log.info("coordinator: up, %d units, every %d ticks", system.n, system.ratio)
@@ -134,6 +193,8 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
             node.serve(stop)
         finally:
             node.close()
+    if node is None:   # stopped while waiting for the hub
+        return 0
     c = node.counters
     print(f"coordinator: {host.ticks} ticks, received {c.received}, rejected "
           f"{c.rejected}, misses {c.deadline_misses}, moves {node.moves_accepted} accepted / "
@@ -145,6 +206,10 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
 
 def _cmd_sim(args: argparse.Namespace) -> int:
     _setup_logging(args.log_level)
+    if args.open:
+        print("sim: OPEN MODE: no authentication and no access control; any process that "
+              "reaches the endpoint can command the platform (loopback only)", file=sys.stderr,
+              flush=True)
     with stop_on_signals() as stop:
         if args.scenario:
             return _sim_scenario(args, stop)
@@ -158,7 +223,10 @@ def _sim_scenario(args: argparse.Namespace, stop: threading.Event) -> int:
 
     options = {"tuning": args.tuning, "transport": "zenoh", "spawn_agents": args.spawn_agents,
                "zenoh_listen": args.zenoh_listen, "zenoh_connect": args.zenoh_connect,
-               "realtime": args.realtime or None, "stop": stop}
+               "realtime": args.realtime or None, "stop": stop,
+               "credentials": _sim_credentials(args, load_config(args.config or
+                                                                 "config/thesis_bench.toml")),
+               "open": args.open or None}
     run_named(args.scenario, config=args.config, seed=args.seed, duration=args.duration,
               out=Path(args.out), quiet=args.quiet, summary_json=args.summary_json,
               options={k: v for k, v in options.items() if v is not None})
@@ -189,13 +257,26 @@ def _sim_free_run(args: argparse.Namespace, stop: threading.Event) -> int:
     tuning = args.tuning or conf.control.default_tuning
     n = round(args.duration / system.ts_s) if args.duration else 2**62
     with zenoh_link(system, tuning=tuning, spawn=args.spawn_agents, listen=args.zenoh_listen,
-                    connect=args.zenoh_connect, stop=stop) as link:
+                    connect=args.zenoh_connect, stop=stop,
+                    credentials=_sim_credentials(args, conf), open_mode=args.open) as link:
         print(f"sim: platform {system.platform!r}, {system.n} unit(s), running on "
               f"{', '.join(sim_endpoints(conf, args))}", file=sys.stderr, flush=True)
         result = run(system, free_run_plant(system), link, n, realtime=args.realtime,
                      stop=stop)
     print(json.dumps({"sim": result.stats}))
     return 0
+
+
+def _sim_credentials(args: argparse.Namespace, conf: Any) -> Any:
+    """The simulator's credentials folder (``--credentials`` or the config's), None if none
+    is given (then a spawning simulator makes a private set for the run)."""
+    from lau_platform.transport.security import credentials_path
+
+    if args.open:
+        if args.credentials:
+            raise UsageError("expected --credentials DIR or --open, got both")
+        return None
+    return credentials_path(conf, args.config, args.credentials)
 
 
 def sim_endpoints(conf: Any, args: argparse.Namespace) -> tuple[str, ...]:
@@ -230,6 +311,7 @@ def _launch_common(args: argparse.Namespace) -> list[str]:
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
+    from lau_platform.transport import security as sec
     from lau_platform.transport.processes import Children
     from lau_platform.transport.session import endpoints_for
 
@@ -242,14 +324,25 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     extra = _launch_common(args)[2:]   # log level and seed; each child names its own config
     children = Children()
     t0 = time.monotonic()
+    creds = _sim_credentials(args, conf)
+    if args.open:
+        print("launch: OPEN MODE: no authentication and no access control; any process that "
+              "reaches the endpoint can command the platform (loopback only)", file=sys.stderr,
+              flush=True)
     with stop_on_signals() as stop, tempfile.TemporaryDirectory(prefix="lau-launch-") as sock:
+        # secured by default: a private credentials set for this run unless one is given
+        run_sec = sec.run_security(system, sock, creds, open_mode=args.open)
+        sec.check_endpoints(run_sec.hub, (*hub.listen, *hub.connect))
         try:
-            children.start("sim", _launch_sim_argv(args, hub, tuning))
-            children.start_controllers(system, args.config, tuning, hub, sock, extra)
+            children.start("sim", _launch_sim_argv(args, hub, tuning)
+                           + run_sec.child_args("sim", sec.SIM_ID))
+            children.start_controllers(system, args.config, tuning, hub, sock, extra,
+                                       direct=args.open, own_args=run_sec.child_args)
+            who = run_sec.child_args("operator", sec.OPERATOR_ID)
             print(f"launch: platform {system.platform!r}: simulator + {system.n} agent(s)"
                   f"{' + coordinator' if system.coordinated else ''}; Zenoh endpoint: "
                   f"{', '.join(hub.listen)} (clients: --zenoh-connect "
-                  f"{hub.listen[0] if hub.listen else '?'})", flush=True)
+                  f"{hub.listen[0] if hub.listen else '?'} {' '.join(who)})", flush=True)
             reason = _supervise(children, stop)
         finally:
             codes = children.stop()
@@ -278,12 +371,14 @@ def _supervise(children: Any, stop: threading.Event) -> str:
 
 def _cmd_telemetry(args: argparse.Namespace) -> int:
     from lau_platform.transport.requests import query_telemetry
+    from lau_platform.transport.session import interruptible
 
     _setup_logging(args.log_level)
-    _conf, keys, session = _client_session(args)
+    end = time.monotonic() + _timeout(args.timeout)
+    _conf, keys, session = _client_session(args, "telemetry")
     try:
         selector = args.selector or keys.all_telemetry
-        rows = query_telemetry(session, selector, args.timeout)
+        rows = interruptible(lambda: query_telemetry(session, selector, _left(end)))
     finally:
         session.close()
     if args.json:
@@ -313,6 +408,7 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
 def _cmd_move(args: argparse.Namespace) -> int:
     from lau_platform.transport.keys import check_chunk
     from lau_platform.transport.requests import parse_move_request, send_move, send_setpoint
+    from lau_platform.transport.session import interruptible
 
     _setup_logging(args.log_level)
     pose = {k: v for k, v in (("z", args.z), ("rx", args.rx), ("ry", args.ry)) if v is not None}
@@ -321,32 +417,75 @@ def _cmd_move(args: argparse.Namespace) -> int:
                          "--ry (the platform), got both")
     if not pose and not (args.unit and args.to):
         raise UsageError("move: expected --unit ID --to LENGTH or one of --z/--rx/--ry")
+    end = time.monotonic() + _timeout(args.timeout)
     if pose:
         # Checked here too, so a malformed value never leaves the client...
         parse_move_request(codec.encode_json(pose))
-        _conf, keys, session = _client_session(args)
+        _conf, keys, session = _client_session(args, "move")
         try:
             # ... and by the coordinator (travel, tilt limit, unit heights): its reply says
             # why it refused; a refused request moves nothing.
-            reply = send_move(session, keys, pose, args.timeout)
+            reply = interruptible(lambda: send_move(session, keys, pose, _left(end)))
         finally:
             session.close()
         print(json.dumps(reply))
         return 0
     check_chunk("--unit", args.unit)
-    _conf, keys, session = _client_session(args)
+    conf = load_config(args.config)
+    if system_of(conf).coordinated:
+        raise UsageError(f"move --unit: unit {args.unit} is part of platform "
+                         f"{conf.meta.platform!r}, whose agents take no setpoints; move the "
+                         "platform with --z / --rx / --ry")
+    _conf, keys, session = _client_session(args, "move")
     try:
-        # The agent parses and checks the request (range, speed, form); the reply says why
-        # it refused, and a refused request moves nothing.
-        reply = send_setpoint(session, keys, args.unit, {"to": args.to}, args.timeout)
+        # The agent parses and checks the request (range, speed, form, its mode); the reply
+        # says why it refused, and a refused request moves nothing.
+        reply = interruptible(lambda: send_setpoint(session, keys, args.unit, {"to": args.to},
+                                                    _left(end)))
     finally:
         session.close()
     print(json.dumps(reply))
     return 0
 
 
+def _left(end: float) -> float:
+    """Seconds left of a client's ``--timeout`` (at least a little, for the query itself)."""
+    return max(MIN_QUERY_S, end - time.monotonic())
+
+
+#: Shortest query timeout a client sends once its session is open (s).
+MIN_QUERY_S = 0.1
+
+
+# --- credentials ------------------------------------------------------------------------------
+
+def _cmd_credentials(args: argparse.Namespace) -> int:
+    """Write a platform's credentials; print only where they are, never what they are."""
+    from lau_platform.transport.security import create_credentials
+
+    system = system_of(load_config(args.config))
+    dirs = create_credentials(system, args.out, tuple(args.tls_host or ()))
+    print(f"credentials: platform {system.platform!r}: {len(dirs)} credential folders in "
+          f"{args.out} (files 0600); give each process only its own folder:")
+    for d in dirs:
+        print(f"  {d}")
+    print(f"  launch on one machine: lau-platform launch --config {args.config} "
+          f"--credentials {args.out}")
+    return 0
+
+
 def add_parser(sub: Any) -> None:
     """Register the runtime programs on the ``lau-platform`` parser."""
+    p = sub.add_parser("credentials", help="create a platform's credentials: one folder per "
+                       "process (docs/security.md)")
+    p.add_argument("--config", required=True, help="TOML config of the platform")
+    p.add_argument("--out", required=True, metavar="DIR", help="new (or empty) folder to "
+                   "write them to")
+    p.add_argument("--tls-host", action="append", metavar="HOST",
+                   help="name or address clients reach the simulator at over tls/ "
+                        "(repeatable): also writes a CA and the simulator's TLS certificate")
+    p.set_defaults(func=_cmd_credentials)
+
     p = sub.add_parser("agent", help="run one unit's agent as a Zenoh process")
     _common(p)
     p.add_argument("--unit", required=True, help="unit id, e.g. unit0")

@@ -224,7 +224,7 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
         force = hub.declare_publisher(keys.force(unit))
         path = write_config_json(cfg, hub_dir)
         proc = subprocess.Popen(agent_argv(str(path), unit, "improved",
-                                           Endpoints(hub_ep.listen, ())),
+                                           Endpoints(hub_ep.listen, ()), ["--open"]),
                                 env=child_env(), cwd=ROOT, stderr=subprocess.PIPE, text=True)
         _wait_matching(sensor)
         _wait_matching(force)
@@ -310,7 +310,7 @@ def test_launch_platform_move_telemetry_and_sigterm(hub_dir: Path) -> None:
 
     def client(*args: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run(cli_command(*args, "--config", str(PLATFORM_TOML),
-                                          "--zenoh-connect", hub),
+                                          "--zenoh-connect", hub, "--open"),
                               env=child_env(), cwd=ROOT, capture_output=True, text=True,
                               timeout=60)
 
@@ -326,7 +326,7 @@ def test_launch_platform_move_telemetry_and_sigterm(hub_dir: Path) -> None:
         raise AssertionError("launch: platform never reported running")
 
     proc = subprocess.Popen(cli_command("launch", "--config", str(PLATFORM_TOML),
-                                        "--zenoh-listen", hub),
+                                        "--zenoh-listen", hub, "--open"),
                             env=child_env(), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:

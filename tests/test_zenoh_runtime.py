@@ -166,7 +166,8 @@ def test_telemetry_answered_by_every_process_while_running(bench: BenchConfig,
     stop = threading.Event()
     seen: dict[str, dict] = {}
     system = system_of(cfg)
-    with zenoh_link(system, tuning=TUNING, stop=stop) as link:
+    # open mode: this test is about telemetry, its client holds no credential
+    with zenoh_link(system, tuning=TUNING, stop=stop, open_mode=True) as link:
         th = threading.Thread(target=run, args=(system, _plant(cfg), link, 10**7),
                               kwargs={"stop": stop})
         th.start()
@@ -194,14 +195,14 @@ def test_telemetry_answered_by_every_process_while_running(bench: BenchConfig,
 def _launch(hub_dir: Path, *extra: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         cli_command("launch", "--config", str(BENCH_TOML), "--zenoh-listen",
-                    f"unixsock-stream/{hub_dir}/hub.sock", *extra),
+                    f"unixsock-stream/{hub_dir}/hub.sock", "--open", *extra),
         env=child_env(), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _cli(hub_dir: Path, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         cli_command(*args, "--config", str(BENCH_TOML), "--zenoh-connect",
-                    f"unixsock-stream/{hub_dir}/hub.sock"),
+                    f"unixsock-stream/{hub_dir}/hub.sock", "--open"),
         env=child_env(), cwd=ROOT, capture_output=True, text=True, timeout=60)
 
 

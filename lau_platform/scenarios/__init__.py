@@ -85,7 +85,8 @@ def run_system(ctx: RunContext, name: str, system: Any, plant: Any, n_ticks: int
     """Run a scenario's system in the lockstep loop (:mod:`lau_platform.runtime`), in this
     process or, with the ``transport`` option ``zenoh``, with every agent and the coordinator
     in its own process (options ``spawn_agents``, ``zenoh_listen`` / ``zenoh_connect``,
-    ``realtime``, ``stop``). Returns the :class:`~lau_platform.runtime.RunResult`."""
+    ``credentials`` / ``open`` (docs/security.md), ``realtime``, ``stop``). Returns the
+    :class:`~lau_platform.runtime.RunResult`."""
     from lau_platform.runtime import InProcessLink, run
 
     opts = ctx.options
@@ -95,7 +96,8 @@ def run_system(ctx: RunContext, name: str, system: Any, plant: Any, n_ticks: int
         stop = opts.get("stop")
         with zenoh_link(system, tuning=tuning, spawn=opts.get("spawn_agents", True),
                         listen=opts.get("zenoh_listen"), connect=opts.get("zenoh_connect"),
-                        stop=stop) as link:
+                        stop=stop, credentials=opts.get("credentials"),
+                        open_mode=bool(opts.get("open"))) as link:
             return run(system, plant, link, n_ticks, record, setup=setup, schedule=schedule,
                        realtime=bool(opts.get("realtime")), stop=stop)
     with progress_bar(ctx, n_ticks, name) as bar:

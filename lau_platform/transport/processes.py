@@ -17,11 +17,12 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from lau_platform.system import System
+from lau_platform.transport.keys import COORDINATOR_ID
 from lau_platform.transport.session import Endpoints
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -83,17 +84,24 @@ class Children:
         return proc
 
     def start_controllers(self, system: System, config_path: str | Path, tuning: str,
-                          hub: Endpoints, socket_dir: str, extra: Sequence[str] = ()) -> None:
-        """One agent per unit and, on a platform, the coordinator (module doc)."""
+                          hub: Endpoints, socket_dir: str, extra: Sequence[str] = (), *,
+                          direct: bool = True,
+                          own_args: Callable[[str, str], Sequence[str]] | None = None) -> None:
+        """One agent per unit and, on a platform, the coordinator (module doc). ``direct``:
+        the agent <-> coordinator links (the open mode's peer mesh; secured, every process is
+        a client of the hub); ``own_args(role, id)``: a child's own arguments (its
+        credentials)."""
         units = system.unit_ids
-        agent_extra, coord_extra = (direct_links(socket_dir, units) if system.coordinated
+        agent_extra, coord_extra = (direct_links(socket_dir, units)
+                                    if system.coordinated and direct
                                     else ({u: [] for u in units}, []))
+        mine = own_args or (lambda _role, _ident: ())
         for u in units:
             self.start(f"agent/{u}", agent_argv(config_path, u, tuning, hub,
-                                                [*extra, *agent_extra[u]]))
+                                                [*extra, *agent_extra[u], *mine("agent", u)]))
         if system.coordinated:
-            self.start("coordinator", coordinator_argv(config_path, hub,
-                                                       [*extra, *coord_extra]))
+            self.start("coordinator", coordinator_argv(
+                config_path, hub, [*extra, *coord_extra, *mine("coordinator", COORDINATOR_ID)]))
 
     def crashed(self) -> dict[str, int]:
         """Children that exited on their own with a non-zero code: name -> exit code."""

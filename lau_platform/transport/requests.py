@@ -137,12 +137,7 @@ def send_move(session: zenoh.Session, keys: Keys, request: dict[str, Any] | byte
                              timeout=timeout_s, target=zenoh.QueryTarget.ALL):
         if reply.ok is not None:
             return codec.decode_json_object(reply.ok.payload.to_bytes(), "move reply")
-        try:
-            msg = codec.decode_json_object(reply.err.payload.to_bytes(), "move error").get(
-                "error")
-        except FrameError:
-            msg = reply.err.payload.to_bytes().decode(errors="replace")
-        raise UsageError(f"move refused: {msg}")
+        raise UsageError(f"move refused: {_reason(reply.err, 'move error')}")
     raise TransportError(f"no coordinator answered on {keys.move} within {timeout_s:g} s")
 
 
@@ -156,11 +151,20 @@ def send_setpoint(session: zenoh.Session, keys: Keys, unit: str, request: dict[s
     for reply in replies:
         if reply.ok is not None:
             return codec.decode_json_object(reply.ok.payload.to_bytes(), "setpoint reply")
-        err = reply.err
-        try:
-            msg = codec.decode_json_object(err.payload.to_bytes(), "setpoint error").get("error")
-        except FrameError:
-            msg = err.payload.to_bytes().decode(errors="replace")
-        raise UsageError(f"unit {unit}: setpoint refused: {msg}")
+        raise UsageError(f"unit {unit}: setpoint refused: {_reason(reply.err, 'setpoint error')}")
     raise TransportError(f"unit {unit}: no agent answered on {keys.setpoint(unit)} within "
                          f"{timeout_s:g} s")
+
+
+#: Longest refusal reason shown (characters): the reply comes from the network.
+_REASON_CHARS = 300
+
+
+def _reason(err: zenoh.ReplyError | None, what: str) -> str:
+    """The reason of an error reply: its JSON ``error`` field, else its text."""
+    raw = err.payload.to_bytes() if err is not None else b""
+    try:
+        msg = str(codec.decode_json_object(raw, what).get("error"))
+    except FrameError:
+        msg = raw.decode(errors="replace")
+    return msg[:_REASON_CHARS]

@@ -168,13 +168,14 @@ def acl_config(table: Mapping[str, Grant]) -> dict[str, Any]:
             "policies": policies}
 
 
-def grant_table(table: Mapping[str, Grant]) -> str:
-    """The rule table as Markdown (docs/security.md shows it; a test keeps them equal)."""
+def grant_table(table: Mapping[str, Grant], prefix: str = "") -> str:
+    """The rule table as Markdown, keys shown without ``prefix`` (docs/security.md shows it;
+    a test keeps them equal)."""
     lines = ["| credential | " + " | ".join(f.name for f in fields(Grant)) + " |",
              "|---" * (1 + len(fields(Grant))) + "|"]
     for user, grant in table.items():
-        cells = ["<br>".join(f"`{k}`" for k in getattr(grant, f.name)) or "—"
-                 for f in fields(Grant)]
+        cells = ["<br>".join(f"`{k.removeprefix(prefix)}`" for k in getattr(grant, f.name))
+                 or "—" for f in fields(Grant)]
         lines.append(f"| {user} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -426,3 +427,43 @@ def check_endpoints(security: Security, endpoints: Iterable[str]) -> None:
             raise UsageError(f"endpoint {ep!r} is not loopback: expected a tls/ endpoint there "
                              "(credentials made with --tls-host) so that the link is "
                              "encrypted and the hub authenticated")
+
+
+# --- runs that start their own processes ------------------------------------------------------
+
+@dataclass(frozen=True)
+class RunSecurity:
+    """Security of a run that starts its processes itself (``launch``, a spawning simulator):
+    the hub's, and what each child is told (its own credential folder, or ``--open``)."""
+
+    hub: Security
+    root: Path | None   # the credentials set given to children; None in the open mode
+
+    def child_args(self, role: str, ident: str) -> list[str]:
+        """Command-line arguments that give child ``role``/``ident`` its security."""
+        if self.root is None:
+            return ["--open"]
+        return ["--credentials", str(self.root / user_of(role, ident))]
+
+
+def run_security(system: System, workdir: str | Path, credentials: str | Path | None = None,
+                 *, open_mode: bool = False, children: bool = True) -> RunSecurity:
+    """The security of a run (:class:`RunSecurity`): open, or the credentials set
+    ``credentials``, or (none given) a fresh set in ``workdir`` (a private temporary folder
+    that ends with the run). With ``children`` every credential of the set is checked before
+    anything starts; without, only the simulator's is needed."""
+    if open_mode:
+        return RunSecurity(OPEN, None)
+    if credentials is None:
+        if not children:
+            raise UsageError(no_credentials_message())
+        root = create_credentials(system, Path(workdir) / "credentials")[0].parent
+    else:
+        root = Path(credentials)
+    hub = load_identity(root, platform=system.platform, role="sim", ident=SIM_ID)
+    if not children:
+        return RunSecurity(hub_security(hub, system), None)
+    for role, ident in holders(system):
+        load_identity(root / user_of(role, ident), platform=system.platform, role=role,
+                      ident=ident)
+    return RunSecurity(hub_security(hub, system), root)

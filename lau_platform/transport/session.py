@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
@@ -56,6 +57,10 @@ def priority_of(name: str) -> zenoh.Priority:
 def congestion_of(name: str) -> zenoh.CongestionControl:
     """Zenoh congestion control for a ``zenoh.congestion_control`` config value."""
     return _CONGESTION[name]
+
+
+class SessionStopped(TransportError):
+    """A stop signal ended the wait for a session or a reply."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,7 +197,7 @@ def open_session(zc: Any, ep: Endpoints, mode: str | None = None, security: Secu
         while thread.is_alive():
             thread.join(_WAIT_POLL_S)
             if stop is not None and stop.is_set() and thread.is_alive():
-                raise TransportError("stopped while opening the Zenoh session")
+                raise SessionStopped("stopped while opening the Zenoh session")
     except BaseException:
         with lock:
             box["cancelled"] = True
@@ -210,8 +215,13 @@ def open_session(zc: Any, ep: Endpoints, mode: str | None = None, security: Secu
     return box["session"]  # type: ignore[no-any-return]
 
 
+#: Where in Zenoh's sources an error was raised: of no use to a user.
+_SOURCE_RE = re.compile(r"\s+at \S+\.rs:\d+\.?")
+
+
 def _first_line(exc: Exception) -> str:
-    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    text = str(exc).strip()
+    return _SOURCE_RE.sub("", text.splitlines()[0]) if text else type(exc).__name__
 
 
 def _refusal_hint(security: Security) -> str:
@@ -254,7 +264,7 @@ def interruptible(fn: Callable[[], T], stop: threading.Event | None = None) -> T
     while thread.is_alive():
         thread.join(_WAIT_POLL_S)
         if stop is not None and stop.is_set() and thread.is_alive():
-            raise TransportError("stopped while waiting for a reply")
+            raise SessionStopped("stopped while waiting for a reply")
     if "error" in box:
         raise box["error"]
     return box["value"]  # type: ignore[no-any-return]

@@ -21,10 +21,12 @@ and closes the session on exit, whatever happened.
 from __future__ import annotations
 
 import contextlib
+import logging
 import tempfile
 import threading
 import time
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -38,8 +40,11 @@ from lau_platform.transport import codec
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.processes import Children
 from lau_platform.transport.requests import query_telemetry, send_move, send_setpoint
+from lau_platform.transport.security import run_security
 from lau_platform.transport.session import ZenohSession, endpoints_for
 from lau_platform.transport.sim_node import SimNode
+
+log = logging.getLogger("lau_platform.transport")
 
 #: How long a remote request (setpoint, move, telemetry) may take before it fails (s).
 REQUEST_TIMEOUT_S = 5.0
@@ -172,26 +177,34 @@ class ZenohLink:
 @contextlib.contextmanager
 def zenoh_link(system: System, *, tuning: str, spawn: bool = True,
                listen: Sequence[str] | None = None, connect: Sequence[str] | None = None,
-               stop: threading.Event | None = None) -> Iterator[ZenohLink]:
+               stop: threading.Event | None = None, credentials: str | Path | None = None,
+               open_mode: bool = False) -> Iterator[ZenohLink]:
     """The simulator's session with the controllers ready (module doc); a child that crashed
-    is reported with its exit code (TransportError)."""
+    is reported with its exit code (TransportError). Secured unless ``open_mode``: with the
+    credentials set ``credentials`` (the simulator's own folder is enough without ``spawn``),
+    else a fresh set made for this run in its private temporary folder (docs/security.md)."""
     cfg = system.config
     ep = endpoints_for(cfg.zenoh, hub=True, listen=listen, connect=connect)
     children = Children()
-    with tempfile.TemporaryDirectory(prefix="lau-run-") as tmp, \
-            ZenohSession(cfg.zenoh, ep) as session:
-        sim = SimNode(session, Keys(system.platform), list(system.unit_ids), zc=cfg.zenoh,
-                      ts_s=system.ts_s, coordinated=system.coordinated)
-        try:
-            if spawn:
-                children.start_controllers(system, write_config_json(cfg, tmp), tuning, ep,
-                                           tmp)
-            _wait_ready(sim, children, cfg.zenoh.startup_timeout_s, stop)
-            yield ZenohLink(system, sim)
-            _check_children(children, "")
-        finally:
-            sim.close()
-            children.stop()
+    with tempfile.TemporaryDirectory(prefix="lau-run-") as tmp:
+        run_sec = run_security(system, tmp, credentials, open_mode=open_mode, children=spawn)
+        if open_mode:
+            log.warning("open mode: no authentication and no access control on %s",
+                        ", ".join(ep.listen))
+        with ZenohSession(cfg.zenoh, ep, run_sec.hub, stop=stop) as session:
+            sim = SimNode(session, Keys(system.platform), list(system.unit_ids), zc=cfg.zenoh,
+                          ts_s=system.ts_s, coordinated=system.coordinated)
+            try:
+                if spawn:
+                    children.start_controllers(system, write_config_json(cfg, tmp), tuning, ep,
+                                               tmp, direct=open_mode,
+                                               own_args=run_sec.child_args)
+                _wait_ready(sim, children, cfg.zenoh.startup_timeout_s, stop)
+                yield ZenohLink(system, sim)
+                _check_children(children, "")
+            finally:
+                sim.close()
+                children.stop()
 
 
 def _check_children(children: Children, when: str) -> None:
