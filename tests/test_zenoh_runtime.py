@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -173,9 +174,11 @@ def test_telemetry_answered_by_every_process_while_running(bench: BenchConfig,
         th.start()
         client = _client(cfg)
         try:
-            for _ in range(200):   # each query waits up to its timeout: no sleeps
+            # answers are cached and rate-limited (node.py): poll gently, keep the latest
+            end = time.monotonic() + 120.0
+            while time.monotonic() < end and not stop.wait(0.05):
                 rows = query_telemetry(client, Keys("bench").all_telemetry, 2.0)
-                seen = {r["role"]: r for r in rows}
+                seen.update({r["role"]: r for r in rows})
                 if all(seen.get(r, {}).get("state") == "running" and seen[r]["tick"] > 10
                        for r in ("sim", "agent")):
                     break

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import re
 import threading
 from collections.abc import Callable, Sequence
@@ -36,6 +37,7 @@ from lau_platform.transport import security as sec
 from lau_platform.transport.security import OPEN, Security
 
 T = TypeVar("T")
+log = logging.getLogger("lau_platform.transport")
 #: How often a caller waiting for a session (or a query) looks at its stop flag (s).
 _WAIT_POLL_S = 0.05
 
@@ -191,6 +193,8 @@ def open_session(zc: Any, ep: Endpoints, mode: str | None = None, security: Secu
             else:
                 box["session"] = session
 
+    log.info("waiting for the Zenoh session (listen %s, connect %s)",
+             ", ".join(ep.listen) or "-", ", ".join(ep.connect) or "-")
     thread = threading.Thread(target=work, name="zenoh-open", daemon=True)
     thread.start()
     try:
