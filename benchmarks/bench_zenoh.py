@@ -275,7 +275,9 @@ def bench_runs(tmp: str, seconds: float) -> list[tuple[str, dict]]:
         wall_in = time.perf_counter() - t0
         lat: list[float] = []
         stop = threading.Event()
-        with zenoh_link(system, tuning="improved") as link:
+        # open mode: the polling client below holds no credential (bench_telemetry.py
+        # measures the secured runtime under a query storm)
+        with zenoh_link(system, tuning="improved", open_mode=True) as link:
             client = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=False,
                                                            listen=["none"]), mode="client")
 

@@ -98,9 +98,10 @@ def _client_session(args: argparse.Namespace, who: str) -> tuple[Any, Any, Any]:
     from lau_platform.system import load_config
     from lau_platform.transport.keys import Keys
     from lau_platform.transport.security import OPERATOR_ID
-    from lau_platform.transport.session import open_client_session
+    from lau_platform.transport.session import check_endpoint_args, open_client_session
 
     timeout = _timeout(args.timeout)
+    check_endpoint_args(args.zenoh_listen, args.zenoh_connect)
     conf = load_config(args.config)
     security = _security(args, conf, "operator", OPERATOR_ID, who=who)
     listen = args.zenoh_listen if args.zenoh_listen != ["none"] else None
@@ -137,13 +138,18 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import agent_host
     from lau_platform.transport.agent_node import AgentNode
     from lau_platform.transport.keys import Keys, check_chunk
-    from lau_platform.transport.session import ZenohSession, endpoints_for
+    from lau_platform.transport.session import (
+        ZenohSession,
+        check_endpoint_args,
+        endpoints_for,
+    )
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
     check_chunk("--unit", args.unit)
     system = system_of(conf)
     index = system.unit_index(args.unit)
+    check_endpoint_args(args.zenoh_listen, args.zenoh_connect)
     security = _security(args, conf, "agent", args.unit, who=f"agent/{args.unit}")
     tuning = args.tuning or conf.control.default_tuning
     host = agent_host(system, index, tuning)
@@ -174,11 +180,16 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import coordinator_host
     from lau_platform.transport.coordinator_node import CoordinatorNode
     from lau_platform.transport.keys import COORDINATOR_ID, Keys
-    from lau_platform.transport.session import ZenohSession, endpoints_for
+    from lau_platform.transport.session import (
+        ZenohSession,
+        check_endpoint_args,
+        endpoints_for,
+    )
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
     system = system_of(conf)
+    check_endpoint_args(args.zenoh_listen, args.zenoh_connect)
     security = _security(args, conf, "coordinator", COORDINATOR_ID)
     host = coordinator_host(system)
     ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,

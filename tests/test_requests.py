@@ -42,7 +42,7 @@ DEEP = 3000
 @pytest.mark.parametrize("payload, reason", [
     (('{"z": ' + DIGITS_400 + "}").encode(), "at most 32 characters"),
     (('{"z_m": ' + DIGITS_400 + ".5}").encode(), "at most 32 characters"),
-    (('{"z_m": 1e999}').encode(), "a finite number"),
+    (b'{"z_m": 1e999}', "a finite number"),
     # 3000 levels take 6 kB: the size limit of a request refuses them first
     (b'{"z": ' + b"[" * DEEP + b"]" * DEEP + b"}", "at most 4096 bytes, got 6007"),
     (b'{"z": ' + b"[" * 1000 + b"]" * 1000 + b"}", "levels of nesting"),

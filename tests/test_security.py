@@ -267,7 +267,7 @@ def test_unauthenticated_client_cannot_connect(system: System, creds: Path, who:
         zc, hub = _hub_of(creds, system, Path(d))
         try:
             t0 = time.monotonic()
-            with pytest.raises(TransportError, match="no Zenoh session to .*hub"):
+            with pytest.raises(TransportError, match=r"no Zenoh session to .*hub"):
                 open_session(zc, Endpoints((), zc.listen), security=security,
                              connect_timeout_s=timeout)
             assert time.monotonic() - t0 < timeout + 5.0
@@ -321,7 +321,7 @@ def test_tls_endpoint_checks_the_hub_certificate(system: System, tmp_path: Path)
         no_ca.mkdir(mode=0o700)
         (no_ca / "identity.json").write_bytes((creds / "operator" / "identity.json").read_bytes())
         os.chmod(no_ca / "identity.json", 0o600)
-        with pytest.raises(UsageError, match="needs ca.pem"):
+        with pytest.raises(UsageError, match=r"needs ca\.pem"):
             open_session(zc, Endpoints((), (ep,)), security=sec.Security(dataclasses.replace(
                 op, directory=no_ca)), connect_timeout_s=1.0)
         qa.undeclare()
@@ -405,7 +405,7 @@ def test_credentials_program_writes_private_files_and_prints_no_secret(tmp_path:
 def test_identity_is_checked_when_loaded(creds: Path, tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="of platform 'bench'"):
         sec.load_identity(creds, platform="bench", role="operator", ident="operator")
-    with pytest.raises(UsageError, match="expected .*agent-unit7"):
+    with pytest.raises(UsageError, match=r"expected .*agent-unit7"):
         sec.load_identity(creds, platform="npps100", role="agent", ident="unit7")
     with pytest.raises(UsageError, match="identity of agent 'unit1'"):
         sec.load_identity(creds / "agent-unit0", platform="npps100", role="agent",
@@ -464,6 +464,6 @@ def test_secured_launch_by_default(tmp_path: Path) -> None:
         assert time.monotonic() - t0 < 30.0
     finally:
         proc.terminate()
-        out, err = proc.communicate(timeout=60)
+        _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     assert not Path(operator).exists()   # the private set ends with the run

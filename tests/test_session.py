@@ -43,7 +43,7 @@ def nowhere() -> Iterator[str]:
 def test_client_session_fails_within_its_timeout(nowhere: str) -> None:
     conf = load_config(str(BENCH_TOML))
     t0 = time.monotonic()
-    with pytest.raises(TransportError, match="no Zenoh session to .*nobody.sock"):
+    with pytest.raises(TransportError, match=r"no Zenoh session to .*nobody\.sock"):
         open_client_session(conf, sec.OPEN, timeout_s=0.5, connect=[nowhere])
     assert time.monotonic() - t0 < 0.5 + 5.0
 

@@ -129,9 +129,15 @@ def zenoh_config(zc: Any, ep: Endpoints, mode: str | None = None,
             "connect/exit_on_failure": connect_timeout_s is not None,
             "listen/exit_on_failure": True,
         })
-        _insert(conf, _security_settings(security, ep))
     except zenoh.ZError as exc:
         raise TransportError(f"invalid Zenoh configuration: {exc}") from exc
+    try:
+        _insert(conf, _security_settings(security, ep))
+    except zenoh.ZError:
+        # Zenoh's message could quote a password: say where, not what
+        raise TransportError("invalid Zenoh security settings (credential files of "
+                             f"{security.identity.directory if security.identity else '-'})"
+                             ) from None
     return conf
 
 
@@ -314,6 +320,13 @@ def add_security_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--open", action="store_true",
                         help="open mode: no authentication, no access control (loopback "
                              "endpoints only; any local process can then move the platform)")
+
+
+def check_endpoint_args(listen: Sequence[str] | None, connect: Sequence[str] | None) -> None:
+    """Validate ``--zenoh-listen`` / ``--zenoh-connect`` first, before anything else is
+    looked at (UsageError naming the flag)."""
+    _checked("--zenoh-listen", listen or ())
+    _checked("--zenoh-connect", connect or ())
 
 
 def _checked(flag: str, endpoints: Sequence[str]) -> tuple[str, ...]:
