@@ -4,11 +4,12 @@
         [--rounds 3] [--platform]
 
 The distributed run (the bench, or ``--platform`` the 3-unit platform; secured, as ``launch``
-runs it) with and without a foreign client sending ``--rate`` telemetry queries per second
-on ``lau/<platform>/**/telemetry`` (asynchronous gets, the operator's credential), with the
-telemetry cache and rate limit of the config and with both switched off (cache 0 ms, no
-limit). Passes alternate in rounds so that the machine's load drifts alike for all; the
-real-time factors (simulated s / wall s) are reported as medians. Loopback only.
+runs it, and for reference in the open mode's peer mesh) with and without a foreign client
+sending ``--rate`` telemetry queries per second on ``lau/<platform>/**/telemetry``
+(asynchronous gets, the operator's credential), with the telemetry cache and rate limit of the
+config and with both switched off (cache 0 ms, no limit). Passes alternate in rounds so that
+the machine's load drifts alike for all; the real-time factors (simulated s / wall s) are
+reported as medians. Loopback only.
 """
 
 from __future__ import annotations
@@ -62,8 +63,10 @@ def _setup(platform: bool) -> Any:
     return lambda c: c.units[0].set_setpoint_mm(2.5)
 
 
-def one_pass(cfg: Any, creds: Path, seconds: float, rate: float | None) -> dict[str, float]:
-    """RTF of one distributed run, with a storm of ``rate`` queries/s (None: no storm)."""
+def one_pass(cfg: Any, creds: Path | None, seconds: float,
+             rate: float | None) -> dict[str, float]:
+    """RTF of one distributed run, secured with ``creds`` (None: the open mode), with a storm
+    of ``rate`` queries/s (None: no storm)."""
     from sim.plant import BenchPlant, LauPlant
     from sim.platform_plant import PlatformPlant
 
@@ -72,13 +75,14 @@ def one_pass(cfg: Any, creds: Path, seconds: float, rate: float | None) -> dict[
     plant = (PlatformPlant(cfg) if system.coordinated
              else BenchPlant(LauPlant(cfg, seed=cfg.meta.seed)))
     counts = {"sent": 0, "ok": 0, "busy": 0}
-    with zenoh_link(system, tuning="improved", credentials=creds) as link:
+    with zenoh_link(system, tuning="improved", credentials=creds,
+                    open_mode=creds is None) as link:
         stop = threading.Event()
         client, th = None, None
         if rate:
-            op = sec.load_identity(creds, platform=system.platform, role="operator",
-                                   ident=sec.OPERATOR_ID)
-            client = open_client_session(cfg, sec.Security(op), timeout_s=30.0)
+            client = open_client_session(cfg, sec.client_security(cfg, creds,
+                                                                  open_mode=creds is None),
+                                         timeout_s=30.0)
             th = threading.Thread(target=_storm, args=(client, Keys(system.platform)
                                                        .all_telemetry, rate, stop, counts))
             th.start()
@@ -109,10 +113,11 @@ def main() -> None:
         base = load_config(str(path))
         zc = dataclasses.replace(base.zenoh, listen=(f"unixsock-stream/{tmp}/hub.sock",),
                                  startup_timeout_s=120.0)
+        plain = dataclasses.replace(base, zenoh=zc)
         cases = {
-            "no storm": (dataclasses.replace(base, zenoh=zc), None),
-            f"storm {args.rate:g}/s, cache + limit (default)":
-                (dataclasses.replace(base, zenoh=zc), args.rate),
+            "no storm": (plain, None),
+            "no storm, open mode (peer mesh)": (plain, None),
+            f"storm {args.rate:g}/s, cache + limit (default)": (plain, args.rate),
             f"storm {args.rate:g}/s, no cache, no limit": (dataclasses.replace(
                 base, zenoh=dataclasses.replace(zc, telemetry_cache_ms=0.0,
                                                 telemetry_rate_hz=NO_LIMIT_HZ)), args.rate),
@@ -122,7 +127,8 @@ def main() -> None:
         results: dict[str, list[dict[str, float]]] = {k: [] for k in cases}
         for r in range(args.rounds):
             for name, (cfg, rate) in cases.items():
-                res = one_pass(cfg, creds, args.seconds, rate)
+                res = one_pass(cfg, None if "open mode" in name else creds, args.seconds,
+                               rate)
                 results[name].append(res)
                 print(f"round {r}: {name}: " + "  ".join(f"{k}={v:.3g}" for k, v in res.items()),
                       flush=True)

@@ -70,24 +70,22 @@ def _common(p: argparse.ArgumentParser, config_required: bool = True) -> None:
 
 def _security(args: argparse.Namespace, conf: Any, role: str, ident: str, *,
               hub: bool = False, who: str | None = None) -> Any:
-    """The :class:`~lau_platform.transport.security.Security` of a program: ``--open``
-    (announced on stderr; the loopback check is made when the session opens), else its role's
-    credential from ``--credentials`` or the config's ``zenoh.credentials``."""
-    from lau_platform.system import system_of
-    from lau_platform.transport import security as sec
+    """The :class:`~lau_platform.transport.security.Security` of a program
+    (:func:`~lau_platform.transport.security.process_security`); the open mode is announced
+    on stderr."""
+    from lau_platform.transport.security import process_security
 
-    if args.open:
-        if args.credentials:
-            raise UsageError("expected --credentials DIR or --open, got both")
-        print(f"{who or role}: OPEN MODE: no authentication and no access control; any "
-              "process that reaches the endpoint can command the platform (loopback only)",
-              file=sys.stderr, flush=True)
-        return sec.OPEN
-    path = sec.credentials_path(conf, args.config, args.credentials)
-    if path is None:
-        raise UsageError(sec.no_credentials_message())
-    identity = sec.load_identity(path, platform=conf.meta.platform, role=role, ident=ident)
-    return sec.hub_security(identity, system_of(conf)) if hub else sec.Security(identity)
+    security = process_security(conf, role, ident, credentials=args.credentials,
+                                config_path=args.config, open_mode=args.open, hub=hub)
+    if security.is_open:
+        _announce_open(who or role)
+    return security
+
+
+def _announce_open(who: str) -> None:
+    print(f"{who}: OPEN MODE: no authentication and no access control; any process that "
+          "reaches the endpoint can command the platform (loopback only)", file=sys.stderr,
+          flush=True)
 
 
 def _client_session(args: argparse.Namespace, who: str) -> tuple[Any, Any, Any]:
@@ -218,9 +216,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
 def _cmd_sim(args: argparse.Namespace) -> int:
     _setup_logging(args.log_level)
     if args.open:
-        print("sim: OPEN MODE: no authentication and no access control; any process that "
-              "reaches the endpoint can command the platform (loopback only)", file=sys.stderr,
-              flush=True)
+        _announce_open("sim")
     with stop_on_signals() as stop:
         if args.scenario:
             return _sim_scenario(args, stop)
@@ -337,9 +333,7 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     creds = _sim_credentials(args, conf)
     if args.open:
-        print("launch: OPEN MODE: no authentication and no access control; any process that "
-              "reaches the endpoint can command the platform (loopback only)", file=sys.stderr,
-              flush=True)
+        _announce_open("launch")
     with stop_on_signals() as stop, tempfile.TemporaryDirectory(prefix="lau-launch-") as sock:
         # secured by default: a private credentials set for this run unless one is given
         run_sec = sec.run_security(system, sock, creds, open_mode=args.open)

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from lau_platform.errors import UsageError
-from lau_platform.system import System
+from lau_platform.system import System, system_of
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 
 #: Credential roles: the simulator or hardware I/O (the hub), one agent per unit, the
@@ -379,18 +379,38 @@ def credentials_path(conf: Any, config_path: str | None,
     return p
 
 
-def client_credentials(conf: Any, credentials_dir: str | Path | None = None, *,
-                       config_path: str | None = None) -> Identity:
-    """The operator's identity, found as the ``telemetry`` / ``move`` programs find it.
-
-    ``credentials_dir`` (a whole set or the ``operator`` directory), else the config's
-    ``zenoh.credentials`` (relative to ``config_path``'s folder). Pass the result to
-    :func:`lau_platform.transport.session.open_client_session`. UsageError if there is none."""
-    path = credentials_path(conf, config_path, credentials_dir)
+def process_security(conf: Any, role: str, ident: str, *,
+                     credentials: str | Path | None = None, config_path: str | None = None,
+                     open_mode: bool = False, hub: bool = False) -> Security:
+    """The security of one process of role ``role``/``ident``, as every program chooses it:
+    :data:`OPEN` with ``open_mode`` (loopback only, checked when the session opens), else its
+    credential from ``credentials`` or the config's ``zenoh.credentials``
+    (:func:`credentials_path`); the hub also gets the platform's ACL. UsageError if neither
+    or both are given."""
+    if open_mode:
+        if credentials:
+            raise UsageError("expected --credentials DIR or --open, got both")
+        return OPEN
+    path = credentials_path(conf, config_path, credentials)
     if path is None:
         raise UsageError(no_credentials_message())
-    return load_identity(path, platform=conf.meta.platform, role="operator",
-                         ident=OPERATOR_ID)
+    identity = load_identity(path, platform=conf.meta.platform, role=role, ident=ident)
+    return hub_security(identity, system_of(conf)) if hub else Security(identity)
+
+
+def client_security(conf: Any, credentials_dir: str | Path | None = None, *,
+                    config_path: str | None = None, open_mode: bool = False) -> Security:
+    """The security of an operator client (:mod:`lau_platform.client`), found as the
+    ``telemetry`` / ``move`` programs find it: the operator's folder in ``credentials_dir`` (a
+    whole set or the ``operator`` folder), else the config's ``zenoh.credentials`` (relative to
+    ``config_path``'s folder); :data:`OPEN` with ``open_mode``. For
+    :func:`lau_platform.transport.session.open_client_session`::
+
+        sec = client_security(conf, "creds")
+        session = open_client_session(conf, sec, timeout_s=2.0)
+    """
+    return process_security(conf, "operator", OPERATOR_ID, credentials=credentials_dir,
+                            config_path=config_path, open_mode=open_mode)
 
 
 def no_credentials_message() -> str:

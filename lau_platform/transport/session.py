@@ -114,8 +114,9 @@ def zenoh_config(zc: Any, ep: Endpoints, mode: str | None = None,
             "listen/endpoints": list(ep.listen),
             "connect/endpoints": list(ep.connect),
             "scouting/multicast/enabled": bool(zc.multicast_scouting),
-            # Gossip only passes on locators the peers themselves listen on (configured above).
-            "scouting/gossip/enabled": bool(zc.gossip),
+            # Gossip only passes on locators the peers themselves listen on (configured above);
+            # secured, nobody but the hub listens, and the hub never dials anyone it learnt of.
+            "scouting/gossip/enabled": bool(zc.gossip) and security.is_open,
             "transport/link/tx/lease": int(zc.lease_ms),
             "transport/link/tx/keep_alive": int(zc.keep_alive),
             # Low-latency transport: one priority lane, no batching; every peer must agree
@@ -247,8 +248,8 @@ def open_client_session(conf: Any, security: Security, *, timeout_s: float,
 
     A Zenoh *client* session to the simulator's endpoint (``connect`` overrides it): the hub
     forwards for its clients, so the first query already reaches every process. ``security``
-    is :data:`~lau_platform.transport.security.OPEN` or the operator's, e.g.
-    ``Security(security.client_credentials(conf, credentials_dir))``. Fails with a one-line
+    is :data:`~lau_platform.transport.security.OPEN` or the operator's,
+    ``security.client_security(conf, credentials_dir)``. Fails with a one-line
     TransportError after ``timeout_s`` if nothing accepts the session; Ctrl-C ends the wait.
     With ``listen`` (open mode only) it is a peer that also listens there."""
     ep = endpoints_for(conf.zenoh, hub=False, listen=listen or ["none"], connect=connect,
