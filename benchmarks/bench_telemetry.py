@@ -5,26 +5,31 @@
 
 The distributed run (the bench, or ``--platform`` the 3-unit platform; secured, as ``launch``
 runs it, and for reference in the open mode's peer mesh) with and without a foreign client
-sending ``--rate`` telemetry queries per second on ``lau/<platform>/**/telemetry``
+process sending ``--rate`` telemetry queries per second on ``lau/<platform>/**/telemetry``
 (asynchronous gets, the operator's credential), with the telemetry cache and rate limit of the
 config and with both switched off (cache 0 ms, no limit). Passes alternate in rounds so that
-the machine's load drifts alike for all; the real-time factors (simulated s / wall s) are
-reported as medians. Loopback only.
+the machine's load drifts alike for all. Per case: the real-time factor (simulated s / wall s)
+and the CPU time the simulator process and the controller processes spend per simulated
+second (less sensitive than the wall clock to what else runs on the machine), medians over the
+rounds. Loopback only.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import os
+import resource
+import signal
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Any
-
-import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -34,27 +39,60 @@ from lau_platform.runtime import run  # noqa: E402
 from lau_platform.system import load_config, system_of  # noqa: E402
 from lau_platform.transport import security as sec  # noqa: E402
 from lau_platform.transport.keys import Keys  # noqa: E402
+from lau_platform.transport.processes import child_env  # noqa: E402
 from lau_platform.transport.session import open_client_session  # noqa: E402
 from lau_platform.transport.zenoh_link import zenoh_link  # noqa: E402
 
 #: Largest telemetry rate a process answers when the limit is "off" (queries/s).
 NO_LIMIT_HZ = 100000.0
+_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
 
-def _storm(session: zenoh.Session, selector: str, rate: float, stop: threading.Event,
-           counts: dict[str, int]) -> None:
+def storm(config: str, endpoint: str, creds: str | None, rate: float) -> None:
+    """The foreign client: ``rate`` asynchronous telemetry queries per second until SIGTERM;
+    prints what it sent and got as JSON."""
+    import zenoh
+
+    conf = load_config(config)
+    security = sec.client_security(conf, creds, open_mode=creds is None)
+    session = open_client_session(conf, security, timeout_s=60.0, connect=[endpoint])
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    counts = {"sent": 0, "ok": 0, "busy": 0}
+
     def on_reply(reply: Any) -> None:
         counts["ok" if reply.ok is not None else "busy"] += 1
-
-    period = 1.0 / rate
+    selector = Keys(conf.meta.platform).all_telemetry
+    print("storming", flush=True)
     due = time.perf_counter()
     while not stop.is_set():
         session.get(selector, handler=zenoh.handlers.Callback(on_reply), timeout=2.0)
         counts["sent"] += 1
-        due += period
+        due += 1.0 / rate
         wait = due - time.perf_counter()
         if wait > 0:
             stop.wait(wait)
+    session.close()
+    print(json.dumps(counts), flush=True)
+
+
+def _children_cpu_s() -> float:
+    """CPU seconds (user + system) of this process's living children (the controllers)."""
+    total = 0
+    me = str(os.getpid())
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[1] == me:   # ppid
+            total += int(fields[11]) + int(fields[12])
+    return total / _TICKS_PER_S
+
+
+def _self_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
 
 
 def _setup(platform: bool) -> Any:
@@ -63,10 +101,10 @@ def _setup(platform: bool) -> Any:
     return lambda c: c.units[0].set_setpoint_mm(2.5)
 
 
-def one_pass(cfg: Any, creds: Path | None, seconds: float,
+def one_pass(cfg: Any, config: str, creds: Path | None, seconds: float,
              rate: float | None) -> dict[str, float]:
-    """RTF of one distributed run, secured with ``creds`` (None: the open mode), with a storm
-    of ``rate`` queries/s (None: no storm)."""
+    """One distributed run, secured with ``creds`` (None: the open mode), with a storm of
+    ``rate`` queries/s (None: no storm)."""
     from sim.plant import BenchPlant, LauPlant
     from sim.platform_plant import PlatformPlant
 
@@ -77,31 +115,33 @@ def one_pass(cfg: Any, creds: Path | None, seconds: float,
     counts = {"sent": 0, "ok": 0, "busy": 0}
     with zenoh_link(system, tuning="improved", credentials=creds,
                     open_mode=creds is None) as link:
-        stop = threading.Event()
-        client, th = None, None
+        client = None
         if rate:
-            client = open_client_session(cfg, sec.client_security(cfg, creds,
-                                                                  open_mode=creds is None),
-                                         timeout_s=30.0)
-            th = threading.Thread(target=_storm, args=(client, Keys(system.platform)
-                                                       .all_telemetry, rate, stop, counts))
-            th.start()
-        try:
-            t0 = time.perf_counter()
-            stats = run(system, plant, link, n, Record("b", 0, {}),
-                        setup=_setup(system.coordinated)).stats
-            wall = time.perf_counter() - t0
-        finally:
-            stop.set()
-            if th is not None:
-                th.join()
-            if client is not None:
-                client.close()
-    return {"rtf": n * cfg.simulation.ts_s / wall, "misses": stats["deadline_misses"],
-            "queries_per_s": counts["sent"] / wall, "ok": counts["ok"], "busy": counts["busy"]}
+            argv = [sys.executable, __file__, "--storm", config, cfg.zenoh.listen[0],
+                    str(creds or ""), str(rate)]
+            client = subprocess.Popen(argv, env=child_env(), stdout=subprocess.PIPE, text=True)
+            assert client.stdout is not None and client.stdout.readline().strip() == "storming"
+        cpu0 = (_self_cpu_s(), _children_cpu_s())
+        t0 = time.perf_counter()
+        stats = run(system, plant, link, n, Record("b", 0, {}),
+                    setup=_setup(system.coordinated)).stats
+        wall = time.perf_counter() - t0
+        cpu1 = (_self_cpu_s(), _children_cpu_s())
+        if client is not None:
+            client.terminate()
+            counts = json.loads(client.communicate(timeout=60)[0].strip().splitlines()[-1])
+    sim_s = n * cfg.simulation.ts_s
+    return {"rtf": sim_s / wall, "sim_cpu_ms_per_s": (cpu1[0] - cpu0[0]) / sim_s * 1e3,
+            "ctl_cpu_ms_per_s": (cpu1[1] - cpu0[1]) / sim_s * 1e3,
+            "misses": stats["deadline_misses"], "queries_per_s": counts["sent"] / wall,
+            "ok": counts["ok"], "busy": counts["busy"]}
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["--storm"]:
+        config, endpoint, creds, rate = sys.argv[2:6]
+        storm(config, endpoint, creds or None, float(rate))
+        return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated s per pass")
     ap.add_argument("--rate", type=float, default=250.0, help="storm queries per second")
@@ -114,11 +154,12 @@ def main() -> None:
         zc = dataclasses.replace(base.zenoh, listen=(f"unixsock-stream/{tmp}/hub.sock",),
                                  startup_timeout_s=120.0)
         plain = dataclasses.replace(base, zenoh=zc)
+        storm_name = f"storm {args.rate:g}/s"
         cases = {
             "no storm": (plain, None),
             "no storm, open mode (peer mesh)": (plain, None),
-            f"storm {args.rate:g}/s, cache + limit (default)": (plain, args.rate),
-            f"storm {args.rate:g}/s, no cache, no limit": (dataclasses.replace(
+            f"{storm_name}, cache + limit (default)": (plain, args.rate),
+            f"{storm_name}, no cache, no limit": (dataclasses.replace(
                 base, zenoh=dataclasses.replace(zc, telemetry_cache_ms=0.0,
                                                 telemetry_rate_hz=NO_LIMIT_HZ)), args.rate),
         }
@@ -127,19 +168,28 @@ def main() -> None:
         results: dict[str, list[dict[str, float]]] = {k: [] for k in cases}
         for r in range(args.rounds):
             for name, (cfg, rate) in cases.items():
-                res = one_pass(cfg, None if "open mode" in name else creds, args.seconds,
-                               rate)
+                res = one_pass(cfg, str(path), None if "open mode" in name else creds,
+                               args.seconds, rate)
                 results[name].append(res)
                 print(f"round {r}: {name}: " + "  ".join(f"{k}={v:.3g}" for k, v in res.items()),
                       flush=True)
-    ref = statistics.median(p["rtf"] for p in results["no storm"])
-    print("\n| case | RTF (median) | vs no storm | queries/s sent | answered / busy (last) |")
-    print("|---|---|---|---|---|")
+    _table(results)
+
+
+def _table(results: dict[str, list[dict[str, float]]]) -> None:
+    def med(name: str, key: str) -> float:
+        return statistics.median(p[key] for p in results[name])
+    ref = {k: med("no storm", k) for k in ("rtf", "sim_cpu_ms_per_s", "ctl_cpu_ms_per_s")}
+    print("\n| case | RTF | vs no storm | sim CPU ms / sim s | controllers CPU ms / sim s | "
+          "queries/s | answered / busy | deadline misses |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, passes in results.items():
-        rtf = statistics.median(p["rtf"] for p in passes)
-        q = statistics.median(p["queries_per_s"] for p in passes)
-        print(f"| {name} | {rtf:.3f} | {rtf / ref - 1:+.0%} | {q:.0f} | "
-              f"{passes[-1]['ok']:.0f} / {passes[-1]['busy']:.0f} |")
+        rtf, sim, ctl = (med(name, k) for k in ref)
+        print(f"| {name} | {rtf:.3f} | {rtf / ref['rtf'] - 1:+.0%} | {sim:.0f} "
+              f"({sim / ref['sim_cpu_ms_per_s'] - 1:+.0%}) | {ctl:.0f} "
+              f"({ctl / ref['ctl_cpu_ms_per_s'] - 1:+.0%}) | {med(name, 'queries_per_s'):.0f} | "
+              f"{sum(p['ok'] for p in passes):.0f} / {sum(p['busy'] for p in passes):.0f} | "
+              f"{sum(p['misses'] for p in passes):.0f} |")
 
 
 if __name__ == "__main__":

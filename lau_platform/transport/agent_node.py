@@ -205,7 +205,8 @@ class AgentNode(Node):
         with query:
             try:
                 req = codec.decode_json_object(query.payload.to_bytes() if query.payload
-                                               else None, "signal-log request")
+                                               else None, "signal-log request",
+                                               max_bytes=codec.REQUEST_MAX_BYTES)
                 op = req.get("op")
                 if op not in ("start", "fetch"):
                     raise FrameError(f"signal-log request: expected op 'start' or 'fetch', "

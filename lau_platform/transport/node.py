@@ -124,7 +124,7 @@ class Node:
                                               "error": "busy: too many telemetry queries"})
         self._token: zenoh.LivelinessToken | None = None
         self._queryable = session.declare_queryable(
-            keys.telemetry(role, ident), zenoh.handlers.Callback(self._enqueue_query))
+            keys.telemetry(role, ident), direct_callback(self._enqueue_query))
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.all_alive, zenoh.handlers.Callback(self._enqueue_alive), history=True)
         self._thread = threading.Thread(target=self._service, name=f"{role}-{ident}-svc",
