@@ -6,12 +6,13 @@
 The distributed run (the bench, or ``--platform`` the 3-unit platform; secured, as ``launch``
 runs it, and for reference in the open mode's peer mesh) with and without a foreign client
 process sending ``--rate`` telemetry queries per second on ``lau/<platform>/**/telemetry``
-(asynchronous gets, the operator's credential), with the telemetry cache and rate limit of the
-config and with both switched off (cache 0 ms, no limit). Passes alternate in rounds so that
-the machine's load drifts alike for all. Per case: the real-time factor (simulated s / wall s)
-and the CPU time the simulator process and the controller processes spend per simulated
-second (less sensitive than the wall clock to what else runs on the machine), medians over the
-rounds. Loopback only.
+(asynchronous gets, the operator's credential): with the protections of the config (the
+hub's per-client limit, each process's cache and rate limit), with only the latter two, and
+with none. Passes alternate in rounds so that the machine's load drifts alike for all. Per
+case: the real-time factor (simulated s / wall s) and the CPU time the simulator process and
+the controller processes spend per simulated second, medians over the rounds. ``--idle S``:
+the CPU the same processes spend in S s while their clock stands, with and without the storm
+(the storm's own cost, nearly independent of the machine's load). Loopback only.
 """
 
 from __future__ import annotations
@@ -76,11 +77,14 @@ def storm(config: str, endpoint: str, creds: str | None, rate: float) -> None:
     print(json.dumps(counts), flush=True)
 
 
-def _children_cpu_s() -> float:
-    """CPU seconds (user + system) of this process's living children (the controllers)."""
+def _children_cpu_s(storm_pid: int | None) -> float:
+    """CPU seconds (user + system) of this process's living children but the storm client
+    (the controllers)."""
     total = 0
     me = str(os.getpid())
     for pid in filter(str.isdigit, os.listdir("/proc")):
+        if pid == str(storm_pid):
+            continue
         try:
             fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
@@ -121,12 +125,13 @@ def one_pass(cfg: Any, config: str, creds: Path | None, seconds: float,
                     str(creds or ""), str(rate)]
             client = subprocess.Popen(argv, env=child_env(), stdout=subprocess.PIPE, text=True)
             assert client.stdout is not None and client.stdout.readline().strip() == "storming"
-        cpu0 = (_self_cpu_s(), _children_cpu_s())
+        storm_pid = client.pid if client is not None else None
+        cpu0 = (_self_cpu_s(), _children_cpu_s(storm_pid))
         t0 = time.perf_counter()
         stats = run(system, plant, link, n, Record("b", 0, {}),
                     setup=_setup(system.coordinated)).stats
         wall = time.perf_counter() - t0
-        cpu1 = (_self_cpu_s(), _children_cpu_s())
+        cpu1 = (_self_cpu_s(), _children_cpu_s(storm_pid))
         if client is not None:
             client.terminate()
             counts = json.loads(client.communicate(timeout=60)[0].strip().splitlines()[-1])
@@ -134,6 +139,32 @@ def one_pass(cfg: Any, config: str, creds: Path | None, seconds: float,
     return {"rtf": sim_s / wall, "sim_cpu_ms_per_s": (cpu1[0] - cpu0[0]) / sim_s * 1e3,
             "ctl_cpu_ms_per_s": (cpu1[1] - cpu0[1]) / sim_s * 1e3,
             "misses": stats["deadline_misses"], "queries_per_s": counts["sent"] / wall,
+            "ok": counts["ok"], "busy": counts["busy"]}
+
+
+def idle_pass(cfg: Any, config: str, creds: Path | None, wall_s: float,
+              rate: float | None) -> dict[str, float]:
+    """CPU the processes of a run spend in ``wall_s`` seconds while their clock stands (no
+    ticks: what remains is the cost of the storm, and of being idle)."""
+    system = system_of(cfg)
+    with zenoh_link(system, tuning="improved", credentials=creds,
+                    open_mode=creds is None):
+        client = None
+        if rate:
+            argv = [sys.executable, __file__, "--storm", config, cfg.zenoh.listen[0],
+                    str(creds or ""), str(rate)]
+            client = subprocess.Popen(argv, env=child_env(), stdout=subprocess.PIPE, text=True)
+            assert client.stdout is not None and client.stdout.readline().strip() == "storming"
+        storm_pid = client.pid if client is not None else None
+        cpu0 = (_self_cpu_s(), _children_cpu_s(storm_pid))
+        time.sleep(wall_s)   # the quantity measured is what happens meanwhile
+        cpu1 = (_self_cpu_s(), _children_cpu_s(storm_pid))
+        counts = {"sent": 0, "ok": 0, "busy": 0}
+        if client is not None:
+            client.terminate()
+            counts = json.loads(client.communicate(timeout=60)[0].strip().splitlines()[-1])
+    return {"sim_cpu_ms_per_s": (cpu1[0] - cpu0[0]) / wall_s * 1e3,
+            "ctl_cpu_ms_per_s": (cpu1[1] - cpu0[1]) / wall_s * 1e3, "queries": counts["sent"],
             "ok": counts["ok"], "busy": counts["busy"]}
 
 
@@ -147,6 +178,8 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=250.0, help="storm queries per second")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--platform", action="store_true", help="the 3-unit platform")
+    ap.add_argument("--idle", type=float, default=0.0, metavar="S",
+                    help="instead: CPU cost of the storm while the clock stands, S s per pass")
     args = ap.parse_args()
     path = ROOT / "config" / ("npps100_6d.toml" if args.platform else "thesis_bench.toml")
     with tempfile.TemporaryDirectory(prefix="lzb", dir="/tmp") as tmp:
@@ -155,25 +188,39 @@ def main() -> None:
                                  startup_timeout_s=120.0)
         plain = dataclasses.replace(base, zenoh=zc)
         storm_name = f"storm {args.rate:g}/s"
+        def limits(**kw: float) -> Any:
+            return dataclasses.replace(base, zenoh=dataclasses.replace(zc, **kw))
         cases = {
             "no storm": (plain, None),
             "no storm, open mode (peer mesh)": (plain, None),
-            f"{storm_name}, cache + limit (default)": (plain, args.rate),
-            f"{storm_name}, no cache, no limit": (dataclasses.replace(
-                base, zenoh=dataclasses.replace(zc, telemetry_cache_ms=0.0,
-                                                telemetry_rate_hz=NO_LIMIT_HZ)), args.rate),
+            f"{storm_name}, per-client limit + cache + limit (default)": (plain, args.rate),
+            f"{storm_name}, cache + limit only": (limits(telemetry_client_rate_hz=NO_LIMIT_HZ),
+                                                  args.rate),
+            f"{storm_name}, no protection": (limits(
+                telemetry_client_rate_hz=NO_LIMIT_HZ, telemetry_cache_ms=0.0,
+                telemetry_rate_hz=NO_LIMIT_HZ), args.rate),
         }
         creds = Path(tmp) / "creds"
         sec.create_credentials(system_of(base), creds)
         results: dict[str, list[dict[str, float]]] = {k: [] for k in cases}
         for r in range(args.rounds):
             for name, (cfg, rate) in cases.items():
-                res = one_pass(cfg, str(path), None if "open mode" in name else creds,
-                               args.seconds, rate)
+                who = None if "open mode" in name else creds
+                res = (idle_pass(cfg, str(path), who, args.idle, rate) if args.idle else
+                       one_pass(cfg, str(path), who, args.seconds, rate))
                 results[name].append(res)
                 print(f"round {r}: {name}: " + "  ".join(f"{k}={v:.3g}" for k, v in res.items()),
                       flush=True)
-    _table(results)
+    (_idle_table if args.idle else _table)(results)
+
+
+def _idle_table(results: dict[str, list[dict[str, float]]]) -> None:
+    print("\n| case (clock standing) | sim CPU ms/s | controllers CPU ms/s | queries sent |")
+    print("|---|---|---|---|")
+    for name, passes in results.items():
+        sim = statistics.median(p["sim_cpu_ms_per_s"] for p in passes)
+        ctl = statistics.median(p["ctl_cpu_ms_per_s"] for p in passes)
+        print(f"| {name} | {sim:.0f} | {ctl:.0f} | {sum(p['queries'] for p in passes):.0f} |")
 
 
 def _table(results: dict[str, list[dict[str, float]]]) -> None:

@@ -438,6 +438,9 @@ class ZenohConfig:
     telemetry_rate_hz: float = quantity(
         "1/s", 1.0, 100000.0, "telemetry queries a process answers per second at most; the "
         "others get a 'busy' error reply", default=50.0)
+    telemetry_client_rate_hz: float = quantity(
+        "1/s", 0.1, 100000.0, "telemetry queries per second the simulator (the hub) passes on "
+        "from one client session; the others end at once without an answer", default=20.0)
 
     def validate(self, prefix: str, source: str | None) -> None:
         for name in ("listen", "connect", "peer_listen"):

@@ -34,6 +34,7 @@ import zenoh
 from lau_platform.errors import TransportError, UsageError
 from lau_platform.params import check_endpoint
 from lau_platform.transport import security as sec
+from lau_platform.transport.keys import Keys
 from lau_platform.transport.security import OPEN, Security
 
 T = TypeVar("T")
@@ -99,12 +100,15 @@ def endpoints_for(zc: Any, hub: bool, listen: Sequence[str] | None = None,
 
 
 def zenoh_config(zc: Any, ep: Endpoints, mode: str | None = None,
-                 security: Security = OPEN, connect_timeout_s: float | None = None
-                 ) -> zenoh.Config:
+                 security: Security = OPEN, connect_timeout_s: float | None = None,
+                 hub_keys: Keys | None = None) -> zenoh.Config:
     """Build a :class:`zenoh.Config` from a validated :class:`~lau_platform.params.ZenohConfig`
     and a process's security (module doc). ``mode="client"`` is used by the one-shot tools
     (telemetry, move) and by every secured process but the hub; ``connect_timeout_s`` makes
-    opening fail after that long without a connection (default: retry until stopped)."""
+    opening fail after that long without a connection (default: retry until stopped). The hub
+    (``hub_keys``: its platform's keys) passes on at most ``zc.telemetry_client_rate_hz``
+    telemetry queries per second from each session linked to it (Zenoh's downsampling, per
+    link: a query storm from one client never reaches the processes)."""
     if not security.is_open and security.acl is None:
         mode = "client"
     conf = zenoh.Config()
@@ -130,6 +134,11 @@ def zenoh_config(zc: Any, ep: Endpoints, mode: str | None = None,
             "connect/exit_on_failure": connect_timeout_s is not None,
             "listen/exit_on_failure": True,
         })
+        if hub_keys is not None:
+            _insert(conf, {"downsampling": [{
+                "id": "telemetry-per-client", "flows": ["ingress"], "messages": ["query"],
+                "rules": [{"key_expr": hub_keys.all_telemetry,
+                           "freq": float(zc.telemetry_client_rate_hz)}]}]})
     except zenoh.ZError as exc:
         raise TransportError(f"invalid Zenoh configuration: {exc}") from exc
     try:
@@ -178,13 +187,13 @@ def _security_settings(security: Security, ep: Endpoints) -> dict[str, Any]:
 
 
 def open_session(zc: Any, ep: Endpoints, mode: str | None = None, security: Security = OPEN,
-                 *, connect_timeout_s: float | None = None,
-                 stop: threading.Event | None = None) -> zenoh.Session:
+                 *, connect_timeout_s: float | None = None, stop: threading.Event | None = None,
+                 hub_keys: Keys | None = None) -> zenoh.Session:
     """Open a Zenoh session (module doc); a failure (port in use, no hub within
     ``connect_timeout_s``, refused credentials) becomes a one-line TransportError, and
     ``stop`` or Ctrl-C ends the wait."""
     sec.check_endpoints(security, (*ep.listen, *ep.connect))
-    conf = zenoh_config(zc, ep, mode, security, connect_timeout_s)
+    conf = zenoh_config(zc, ep, mode, security, connect_timeout_s, hub_keys)
     box: dict[str, Any] = {}
     lock = threading.Lock()
 
@@ -285,15 +294,17 @@ class ZenohSession:
     """Context manager owning one Zenoh session; closes it on exit, whatever happened."""
 
     def __init__(self, zc: Any, ep: Endpoints, security: Security = OPEN, *,
-                 stop: threading.Event | None = None) -> None:
+                 stop: threading.Event | None = None, hub_keys: Keys | None = None) -> None:
         self.zc = zc
         self.ep = ep
         self.security = security
         self.stop = stop
+        self.hub_keys = hub_keys
         self.session: zenoh.Session | None = None
 
     def __enter__(self) -> zenoh.Session:
-        self.session = open_session(self.zc, self.ep, security=self.security, stop=self.stop)
+        self.session = open_session(self.zc, self.ep, security=self.security, stop=self.stop,
+                                    hub_keys=self.hub_keys)
         return self.session
 
     def __exit__(self, *_exc: object) -> None:

@@ -191,7 +191,8 @@ def zenoh_link(system: System, *, tuning: str, spawn: bool = True,
         if open_mode:
             log.warning("open mode: no authentication and no access control on %s",
                         ", ".join(ep.listen))
-        with ZenohSession(cfg.zenoh, ep, run_sec.hub, stop=stop) as session:
+        with ZenohSession(cfg.zenoh, ep, run_sec.hub, stop=stop,
+                          hub_keys=Keys(system.platform)) as session:
             sim = SimNode(session, Keys(system.platform), list(system.unit_ids), zc=cfg.zenoh,
                           ts_s=system.ts_s, coordinated=system.coordinated)
             try:
