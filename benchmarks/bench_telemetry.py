@@ -227,13 +227,14 @@ def _table(results: dict[str, list[dict[str, float]]]) -> None:
     def med(name: str, key: str) -> float:
         return statistics.median(p[key] for p in results[name])
     ref = {k: med("no storm", k) for k in ("rtf", "sim_cpu_ms_per_s", "ctl_cpu_ms_per_s")}
-    print("\n| case | RTF | vs no storm | sim CPU ms / sim s | controllers CPU ms / sim s | "
-          "queries/s | answered / busy | deadline misses |")
+    print("\n| case | RTF median (min-max) | vs no storm | sim CPU ms / sim s | "
+          "controllers CPU ms / sim s | queries/s | answered / busy | deadline misses |")
     print("|---|---|---|---|---|---|---|---|")
     for name, passes in results.items():
         rtf, sim, ctl = (med(name, k) for k in ref)
-        print(f"| {name} | {rtf:.3f} | {rtf / ref['rtf'] - 1:+.0%} | {sim:.0f} "
-              f"({sim / ref['sim_cpu_ms_per_s'] - 1:+.0%}) | {ctl:.0f} "
+        lo, hi = min(p["rtf"] for p in passes), max(p["rtf"] for p in passes)
+        print(f"| {name} | {rtf:.3f} ({lo:.3f}-{hi:.3f}) | {rtf / ref['rtf'] - 1:+.0%} | "
+              f"{sim:.0f} ({sim / ref['sim_cpu_ms_per_s'] - 1:+.0%}) | {ctl:.0f} "
               f"({ctl / ref['ctl_cpu_ms_per_s'] - 1:+.0%}) | {med(name, 'queries_per_s'):.0f} | "
               f"{sum(p['ok'] for p in passes):.0f} / {sum(p['busy'] for p in passes):.0f} | "
               f"{sum(p['misses'] for p in passes):.0f} |")
