@@ -7,8 +7,9 @@ The distributed run (the bench, or ``--platform`` the 3-unit platform; secured, 
 runs it, and for reference in the open mode's peer mesh) with and without a foreign client
 process sending ``--rate`` telemetry queries per second on ``lau/<platform>/**/telemetry``
 (asynchronous gets, the operator's credential): with the protections of the config (the
-hub's per-client limit, each process's cache and rate limit), with only the latter two, and
-with none. Passes alternate in rounds so that the machine's load drifts alike for all. Per
+hub's per-client limit, each process's telemetry cache), with the cache only, and with
+none. Passes alternate in rounds (each starting with the next case) so that the machine's load
+drifts alike for all. Per
 case: the real-time factor (simulated s / wall s) and the CPU time the simulator process and
 the controller processes spend per simulated second, medians over the rounds. ``--idle S``:
 the CPU the same processes spend in S s while their clock stands, with and without the storm
@@ -44,7 +45,7 @@ from lau_platform.transport.processes import child_env  # noqa: E402
 from lau_platform.transport.session import open_client_session  # noqa: E402
 from lau_platform.transport.zenoh_link import zenoh_link  # noqa: E402
 
-#: Largest telemetry rate a process answers when the limit is "off" (queries/s).
+#: The hub's per-client telemetry limit when it is "off" (queries/s, the top of its range).
 NO_LIMIT_HZ = 100000.0
 _TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 
@@ -59,10 +60,10 @@ def storm(config: str, endpoint: str, creds: str | None, rate: float) -> None:
     session = open_client_session(conf, security, timeout_s=60.0, connect=[endpoint])
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    counts = {"sent": 0, "ok": 0, "busy": 0}
+    counts = {"sent": 0, "answers": 0}
 
     def on_reply(reply: Any) -> None:
-        counts["ok" if reply.ok is not None else "busy"] += 1
+        counts["answers"] += 1
     selector = Keys(conf.meta.platform).all_telemetry
     print("storming", flush=True)
     due = time.perf_counter()
@@ -116,7 +117,7 @@ def one_pass(cfg: Any, config: str, creds: Path | None, seconds: float,
     n = round(seconds / cfg.simulation.ts_s)
     plant = (PlatformPlant(cfg) if system.coordinated
              else BenchPlant(LauPlant(cfg, seed=cfg.meta.seed)))
-    counts = {"sent": 0, "ok": 0, "busy": 0}
+    counts = {"sent": 0, "answers": 0}
     with zenoh_link(system, tuning="improved", credentials=creds,
                     open_mode=creds is None) as link:
         client = None
@@ -139,7 +140,7 @@ def one_pass(cfg: Any, config: str, creds: Path | None, seconds: float,
     return {"rtf": sim_s / wall, "sim_cpu_ms_per_s": (cpu1[0] - cpu0[0]) / sim_s * 1e3,
             "ctl_cpu_ms_per_s": (cpu1[1] - cpu0[1]) / sim_s * 1e3,
             "misses": stats["deadline_misses"], "queries_per_s": counts["sent"] / wall,
-            "ok": counts["ok"], "busy": counts["busy"]}
+            "answers": counts["answers"]}
 
 
 def idle_pass(cfg: Any, config: str, creds: Path | None, wall_s: float,
@@ -159,13 +160,13 @@ def idle_pass(cfg: Any, config: str, creds: Path | None, wall_s: float,
         cpu0 = (_self_cpu_s(), _children_cpu_s(storm_pid))
         time.sleep(wall_s)   # the quantity measured is what happens meanwhile
         cpu1 = (_self_cpu_s(), _children_cpu_s(storm_pid))
-        counts = {"sent": 0, "ok": 0, "busy": 0}
+        counts = {"sent": 0, "answers": 0}
         if client is not None:
             client.terminate()
             counts = json.loads(client.communicate(timeout=60)[0].strip().splitlines()[-1])
     return {"sim_cpu_ms_per_s": (cpu1[0] - cpu0[0]) / wall_s * 1e3,
             "ctl_cpu_ms_per_s": (cpu1[1] - cpu0[1]) / wall_s * 1e3, "queries": counts["sent"],
-            "ok": counts["ok"], "busy": counts["busy"]}
+            "answers": counts["answers"]}
 
 
 def main() -> None:
@@ -193,18 +194,19 @@ def main() -> None:
         cases = {
             "no storm": (plain, None),
             "no storm, open mode (peer mesh)": (plain, None),
-            f"{storm_name}, per-client limit + cache + limit (default)": (plain, args.rate),
-            f"{storm_name}, cache + limit only": (limits(telemetry_client_rate_hz=NO_LIMIT_HZ),
-                                                  args.rate),
-            f"{storm_name}, no protection": (limits(
-                telemetry_client_rate_hz=NO_LIMIT_HZ, telemetry_cache_ms=0.0,
-                telemetry_rate_hz=NO_LIMIT_HZ), args.rate),
+            f"{storm_name}, per-client limit + cache (default)": (plain, args.rate),
+            f"{storm_name}, cache only": (limits(telemetry_client_rate_hz=NO_LIMIT_HZ),
+                                          args.rate),
+            f"{storm_name}, no protection": (limits(telemetry_client_rate_hz=NO_LIMIT_HZ,
+                                                    telemetry_cache_ms=0.0), args.rate),
         }
         creds = Path(tmp) / "creds"
         sec.create_credentials(system_of(base), creds)
         results: dict[str, list[dict[str, float]]] = {k: [] for k in cases}
+        items = list(cases.items())
         for r in range(args.rounds):
-            for name, (cfg, rate) in cases.items():
+            # each round starts with the next case: no case always runs first
+            for name, (cfg, rate) in items[r % len(items):] + items[:r % len(items)]:
                 who = None if "open mode" in name else creds
                 res = (idle_pass(cfg, str(path), who, args.idle, rate) if args.idle else
                        one_pass(cfg, str(path), who, args.seconds, rate))
@@ -215,12 +217,14 @@ def main() -> None:
 
 
 def _idle_table(results: dict[str, list[dict[str, float]]]) -> None:
-    print("\n| case (clock standing) | sim CPU ms/s | controllers CPU ms/s | queries sent |")
-    print("|---|---|---|---|")
+    print("\n| case (clock standing) | sim CPU ms/s | controllers CPU ms/s | queries sent | "
+          "answers |")
+    print("|---|---|---|---|---|")
     for name, passes in results.items():
         sim = statistics.median(p["sim_cpu_ms_per_s"] for p in passes)
         ctl = statistics.median(p["ctl_cpu_ms_per_s"] for p in passes)
-        print(f"| {name} | {sim:.0f} | {ctl:.0f} | {sum(p['queries'] for p in passes):.0f} |")
+        print(f"| {name} | {sim:.0f} | {ctl:.0f} | {sum(p['queries'] for p in passes):.0f} | "
+              f"{sum(p['answers'] for p in passes):.0f} |")
 
 
 def _table(results: dict[str, list[dict[str, float]]]) -> None:
@@ -228,7 +232,7 @@ def _table(results: dict[str, list[dict[str, float]]]) -> None:
         return statistics.median(p[key] for p in results[name])
     ref = {k: med("no storm", k) for k in ("rtf", "sim_cpu_ms_per_s", "ctl_cpu_ms_per_s")}
     print("\n| case | RTF median (min-max) | vs no storm | sim CPU ms / sim s | "
-          "controllers CPU ms / sim s | queries/s | answered / busy | deadline misses |")
+          "controllers CPU ms / sim s | queries/s | answers | deadline misses |")
     print("|---|---|---|---|---|---|---|---|")
     for name, passes in results.items():
         rtf, sim, ctl = (med(name, k) for k in ref)
@@ -236,7 +240,7 @@ def _table(results: dict[str, list[dict[str, float]]]) -> None:
         print(f"| {name} | {rtf:.3f} ({lo:.3f}-{hi:.3f}) | {rtf / ref['rtf'] - 1:+.0%} | "
               f"{sim:.0f} ({sim / ref['sim_cpu_ms_per_s'] - 1:+.0%}) | {ctl:.0f} "
               f"({ctl / ref['ctl_cpu_ms_per_s'] - 1:+.0%}) | {med(name, 'queries_per_s'):.0f} | "
-              f"{sum(p['ok'] for p in passes):.0f} / {sum(p['busy'] for p in passes):.0f} | "
+              f"{sum(p['answers'] for p in passes):.0f} | "
               f"{sum(p['misses'] for p in passes):.0f} |")
 
 

@@ -435,9 +435,6 @@ class ZenohConfig:
     telemetry_cache_ms: float = quantity(
         "ms", 0.0, 10000.0, "a process answers telemetry queries from a copy at most this old",
         default=100.0)
-    telemetry_rate_hz: float = quantity(
-        "1/s", 1.0, 100000.0, "telemetry queries a process answers per second at most; the "
-        "others get a 'busy' error reply", default=50.0)
     telemetry_client_rate_hz: float = quantity(
         "1/s", 0.1, 100000.0, "telemetry queries per second the simulator (the hub) passes on "
         "from one client session; the others end at once without an answer", default=20.0)

@@ -9,8 +9,10 @@ A :class:`Node` declares, on an open session,
   within milliseconds; frozen: when its lease expires) is logged and shown in telemetry.
 
 Telemetry answers are cheap whatever the load: the encoded reply is reused for
-``zenoh.telemetry_cache_ms``, and beyond ``zenoh.telemetry_rate_hz`` answers per second a query
-gets a fixed "busy" error reply (measured effect of a query storm: docs/performance.md).
+``zenoh.telemetry_cache_ms`` (a query whose payload is :data:`FRESH` gets a new one: the
+simulator's own questions at the end of a run), and the simulator passes on a bounded rate
+of telemetry queries from each client (:func:`~lau_platform.transport.session.zenoh_config`).
+Measured effect of a query storm: docs/performance.md.
 
 Zenoh callbacks here only enqueue (:class:`queue.SimpleQueue.put`); a service thread answers
 queries and books liveliness changes, and the owner's main loop does the real work. Calling
@@ -67,22 +69,8 @@ class Counters:
         }
 
 
-class _RateBudget:
-    """At most ``rate_hz`` events per second on average, bursts of up to one second's worth
-    (a token bucket)."""
-
-    def __init__(self, rate_hz: float) -> None:
-        self.rate = rate_hz
-        self.tokens = rate_hz
-        self.last = time.monotonic()
-
-    def take(self, now: float) -> bool:
-        self.tokens = min(self.rate, self.tokens + (now - self.last) * self.rate)
-        self.last = now
-        if self.tokens < 1.0:
-            return False
-        self.tokens -= 1.0
-        return True
+#: Payload of a telemetry query that wants a new answer, not the cached one.
+FRESH = b"fresh"
 
 
 def direct_callback(fn: Callable[[Any], Any]) -> zenoh.handlers.Callback:
@@ -115,13 +103,10 @@ class Node:
         self._stop = threading.Event()
         self._closed = False
         self.telemetry_answered = 0
-        self.telemetry_busy = 0
-        limits = zc if zc is not None else ZenohConfig()
-        self._telemetry_cache_s = limits.telemetry_cache_ms * 1e-3
-        self._telemetry_budget = _RateBudget(limits.telemetry_rate_hz)
+        self.telemetry_built = 0
+        self._telemetry_cache_s = (zc if zc is not None else ZenohConfig()).telemetry_cache_ms \
+            * 1e-3
         self._telemetry_reply: tuple[float, bytes] | None = None   # (monotonic time, JSON)
-        self._busy_reply = codec.encode_json({"ok": False, "role": role, "id": ident,
-                                              "error": "busy: too many telemetry queries"})
         self._token: zenoh.LivelinessToken | None = None
         self._queryable = session.declare_queryable(
             keys.telemetry(role, ident), direct_callback(self._enqueue_query))
@@ -186,14 +171,12 @@ class Node:
         # waits for its full timeout (docs/protocol.md, pitfall 1).
         now = time.monotonic()
         with query:
-            if not self._telemetry_budget.take(now):
-                self.telemetry_busy += 1
-                query.reply_err(self._busy_reply, encoding=codec.ENCODING_JSON)
-                return
             cached = self._telemetry_reply
-            if cached is None or now - cached[0] > self._telemetry_cache_s:
+            if (cached is None or now - cached[0] > self._telemetry_cache_s
+                    or (query.payload is not None and query.payload.to_bytes() == FRESH)):
                 cached = (now, codec.encode_json(self.telemetry()))
                 self._telemetry_reply = cached
+                self.telemetry_built += 1
             query.reply(self.keys.telemetry(self.role, self.ident), cached[1],
                         encoding=codec.ENCODING_JSON)
         self.telemetry_answered += 1
@@ -253,7 +236,7 @@ class Node:
             "lost_peers": lost,
             "uptime_s": round(time.time() - self.started_wall, 3),
             "telemetry_queries": {"answered": self.telemetry_answered,
-                                  "busy": self.telemetry_busy},
+                                  "built": self.telemetry_built},
             **self.extra_telemetry(),
         }
 

@@ -21,6 +21,7 @@ import zenoh
 from lau_platform.errors import FrameError, TransportError, UsageError
 from lau_platform.transport import codec
 from lau_platform.transport.keys import Keys
+from lau_platform.transport.node import FRESH
 
 log = logging.getLogger("lau_platform.transport")
 
@@ -114,11 +115,14 @@ def parse_move_request(payload: bytes | None) -> dict[str, float]:
     return out
 
 
-def query_telemetry(session: Any, selector: str, timeout_s: float) -> list[dict[str, Any]]:
-    """All telemetry replies to ``selector`` (JSON objects; malformed replies are skipped)."""
+def query_telemetry(session: Any, selector: str, timeout_s: float,
+                    fresh: bool = False) -> list[dict[str, Any]]:
+    """All telemetry replies to ``selector`` (JSON objects; malformed replies are skipped).
+    Processes answer from a copy at most ``zenoh.telemetry_cache_ms`` old unless ``fresh``."""
     out = []
     for reply in session.get(selector, timeout=timeout_s, target=zenoh.QueryTarget.ALL,
-                             consolidation=zenoh.ConsolidationMode.NONE):
+                             consolidation=zenoh.ConsolidationMode.NONE,
+                             payload=FRESH if fresh else None):
         if reply.ok is None:
             continue
         try:

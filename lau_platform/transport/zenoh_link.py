@@ -78,7 +78,7 @@ class RemoteCoordinator:
 
     def telemetry(self) -> dict[str, Any]:
         rows = query_telemetry(self.sim.session, self.sim.keys.telemetry(
-            "coordinator", COORDINATOR_ID), REQUEST_TIMEOUT_S)
+            "coordinator", COORDINATOR_ID), REQUEST_TIMEOUT_S, fresh=True)
         if not rows:
             raise TransportError("coordinator: no telemetry reply")
         return rows[0]
