@@ -7,13 +7,13 @@ The distributed run (the bench, or ``--platform`` the 3-unit platform; secured, 
 runs it, and for reference in the open mode's peer mesh) with and without a foreign client
 process sending ``--rate`` telemetry queries per second on ``lau/<platform>/**/telemetry``
 (asynchronous gets, the operator's credential): with the protections of the config (the
-hub's per-client limit, each process's telemetry cache), with the cache only, and with
-none. Passes alternate in rounds (each starting with the next case) so that the machine's load
-drifts alike for all. Per
-case: the real-time factor (simulated s / wall s) and the CPU time the simulator process and
-the controller processes spend per simulated second, medians over the rounds. ``--idle S``:
-the CPU the same processes spend in S s while their clock stands, with and without the storm
-(the storm's own cost, nearly independent of the machine's load). Loopback only.
+hub's per-client limit, each process's telemetry cache), with the cache only, and with none.
+Passes alternate in rounds (each starting with the next case) so that the machine's load
+drifts alike for all. Per case: the real-time factor (simulated s / wall s) and the CPU time
+the simulator process and the controller processes spend per simulated second, medians over
+the rounds. ``--idle S``: the CPU the same processes spend in S s while their clock stands,
+with and without the storm (the storm's own cost, nearly independent of the machine's load).
+Loopback only.
 """
 
 from __future__ import annotations
