@@ -437,7 +437,7 @@ class ZenohConfig:
         default=100.0)
     telemetry_client_rate_hz: float = quantity(
         "1/s", 0.1, 100000.0, "telemetry queries per second the simulator (the hub) passes on "
-        "from one client session; the others end at once without an answer", default=20.0)
+        "from one client session; the others end at once without an answer", default=10.0)
 
     def validate(self, prefix: str, source: str | None) -> None:
         for name in ("listen", "connect", "peer_listen"):

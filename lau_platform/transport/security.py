@@ -129,7 +129,11 @@ def grants(keys: Keys, units: Sequence[str], coordinated: bool) -> dict[str, Gra
             answer=(keys.move, keys.signal_log(*own), keys.telemetry(*own)),
             asked=(keys.move, keys.signal_log(*own), telemetry),
             token=(keys.alive(*own),), watch=(alive,))
-    out["operator"] = Grant(query=(keys.move, *each(keys.setpoint), telemetry), watch=(alive,))
+    # the operator reads, besides telemetry, the monitoring streams (a client's live view);
+    # it writes no frame
+    out["operator"] = Grant(subscribe=(*each(keys.estimate), *((keys.pose,) if coordinated
+                                                               else ())),
+                            query=(keys.move, *each(keys.setpoint), telemetry), watch=(alive,))
     return out
 
 
