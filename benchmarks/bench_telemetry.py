@@ -57,7 +57,7 @@ def storm(config: str, endpoint: str, creds: str | None, rate: float) -> None:
 
     conf = load_config(config)
     security = sec.client_security(conf, creds, open_mode=creds is None)
-    session = open_client_session(conf, security, timeout_s=60.0, connect=[endpoint])
+    session = open_client_session(conf.zenoh, security, timeout_s=60.0, connect=[endpoint])
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     counts = {"sent": 0, "answers": 0}

@@ -1,12 +1,21 @@
-"""Programs of the distributed runtime: ``sim``, ``agent``, ``launch``, ``telemetry``, ``move``.
+"""Programs of the distributed runtime: ``sim``, ``agent``, ``coordinator``, ``launch``,
+``telemetry``, ``move``.
 
 Every program takes ``--config FILE`` (TOML, or the JSON a parent process wrote), the Zenoh
-endpoint overrides ``--zenoh-listen`` / ``--zenoh-connect`` and its security, ``--credentials
-DIR`` (made by ``credentials``; else the config's ``zenoh.credentials``) or ``--open`` (no
-authentication, loopback only, announced on stderr); ``launch`` and a spawning ``sim`` make a
-private credentials set for the run when given none (docs/security.md). SIGTERM and Ctrl-C end
-it cleanly (sessions closed, children stopped), also while a session is still connecting.
-Errors are one line; see :mod:`lau_platform.cli`.
+endpoint overrides ``--zenoh-listen`` / ``--zenoh-connect`` and its security (docs/security.md):
+``--credentials DIR`` (made by ``credentials``; else the config's ``zenoh.credentials``) or
+``--open`` (no authentication, loopback only, announced on stderr). ``launch`` and a spawning
+``sim`` make a private credentials set for the run when given none; ``launch`` leaves the
+operator's credential of that set where the clients of the same user find it
+(:func:`~lau_platform.transport.security.register_operator`). SIGTERM and Ctrl-C end a program
+cleanly (sessions closed, children stopped), also while its session is still connecting; a
+client gives up after its ``--timeout``. Errors are one line; see :mod:`lau_platform.cli`.
+
+The clients ``telemetry`` and ``move`` address one platform: the one ``--platform`` names, else
+the one ``--config`` describes, else the one their credential names, else the one platform whose
+processes answer on the endpoint (their liveliness tokens ``lau/<platform>/proc/**/alive``);
+several answering is an error that lists them. Like :mod:`lau_platform.cli`, this module
+imports nothing heavy at the top: the parser is built without numpy or the config loader.
 """
 
 from __future__ import annotations
@@ -21,14 +30,26 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
-from typing import Any
+from collections.abc import Callable, Iterator
+from typing import Any, Protocol, TypeVar
 
-from lau_platform.errors import UsageError
-from lau_platform.system import load_config, system_of
-from lau_platform.transport import codec
+from lau_platform.cli import examples
+from lau_platform.errors import FrameError, TransportError, UsageError
 
 log = logging.getLogger("lau_platform.transport")
+
+
+class _Serving(Protocol):
+    def serve(self, stop: threading.Event) -> None: ...
+    def close(self) -> None: ...
+
+
+_N = TypeVar("_N", bound=_Serving)
+
+#: How often ``launch`` looks at its children and its stop flag (s).
+_SUPERVISE_POLL_S = 0.05
+#: Tick count of a simulator run without --duration: never reached (~1.5e10 years at 10 kHz).
+_FOREVER_TICKS = 2**62
 
 
 # --- shared helpers ---------------------------------------------------------------------------
@@ -58,19 +79,62 @@ def stop_on_signals() -> Iterator[threading.Event]:
 def _common(p: argparse.ArgumentParser, config_required: bool = True) -> None:
     from lau_platform.transport.session import add_endpoint_args, add_security_args
 
-    p.add_argument("--config", required=config_required,
+    p.add_argument("--config", metavar="FILE", required=config_required,
                    default=None if config_required else "config/thesis_bench.toml",
                    help="TOML config" + ("" if config_required else
                                          " (default: config/thesis_bench.toml)"))
     add_endpoint_args(p)
     add_security_args(p)
     p.add_argument("--log-level", default="warning",
-                   choices=("debug", "info", "warning", "error"), help="stderr log level")
+                   choices=("debug", "info", "warning", "error"),
+                   help="stderr log level (default: warning)")
+
+
+def _client_session(args: argparse.Namespace, who: str) -> tuple[Any, Any, Any]:
+    """(keys, session, config or None) of a one-shot client (telemetry, move): the platform
+    chosen as the module doc says, the operator's credential as
+    :func:`~lau_platform.transport.security.client_security` finds it.
+
+    Clients open a Zenoh *client* session to the simulator's endpoint that fails within
+    ``--timeout`` when nothing accepts it: a peer forwards for its clients, so the first query
+    already reaches every process (a peer would first have to gossip its way into the mesh).
+    """
+    from lau_platform.params import ZenohConfig
+    from lau_platform.system import load_config
+    from lau_platform.transport.keys import Keys, check_chunk
+    from lau_platform.transport.security import client_security
+    from lau_platform.transport.session import check_endpoint_args, open_client_session
+
+    check_endpoint_args(args.zenoh_listen, args.zenoh_connect)
+    platform = check_chunk("--platform", args.platform) if args.platform else None
+    conf = load_config(args.config) if args.config else None
+    zc = ZenohConfig() if conf is None else conf.zenoh
+    platform = platform or (conf.meta.platform if conf is not None else None)
+    listen = args.zenoh_listen if args.zenoh_listen != ["none"] else None
+    targets = list(args.zenoh_connect or (*zc.listen, *zc.connect))
+    security = client_security(conf, args.credentials, config_path=args.config,
+                               open_mode=args.open, endpoints=targets)
+    if args.open:
+        _announce_open(who)
+    if security.identity is not None:
+        if platform not in (None, security.identity.platform):
+            raise UsageError(f"--platform: the credential is for platform "
+                             f"{security.identity.platform!r}, got {platform!r}")
+        platform = security.identity.platform
+    session = open_client_session(zc, security, timeout_s=args.timeout,
+                                  connect=args.zenoh_connect, listen=listen)
+    if platform is None:
+        try:
+            platform = discover_platform(session, ", ".join(targets), args.timeout)
+        except BaseException:
+            session.close()
+            raise
+    return Keys(platform), session, conf
 
 
 def _security(args: argparse.Namespace, conf: Any, role: str, ident: str, *,
               hub: bool = False, who: str | None = None) -> Any:
-    """The :class:`~lau_platform.transport.security.Security` of a program
+    """The :class:`~lau_platform.transport.security.Security` of a process
     (:func:`~lau_platform.transport.security.process_security`); the open mode is announced
     on stderr."""
     from lau_platform.transport.security import process_security
@@ -88,37 +152,6 @@ def _announce_open(who: str) -> None:
           flush=True)
 
 
-def _client_session(args: argparse.Namespace, who: str) -> tuple[Any, Any, Any]:
-    """(config, keys, session) of a one-shot client (telemetry, move): the operator's
-    credential (or the open mode), a Zenoh client session to the simulator's endpoint that
-    fails within ``--timeout`` when nothing accepts it
-    (:func:`~lau_platform.transport.session.open_client_session`)."""
-    from lau_platform.system import load_config
-    from lau_platform.transport.keys import Keys
-    from lau_platform.transport.security import OPERATOR_ID
-    from lau_platform.transport.session import check_endpoint_args, open_client_session
-
-    timeout = _timeout(args.timeout)
-    check_endpoint_args(args.zenoh_listen, args.zenoh_connect)
-    conf = load_config(args.config)
-    security = _security(args, conf, "operator", OPERATOR_ID, who=who)
-    listen = args.zenoh_listen if args.zenoh_listen != ["none"] else None
-    session = open_client_session(conf, security, timeout_s=timeout, connect=args.zenoh_connect,
-                                  listen=listen)
-    return conf, Keys(conf.meta.platform), session
-
-
-def _timeout(value: float) -> float:
-    """``--timeout`` in s: a finite number > 0 (UsageError otherwise)."""
-    if not (math.isfinite(value) and 0.0 < value <= MAX_TIMEOUT_S):
-        raise UsageError(f"--timeout: expected seconds in (0, {MAX_TIMEOUT_S:g}], got {value!r}")
-    return value
-
-
-#: Longest client wait accepted (s): a day; anything longer is a typo.
-MAX_TIMEOUT_S = 86400.0
-
-
 @contextlib.contextmanager
 def _stop_quietly() -> Iterator[None]:
     """A signal that ends the wait for the hub ends the program normally (exit 0)."""
@@ -130,17 +163,66 @@ def _stop_quietly() -> Iterator[None]:
         log.info("stopped before the session was open")
 
 
+def _left(end: float) -> float:
+    """Seconds left of a client's ``--timeout`` (at least a little, for the query itself)."""
+    return max(MIN_QUERY_S, end - time.monotonic())
+
+
+#: Shortest query timeout a client sends once its session is open (s).
+MIN_QUERY_S = 0.1
+
+
+def discover_platform(session: Any, where: str, timeout_s: float) -> str:
+    """The one platform whose processes hold liveliness tokens on ``session``'s endpoint;
+    TransportError if none answers within ``timeout_s``, UsageError listing them if several
+    do."""
+    from lau_platform.transport.keys import ALL_PLATFORMS_ALIVE, platform_of
+
+    names: set[str] = set()
+    for reply in session.liveliness().get(ALL_PLATFORMS_ALIVE, timeout=timeout_s):
+        name = None if reply.ok is None else platform_of(str(reply.ok.key_expr))
+        if name is not None:
+            names.add(name)
+    if not names:
+        raise TransportError(f"no platform answered on {where or 'the endpoint'} within "
+                             f"{timeout_s:g} s (is 'lau-platform launch' running? name its "
+                             "endpoint with --zenoh-connect)")
+    if len(names) > 1:
+        raise UsageError(f"several platforms answer on {where}: {', '.join(sorted(names))}; "
+                         "choose one with --platform NAME or --config FILE")
+    return names.pop()
+
+
 # --- agent ------------------------------------------------------------------------------------
+
+def _serve_node(zc: Any, args: argparse.Namespace, security: Any,
+                make_node: Callable[[Any], _N], up: Callable[[Any], str],
+                **serve_kwargs: Any) -> _N | None:
+    """Open the session of a process with ``security`` on the configured endpoints (and the
+    overrides in ``args``), build the node on it, log ``up(endpoints)``, serve until stopped,
+    close; returns the node (None if stopped while waiting for the hub)."""
+    from lau_platform.transport.session import ZenohSession, endpoints_for
+
+    ep = endpoints_for(zc, hub=False, listen=args.zenoh_listen, connect=args.zenoh_connect,
+                       security=security)
+    node: _N | None = None
+    with stop_on_signals() as stop, _stop_quietly(), \
+            ZenohSession(zc, ep, security, stop=stop) as session:
+        node = make_node(session)
+        log.info("%s", up(ep))
+        try:
+            node.serve(stop, **serve_kwargs)
+        finally:
+            node.close()
+    return node
+
 
 def _cmd_agent(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import agent_host
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.agent_node import AgentNode
     from lau_platform.transport.keys import Keys, check_chunk
-    from lau_platform.transport.session import (
-        ZenohSession,
-        check_endpoint_args,
-        endpoints_for,
-    )
+    from lau_platform.transport.session import check_endpoint_args
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
@@ -151,19 +233,14 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     security = _security(args, conf, "agent", args.unit, who=f"agent/{args.unit}")
     tuning = args.tuning or conf.control.default_tuning
     host = agent_host(system, index, tuning)
-    ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
-                       connect=args.zenoh_connect, security=security)
-    node: AgentNode | None = None
-    with stop_on_signals() as stop, _stop_quietly(), \
-            ZenohSession(conf.zenoh, ep, security, stop=stop) as session:
-        node = AgentNode(session, Keys(system.platform), host, zc=conf.zenoh, ts_s=system.ts_s)
-        log.info("agent/%s: up (tuning %s), connecting to %s", args.unit, tuning,
-                 ", ".join(ep.connect) or "-")
-        try:
-            node.serve(stop, args.max_ticks)
-        finally:
-            node.close()
-    if node is None:   # stopped while waiting for the hub
+    node = _serve_node(
+        conf.zenoh, args, security,
+        lambda session: AgentNode(session, Keys(system.platform), host, zc=conf.zenoh,
+                                  ts_s=system.ts_s),
+        lambda ep: f"agent/{args.unit}: up (tuning {tuning}), connecting to "
+                   f"{', '.join(ep.connect) or '-'}",
+        max_ticks=args.max_ticks)
+    if node is None:
         return 0
     c = node.counters
     print(f"agent/{args.unit}: {node.last_tick + 1} ticks, received {c.received}, rejected "
@@ -176,13 +253,10 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
 def _cmd_coordinator(args: argparse.Namespace) -> int:
     from lau_platform.runtime.units import coordinator_host
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.coordinator_node import CoordinatorNode
     from lau_platform.transport.keys import COORDINATOR_ID, Keys
-    from lau_platform.transport.session import (
-        ZenohSession,
-        check_endpoint_args,
-        endpoints_for,
-    )
+    from lau_platform.transport.session import check_endpoint_args
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
@@ -190,19 +264,12 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     check_endpoint_args(args.zenoh_listen, args.zenoh_connect)
     security = _security(args, conf, "coordinator", COORDINATOR_ID)
     host = coordinator_host(system)
-    ep = endpoints_for(conf.zenoh, hub=False, listen=args.zenoh_listen,
-                       connect=args.zenoh_connect, security=security)
-    node: CoordinatorNode | None = None
-    with stop_on_signals() as stop, _stop_quietly(), \
-            ZenohSession(conf.zenoh, ep, security, stop=stop) as session:
-        node = CoordinatorNode(session, Keys(system.platform), host, system.unit_ids,
-                               zc=conf.zenoh, ts_s=system.ts_s)
-        log.info("coordinator: up, %d units, every %d ticks", system.n, system.ratio)
-        try:
-            node.serve(stop)
-        finally:
-            node.close()
-    if node is None:   # stopped while waiting for the hub
+    node = _serve_node(
+        conf.zenoh, args, security,
+        lambda session: CoordinatorNode(session, Keys(system.platform), host, system.unit_ids,
+                                        zc=conf.zenoh, ts_s=system.ts_s),
+        lambda _ep: f"coordinator: up, {system.n} units, every {system.ratio} ticks")
+    if node is None:
         return 0
     c = node.counters
     print(f"coordinator: {host.ticks} ticks, received {c.received}, rejected "
@@ -227,6 +294,7 @@ def _sim_scenario(args: argparse.Namespace, stop: threading.Event) -> int:
     from pathlib import Path
 
     from lau_platform.scenarios import run_named
+    from lau_platform.system import load_config
 
     options = {"tuning": args.tuning, "transport": "zenoh", "spawn_agents": args.spawn_agents,
                "zenoh_listen": args.zenoh_listen, "zenoh_connect": args.zenoh_connect,
@@ -257,12 +325,13 @@ def _sim_free_run(args: argparse.Namespace, stop: threading.Event) -> int:
     """The simulator as the clock of agents (and coordinator) started elsewhere or spawned,
     running until stopped (or --duration)."""
     from lau_platform.runtime import run
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.zenoh_link import zenoh_link
 
     conf = load_config(args.config or "config/thesis_bench.toml", args.seed)
     system = system_of(conf)
     tuning = args.tuning or conf.control.default_tuning
-    n = round(args.duration / system.ts_s) if args.duration else 2**62
+    n = round(args.duration / system.ts_s) if args.duration else _FOREVER_TICKS
     with zenoh_link(system, tuning=tuning, spawn=args.spawn_agents, listen=args.zenoh_listen,
                     connect=args.zenoh_connect, stop=stop,
                     credentials=_sim_credentials(args, conf), open_mode=args.open) as link:
@@ -318,8 +387,9 @@ def _launch_common(args: argparse.Namespace) -> list[str]:
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport import security as sec
-    from lau_platform.transport.processes import Children
+    from lau_platform.transport.processes import Children, connectable
     from lau_platform.transport.session import endpoints_for
 
     _setup_logging(args.log_level)
@@ -329,28 +399,32 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     hub = endpoints_for(conf.zenoh, hub=True, listen=args.zenoh_listen,
                         connect=args.zenoh_connect)
     extra = _launch_common(args)[2:]   # log level and seed; each child names its own config
-    children = Children()
-    t0 = time.monotonic()
     creds = _sim_credentials(args, conf)
     if args.open:
         _announce_open("launch")
+    children = Children()
+    t0 = time.monotonic()
     with stop_on_signals() as stop, tempfile.TemporaryDirectory(prefix="lau-launch-") as sock:
         # secured by default: a private credentials set for this run unless one is given
         run_sec = sec.run_security(system, sock, creds, open_mode=args.open)
         sec.check_endpoints(run_sec.hub, (*hub.listen, *hub.connect))
+        left = (sec.register_operator(run_sec.root, hub.listen)
+                if run_sec.root is not None and creds is None else [])
         try:
             children.start("sim", _launch_sim_argv(args, hub, tuning)
                            + run_sec.child_args("sim", sec.SIM_ID))
             children.start_controllers(system, args.config, tuning, hub, sock, extra,
                                        direct=args.open, own_args=run_sec.child_args)
-            who = run_sec.child_args("operator", sec.OPERATOR_ID)
+            who = " ".join(run_sec.child_args("operator", sec.OPERATOR_ID))
             print(f"launch: platform {system.platform!r}: simulator + {system.n} agent(s)"
                   f"{' + coordinator' if system.coordinated else ''}; Zenoh endpoint: "
                   f"{', '.join(hub.listen)} (clients: --zenoh-connect "
-                  f"{hub.listen[0] if hub.listen else '?'} {' '.join(who)})", flush=True)
+                  f"{connectable(hub.listen[0]) if hub.listen else '?'} {who})", flush=True)
             reason = _supervise(children, stop)
         finally:
             codes = children.stop()
+            if left and run_sec.root is not None:
+                sec.unregister(left, run_sec.root)
     wall = time.monotonic() - t0
     crashed = {n: c for n, c in codes.items() if c not in (0, None)}
     print(f"launch: {reason} after {wall:.1f} s; exit codes: "
@@ -360,7 +434,7 @@ def _cmd_launch(args: argparse.Namespace) -> int:
 
 def _supervise(children: Any, stop: threading.Event) -> str:
     """Wait until a signal, the simulator finishing, or a crash; returns why it ended."""
-    while not stop.wait(0.05):
+    while not stop.wait(_SUPERVISE_POLL_S):
         crashed = children.crashed()
         if crashed:
             for n, c in crashed.items():
@@ -374,45 +448,80 @@ def _supervise(children: Any, stop: threading.Event) -> str:
 
 # --- telemetry --------------------------------------------------------------------------------
 
+#: Columns of the telemetry table: header and how each is read from one process's reply.
+_TABLE: tuple[tuple[str, Callable[[dict[str, Any]], str]], ...] = (
+    ("role", lambda t: str(t.get("role"))),
+    ("id", lambda t: str(t.get("id"))),
+    ("state", lambda t: str(t.get("state"))),
+    ("tick", lambda t: str(t.get("tick"))),
+    ("sim_time_s", lambda t: f"{float(t.get('sim_time_s') or 0.0):.4f}"),
+    ("received", lambda t: str(t.get("counters", {}).get("received"))),
+    ("rejected", lambda t: str(t.get("counters", {}).get("rejected"))),
+    ("misses", lambda t: str(t.get("counters", {}).get("deadline_misses"))),
+    ("faults", lambda t: ",".join(telemetry_faults(t)) or "-"),
+    ("lost peers", lambda t: ",".join(t.get("lost_peers", [])) or "-"),
+)
+
+
+def telemetry_faults(t: dict[str, Any]) -> list[str]:
+    """The faults one process's telemetry reports: the agent's interferometer or coil fault,
+    units the coordinator took out of service, and an error reading the controller state."""
+    out: list[str] = [str(f) for f in t.get("faults", [])]
+    agent = t.get("agent")
+    if isinstance(agent, dict):
+        out += [name for name, key in (("ifm", "ifm_fault"), ("coil", "coil_fault"))
+                if agent.get(key)]
+        if "error" in agent:
+            out.append("state error")
+    coord = t.get("coordinator")
+    if isinstance(coord, dict):
+        units = t.get("units", [])
+        for i, ok in enumerate(coord.get("in_service", [])):
+            if not ok:
+                out.append(f"{units[i] if i < len(units) else i} out")
+        if "error" in coord:
+            out.append("state error")
+    return out
+
+
+def telemetry_table(rows: list[dict[str, Any]]) -> list[str]:
+    """The lines of the telemetry table (header first), columns aligned."""
+    table = [tuple(head for head, _ in _TABLE)]
+    table += [tuple(cell(t) for _, cell in _TABLE) for t in rows]
+    widths = [max(len(r[i]) for r in table) for i in range(len(_TABLE))]
+    return ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip()
+            for r in table]
+
+
 def _cmd_telemetry(args: argparse.Namespace) -> int:
     from lau_platform.transport.requests import query_telemetry
     from lau_platform.transport.session import interruptible
 
     _setup_logging(args.log_level)
-    end = time.monotonic() + _timeout(args.timeout)
-    _conf, keys, session = _client_session(args, "telemetry")
+    end = time.monotonic() + args.timeout
+    keys, session, _conf = _client_session(args, "telemetry")
     try:
         selector = args.selector or keys.all_telemetry
         rows = interruptible(lambda: query_telemetry(session, selector, _left(end)))
     finally:
         session.close()
+    if not rows:
+        raise TransportError(f"telemetry: no process answered {selector} within "
+                             f"{args.timeout:g} s")
     if args.json:
         print(json.dumps(rows, indent=2))
-        return 0 if rows else 1
-    if not rows:
-        print(f"telemetry: no process answered {selector} within {args.timeout:g} s",
-              file=sys.stderr)
-        return 1
-    head = ("role", "id", "state", "tick", "sim_time_s", "received", "rejected", "misses",
-            "lost peers")
-    table = [head]
-    for t in rows:
-        c = t.get("counters", {})
-        table.append((str(t.get("role")), str(t.get("id")), str(t.get("state")),
-                      str(t.get("tick")), f"{float(t.get('sim_time_s', 0.0)):.4f}",
-                      str(c.get("received")), str(c.get("rejected")),
-                      str(c.get("deadline_misses")), ",".join(t.get("lost_peers", [])) or "-"))
-    widths = [max(len(r[i]) for r in table) for i in range(len(head))]
-    for r in table:
-        print("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip())
+        return 0
+    for line in telemetry_table(rows):
+        print(line)
     return 0
 
 
 # --- move -------------------------------------------------------------------------------------
 
 def _cmd_move(args: argparse.Namespace) -> int:
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.keys import check_chunk
-    from lau_platform.transport.requests import parse_move_request, send_move, send_setpoint
+    from lau_platform.transport.requests import send_move, send_setpoint
     from lau_platform.transport.session import interruptible
 
     _setup_logging(args.log_level)
@@ -422,50 +531,153 @@ def _cmd_move(args: argparse.Namespace) -> int:
                          "--ry (the platform), got both")
     if not pose and not (args.unit and args.to):
         raise UsageError("move: expected --unit ID --to LENGTH or one of --z/--rx/--ry")
-    end = time.monotonic() + _timeout(args.timeout)
-    if pose:
-        # Checked here too, so a malformed value never leaves the client...
-        parse_move_request(codec.encode_json(pose))
-        _conf, keys, session = _client_session(args, "move")
-        try:
-            # ... and by the coordinator (travel, tilt limit, unit heights): its reply says
-            # why it refused; a refused request moves nothing.
-            reply = interruptible(lambda: send_move(session, keys, pose, _left(end)))
-        finally:
-            session.close()
-        print(json.dumps(reply))
-        return 0
-    check_chunk("--unit", args.unit)
-    conf = load_config(args.config)
-    if system_of(conf).coordinated:
-        raise UsageError(f"move --unit: unit {args.unit} is part of platform "
-                         f"{conf.meta.platform!r}, whose agents take no setpoints; move the "
-                         "platform with --z / --rx / --ry")
-    _conf, keys, session = _client_session(args, "move")
+    if args.unit:
+        check_chunk("--unit", args.unit)
+        if args.config and system_of(load_config(args.config)).coordinated:
+            raise UsageError(f"move --unit: unit {args.unit} is part of the platform of "
+                             f"{args.config}, whose agents take no setpoints; move the "
+                             "platform with --z / --rx / --ry")
+    end = time.monotonic() + args.timeout
+    keys, session, _conf = _client_session(args, "move")
     try:
-        # The agent parses and checks the request (range, speed, form, its mode); the reply
-        # says why it refused, and a refused request moves nothing.
-        reply = interruptible(lambda: send_setpoint(session, keys, args.unit, {"to": args.to},
-                                                    _left(end)))
+        # The receiver checks the request again (travel, tilt limit, unit heights, speed, a
+        # platform agent's mode): its reply says why it refused; a refused request moves
+        # nothing.
+        if pose:
+            reply = interruptible(lambda: send_move(session, keys, pose, _left(end)))
+        else:
+            reply = interruptible(lambda: send_setpoint(session, keys, args.unit,
+                                                        {"to": args.to}, _left(end)))
     finally:
         session.close()
     print(json.dumps(reply))
     return 0
 
 
-def _left(end: float) -> float:
-    """Seconds left of a client's ``--timeout`` (at least a little, for the query itself)."""
-    return max(MIN_QUERY_S, end - time.monotonic())
+# --- arguments --------------------------------------------------------------------------------
+
+def seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
+    return value
 
 
-#: Shortest query timeout a client sends once its session is open (s).
-MIN_QUERY_S = 0.1
+def _pose_value(dof: str, what: str) -> Callable[[str], str]:
+    """argparse type of a move value: checked as the receiver parses it, passed on as typed
+    (the receiver converts the unit)."""
+
+    def check(text: str) -> str:
+        from lau_platform.transport import codec
+        from lau_platform.transport.requests import parse_move_request
+
+        try:
+            parse_move_request(codec.encode_json({dof: text}))
+        except FrameError as exc:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from exc
+        return text
+
+    check.__name__ = dof   # argparse names the type in some messages
+    return check
+
+
+def _length(text: str) -> str:
+    """argparse type of ``--to``: a length as the agent parses it."""
+    from lau_platform.transport.requests import parse_length_mm
+
+    try:
+        ok = math.isfinite(parse_length_mm(text))
+    except FrameError:
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(f"expected a length like 2.555mm (mm, um, nm or m; "
+                                         f"a bare number is mm), got {text!r}")
+    return text
+
+
+_LENGTH = "a length like 2.5mm (mm, um, nm or m; a bare number is mm)"
+_ANGLE = "an angle like 20urad (rad, mrad, urad or nrad; a bare number is rad)"
+_CHOSEN = ("The platform: --platform NAME, else the one --config FILE describes, else the one "
+           "the credential names, else the one platform whose processes answer on the "
+           "endpoint (default tcp/127.0.0.1:7447, --zenoh-connect to change it); several "
+           "answering is an error that lists them. The credential: --credentials DIR, else the "
+           "config's zenoh.credentials, else the one a 'launch' of this user left for the "
+           "endpoint, else none (an open platform).")
+
+
+def _client_args(p: argparse.ArgumentParser, timeout_s: float, what: str) -> None:
+    from lau_platform.transport.session import add_endpoint_args, add_security_args
+
+    p.add_argument("--platform", metavar="NAME", help="platform name (the Zenoh key prefix "
+                   "lau/NAME/); default: see above")
+    p.add_argument("--config", metavar="FILE", help="TOML config: its platform name and "
+                   "[zenoh] endpoints (default: none, discover the platform)")
+    add_endpoint_args(p)
+    add_security_args(p, client=True)
+    p.add_argument("--timeout", type=seconds, default=timeout_s, metavar="SECONDS",
+                   help=f"seconds to wait for {what} (default: {timeout_s:g})")
+    p.add_argument("--log-level", default="warning",
+                   choices=("debug", "info", "warning", "error"),
+                   help="stderr log level (default: warning)")
+
+
+def _add_clients(sub: Any) -> None:
+    p = sub.add_parser(
+        "telemetry", help="query the state and counters of every process of a platform",
+        description="Query the telemetry of every process of a running platform and print "
+        "a table (or the JSON replies). " + _CHOSEN,
+        epilog=examples("lau-platform telemetry",
+                        "lau-platform telemetry --json 'lau/npps100/proc/agent/*/telemetry'"))
+    p.add_argument("selector", nargs="?", help="Zenoh key selector (default: "
+                   "lau/<platform>/**/telemetry, every process)")
+    p.add_argument("--json", action="store_true", help="print the JSON replies instead of "
+                   "a table")
+    _client_args(p, 2.0, "replies")
+    p.set_defaults(func=_cmd_telemetry)
+
+    p = sub.add_parser(
+        "move", help="send a pose to the platform's coordinator or a setpoint to one unit",
+        description="Send a pose (--z/--rx/--ry, the DoFs not given keep their target) to the "
+        "coordinator of a platform, or a position setpoint (--unit/--to) to the agent of a "
+        "single unit; print the reply. A refused request moves nothing and exits 2. "
+        + _CHOSEN,
+        epilog=examples("lau-platform move --z 2.5mm --rx 20urad",
+                        "lau-platform move --ry -10urad",
+                        "lau-platform move --unit unit0 --to 2.555mm"))
+    p.add_argument("--unit", help="unit id, e.g. unit0 (single unit)")
+    p.add_argument("--to", type=_length, help=f"target position of --unit: {_LENGTH}")
+    p.add_argument("--z", type=_pose_value("z", _LENGTH), help=f"platform height: {_LENGTH}")
+    p.add_argument("--rx", type=_pose_value("rx", _ANGLE), help=f"platform tip: {_ANGLE}")
+    p.add_argument("--ry", type=_pose_value("ry", _ANGLE), help=f"platform tilt: {_ANGLE}, "
+                   "e.g. -10urad")
+    _client_args(p, 5.0, "the reply")
+    p.set_defaults(func=_cmd_move)
+
+
+def _ticks(text: str) -> int:
+    """argparse type: a whole number of ticks >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
+_TUNING = "thesis or improved (default: the config's control.default_tuning)"
+_SEED = "override meta.seed (default: the config's)"
 
 
 # --- credentials ------------------------------------------------------------------------------
 
 def _cmd_credentials(args: argparse.Namespace) -> int:
     """Write a platform's credentials; print only where they are, never what they are."""
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.security import create_credentials
 
     system = system_of(load_config(args.config))
@@ -474,82 +686,98 @@ def _cmd_credentials(args: argparse.Namespace) -> int:
           f"{args.out} (files 0600); give each process only its own folder:")
     for d in dirs:
         print(f"  {d}")
-    print(f"  launch on one machine: lau-platform launch --config {args.config} "
-          f"--credentials {args.out}")
     return 0
 
 
-def add_parser(sub: Any) -> None:
-    """Register the runtime programs on the ``lau-platform`` parser."""
-    p = sub.add_parser("credentials", help="create a platform's credentials: one folder per "
-                       "process (docs/security.md)")
-    p.add_argument("--config", required=True, help="TOML config of the platform")
-    p.add_argument("--out", required=True, metavar="DIR", help="new (or empty) folder to "
-                   "write them to")
+def _add_credentials(sub: Any) -> None:
+    p = sub.add_parser(
+        "credentials", help="create a platform's credentials: one folder per process",
+        description="Write the credentials of every process of a platform (simulator, one "
+        "agent per unit, coordinator, operator) to a new folder, one subfolder each, files "
+        "0600; the access rules come from the key plan (docs/security.md).",
+        epilog=examples("lau-platform credentials --config config/npps100_6d.toml --out creds",
+                        "lau-platform credentials --config platform.toml --out creds "
+                        "--tls-host 192.0.2.10"))
+    p.add_argument("--config", metavar="FILE", required=True, help="TOML config of the system")
+    p.add_argument("--out", metavar="DIR", required=True, help="new (or empty) folder")
     p.add_argument("--tls-host", action="append", metavar="HOST",
                    help="name or address clients reach the simulator at over tls/ "
                         "(repeatable): also writes a CA and the simulator's TLS certificate")
     p.set_defaults(func=_cmd_credentials)
 
-    p = sub.add_parser("agent", help="run one unit's agent as a Zenoh process")
+
+def add_parser(sub: Any) -> None:
+    """Register the runtime programs on the ``lau-platform`` parser."""
+    p = sub.add_parser(
+        "agent", help="run one unit's agent as a Zenoh process",
+        description="Run the agent of one unit: it answers the simulator's (or hardware "
+        "bridge's) sensor frames with actuator commands, until SIGTERM or Ctrl-C.",
+        epilog=examples("lau-platform agent --config config/npps100_6d.toml --unit unit0"))
     _common(p)
     p.add_argument("--unit", required=True, help="unit id, e.g. unit0")
-    p.add_argument("--tuning", choices=("thesis", "improved"), help="default: config's")
-    p.add_argument("--seed", type=int, help="override meta.seed")
-    p.add_argument("--max-ticks", type=int, help="exit after this many sensor frames")
+    p.add_argument("--tuning", choices=("thesis", "improved"), help=_TUNING)
+    p.add_argument("--seed", type=int, help=_SEED)
+    p.add_argument("--max-ticks", type=_ticks, help="exit after this many sensor frames "
+                   "(default: run until stopped)")
     p.set_defaults(func=_cmd_agent)
 
-    p = sub.add_parser("coordinator", help="run the platform coordinator as a Zenoh process")
+    p = sub.add_parser(
+        "coordinator", help="run the platform coordinator as a Zenoh process",
+        description="Run the coordinator of a platform: pose control and force allocation "
+        "over the units, until SIGTERM or Ctrl-C.",
+        epilog=examples("lau-platform coordinator --config config/npps100_6d.toml"))
     _common(p)
-    p.add_argument("--seed", type=int, help="override meta.seed")
+    p.add_argument("--seed", type=int, help=_SEED)
     p.set_defaults(func=_cmd_coordinator)
 
-    p = sub.add_parser("sim", help="run the simulator (the lockstep clock) as a Zenoh process")
+    p = sub.add_parser(
+        "sim", help="run the simulator (the lockstep clock) as a Zenoh process",
+        description="Run the simulator: the clock of the lockstep loop. Free run until "
+        "stopped (or --duration), or one scenario whose record it writes (--scenario).",
+        epilog=examples("lau-platform sim --config config/npps100_6d.toml --no-spawn-agents",
+                        "lau-platform sim --scenario mm-step --duration 2"))
     _common(p, config_required=False)
-    p.add_argument("--scenario", help="run this scenario and write its record (else free run)")
-    p.add_argument("--duration", type=float, help="simulated seconds (default: scenario's / "
-                   "until stopped)")
-    p.add_argument("--seed", type=int, help="override meta.seed")
-    p.add_argument("--tuning", choices=("thesis", "improved"), help="default: config's")
+    p.add_argument("--scenario", help="run this scenario and write its record (default: free "
+                   "run); 'lau-platform scenarios' lists them")
+    p.add_argument("--duration", type=seconds, help="simulated seconds (default: the "
+                   "scenario's, or until stopped)")
+    p.add_argument("--seed", type=int, help=_SEED)
+    p.add_argument("--tuning", choices=("thesis", "improved"), help=_TUNING)
     p.add_argument("--realtime", action="store_true",
                    help="pace ticks to the wall clock instead of waiting; reports misses")
     p.add_argument("--spawn-agents", dest="spawn_agents", action="store_true", default=True,
-                   help="start the agents as child processes (default)")
+                   help="start the agents (and coordinator) as child processes (default)")
     p.add_argument("--no-spawn-agents", dest="spawn_agents", action="store_false",
                    help="agents are started elsewhere (e.g. by launch or on other machines)")
-    p.add_argument("--out", default="out", help="output directory for --scenario")
-    p.add_argument("--summary-json", help="write the scenario summary JSON here")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--out", default="out", help="output directory for --scenario "
+                   "(default: out/)")
+    p.add_argument("--summary-json", metavar="FILE", help="also write the scenario summary "
+                   "as JSON")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=_cmd_sim)
 
-    p = sub.add_parser("launch", help="start simulator + agents as child processes")
+    p = sub.add_parser(
+        "launch", help="start the simulator, agents and coordinator as child processes",
+        description="Start every process of a system on this machine (simulator, one agent "
+        "per unit, and a platform's coordinator) and supervise them until SIGTERM, Ctrl-C, "
+        "the end of --scenario, or a crash.",
+        epilog=examples("lau-platform launch --config config/npps100_6d.toml",
+                        "lau-platform launch --config config/thesis_bench.toml --scenario "
+                        "mm-step --duration 2"))
     _common(p)
-    p.add_argument("--scenario", help="scenario the simulator runs (else free run)")
-    p.add_argument("--duration", type=float, help="simulated seconds")
-    p.add_argument("--seed", type=int, help="override meta.seed")
-    p.add_argument("--tuning", choices=("thesis", "improved"), help="default: config's")
+    p.add_argument("--scenario", help="scenario the simulator runs (default: free run); "
+                   "'lau-platform scenarios' lists them")
+    p.add_argument("--duration", type=seconds, help="simulated seconds (default: the "
+                   "scenario's, or until stopped)")
+    p.add_argument("--seed", type=int, help=_SEED)
+    p.add_argument("--tuning", choices=("thesis", "improved"), help=_TUNING)
     p.add_argument("--realtime", action="store_true", help="simulator paced to the wall clock")
-    p.add_argument("--out", default="out", help="output directory for --scenario")
+    p.add_argument("--out", default="out", help="output directory for --scenario "
+                   "(default: out/)")
     p.set_defaults(func=_cmd_launch)
 
-    p = sub.add_parser("telemetry", help="query the telemetry of every process")
-    _common(p, config_required=False)
-    p.add_argument("selector", nargs="?", help="key selector (default lau/<platform>/**/"
-                   "telemetry)")
-    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for replies")
-    p.set_defaults(func=_cmd_telemetry)
-
-    p = sub.add_parser("move", help="send a setpoint to a unit's agent or a pose to the "
-                       "platform's coordinator")
-    _common(p, config_required=False)
-    p.add_argument("--unit", help="unit id, e.g. unit0 (single unit)")
-    p.add_argument("--to", help="target position, e.g. 2.555mm (single unit)")
-    p.add_argument("--z", help="platform height, e.g. 2.5mm")
-    p.add_argument("--rx", help="platform tip, e.g. 20urad")
-    p.add_argument("--ry", help="platform tilt, e.g. -10urad")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the reply")
-    p.set_defaults(func=_cmd_move)
+    _add_clients(sub)
+    _add_credentials(sub)
 
 
-__all__ = ["add_parser"]
+__all__ = ["add_parser", "discover_platform", "telemetry_faults", "telemetry_table"]

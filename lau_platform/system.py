@@ -30,9 +30,6 @@ from lau_platform.platform_params import PlatformConfig, resolve_platform_data
 #: found relative to the working directory (commands work from any directory).
 REPO_CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 
-#: Kinds of actuator unit the runtime knows (lau_platform.runtime.units maps each to its agent).
-UNIT_KINDS = ("lau",)
-
 
 @dataclass(frozen=True)
 class UnitSpec:
@@ -149,9 +146,12 @@ def load_config(path: str, seed: int | None = None) -> BenchConfig | PlatformCon
     path = resolve_config_path(path)
     if path.endswith(".json"):
         try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as exc:
-            raise ConfigError("<file>", "a readable JSON config", f"{path}: {exc}") from exc
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise ConfigError("<file>", "a readable JSON config file",
+                              f"{path} ({exc.strerror})") from exc
+        except ValueError as exc:
+            raise ConfigError("<file>", "a JSON config", f"{path} ({exc})") from exc
         if not isinstance(data, dict):
             raise ConfigError("<file>", "a JSON object", type(data).__name__, path)
     else:

@@ -23,22 +23,32 @@ each process replies only under its own ``proc/<role>/<id>/``.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 from lau_platform.errors import UsageError
+from lau_platform.params import KEY_CHUNK_RE
 
 ROOT = "lau"
 #: Process id of the (one) coordinator of a platform.
 COORDINATOR_ID = "coord"
 #: Roles of processes; part of the telemetry/liveliness keys.
-ROLES = ("sim", "agent", "coordinator", "client", "runner", "launcher")
-_CHUNK_RE = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")
+ROLES = ("sim", "agent", "coordinator")
+
+
+#: Liveliness selector of every process of every platform on an endpoint (how a client finds
+#: the platform running there).
+ALL_PLATFORMS_ALIVE = f"{ROOT}/*/proc/**/alive"
+
+
+def platform_of(key: str) -> str | None:
+    """The platform of a key ``lau/<platform>/...``, None for any other key."""
+    parts = key.split("/")
+    return parts[1] if len(parts) > 2 and parts[0] == ROOT else None
 
 
 def check_chunk(what: str, value: str) -> str:
     """Validate one key chunk (platform, unit or process id): no '/', '*', '$', '?', '#'."""
-    if not isinstance(value, str) or not _CHUNK_RE.match(value):
+    if not isinstance(value, str) or not KEY_CHUNK_RE.match(value):
         raise UsageError(
             f"{what}: expected 1-32 characters of A-Z a-z 0-9 _ -, got {value!r}"
         )
@@ -126,13 +136,10 @@ class Keys:
         """Liveliness selector of every process of the platform."""
         return f"{self.prefix}/proc/**/alive"
 
-    @property
-    def all_estimates(self) -> str:
-        return f"{self.prefix}/unit/*/estimate"
-
     def parse_alive(self, key: str) -> tuple[str, str] | None:
         """``(role, id)`` of a liveliness key of this platform, or None if it is not one."""
         parts = key.split("/")
+        # lau/<platform>/proc/<role>/<id>/alive
         if (len(parts) == 6 and parts[0] == ROOT and parts[1] == self.platform
                 and parts[2] == "proc" and parts[5] == "alive"):
             return parts[3], parts[4]

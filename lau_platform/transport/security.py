@@ -29,6 +29,8 @@ checked against ``ca.pem``; :func:`check_endpoints` refuses plain ``tcp/`` there
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import ipaddress
 import json
 import os
@@ -62,6 +64,8 @@ PASSWORD_BYTES = 32
 #: Validity of the generated hub certificate (days): the CA's key is discarded after signing,
 #: so renewing means creating new credentials.
 CERT_DAYS = 825
+#: Hex digits of an endpoint's hash that name its folder in :func:`runtime_dir`.
+REGISTRY_NAME_CHARS = 16
 _PRIVATE_FILE = 0o600
 _PRIVATE_DIR = 0o700
 
@@ -298,10 +302,11 @@ def _san(host: str) -> str:
     return f"DNS:{host}"
 
 
-def load_identity(path: str | Path, *, platform: str, role: str, ident: str) -> Identity:
+def load_identity(path: str | Path, *, platform: str | None, role: str,
+                  ident: str) -> Identity:
     """The credential of ``role``/``ident`` from its directory or from a whole set (then its
     own subdirectory); UsageError saying what is wrong (missing, readable by others, for
-    another platform or role)."""
+    another platform or role). ``platform`` None: any (the credential names its own)."""
     user = user_of(role, ident)
     base = Path(path)
     d = base if (base / IDENTITY_FILE).is_file() else base / user
@@ -314,14 +319,16 @@ def load_identity(path: str | Path, *, platform: str, role: str, ident: str) -> 
         doc = json.loads(f.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise UsageError(f"--credentials: {f} is not a readable identity file") from exc
-    want = {"format": IDENTITY_FORMAT, "platform": platform, "role": role, "id": ident,
-            "user": user}
-    got = {k: doc.get(k) for k in want} if isinstance(doc, dict) else {}
-    if got != want or not isinstance(doc.get("password"), str) or not doc["password"]:
+    got = {k: doc.get(k) for k in ("format", "platform", "role", "id", "user")} \
+        if isinstance(doc, dict) else {}
+    want = {"format": IDENTITY_FORMAT, "platform": platform or got.get("platform"),
+            "role": role, "id": ident, "user": user}
+    if (got != want or not isinstance(got["platform"], str)
+            or not isinstance(doc.get("password"), str) or not doc["password"]):
         shown = {k: got.get(k) for k in ("platform", "role", "id")}
         raise UsageError(f"--credentials: expected the identity of {role} {ident!r} of platform "
-                         f"{platform!r} in {f}, got {shown}")
-    identity = Identity(platform, role, ident, user, doc["password"], d)
+                         f"{platform or 'any'!r} in {f}, got {shown}")
+    identity = Identity(got["platform"], role, ident, user, doc["password"], d)
     for name in (DICTIONARY_FILE, HUB_KEY_FILE):
         p = identity.file(name)
         if p is not None:
@@ -402,24 +409,106 @@ def process_security(conf: Any, role: str, ident: str, *,
     return hub_security(identity, system_of(conf)) if hub else Security(identity)
 
 
-def client_security(conf: Any, credentials_dir: str | Path | None = None, *,
-                    config_path: str | None = None, open_mode: bool = False) -> Security:
-    """The security of an operator client (:mod:`lau_platform.client`), found as the
-    ``telemetry`` / ``move`` programs find it: the operator's folder in ``credentials_dir`` (a
-    whole set or the ``operator`` folder), else the config's ``zenoh.credentials`` (relative to
-    ``config_path``'s folder); :data:`OPEN` with ``open_mode``. For
+def client_security(conf: Any | None = None, credentials_dir: str | Path | None = None, *,
+                    config_path: str | None = None, open_mode: bool = False,
+                    endpoints: Sequence[str] = ()) -> Security:
+    """The security of an operator client, found as the ``telemetry`` / ``move`` programs
+    find it (and :mod:`lau_platform.client`): :data:`OPEN` with ``open_mode``; else the
+    operator's folder in ``credentials_dir`` (a whole set or the ``operator`` folder), else in
+    the config's ``zenoh.credentials`` (relative to ``config_path``'s folder), else the one a
+    ``launch`` of this user left for one of ``endpoints`` (:func:`find_registered`); else no
+    credential (:data:`OPEN`: only an open hub accepts the session). The credential must be
+    ``conf``'s platform's, if ``conf`` is given. For
     :func:`lau_platform.transport.session.open_client_session`::
 
         sec = client_security(conf, "creds")
-        session = open_client_session(conf, sec, timeout_s=2.0)
+        session = open_client_session(conf.zenoh, sec, timeout_s=2.0)
     """
-    return process_security(conf, "operator", OPERATOR_ID, credentials=credentials_dir,
-                            config_path=config_path, open_mode=open_mode)
+    if open_mode:
+        if credentials_dir:
+            raise UsageError("expected --credentials DIR or --open, got both")
+        return OPEN
+    path = (credentials_path(conf, config_path, credentials_dir) if conf is not None
+            else Path(credentials_dir) if credentials_dir else None)
+    if path is None:
+        path = find_registered(endpoints)
+    if path is None:
+        return OPEN
+    return Security(load_identity(path, platform=conf.meta.platform if conf is not None
+                                  else None, role="operator", ident=OPERATOR_ID))
 
 
 def no_credentials_message() -> str:
     return ("expected --credentials DIR (made by 'lau-platform credentials', or the config's "
             "zenoh.credentials) or --open (loopback bench only), got neither")
+
+
+# --- the credential of a running launch --------------------------------------------------------
+
+def runtime_dir() -> Path:
+    """The user's private folder where a ``launch`` leaves its operator credential for the
+    clients of the same user: ``$XDG_RUNTIME_DIR/lau-platform``, else
+    ``~/.local/state/lau-platform/run``."""
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    return (Path(base) / "lau-platform" if base
+            else Path.home() / ".local" / "state" / "lau-platform" / "run")
+
+
+def registered_path(endpoint: str) -> Path:
+    """Where the operator credential of the launch listening on ``endpoint`` is left (one
+    folder per endpoint, as a client names it: 0.0.0.0 is reached at 127.0.0.1)."""
+    from lau_platform.transport.processes import connectable
+
+    digest = hashlib.sha256(connectable(endpoint).encode()).hexdigest()[:REGISTRY_NAME_CHARS]
+    return runtime_dir() / digest
+
+
+def register_operator(root: Path, endpoints: Iterable[str]) -> list[Path]:
+    """Copy the operator's folder of the set ``root`` to :func:`registered_path` of each
+    endpoint (files 0600, folders 0700, written atomically); the folders, for
+    :func:`unregister`. Nothing is left where the folder is not the user's own."""
+    base = runtime_dir()
+    base.mkdir(mode=_PRIVATE_DIR, parents=True, exist_ok=True)
+    if not _owned_private(base):
+        return []
+    out = []
+    src = root / user_of("operator", OPERATOR_ID)
+    for ep in endpoints:
+        dest = registered_path(ep)
+        shutil.rmtree(dest, ignore_errors=True)   # a launch that died left it
+        dest.mkdir(mode=_PRIVATE_DIR)
+        for f in sorted(src.iterdir()):
+            _write_private(dest / f.name, f.read_bytes())
+        out.append(dest)
+    return out
+
+
+def unregister(paths: Iterable[Path], root: Path) -> None:
+    """Remove what :func:`register_operator` left from the set ``root``, unless another
+    launch has replaced it since."""
+    mine = (root / user_of("operator", OPERATOR_ID) / IDENTITY_FILE).read_bytes()
+    for p in paths:
+        with contextlib.suppress(OSError):
+            if (p / IDENTITY_FILE).read_bytes() == mine:
+                shutil.rmtree(p, ignore_errors=True)
+
+
+def find_registered(endpoints: Iterable[str]) -> Path | None:
+    """The operator credential a launch of this user left for one of ``endpoints``, if any
+    (only from the user's own private folder)."""
+    base = runtime_dir()
+    if not base.is_dir() or not _owned_private(base):
+        return None
+    for ep in endpoints:
+        p = registered_path(ep)
+        if (p / IDENTITY_FILE).is_file():
+            return p
+    return None
+
+
+def _owned_private(path: Path) -> bool:
+    st = path.stat()
+    return st.st_uid == os.getuid() and not st.st_mode & 0o077
 
 
 # --- endpoints --------------------------------------------------------------------------------

@@ -232,7 +232,7 @@ def open_session(zc: Any, ep: Endpoints, mode: str | None = None, security: Secu
                                  f"{_first_line(box['error'])}")
         raise TransportError(f"no Zenoh session to {', '.join(ep.connect)}"
                              f"{_refusal_hint(security)}: {_first_line(box['error'])}")
-    return box["session"]  # type: ignore[no-any-return]
+    return box["session"]
 
 
 #: Where in Zenoh's sources an error was raised: of no use to a user.
@@ -250,21 +250,27 @@ def _refusal_hint(security: Security) -> str:
     return " (nothing listening, or the hub refused this credential)"
 
 
-def open_client_session(conf: Any, security: Security, *, timeout_s: float,
+def open_client_session(zc: Any, security: Security, *, timeout_s: float,
                         connect: Sequence[str] | None = None,
                         listen: Sequence[str] | None = None) -> zenoh.Session:
     """A one-shot client's session (``telemetry``, ``move``, :mod:`lau_platform.client`).
 
-    A Zenoh *client* session to the simulator's endpoint (``connect`` overrides it): the hub
-    forwards for its clients, so the first query already reaches every process. ``security``
-    is :data:`~lau_platform.transport.security.OPEN` or the operator's,
-    ``security.client_security(conf, credentials_dir)``. Fails with a one-line
+    A Zenoh *client* session to the simulator's endpoint (``zc.listen`` + ``zc.connect``, or
+    ``connect``): the hub forwards for its clients, so the first query already reaches every
+    process. ``security``: the operator's,
+    :func:`~lau_platform.transport.security.client_security`. Fails with a one-line
     TransportError after ``timeout_s`` if nothing accepts the session; Ctrl-C ends the wait.
     With ``listen`` (open mode only) it is a peer that also listens there."""
-    ep = endpoints_for(conf.zenoh, hub=False, listen=listen or ["none"], connect=connect,
-                       security=security)
-    return open_session(conf.zenoh, ep, mode=None if ep.listen else "client",
-                        security=security, connect_timeout_s=timeout_s)
+    ep = client_endpoints(zc, security, connect=connect, listen=listen)
+    return open_session(zc, ep, mode=None if ep.listen else "client", security=security,
+                        connect_timeout_s=timeout_s)
+
+
+def client_endpoints(zc: Any, security: Security, *, connect: Sequence[str] | None = None,
+                     listen: Sequence[str] | None = None) -> Endpoints:
+    """The endpoints of a one-shot client (:func:`open_client_session`)."""
+    return endpoints_for(zc, hub=False, listen=listen or ["none"], connect=connect,
+                         security=security)
 
 
 def interruptible(fn: Callable[[], T], stop: threading.Event | None = None) -> T:
@@ -287,7 +293,7 @@ def interruptible(fn: Callable[[], T], stop: threading.Event | None = None) -> T
             raise SessionStopped("stopped while waiting for a reply")
     if "error" in box:
         raise box["error"]
-    return box["value"]  # type: ignore[no-any-return]
+    return box["value"]
 
 
 class ZenohSession:
@@ -323,8 +329,19 @@ def add_endpoint_args(parser: argparse.ArgumentParser) -> None:
                              "(repeatable)")
 
 
-def add_security_args(parser: argparse.ArgumentParser) -> None:
-    """Add ``--credentials DIR`` and ``--open`` to a program's parser (docs/security.md)."""
+def add_security_args(parser: argparse.ArgumentParser, client: bool = False) -> None:
+    """Add ``--credentials DIR`` and ``--open`` to a program's parser (docs/security.md);
+    ``client``: the operator tools' wording."""
+    if client:
+        parser.add_argument("--credentials", metavar="DIR",
+                            help="the operator's credential (a set made by 'lau-platform "
+                                 "credentials', or its operator folder); default: the "
+                                 "config's zenoh.credentials, else the one a 'launch' of "
+                                 "this user left for the endpoint, else none")
+        parser.add_argument("--open", action="store_true",
+                            help="connect without a credential, to an open platform "
+                                 "(loopback endpoints only)")
+        return
     parser.add_argument("--credentials", metavar="DIR",
                         help="credentials folder made by 'lau-platform credentials' (the whole "
                              "set or this process's own folder; default: the config's "
