@@ -62,6 +62,7 @@ from lau_platform.system import REPO_CONFIG_DIR, System, load_config, system_of
 from lau_platform.transport import codec
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.requests import query_telemetry, send_move, send_setpoint
+from lau_platform.transport.security import client_security
 from lau_platform.transport.session import Endpoints, zenoh_config
 
 #: Default wall-clock timeout of every call (s): a telemetry round trip takes milliseconds,
@@ -704,6 +705,11 @@ def connect(config_or_endpoint: str | Path, *, endpoint: str | None = None,
         targets = [endpoint]
     else:
         targets = [arg] if cfg is None else [*zc.listen, *zc.connect]
+    if credentials is None:   # found as the command-line clients find it (docs/security.md)
+        found = client_security(cfg, endpoints=targets).identity
+        if found is not None:
+            credentials = (found.user, found.password)
+            cfg = cfg or _config_of_platform(found.platform, targets[0])
     session = open_client_session(zc, targets, timeout, credentials)
     try:
         if cfg is None:

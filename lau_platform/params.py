@@ -470,7 +470,12 @@ class ZenohConfig:
     every other process listens on ``peer_listen`` (port 0: any free port) and connects to
     ``listen`` (+ ``connect``). With ``gossip`` the peers learn each other's listen locators
     through the simulator and link up directly (Zenoh peers do not forward for one another).
-    Moving a process to another machine is a change of these endpoints only.
+    That mesh is the open mode (``--open``, loopback only). Secured (the default of
+    ``launch``; docs/security.md) every process but the simulator opens a Zenoh *client*
+    session to ``listen`` with its credential (``--credentials`` or ``credentials``, a folder
+    made by ``lau-platform credentials``; relative to this config file), and the simulator,
+    the hub, checks each message against the access-control table. Moving a process to another
+    machine is a change of these endpoints (and a copy of its credential) only.
     """
 
     mode: str = choice("peer", doc="Zenoh session mode (peer-to-peer, no router needed)",
@@ -504,6 +509,13 @@ class ZenohConfig:
         default=1024.0)
     faults: FrameFaultsConfig = field(default_factory=lambda: FrameFaultsConfig())
     supervision: SupervisionConfig = field(default_factory=lambda: SupervisionConfig())
+    credentials: str = ""   # credentials folder (docs/security.md), relative to this file
+    telemetry_cache_ms: float = quantity(
+        "ms", 0.0, 10000.0, "a process answers telemetry queries from a copy at most this old",
+        default=100.0)
+    telemetry_client_rate_hz: float = quantity(
+        "1/s", 0.1, 100000.0, "telemetry queries per second the simulator (the hub) passes on "
+        "from one client session; the others end at once without an answer", default=50.0)
 
     def validate(self, prefix: str, source: str | None) -> None:
         for name in ("listen", "connect", "peer_listen"):

@@ -1,17 +1,23 @@
 """Programs of the distributed runtime: ``sim``, ``agent``, ``coordinator``, ``launch``,
 ``telemetry``, ``move``.
 
-Every program takes ``--config FILE`` (TOML, or the JSON a parent process wrote) and the Zenoh
-endpoint overrides ``--zenoh-listen`` / ``--zenoh-connect``; SIGTERM and Ctrl-C end it cleanly
-(sessions closed, children stopped), and within :data:`SHUTDOWN_GRACE_S` whatever its peers do
-(:func:`stop_on_signals`). ``launch`` supervises its children (:func:`_supervise`,
+Every program takes ``--config FILE`` (TOML, or the JSON a parent process wrote), the Zenoh
+endpoint overrides ``--zenoh-listen`` / ``--zenoh-connect`` and its security (docs/security.md):
+``--credentials DIR`` (made by ``credentials``; else the config's ``zenoh.credentials``) or
+``--open`` (no authentication, loopback only, announced on stderr). ``launch`` and a spawning
+``sim`` make a private credentials set for the run when given none; ``launch`` leaves the
+operator's credential of that set where the clients of the same user find it
+(:func:`~lau_platform.transport.security.register_operator`). SIGTERM and Ctrl-C end a program
+cleanly (sessions closed, children stopped), also while its session is still connecting, and
+within :data:`SHUTDOWN_GRACE_S` whatever its peers do (:func:`stop_on_signals`); a client gives
+up after its ``--timeout``. ``launch`` supervises its children (:func:`_supervise`,
 ``[zenoh.supervision]``). Errors are one line; see :mod:`lau_platform.cli`.
 
 The clients ``telemetry`` and ``move`` address one platform: the one ``--platform`` names, else
-the one ``--config`` describes, else the one platform whose processes answer on the endpoint
-(their liveliness tokens ``lau/<platform>/proc/**/alive``); several answering is an error that
-lists them. Like :mod:`lau_platform.cli`, this module imports nothing heavy at the top: the
-parser is built without numpy or the config loader.
+the one ``--config`` describes, else the one their credential names, else the one platform whose
+processes answer on the endpoint (their liveliness tokens ``lau/<platform>/proc/**/alive``);
+several answering is an error that lists them. Like :mod:`lau_platform.cli`, this module
+imports nothing heavy at the top: the parser is built without numpy or the config loader.
 """
 
 from __future__ import annotations
@@ -144,48 +150,99 @@ def exits_promptly(fn: Callable[[argparse.Namespace], int]
 
 
 def _common(p: argparse.ArgumentParser, config_required: bool = True) -> None:
-    from lau_platform.transport.session import add_endpoint_args
+    from lau_platform.transport.session import add_endpoint_args, add_security_args
 
     p.add_argument("--config", metavar="FILE", required=config_required,
                    default=None if config_required else "config/thesis_bench.toml",
                    help="TOML config" + ("" if config_required else
                                          " (default: config/thesis_bench.toml)"))
     add_endpoint_args(p)
+    add_security_args(p)
     p.add_argument("--log-level", default="warning",
                    choices=("debug", "info", "warning", "error"),
                    help="stderr log level (default: warning)")
 
 
-def _client_session(args: argparse.Namespace) -> tuple[Any, Any]:
-    """(keys, session) of a one-shot client (telemetry, move): the platform chosen as the
-    module doc says.
+def _client_session(args: argparse.Namespace, who: str) -> tuple[Any, Any, Any]:
+    """(keys, session, config or None) of a one-shot client (telemetry, move): the platform
+    chosen as the module doc says, the operator's credential as
+    :func:`~lau_platform.transport.security.client_security` finds it.
 
-    Clients open a Zenoh *client* session to the simulator's endpoint: a peer forwards for its
-    clients, so the first query already reaches every process (a peer would first have to
-    gossip its way into the mesh).
+    Clients open a Zenoh *client* session to the simulator's endpoint that fails within
+    ``--timeout`` when nothing accepts it: a peer forwards for its clients, so the first query
+    already reaches every process (a peer would first have to gossip its way into the mesh).
     """
     from lau_platform.params import ZenohConfig
     from lau_platform.system import load_config
     from lau_platform.transport.keys import Keys, check_chunk
-    from lau_platform.transport.session import endpoints_for, open_session
+    from lau_platform.transport.security import client_security
+    from lau_platform.transport.session import check_endpoint_args, open_client_session
 
+    check_endpoint_args(args.zenoh_listen, args.zenoh_connect)
     platform = check_chunk("--platform", args.platform) if args.platform else None
-    zc = ZenohConfig()
-    if args.config:
-        conf = load_config(args.config)
-        zc, platform = conf.zenoh, platform or conf.meta.platform
-    ep = endpoints_for(zc, hub=False, listen=["none"], connect=args.zenoh_connect)
-    if args.zenoh_listen and args.zenoh_listen != ["none"]:
-        ep = endpoints_for(zc, hub=False, listen=args.zenoh_listen,
-                           connect=args.zenoh_connect)
-    session = open_session(zc, ep, mode="client" if not ep.listen else None)
+    conf = load_config(args.config) if args.config else None
+    zc = ZenohConfig() if conf is None else conf.zenoh
+    platform = platform or (conf.meta.platform if conf is not None else None)
+    listen = args.zenoh_listen if args.zenoh_listen != ["none"] else None
+    targets = list(args.zenoh_connect or (*zc.listen, *zc.connect))
+    security = client_security(conf, args.credentials, config_path=args.config,
+                               open_mode=args.open, endpoints=targets)
+    if args.open:
+        _announce_open(who)
+    if security.identity is not None:
+        if platform not in (None, security.identity.platform):
+            raise UsageError(f"--platform: the credential is for platform "
+                             f"{security.identity.platform!r}, got {platform!r}")
+        platform = security.identity.platform
+    session = open_client_session(zc, security, timeout_s=args.timeout,
+                                  connect=args.zenoh_connect, listen=listen)
     if platform is None:
         try:
-            platform = discover_platform(session, ", ".join(ep.connect), args.timeout)
+            platform = discover_platform(session, ", ".join(targets), args.timeout)
         except BaseException:
             session.close()
             raise
-    return Keys(platform), session
+    return Keys(platform), session, conf
+
+
+def _security(args: argparse.Namespace, conf: Any, role: str, ident: str, *,
+              hub: bool = False, who: str | None = None) -> Any:
+    """The :class:`~lau_platform.transport.security.Security` of a process
+    (:func:`~lau_platform.transport.security.process_security`); the open mode is announced
+    on stderr."""
+    from lau_platform.transport.security import process_security
+
+    security = process_security(conf, role, ident, credentials=args.credentials,
+                                config_path=args.config, open_mode=args.open, hub=hub)
+    if security.is_open:
+        _announce_open(who or role)
+    return security
+
+
+def _announce_open(who: str) -> None:
+    print(f"{who}: OPEN MODE: no authentication and no access control; any process that "
+          "reaches the endpoint can command the platform (loopback only)", file=sys.stderr,
+          flush=True)
+
+
+@contextlib.contextmanager
+def _stop_quietly() -> Iterator[None]:
+    """A signal that ends the wait for the hub ends the program normally (exit 0)."""
+    from lau_platform.transport.session import SessionStopped
+
+    try:
+        yield
+    except SessionStopped:
+        log.info("stopped before the session was open")
+
+
+def _left(end: float) -> float:
+    """Seconds left of a client's ``--timeout`` (at least a little, for the query itself)."""
+    return max(MIN_QUERY_S, end - time.monotonic())
+
+
+#: Shortest query timeout a client sends once its session is open (s).
+MIN_QUERY_S = 0.1
 
 
 def discover_platform(session: Any, where: str, timeout_s: float) -> str:
@@ -211,14 +268,19 @@ def discover_platform(session: Any, where: str, timeout_s: float) -> str:
 
 # --- agent ------------------------------------------------------------------------------------
 
-def _serve_node(zc: Any, args: argparse.Namespace, make_node: Callable[[Any], _N],
-                up: Callable[[Any], str], **serve_kwargs: Any) -> _N:
-    """Open a peer session on the configured endpoints (and the overrides in ``args``), build
-    the node on it, log ``up(endpoints)``, serve until stopped, close; returns the node."""
+def _serve_node(zc: Any, args: argparse.Namespace, security: Any,
+                make_node: Callable[[Any], _N], up: Callable[[Any], str],
+                **serve_kwargs: Any) -> _N | None:
+    """Open the session of a process with ``security`` on the configured endpoints (and the
+    overrides in ``args``), build the node on it, log ``up(endpoints)``, serve until stopped,
+    close; returns the node (None if stopped while waiting for the hub)."""
     from lau_platform.transport.session import ZenohSession, endpoints_for
 
-    ep = endpoints_for(zc, hub=False, listen=args.zenoh_listen, connect=args.zenoh_connect)
-    with stop_on_signals() as stop, ZenohSession(zc, ep) as session:
+    ep = endpoints_for(zc, hub=False, listen=args.zenoh_listen, connect=args.zenoh_connect,
+                       security=security)
+    node: _N | None = None
+    with stop_on_signals() as stop, _stop_quietly(), \
+            ZenohSession(zc, ep, security, stop=stop) as session:
         node = make_node(session)
         log.info("%s", up(ep))
         try:
@@ -235,21 +297,27 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from lau_platform.transport.agent_node import AgentNode
     from lau_platform.transport.faults import FrameFaults
     from lau_platform.transport.keys import Keys, check_chunk
+    from lau_platform.transport.session import check_endpoint_args
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
     check_chunk("--unit", args.unit)
     system = system_of(conf)
+    index = system.unit_index(args.unit)
+    check_endpoint_args(args.zenoh_listen, args.zenoh_connect)
+    security = _security(args, conf, "agent", args.unit, who=f"agent/{args.unit}")
     tuning = args.tuning or conf.control.default_tuning
-    host = agent_host(system, system.unit_index(args.unit), tuning)
+    host = agent_host(system, index, tuning)
     node = _serve_node(
-        conf.zenoh, args,
+        conf.zenoh, args, security,
         lambda session: AgentNode(session, Keys(system.platform), host, zc=conf.zenoh,
                                   ts_s=system.ts_s, injector=FrameFaults.of(
                                       conf.zenoh, conf.meta.seed, f"agent/{args.unit}")),
         lambda ep: f"agent/{args.unit}: up (tuning {tuning}), connecting to "
                    f"{', '.join(ep.connect) or '-'}",
         max_ticks=args.max_ticks)
+    if node is None:
+        return 0
     c = node.counters
     print(f"agent/{args.unit}: {node.last_tick + 1} ticks, received {c.received}, rejected "
           f"{c.rejected}, setpoints {node.setpoints_accepted} accepted / "
@@ -265,19 +333,24 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     from lau_platform.system import load_config, system_of
     from lau_platform.transport.coordinator_node import CoordinatorNode
     from lau_platform.transport.faults import FrameFaults
-    from lau_platform.transport.keys import Keys
+    from lau_platform.transport.keys import COORDINATOR_ID, Keys
+    from lau_platform.transport.session import check_endpoint_args
 
     _setup_logging(args.log_level)
     conf = load_config(args.config, args.seed)
     system = system_of(conf)
+    check_endpoint_args(args.zenoh_listen, args.zenoh_connect)
+    security = _security(args, conf, "coordinator", COORDINATOR_ID)
     host = coordinator_host(system)
     node = _serve_node(
-        conf.zenoh, args,
+        conf.zenoh, args, security,
         lambda session: CoordinatorNode(session, Keys(system.platform), host, system.unit_ids,
                                         zc=conf.zenoh, ts_s=system.ts_s,
                                         injector=FrameFaults.of(conf.zenoh, conf.meta.seed,
                                                                 "coordinator/coord")),
         lambda _ep: f"coordinator: up, {system.n} units, every {system.ratio} ticks")
+    if node is None:
+        return 0
     c = node.counters
     print(f"coordinator: {host.ticks} ticks, received {c.received}, rejected "
           f"{c.rejected}, misses {c.deadline_misses}, moves {node.moves_accepted} accepted / "
@@ -290,6 +363,8 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
 @exits_promptly
 def _cmd_sim(args: argparse.Namespace) -> int:
     _setup_logging(args.log_level)
+    if args.open:
+        _announce_open("sim")
     with stop_on_signals() as stop:
         if args.scenario:
             return _sim_scenario(args, stop)
@@ -300,10 +375,14 @@ def _sim_scenario(args: argparse.Namespace, stop: threading.Event) -> int:
     from pathlib import Path
 
     from lau_platform.scenarios import run_named
+    from lau_platform.system import load_config
 
     options = {"tuning": args.tuning, "transport": "zenoh", "spawn_agents": args.spawn_agents,
                "zenoh_listen": args.zenoh_listen, "zenoh_connect": args.zenoh_connect,
-               "realtime": args.realtime or None, "stop": stop}
+               "realtime": args.realtime or None, "stop": stop,
+               "credentials": _sim_credentials(args, load_config(args.config or
+                                                                 "config/thesis_bench.toml")),
+               "open": args.open or None}
     run_named(args.scenario, config=args.config, seed=args.seed, duration=args.duration,
               out=Path(args.out), quiet=args.quiet, summary_json=args.summary_json,
               options={k: v for k, v in options.items() if v is not None})
@@ -335,13 +414,26 @@ def _sim_free_run(args: argparse.Namespace, stop: threading.Event) -> int:
     tuning = args.tuning or conf.control.default_tuning
     n = round(args.duration / system.ts_s) if args.duration else _FOREVER_TICKS
     with zenoh_link(system, tuning=tuning, spawn=args.spawn_agents, listen=args.zenoh_listen,
-                    connect=args.zenoh_connect, stop=stop) as link:
+                    connect=args.zenoh_connect, stop=stop,
+                    credentials=_sim_credentials(args, conf), open_mode=args.open) as link:
         print(f"sim: platform {system.platform!r}, {system.n} unit(s), running on "
               f"{', '.join(sim_endpoints(conf, args))}", file=sys.stderr, flush=True)
         result = run(system, free_run_plant(system), link, n, realtime=args.realtime,
                      stop=stop)
     print(json.dumps({"sim": result.stats}))
     return 0
+
+
+def _sim_credentials(args: argparse.Namespace, conf: Any) -> Any:
+    """The simulator's credentials folder (``--credentials`` or the config's), None if none
+    is given (then a spawning simulator makes a private set for the run)."""
+    from lau_platform.transport.security import credentials_path
+
+    if args.open:
+        if args.credentials:
+            raise UsageError("expected --credentials DIR or --open, got both")
+        return None
+    return credentials_path(conf, args.config, args.credentials)
 
 
 def sim_endpoints(conf: Any, args: argparse.Namespace) -> tuple[str, ...]:
@@ -378,7 +470,8 @@ def _launch_common(args: argparse.Namespace) -> list[str]:
 @exits_promptly
 def _cmd_launch(args: argparse.Namespace) -> int:
     from lau_platform.system import load_config, system_of
-    from lau_platform.transport.processes import Children
+    from lau_platform.transport import security as sec
+    from lau_platform.transport.processes import Children, connectable
     from lau_platform.transport.session import endpoints_for
 
     _setup_logging(args.log_level)
@@ -388,20 +481,33 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     hub = endpoints_for(conf.zenoh, hub=True, listen=args.zenoh_listen,
                         connect=args.zenoh_connect)
     extra = _launch_common(args)[2:]   # log level and seed; each child names its own config
+    creds = _sim_credentials(args, conf)
+    if args.open:
+        _announce_open("launch")
     children = Children()
     t0 = time.monotonic()
     with stop_on_signals(LAUNCH_GRACE_S) as stop, \
             tempfile.TemporaryDirectory(prefix="lau-launch-") as sock:
+        # secured by default: a private credentials set for this run unless one is given
+        run_sec = sec.run_security(system, sock, creds, open_mode=args.open)
+        sec.check_endpoints(run_sec.hub, (*hub.listen, *hub.connect))
+        left = (sec.register_operator(run_sec.root, hub.listen)
+                if run_sec.root is not None and creds is None else [])
         try:
-            children.start("sim", _launch_sim_argv(args, hub, tuning))
-            children.start_controllers(system, args.config, tuning, hub, sock, extra)
+            children.start("sim", _launch_sim_argv(args, hub, tuning)
+                           + run_sec.child_args("sim", sec.SIM_ID))
+            children.start_controllers(system, args.config, tuning, hub, sock, extra,
+                                       direct=args.open, own_args=run_sec.child_args)
+            who = " ".join(run_sec.child_args("operator", sec.OPERATOR_ID))
             print(f"launch: platform {system.platform!r}: simulator + {system.n} agent(s)"
                   f"{' + coordinator' if system.coordinated else ''}; Zenoh endpoint: "
                   f"{', '.join(hub.listen)} (clients: --zenoh-connect "
-                  f"{hub.listen[0] if hub.listen else '?'})", flush=True)
+                  f"{connectable(hub.listen[0]) if hub.listen else '?'} {who})", flush=True)
             reason, code = _supervise(children, stop, conf.zenoh.supervision)
         finally:
             codes = children.stop()
+            if left and run_sec.root is not None:
+                sec.unregister(left, run_sec.root)
     wall = time.monotonic() - t0
     print(f"launch: {reason} after {wall:.1f} s; exit codes: "
           + ", ".join(f"{n}={c}" for n, c in codes.items()), flush=True)
@@ -512,12 +618,14 @@ def telemetry_table(rows: list[dict[str, Any]]) -> list[str]:
 
 def _cmd_telemetry(args: argparse.Namespace) -> int:
     from lau_platform.transport.requests import query_telemetry
+    from lau_platform.transport.session import interruptible
 
     _setup_logging(args.log_level)
-    keys, session = _client_session(args)
+    end = time.monotonic() + args.timeout
+    keys, session, _conf = _client_session(args, "telemetry")
     try:
         selector = args.selector or keys.all_telemetry
-        rows = query_telemetry(session, selector, args.timeout)
+        rows = interruptible(lambda: query_telemetry(session, selector, _left(end)))
     finally:
         session.close()
     if not rows:
@@ -534,8 +642,10 @@ def _cmd_telemetry(args: argparse.Namespace) -> int:
 # --- move -------------------------------------------------------------------------------------
 
 def _cmd_move(args: argparse.Namespace) -> int:
+    from lau_platform.system import load_config, system_of
     from lau_platform.transport.keys import check_chunk
     from lau_platform.transport.requests import send_move, send_setpoint
+    from lau_platform.transport.session import interruptible
 
     _setup_logging(args.log_level)
     pose = {k: v for k, v in (("z", args.z), ("rx", args.rx), ("ry", args.ry)) if v is not None}
@@ -546,14 +656,21 @@ def _cmd_move(args: argparse.Namespace) -> int:
         raise UsageError("move: expected --unit ID --to LENGTH or one of --z/--rx/--ry")
     if args.unit:
         check_chunk("--unit", args.unit)
-    keys, session = _client_session(args)
+        if args.config and system_of(load_config(args.config)).coordinated:
+            raise UsageError(f"move --unit: unit {args.unit} is part of the platform of "
+                             f"{args.config}, whose agents take no setpoints; move the "
+                             "platform with --z / --rx / --ry")
+    end = time.monotonic() + args.timeout
+    keys, session, _conf = _client_session(args, "move")
     try:
-        # The receiver checks the request again (travel, tilt limit, unit heights, speed):
-        # its reply says why it refused, and a refused request moves nothing.
+        # The receiver checks the request again (travel, tilt limit, unit heights, speed, a
+        # platform agent's mode): its reply says why it refused; a refused request moves
+        # nothing.
         if pose:
-            reply = send_move(session, keys, pose, args.timeout)
+            reply = interruptible(lambda: send_move(session, keys, pose, _left(end)))
         else:
-            reply = send_setpoint(session, keys, args.unit, {"to": args.to}, args.timeout)
+            reply = interruptible(lambda: send_setpoint(session, keys, args.unit,
+                                                        {"to": args.to}, _left(end)))
     finally:
         session.close()
     print(json.dumps(reply))
@@ -608,18 +725,22 @@ def _length(text: str) -> str:
 _LENGTH = "a length like 2.5mm (mm, um, nm or m; a bare number is mm)"
 _ANGLE = "an angle like 20urad (rad, mrad, urad or nrad; a bare number is rad)"
 _CHOSEN = ("The platform: --platform NAME, else the one --config FILE describes, else the one "
-           "platform whose processes answer on the endpoint (default tcp/127.0.0.1:7447, "
-           "--zenoh-connect to change it); several answering is an error that lists them.")
+           "the credential names, else the one platform whose processes answer on the "
+           "endpoint (default tcp/127.0.0.1:7447, --zenoh-connect to change it); several "
+           "answering is an error that lists them. The credential: --credentials DIR, else the "
+           "config's zenoh.credentials, else the one a 'launch' of this user left for the "
+           "endpoint, else none (an open platform).")
 
 
 def _client_args(p: argparse.ArgumentParser, timeout_s: float, what: str) -> None:
-    from lau_platform.transport.session import add_endpoint_args
+    from lau_platform.transport.session import add_endpoint_args, add_security_args
 
     p.add_argument("--platform", metavar="NAME", help="platform name (the Zenoh key prefix "
                    "lau/NAME/); default: see above")
     p.add_argument("--config", metavar="FILE", help="TOML config: its platform name and "
                    "[zenoh] endpoints (default: none, discover the platform)")
     add_endpoint_args(p)
+    add_security_args(p, client=True)
     p.add_argument("--timeout", type=seconds, default=timeout_s, metavar="SECONDS",
                    help=f"seconds to wait for {what} (default: {timeout_s:g})")
     p.add_argument("--log-level", default="warning",
@@ -673,6 +794,39 @@ def _ticks(text: str) -> int:
 
 _TUNING = "thesis or improved (default: the config's control.default_tuning)"
 _SEED = "override meta.seed (default: the config's)"
+
+
+# --- credentials ------------------------------------------------------------------------------
+
+def _cmd_credentials(args: argparse.Namespace) -> int:
+    """Write a platform's credentials; print only where they are, never what they are."""
+    from lau_platform.system import load_config, system_of
+    from lau_platform.transport.security import create_credentials
+
+    system = system_of(load_config(args.config))
+    dirs = create_credentials(system, args.out, tuple(args.tls_host or ()))
+    print(f"credentials: platform {system.platform!r}: {len(dirs)} credential folders in "
+          f"{args.out} (files 0600); give each process only its own folder:")
+    for d in dirs:
+        print(f"  {d}")
+    return 0
+
+
+def _add_credentials(sub: Any) -> None:
+    p = sub.add_parser(
+        "credentials", help="create a platform's credentials: one folder per process",
+        description="Write the credentials of every process of a platform (simulator, one "
+        "agent per unit, coordinator, operator) to a new folder, one subfolder each, files "
+        "0600; the access rules come from the key plan (docs/security.md).",
+        epilog=examples("lau-platform credentials --config config/npps100_6d.toml --out creds",
+                        "lau-platform credentials --config platform.toml --out creds "
+                        "--tls-host 192.0.2.10"))
+    p.add_argument("--config", metavar="FILE", required=True, help="TOML config of the system")
+    p.add_argument("--out", metavar="DIR", required=True, help="new (or empty) folder")
+    p.add_argument("--tls-host", action="append", metavar="HOST",
+                   help="name or address clients reach the simulator at over tls/ "
+                        "(repeatable): also writes a CA and the simulator's TLS certificate")
+    p.set_defaults(func=_cmd_credentials)
 
 
 def add_parser(sub: Any) -> None:
@@ -746,6 +900,7 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_launch)
 
     _add_clients(sub)
+    _add_credentials(sub)
 
 
 __all__ = ["add_parser", "discover_platform", "telemetry_faults", "telemetry_table"]

@@ -73,7 +73,7 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
         force = hub.declare_publisher(keys.force(unit))
         path = write_config_json(cfg, hub_dir)
         proc = subprocess.Popen(agent_argv(str(path), unit, "improved",
-                                           Endpoints(hub_ep.listen, ())),
+                                           Endpoints(hub_ep.listen, ()), ["--open"]),
                                 env=child_env(), cwd=ROOT, stderr=subprocess.PIPE, text=True)
         wait_matching(sensor)
         wait_matching(force)

@@ -9,6 +9,7 @@ compared with the same system in one process, bit for bit.
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -158,15 +159,18 @@ def test_telemetry_answered_by_every_process_while_running(bench: BenchConfig,
     stop = threading.Event()
     seen: dict[str, dict] = {}
     system = system_of(cfg)
-    with zenoh_link(system, tuning=TUNING, stop=stop) as link:
+    # open mode: this test is about telemetry, its client holds no credential
+    with zenoh_link(system, tuning=TUNING, stop=stop, open_mode=True) as link:
         th = threading.Thread(target=run, args=(system, _plant(cfg), link, 10**7),
                               kwargs={"stop": stop})
         th.start()
         client = _client(cfg)
         try:
-            for _ in range(200):   # each query waits up to its timeout: no sleeps
+            # answers are cached and rate-limited (node.py): poll gently, keep the latest
+            end = time.monotonic() + 120.0
+            while time.monotonic() < end and not stop.wait(0.05):
                 rows = query_telemetry(client, Keys("bench").all_telemetry, 2.0)
-                seen = {r["role"]: r for r in rows}
+                seen.update({r["role"]: r for r in rows})
                 if all(seen.get(r, {}).get("state") == "running" and seen[r]["tick"] > 10
                        for r in ("sim", "agent")):
                     break

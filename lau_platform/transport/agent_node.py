@@ -88,7 +88,7 @@ class AgentNode(Node):
         self._inbox = Inbox()            # before Node's liveliness callbacks can use it
         self._injector = injector        # (and before its telemetry can be asked for)
         self._reject_lock = threading.Lock()     # rejects come from Zenoh's threads too
-        super().__init__(session, keys, "agent", host.unit, ts_s=ts_s)
+        super().__init__(session, keys, "agent", host.unit, ts_s=ts_s, zc=zc)
         self.unit = host.unit
         self.host = host
         self.last_tick = -1
@@ -380,6 +380,13 @@ class AgentNode(Node):
 
     def handle_setpoint(self, query: zenoh.Query) -> None:
         with query:  # always finalised, whatever the outcome
+            if self.host.coordinated:
+                # On a platform the unit's motion comes from the coordinator's force
+                # commands only: a position setpoint would fight the other units.
+                self._refuse_setpoint(query, f"unit {self.unit} is part of platform "
+                                      f"{self.keys.platform!r}: its agent takes no setpoints; "
+                                      "move the platform (move --z / --rx / --ry)")
+                return
             try:
                 r_mm = parse_setpoint_request(query.payload.to_bytes() if query.payload
                                               else None)
@@ -400,7 +407,7 @@ class AgentNode(Node):
                                            "from_tick": self.last_tick + 1}),
                         encoding=codec.ENCODING_JSON)
 
-    def _refuse_setpoint(self, query: zenoh.Query, exc: Exception) -> None:
+    def _refuse_setpoint(self, query: zenoh.Query, exc: Exception | str) -> None:
         self.setpoints_refused += 1
         query.reply_err(codec.encode_json({"ok": False, "unit": self.unit, "error": str(exc)}),
                         encoding=codec.ENCODING_JSON)

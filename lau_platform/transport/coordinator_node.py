@@ -83,7 +83,7 @@ class CoordinatorNode(Node):
         self.units = tuple(units)        # before Node's liveliness callbacks can use them
         self._inbox = Inbox()
         self._reject_lock = threading.Lock()     # rejects come from Zenoh's threads too
-        super().__init__(session, keys, "coordinator", COORDINATOR_ID, ts_s=ts_s)
+        super().__init__(session, keys, "coordinator", COORDINATOR_ID, ts_s=ts_s, zc=zc)
         self.host = host
         self.coord = host.coord
         if len(self.units) != self.coord.n:

@@ -8,6 +8,12 @@ A :class:`Node` declares, on an open session,
 * a liveliness subscriber on every process of the platform, so that a lost peer (killed: seen
   within milliseconds; frozen: when its lease expires) is logged and shown in telemetry.
 
+Telemetry answers are cheap whatever the load: the encoded reply is reused for
+``zenoh.telemetry_cache_ms`` (a query whose payload is :data:`FRESH` gets a new one: the
+simulator's own questions at the end of a run), and the simulator passes on a bounded rate
+of telemetry queries from each client (:func:`~lau_platform.transport.session.zenoh_config`).
+Measured effect of a query storm: docs/performance.md.
+
 Zenoh callbacks here only enqueue (:class:`queue.SimpleQueue.put`); a service thread answers
 queries and books liveliness changes, and the owner's main loop does the real work. Calling
 back into the session or blocking inside a callback can stall Zenoh's own threads.
@@ -28,6 +34,7 @@ from typing import Any, Protocol
 import zenoh
 
 from lau_platform.errors import FrameError
+from lau_platform.params import ZenohConfig
 from lau_platform.transport import codec
 from lau_platform.transport.keys import Keys
 
@@ -74,6 +81,8 @@ class Counters:
         }
 
 
+#: Payload of a telemetry query that wants a new answer, not the cached one.
+FRESH = b"fresh"
 class Declared(Protocol):
     """A Zenoh entity (publisher, subscriber, queryable, querier, token, listener)."""
 
@@ -112,7 +121,7 @@ class Node:
     """Telemetry, liveliness and peer monitoring of one runtime process (see module doc)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, role: str, ident: str, *,
-                 ts_s: float) -> None:
+                 ts_s: float, zc: Any = None) -> None:
         self.session = session
         self.keys = keys
         self.role = role
@@ -127,9 +136,14 @@ class Node:
         self._svc: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self._stop = threading.Event()
         self._closed = False
+        self.telemetry_answered = 0
+        self.telemetry_built = 0
+        self._telemetry_cache_s = (zc if zc is not None else ZenohConfig()).telemetry_cache_ms \
+            * 1e-3
+        self._telemetry_reply: tuple[float, bytes] | None = None   # (monotonic time, JSON)
         self._token: zenoh.LivelinessToken | None = None
         self._queryable = session.declare_queryable(
-            keys.telemetry(role, ident), zenoh.handlers.Callback(self._enqueue_query))
+            keys.telemetry(role, ident), direct_callback(self._enqueue_query))
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.all_alive, zenoh.handlers.Callback(self._enqueue_alive), history=True)
         self._thread = threading.Thread(target=self._service, name=f"{role}-{ident}-svc",
@@ -187,9 +201,17 @@ class Node:
     def _answer(self, query: zenoh.Query) -> None:
         # `with query:` finalises the query as soon as it is answered; without it the querier
         # waits for its full timeout (docs/protocol.md, pitfall 1).
+        now = time.monotonic()
         with query:
-            query.reply(self.keys.telemetry(self.role, self.ident),
-                        codec.encode_json(self.telemetry()), encoding=codec.ENCODING_JSON)
+            cached = self._telemetry_reply
+            if (cached is None or now - cached[0] > self._telemetry_cache_s
+                    or (query.payload is not None and query.payload.to_bytes() == FRESH)):
+                cached = (now, codec.encode_json(self.telemetry()))
+                self._telemetry_reply = cached
+                self.telemetry_built += 1
+            query.reply(self.keys.telemetry(self.role, self.ident), cached[1],
+                        encoding=codec.ENCODING_JSON)
+        self.telemetry_answered += 1
 
     def _book_alive(self, key: str, kind: zenoh.SampleKind) -> None:
         parsed = self.keys.parse_alive(key)
@@ -244,6 +266,8 @@ class Node:
             "peers": peers,
             "lost_peers": lost,
             "uptime_s": round(time.time() - self.started_wall, 3),  # ms resolution
+            "telemetry_queries": {"answered": self.telemetry_answered,
+                                  "built": self.telemetry_built},
             **self.extra_telemetry(),
         }
 
