@@ -19,7 +19,7 @@ from lau_platform.errors import ConfigError, LauError, UsageError
 
 #: Modules that contribute further sub-commands (``add_parser(subparsers)``).
 COMMAND_MODULES: tuple[str, ...] = ("lau_platform.design", "lau_platform.programs",
-                                    "lau_platform.demo")
+                                    "lau_platform.demo", "lau_platform.sweep")
 
 
 class _Parser(argparse.ArgumentParser):

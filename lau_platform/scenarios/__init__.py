@@ -26,7 +26,12 @@ SCENARIO_MODULES = ("lau_platform.scenarios.open_loop", "lau_platform.scenarios.
 
 @dataclass(frozen=True)
 class RunContext:
-    """What a scenario needs to run: validated config, seed, duration and options."""
+    """What a scenario needs to run: validated config, seed, duration and options.
+
+    ``plant_config``, if given, is the config the *simulated plant* is built from, while the
+    controllers are built from ``config``: a plant that does not match the controller's model
+    (``lau-platform sweep --set-plant``). Scenarios build their plant from :attr:`plant_cfg`.
+    """
 
     config: Any
     config_path: str
@@ -34,6 +39,12 @@ class RunContext:
     duration_s: float
     progress: bool = False
     options: dict[str, Any] = field(default_factory=dict)
+    plant_config: Any = None
+
+    @property
+    def plant_cfg(self) -> Any:
+        """The config of the simulated plant: ``plant_config``, else ``config``."""
+        return self.config if self.plant_config is None else self.plant_config
 
 
 @dataclass

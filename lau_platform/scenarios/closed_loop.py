@@ -168,7 +168,8 @@ def _closed_loop(ctx: RunContext, name: str, x0_mm: float | None, r_mm: float,
                  ) -> tuple[Record, str, int]:
     cfg: BenchConfig = require_bench(ctx, "closed-loop scenarios")
     tuning = _tuning(ctx)
-    unit = LauPlant(_plant_config(cfg, x0_mm), unit="unit0", seed=ctx.seed, x0_mm=x0_mm)
+    unit = LauPlant(_plant_config(ctx.plant_cfg, x0_mm), unit="unit0", seed=ctx.seed,
+                    x0_mm=x0_mm)
     if n_ticks is None:
         n_ticks = round(ctx.duration_s / cfg.simulation.ts_s)
     n = max(n_ticks, 10)

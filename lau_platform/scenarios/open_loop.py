@@ -46,7 +46,9 @@ def _new_record(ctx: RunContext, name: str, cfg: BenchConfig | None = None) -> R
 
 
 def _bench(ctx: RunContext) -> BenchConfig:
-    return require_bench(ctx, "open-loop scenarios")
+    """The simulated LAU's config (no controller in the loop: the plant's is the whole one)."""
+    require_bench(ctx, "open-loop scenarios")
+    return ctx.plant_cfg
 
 
 def drive(

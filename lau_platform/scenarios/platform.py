@@ -32,11 +32,18 @@ SETTLE_S = 0.5           # floating starts: settling before the steady-state win
 TUNING = "improved"      # every unit's agent runs the improved tuning (docs/platform.md)
 
 
-def _config(ctx: RunContext, *, floating: bool, payload_offset: bool = False) -> PlatformConfig:
-    cfg = ctx.config
-    if not isinstance(cfg, PlatformConfig):
+def _config(ctx: RunContext, *, floating: bool, payload_offset: bool = False
+            ) -> tuple[PlatformConfig, PlatformConfig]:
+    """The scenario's config of the controllers and of the simulated plant (ctx.plant_cfg)."""
+    if not isinstance(ctx.config, PlatformConfig):
         raise UsageError("platform scenarios need a platform config (a TOML with [platform] "
                          f"and [units]), got {ctx.config_path}")
+    return (_adapt(ctx.config, floating, payload_offset),
+            _adapt(ctx.plant_cfg, floating, payload_offset))
+
+
+def _adapt(cfg: PlatformConfig, floating: bool, payload_offset: bool) -> PlatformConfig:
+    """``cfg`` with the scenario's start (floating) and payload placement."""
     if floating:
         # start floating at the operating height (pre-filled chambers): the nm scenarios do
         # not need to spend simulated time lifting off (platform-lift shows that part)
@@ -55,15 +62,15 @@ def _record(ctx: RunContext, name: str, cfg: PlatformConfig) -> Record:
     return rec
 
 
-def _run(ctx: RunContext, name: str, cfg: PlatformConfig, schedule: dict[int, Any]
-         ) -> tuple[Record, RunResult, int]:
+def _run(ctx: RunContext, name: str, cfg: PlatformConfig, plant_cfg: PlatformConfig,
+         schedule: dict[int, Any]) -> tuple[Record, RunResult, int]:
     n = max(round(ctx.duration_s / cfg.simulation.ts_s), 20)
     rec = _record(ctx, name, cfg)
 
     def target(c: Controls) -> None:
         c.coordinator.set_target(z_m=Z_OP_M, rx_rad=0.0, ry_rad=0.0)
 
-    result = run_system(ctx, name, system_of(cfg), PlatformPlant(cfg), n, rec,
+    result = run_system(ctx, name, system_of(cfg), PlatformPlant(plant_cfg), n, rec,
                         tuning=TUNING, setup=target, schedule=schedule)
     return rec, result, n
 
@@ -127,8 +134,8 @@ def _notes(cfg: PlatformConfig, i0: int, n: int, **extra: Any) -> dict[str, Any]
 @scenario("platform-lift", "platform from rest on the O-rings to z = 2.5 mm, units <= 1 mm/s",
           8.0, default_config=DEFAULT_CONFIG)
 def run_lift(ctx: RunContext) -> ScenarioResult:
-    cfg = _config(ctx, floating=False)
-    rec, result, n = _run(ctx, "platform-lift", cfg, {})
+    cfg, plant_cfg = _config(ctx, floating=False)
+    rec, result, n = _run(ctx, "platform-lift", cfg, plant_cfg, {})
     ts = cfg.simulation.ts_s
     i0 = _window(n, ts, ctx.duration_s - min(1.0, 0.2 * ctx.duration_s))
     m = platform_metrics(rec, result, i0, n)
@@ -142,7 +149,7 @@ def run_lift(ctx: RunContext) -> ScenarioResult:
 @scenario("platform-tilt", "rx then ry steps of 50 urad at z = 2.5 mm", 3.0,
           default_config=DEFAULT_CONFIG)
 def run_tilt(ctx: RunContext) -> ScenarioResult:
-    cfg = _config(ctx, floating=True)
+    cfg, plant_cfg = _config(ctx, floating=True)
     ts = cfg.simulation.ts_s
     d = ctx.duration_s
     k_rx, k_ry = round(0.2 * d / ts), round(0.5 * d / ts)
@@ -153,7 +160,7 @@ def run_tilt(ctx: RunContext) -> ScenarioResult:
     def ry_step(c: Controls) -> None:
         c.coordinator.set_target(ry_rad=TILT_STEP_RAD)
 
-    rec, result, n = _run(ctx, "platform-tilt", cfg, {k_rx: rx_step, k_ry: ry_step})
+    rec, result, n = _run(ctx, "platform-tilt", cfg, plant_cfg, {k_rx: rx_step, k_ry: ry_step})
     i0 = _window(n, ts, d - min(1.0, 0.3 * d))
     m = platform_metrics(rec, result, i0, n, (Z_OP_M, TILT_STEP_RAD, TILT_STEP_RAD))
     rx = rec["rx_true_nrad"]
@@ -166,8 +173,8 @@ def run_tilt(ctx: RunContext) -> ScenarioResult:
 @scenario("platform-hold", "hold z = 2.5 mm, level (steady-state p2p, coil mean)", 60.0,
           default_config=DEFAULT_CONFIG)
 def run_hold(ctx: RunContext) -> ScenarioResult:
-    cfg = _config(ctx, floating=True)
-    rec, result, n = _run(ctx, "platform-hold", cfg, {})
+    cfg, plant_cfg = _config(ctx, floating=True)
+    rec, result, n = _run(ctx, "platform-hold", cfg, plant_cfg, {})
     i0 = _window(n, cfg.simulation.ts_s, min(SETTLE_S, 0.25 * ctx.duration_s))
     m = platform_metrics(rec, result, i0, n)
     return ScenarioResult(rec, m, _notes(cfg, i0, n, start="floating at 2.5 mm"))
@@ -176,8 +183,8 @@ def run_hold(ctx: RunContext) -> ScenarioResult:
 @scenario("platform-offset-payload", "lift to 2.5 mm with the payload 30 mm / -20 mm off "
           "centre", 8.0, default_config=DEFAULT_CONFIG)
 def run_offset_payload(ctx: RunContext) -> ScenarioResult:
-    cfg = _config(ctx, floating=False, payload_offset=True)
-    rec, result, n = _run(ctx, "platform-offset-payload", cfg, {})
+    cfg, plant_cfg = _config(ctx, floating=False, payload_offset=True)
+    rec, result, n = _run(ctx, "platform-offset-payload", cfg, plant_cfg, {})
     ts = cfg.simulation.ts_s
     i0 = _window(n, ts, ctx.duration_s - min(1.0, 0.2 * ctx.duration_s))
     m = platform_metrics(rec, result, i0, n)
@@ -188,7 +195,7 @@ def run_offset_payload(ctx: RunContext) -> ScenarioResult:
 @scenario("platform-unit-out", "coil of unit 0 fails at t = 5 s: column removed, z held",
           8.0, default_config=DEFAULT_CONFIG)
 def run_unit_out(ctx: RunContext) -> ScenarioResult:
-    cfg = _config(ctx, floating=True)
+    cfg, plant_cfg = _config(ctx, floating=True)
     ts = cfg.simulation.ts_s
     t_fault = min(FAULT_AT_S, 0.6 * ctx.duration_s)
     k_fault = round(t_fault / ts)
@@ -196,7 +203,7 @@ def run_unit_out(ctx: RunContext) -> ScenarioResult:
     def fail(c: Controls) -> None:
         c.plant.set_coil_fault(0)
 
-    rec, result, n = _run(ctx, "platform-unit-out", cfg, {k_fault: fail})
+    rec, result, n = _run(ctx, "platform-unit-out", cfg, plant_cfg, {k_fault: fail})
     i0 = _window(n, ts, min(SETTLE_S, 0.25 * t_fault))
     m = platform_metrics(rec, result, i0, k_fault)
     z_after = rec["z_true_nm"][k_fault:] - Z_OP_M * 1e9
