@@ -27,7 +27,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("agents and simulator", ("agents", "sim")),
     ("runtime and transport", ("lau_platform.runtime", "lau_platform.transport")),
     ("CLI and scenarios", ("lau_platform.scenarios", "lau_platform.cli", "lau_platform.demo",
-                           "lau_platform.programs")),
+                           "lau_platform.programs", "lau_platform.sweep")),
 )
 #: (importer, imported) package pairs that must not occur: the agents and the simulator do not
 #: know each other, and the transport builds on the runtime, never the reverse.
