@@ -11,7 +11,8 @@
    re-anchoring) or, under the platform coordinator, :class:`PlatformLoop` (its force command,
    the pneumatic fault hold after a coil fault, the reported disturbance, docs/platform.md);
 4. feedback linearisation (4.64)-(4.68) (:mod:`lau_platform.feedback_linearisation`);
-5. lift-off limit: resting on the O-ring, tau_c rises at most at ``liftoff_force_rate_n_s``;
+5. lift-off limit: resting on the O-ring, tau_c rises at most at ``liftoff_force_rate_n_s``,
+   and past the model's force by a slowly rising excess until the mover lifts off;
 6. frequency split (3.37)-(3.39) (:mod:`lau_platform.frequency_split`; all of it pneumatic
    after a coil fault);
 7. transformation (3.40)/(3.41) (:mod:`lau_platform.transformation`);
@@ -58,6 +59,13 @@ TUNINGS = ("thesis", "improved")
 
 #: Largest platform force command accepted, N (a unit carries a few N; beyond is a fault).
 MAX_PLATFORM_FORCE_N = 100.0
+#: Rate of the lift-off excess (LauAgent._liftoff_limit) relative to the lift-off ramp:
+#: 1 N/s at the bench's 20 N/s. The mover leaves the O-ring with about that rate times the
+#: pneumatic lag a1/a0 = 13 ms of force to spare (13 mN), which accelerates it unobserved
+#: across the contact band (0.05 - 0.0365 mm): sqrt(2 * 13 mN * 13.5 um / 1.32 kg) = 0.5 mm/s,
+#: below the profile's 1 mm/s. A tenth (2 N/s) took the improved tuning's nominal lift-off
+#: to 1.004 mm/s (measured). A 10 % force shortfall (1.2 N) costs 1.2 s more on the O-ring.
+LIFTOFF_EXCESS_RATE_RATIO = 0.05
 
 _signal_values = AGENT_SIGNALS.getter()
 
@@ -172,6 +180,7 @@ class LauAgent:
         self._inv_k_current = d.inv_k_current
         self._travel_mm = (0.0, cfg.contact.limiter_mm)
         self._liftoff_step_n = cfg.control.liftoff_force_rate_n_s * cfg.simulation.ts_s
+        self._lift_excess_step_n = self._liftoff_step_n * LIFTOFF_EXCESS_RATE_RATIO
         self._report_pressure = cfg.control.platform_disturbance == "pressure"
         self._sig = _TickSignals()
         # Blocks (state is (re)initialised on the first frame).
@@ -189,6 +198,7 @@ class LauAgent:
         self._started = False
         self._saturated = False
         self._tau_prev = 0.0   # tau_c of the previous tick, N
+        self._lift_excess_n = 0.0   # lift-off excess over the model's tau_c (_liftoff_limit), N
         self._tick = -1
         self._ifm_fault = False
         self._coil_fault = False
@@ -233,6 +243,7 @@ class LauAgent:
                              f"+-{MAX_PLATFORM_FORCE_N:g} N, got {f_n!r}")
         self._platform.f_cmd_n = f
         self._loop = self._platform
+        self._lift_excess_n = 0.0      # a position-mode lift-off excess ends with the mode
 
     def platform_force_from_frame_n(self, frame: SensorFrame) -> float:
         """The platform force this unit delivers according to ``frame`` (no coil current):
@@ -274,6 +285,12 @@ class LauAgent:
         ekf.correct(z)                                                # (4.16)-(4.18)
         oring = self.contact
         contact = oring.apply(ekf)
+        if oring.lifted_off and self._lift_excess_n:
+            # What lifted the mover beyond the model's force is a model error: F_d_hat takes
+            # it over, so that tau_c does not drop at lift-off (_liftoff_limit).
+            ekf.x2 -= self._lift_excess_n
+            oring.f_d_hold_n = ekf.x2
+            self._lift_excess_n = 0.0
         if frame.coil_fault and not self._coil_fault:
             self._on_coil_fault(ekf.x0)
         x_hat = sig.x_hat_nm = ekf.x0
@@ -339,6 +356,7 @@ class LauAgent:
         self.split.reset(f0)
         self._tau_prev = f0
         self.kf.reset(p0)
+        self._lift_excess_n = 0.0
         self.actuators.start(p0, hold_command(frame), load)
         self._started = True
 
@@ -367,12 +385,26 @@ class LauAgent:
         ``liftoff_force_rate_n_s``, all of it pneumatic (the split is kept settled at tau_c:
         the coil gets nothing), and the outer loop waits at the estimate. Once the ramp has
         caught up, the normal split (coil included) and outer loop take over.
+
+        In position mode a *lift-off excess* is added from then on, rising at
+        :data:`LIFTOFF_EXCESS_RATE_RATIO` of the ramp rate until the mover lifts off: tau_c of
+        (4.68) is the model's force that holds the mover, and a plant weaker than its model
+        needs more to leave the O-ring, which neither the integrators (frozen) nor F_d_hat
+        (held) can supply; the proportional path alone gave the thesis tuning 0.33 N of the
+        1.2 N a pneumatic gain 10 % low takes, and the mover never lifted. At lift-off the
+        excess is handed to F_d_hat (:meth:`tick`): it is a model error, and (4.68) continues
+        from the force that lifted the mover.
         """
+        position = self._loop is self._position
+        if position:
+            tau_n += self._lift_excess_n
         cap = self._tau_prev + self._liftoff_step_n
         if tau_n > cap:
             tau_n = cap
             self._loop.wait_at(x_hat_nm)
             self.split.reset(tau_n)
+        elif position:
+            self._lift_excess_n += self._lift_excess_step_n
         return tau_n
 
     # --------------------------------------------------------------------------- read-outs
