@@ -29,7 +29,8 @@ EXIT_INTERRUPTED = 130
 
 #: Modules that contribute further sub-commands (``add_parser(subparsers)``); each must be
 #: cheap to import (heavy imports inside the command functions).
-COMMAND_MODULES: tuple[str, ...] = ("lau_platform.programs", "lau_platform.demo")
+COMMAND_MODULES: tuple[str, ...] = ("lau_platform.programs", "lau_platform.demo",
+                                    "lau_platform.sweep")
 
 #: A value that argparse would take for an option: a minus sign followed by a digit or a
 #: decimal point and a digit (``-10urad``, ``-.5mm``).
