@@ -34,7 +34,6 @@ given a value it cannot use).
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import queue
 import threading
@@ -63,7 +62,7 @@ from lau_platform.transport import codec
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.requests import query_telemetry, send_move, send_setpoint
 from lau_platform.transport.security import client_security
-from lau_platform.transport.session import Endpoints, zenoh_config
+from lau_platform.transport.session import open_client_session
 
 #: Default wall-clock timeout of every call (s): a telemetry round trip takes milliseconds,
 #: a first frame after connecting at most a few coordinator ticks.
@@ -634,26 +633,6 @@ class Stage:
 
 # --- connecting ---------------------------------------------------------------------------------
 
-def open_client_session(zc: ZenohConfig, connect_to: Sequence[str], timeout_s: float,
-                        credentials: tuple[str, str] | None = None) -> zenoh.Session:
-    """A Zenoh client session to ``connect_to`` that gives up after ``timeout_s``
-    (NotConnected) instead of retrying for ever; ``credentials`` = (user, password) for a
-    system with user/password authentication."""
-    ep = Endpoints((), tuple(connect_to))
-    conf = zenoh_config(zc, ep, mode="client")
-    try:
-        conf.insert_json5("connect/timeout_ms", json.dumps(max(1, round(timeout_s * 1e3))))
-        conf.insert_json5("connect/exit_on_failure", "true")
-        if credentials is not None:
-            user, password = credentials
-            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
-            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
-        return zenoh.open(conf)
-    except (zenoh.ZError, ValueError) as exc:
-        raise NotConnected(f"cannot reach {', '.join(connect_to)} within {timeout_s:g} s "
-                           f"({str(exc).splitlines()[0]})") from exc
-
-
 def _discover(session: zenoh.Session, endpoint: str, timeout_s: float) -> str:
     """The platform whose simulator answers telemetry on this session."""
     try:
@@ -681,7 +660,7 @@ def _config_of_platform(name: str, endpoint: str) -> Any:
 
 
 def connect(config_or_endpoint: str | Path, *, endpoint: str | None = None,
-            credentials: tuple[str, str] | None = None, timeout: float = DEFAULT_TIMEOUT_S,
+            credentials: str | Path | None = None, timeout: float = DEFAULT_TIMEOUT_S,
             on_target: OnTarget | None = None) -> Stage:
     """Connect to a running stage; returns a :class:`Stage` (a context manager).
 
@@ -705,12 +684,14 @@ def connect(config_or_endpoint: str | Path, *, endpoint: str | None = None,
         targets = [endpoint]
     else:
         targets = [arg] if cfg is None else [*zc.listen, *zc.connect]
-    if credentials is None:   # found as the command-line clients find it (docs/security.md)
-        found = client_security(cfg, endpoints=targets).identity
-        if found is not None:
-            credentials = (found.user, found.password)
-            cfg = cfg or _config_of_platform(found.platform, targets[0])
-    session = open_client_session(zc, targets, timeout, credentials)
+    # found as the command-line clients find it (docs/security.md)
+    security = client_security(cfg, credentials, endpoints=targets)
+    if cfg is None and security.identity is not None:
+        cfg = _config_of_platform(security.identity.platform, targets[0])
+    try:
+        session = open_client_session(zc, security, timeout_s=timeout, connect=targets)
+    except TransportError as exc:
+        raise NotConnected(f"connect: {exc}") from exc
     try:
         if cfg is None:
             cfg = _config_of_platform(_discover(session, targets[0], timeout), targets[0])

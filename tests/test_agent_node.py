@@ -44,6 +44,7 @@ from tests.platform_harness import (
     publisher,
     rss_kb,
 )
+from tests.subprocesses import finish
 from tests.zenoh_cases import TUNING, bench_on_hub, platform_on_hub, wait_matching
 
 
@@ -111,8 +112,7 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
         s2.undeclare()
     finally:
         if proc is not None:
-            proc.terminate()
-            _, err = proc.communicate(timeout=30)
+            _, err = finish(proc)
             assert proc.returncode == 0, err
         hub.close()
 

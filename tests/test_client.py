@@ -26,6 +26,7 @@ from lau_platform.client import OnTarget, Stage, connect
 from lau_platform.errors import MoveRefused, NotConnected, StageFault, StageTimeout, UsageError
 from lau_platform.transport.processes import child_env, cli_command
 from tests.conftest import BENCH_TOML, ROOT
+from tests.subprocesses import finish
 
 PLATFORM_TOML = ROOT / "config" / "npps100_6d.toml"
 #: Start-up of a launched system on two loaded cores takes seconds; every call of these tests
@@ -54,12 +55,7 @@ def launched(config: Path) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
         try:
             yield ep, proc
         finally:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            finish(proc)
 
 
 @pytest.fixture(scope="module")
@@ -232,8 +228,7 @@ def test_a_stopped_agent_is_a_fault_and_a_stopped_system_not_connected(
             assert st.state(timeout=2.0).state == "fault"
         finally:
             os.kill(pid, signal.SIGCONT)
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=60)
+        finish(proc)
         with pytest.raises(NotConnected):
             st.position(timeout=2.0)
         with pytest.raises(NotConnected):

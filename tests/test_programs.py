@@ -8,7 +8,7 @@ ends within a second of SIGTERM whatever its peers are doing.
 
 from __future__ import annotations
 
-import dataclasses
+import contextlib
 import json
 import os
 import signal
@@ -25,9 +25,11 @@ from lau_platform.system import load_config
 from lau_platform.transport.keys import Keys
 from lau_platform.transport.processes import child_env, cli_command
 from lau_platform.transport.requests import query_telemetry
-from lau_platform.transport.session import endpoints_for, open_session
+from lau_platform.transport.security import client_security
+from lau_platform.transport.session import open_client_session
 from tests.conftest import BENCH_TOML, PLATFORM_TOML, ROOT
-from tests.platform_harness import alive, poll
+from tests.platform_harness import WAIT_S, alive, poll
+from tests.subprocesses import finish, reap
 
 
 def _launch(hub_dir: Path, *extra: str) -> subprocess.Popen[str]:
@@ -84,8 +86,7 @@ def test_launch_move_and_sigterm_leave_no_orphans(hub_dir: Path) -> None:
         assert after["setpoints"] == {"accepted": 1, "refused": 1}
         assert after["agent"]["setpoint_mm"] == 0.5
     finally:
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
+        out, err = finish(proc)
     assert proc.returncode == 0, err
     assert "stopped by signal" in out and "sim=0" in out and "agent/unit0=0" in out, out
     assert all(_gone(p) for p in pids)
@@ -110,11 +111,9 @@ def test_launch_restarts_a_killed_child_and_ends_when_the_simulator_is_lost(
         assert proc.poll() is None
         pids = [tel["sim"]["pid"], tel["agent"]["pid"]]
         os.kill(tel["sim"]["pid"], signal.SIGKILL)
-        out, err = proc.communicate(timeout=60)
+        out, err = finish(proc, sig=None)     # it ends on its own
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        reap(proc)
     assert proc.returncode == 1
     assert "agent/unit0 exited with code -9" in err and "restarted agent/unit0" in err, err
     # The simulator saw the liveliness token go and said so.
@@ -138,7 +137,6 @@ def test_launch_platform_move_telemetry_and_sigterm(hub_dir: Path) -> None:
     coordinator's telemetry (wrench, allocation, residual, saturation) is queryable, and
     SIGTERM stops every process with exit code 0."""
     import json
-    import signal
     import subprocess
 
     hub = f"unixsock-stream/{hub_dir}/hub.sock"
@@ -188,8 +186,7 @@ def test_launch_platform_move_telemetry_and_sigterm(hub_dir: Path) -> None:
         assert len(c["unallocated"]) == 3 and len(c["saturated"]) == 3
         assert coord["residual_norm"] >= 0.0 and coord["counters"]["deadline_misses"] == 0
     finally:
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=60)
+        out, err = finish(proc)
     assert proc.returncode == 0, err
     assert "stopped by signal" in out and "coordinator=0" in out and "agent/unit2=0" in out, out
 
@@ -236,11 +233,14 @@ def test_sim_scenario_over_zenoh_equals_in_process(tmp_path: Path,
 SIGTERM_S = 1.0
 
 
+@contextlib.contextmanager
 def _client(hub: str) -> Iterator[Callable[[], dict[str, dict]]]:
     """A client session on ``hub``; yields a function returning the telemetry by process."""
     cfg = load_config(str(PLATFORM_TOML))
-    zc = dataclasses.replace(cfg.zenoh, listen=(hub,))
-    session = open_session(zc, endpoints_for(zc, hub=False, listen=["none"]), mode="client")
+    # the operator credential this user's launch registered for the endpoint
+    security = client_security(cfg, endpoints=[hub])
+    assert not security.is_open, "launch registered no operator credential"
+    session = open_client_session(cfg.zenoh, security, timeout_s=WAIT_S, connect=[hub])
     keys = Keys(cfg.meta.platform)
     try:
         yield lambda: {f"{r['role']}/{r['id']}": r
@@ -280,6 +280,7 @@ def test_launch_restarts_a_crashed_agent_and_ends_on_sigterm_within_a_second(
                             env=child_env(), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
+        assert "Zenoh endpoint" in proc.stdout.readline()   # up, its credential registered
         with _client(hub) as telemetry:
             tel = poll(lambda: (t := telemetry()).get("coordinator/coord", {}).get(
                 "state") == "running" and t, what="the launched platform running")
@@ -293,8 +294,7 @@ def test_launch_restarts_a_crashed_agent_and_ends_on_sigterm_within_a_second(
         assert proc.poll() is None                 # one crashed child did not stop it
     finally:
         t0 = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=120)
+        out, err = finish(proc, 120)
         took = time.monotonic() - t0
     assert proc.returncode == 0, out + err[-3000:]
     assert took < SIGTERM_S + 0.5, took            # launch itself, its children first
@@ -325,8 +325,7 @@ def test_every_program_ends_within_a_second_of_sigterm_whatever_its_peers_do(
         took = {}
         for name, p in procs.items():
             t0 = time.monotonic()
-            p.send_signal(signal.SIGTERM)
-            p.wait(timeout=120)
+            finish(p, 120)
             took[name] = time.monotonic() - t0
     assert all(p.returncode == 0 for p in procs.values())
     assert all(t < SIGTERM_S for t in took.values()), took

@@ -28,7 +28,6 @@ import json
 import os
 import re
 import shlex
-import signal
 import subprocess
 import sys
 import tempfile
@@ -40,6 +39,7 @@ import pytest
 
 from lau_platform.system import load_config, system_of
 from tests.conftest import BENCH_TOML, ROOT
+from tests.subprocesses import finish
 
 README = ROOT / "README.md"
 #: Simulated seconds of each ``run`` line (the characteristic curve needs its staircase).
@@ -173,9 +173,8 @@ def test_block_runs_as_written(index: int, tmp_path: Path, endpoint: str) -> Non
             assert "Traceback" not in proc.stderr
     finally:
         for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        codes = [p.wait(timeout=120) for p in procs]
+            finish(p, 120)
+        codes = [p.returncode for p in procs]
     logs = [(tmp_path / f"bg{k}.log").read_text()[-2000:] for k in range(len(procs))]
     assert codes == [0] * len(procs), (codes, logs)
 

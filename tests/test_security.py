@@ -38,6 +38,7 @@ from lau_platform.transport.node import direct_callback
 from lau_platform.transport.processes import child_env, cli_command
 from lau_platform.transport.session import Endpoints, open_session
 from tests.conftest import BENCH_TOML, ROOT
+from tests.subprocesses import finish
 
 PLATFORM_TOML = ROOT / "config" / "npps100_6d.toml"
 KEYS = Keys("npps100")
@@ -463,7 +464,6 @@ def test_secured_launch_by_default(tmp_path: Path) -> None:
         assert "no Zenoh session" in anon.stderr.splitlines()[-1]
         assert time.monotonic() - t0 < 30.0
     finally:
-        proc.terminate()
-        _out, err = proc.communicate(timeout=60)
+        _out, err = finish(proc)
     assert proc.returncode == 0, err
     assert not Path(operator).exists()   # the private set ends with the run

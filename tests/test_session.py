@@ -29,6 +29,7 @@ from lau_platform.transport.session import (
     open_session,
 )
 from tests.conftest import BENCH_TOML, ROOT
+from tests.subprocesses import reap
 
 #: Slack for process start-up and a loaded machine on top of a program's own timeout (s).
 SLACK_S = 60.0
@@ -114,9 +115,7 @@ def test_ctrl_c_ends_a_client_waiting_for_its_session(nowhere: str) -> None:
         proc.wait(timeout=30)
         assert time.monotonic() - t0 < 10.0
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.communicate()
+        reap(proc)
     assert proc.returncode == 130
 
 
@@ -137,7 +136,5 @@ def test_sigterm_ends_a_secured_agent_waiting_for_its_hub(nowhere: str,
         proc.wait(timeout=30)
         assert time.monotonic() - t0 < 10.0
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.communicate()
+        reap(proc)
     assert proc.returncode == 0

@@ -4,8 +4,9 @@ Per tick k the simulator publishes every unit's SENSOR frame k, then (lockstep) 
 unit's ACTUATOR frame k until ``zenoh.lockstep_timeout_ms``; a unit that misses it gets its last
 command again (or the hold command before the first one) and a deadline miss is counted. An
 agent whose liveliness token is gone is not waited for at all, nor is one that missed its
-deadline until a frame from it arrives again (a hung agent costs one deadline, not one per
-tick). Frames that do not decode, are for another unit, or carry another tick are rejected and
+deadline until a frame from it arrives again, for any tick (a hung agent costs one deadline,
+not one per tick; a restarted one answering past ticks is waited for from the next tick on).
+Frames that do not decode, are for another unit, or carry another tick are rejected and
 counted: they never reach the plant; the inbox is bounded (:mod:`lau_platform.transport.guards`).
 
 A recording run names a fresh token in its signal-log requests (``{"op": "start", "token":
@@ -118,6 +119,10 @@ class SimNode(Node):
             if 0 <= tick - self._waiting_tick <= EARLIEST_TICKS:
                 put((kind, unit, data))
             else:
+                if tick < self._waiting_tick:
+                    # a late agent answering past ticks is catching up (a restarted one
+                    # skips to the newest sensor frame): wait for it again from the next tick
+                    self._late.discard(unit)
                 self.reject("actuator", f"actuator frame of {unit} ({len(data)} B, tick "
                                         f"{tick}): refused on arrival, not a tick waited for")
         return cb
@@ -245,8 +250,9 @@ class SimNode(Node):
                                 self.counters.deadline_misses)
             self.last_cmd[u] = cmd
             out[u] = cmd
-        if missing:
-            self.state = "degraded"
+        # the present, not the history (the counters keep that): degraded while a unit is
+        # driven by its last command
+        self.state = "degraded" if missing else "running"
         return out
 
     # --- signal logs (records) ---------------------------------------------------------------
