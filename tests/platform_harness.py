@@ -98,8 +98,12 @@ class RunningPlatform:
         self.error: BaseException | None = None
 
     def __enter__(self) -> RunningPlatform:
+        # Open mode: the foreign client of these tests stands for any client that got onto
+        # the endpoint (secured, it could not connect at all: tests/test_security.py); what
+        # the receivers' own checks do must hold without access control too.
         self.link = self._stack.enter_context(zenoh_link(self.system, tuning="improved",
-                                                         spawn=self.spawn, stop=self.stop))
+                                                         spawn=self.spawn, stop=self.stop,
+                                                         open_mode=True))
 
         def target(c: Controls) -> None:
             c.coordinator.set_target(z_m=Z_OP_MM * 1e-3, rx_rad=0.0, ry_rad=0.0)
@@ -164,7 +168,7 @@ class RunningPlatform:
 def foreign_client(cfg: PlatformConfig) -> Iterator[zenoh.Session]:
     """A Zenoh session of its own on the simulator's endpoint (an ordinary client)."""
     ep = endpoints_for(cfg.zenoh, hub=False, listen=["none"])
-    session = open_session(cfg.zenoh, ep, mode="client")
+    session = open_session(cfg.zenoh, ep, mode="client", connect_timeout_s=WAIT_S)
     try:
         yield session
     finally:

@@ -30,6 +30,7 @@ from lau_platform.transport.zenoh_link import zenoh_link
 from sim.plant import BenchPlant, LauPlant
 from sim.platform_plant import PlatformPlant
 from tests.conftest import BENCH_TOML, PLATFORM4_TOML
+from tests.platform_harness import WAIT_S
 from tests.zenoh_cases import TUNING, bench_on_hub, platform_on_hub
 
 N_TICKS = 600          # 60 ms simulated: enough for every path, short for 2 shared cores
@@ -55,7 +56,7 @@ def _inprocess(cfg: BenchConfig, r_mm: float) -> Record:
 
 def _client(cfg: BenchConfig) -> zenoh.Session:
     ep = endpoints_for(cfg.zenoh, hub=False, listen=["none"])
-    return open_session(cfg.zenoh, ep, mode="client")
+    return open_session(cfg.zenoh, ep, mode="client", connect_timeout_s=WAIT_S)
 
 
 def _assert_same(a: Record, b: Record) -> None:
