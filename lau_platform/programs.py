@@ -831,6 +831,14 @@ def _add_credentials(sub: Any) -> None:
 
 def add_parser(sub: Any) -> None:
     """Register the runtime programs on the ``lau-platform`` parser."""
+    _add_controllers(sub)
+    _add_sim(sub)
+    _add_launch(sub)
+    _add_clients(sub)
+    _add_credentials(sub)
+
+
+def _add_controllers(sub: Any) -> None:
     p = sub.add_parser(
         "agent", help="run one unit's agent as a Zenoh process",
         description="Run the agent of one unit: it answers the simulator's (or hardware "
@@ -853,6 +861,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--seed", type=int, help=_SEED)
     p.set_defaults(func=_cmd_coordinator)
 
+
+def _add_sim(sub: Any) -> None:
     p = sub.add_parser(
         "sim", help="run the simulator (the lockstep clock) as a Zenoh process",
         description="Run the simulator: the clock of the lockstep loop. Free run until "
@@ -879,6 +889,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.set_defaults(func=_cmd_sim)
 
+
+def _add_launch(sub: Any) -> None:
     p = sub.add_parser(
         "launch", help="start the simulator, agents and coordinator as child processes",
         description="Start every process of a system on this machine (simulator, one agent "
@@ -898,9 +910,6 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--out", default="out", help="output directory for --scenario "
                    "(default: out/)")
     p.set_defaults(func=_cmd_launch)
-
-    _add_clients(sub)
-    _add_credentials(sub)
 
 
 __all__ = ["add_parser", "discover_platform", "telemetry_faults", "telemetry_table"]
