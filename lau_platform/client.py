@@ -78,6 +78,9 @@ STREAM_BUFFER = 10000
 MAX_PENDING_TICKS = 64
 #: Targets closer than this (m or rad) are the same target (unit conversions of a reply).
 SAME_TARGET = 1e-12
+#: Telemetry queries of one session are spaced this many times the hub's minimum interval
+#: (1 / ``zenoh.telemetry_client_rate_hz``): a query the hub drops would read as a fault.
+TELEMETRY_RATE_MARGIN = 1.25
 PLATFORM_AXES = ("z", "rx", "ry")
 #: Keys of the coordinator's move reply per platform axis, and their factor to SI units.
 _MOVE_REPLY = (("z_mm", 1e-3), ("rx_urad", 1e-6), ("ry_urad", 1e-6))
@@ -386,6 +389,12 @@ class Stage:
         self._feed = _Feed(system, _Tracker(on_target, windows, system.ts_s))
         self._alive = _Alive(self.keys)
         self._move_lock = threading.Lock()
+        # The hub passes on telemetry_client_rate_hz queries per second from one session and
+        # drops the others unanswered: this session keeps below that (with a margin).
+        self._query_lock = threading.Lock()
+        rate_hz = system.config.zenoh.telemetry_client_rate_hz
+        self._query_interval_s = TELEMETRY_RATE_MARGIN / rate_hz
+        self._next_query = 0.0
         cb = zenoh.handlers.Callback
         self._subs: list[Any] = [session.liveliness().declare_subscriber(
             self.keys.all_alive, cb(self._alive.on_token), history=True)]
@@ -572,10 +581,16 @@ class Stage:
         """Every process's telemetry reply (JSON objects: role, id, pid, tick, state,
         counters, peers and the role's own fields; docs/protocol.md), by role and id."""
         t = self.timeout if timeout is None else timeout
-        try:
-            return query_telemetry(self._session, self.keys.all_telemetry, t)
-        except zenoh.ZError as exc:
-            raise NotConnected(f"telemetry query failed: {exc}") from exc
+        with self._query_lock:
+            wait_s = self._next_query - time.monotonic()
+            if wait_s > 0:
+                time.sleep(wait_s)
+            self._next_query = time.monotonic() + self._query_interval_s
+            try:
+                # fresh: a lab script reads what is, not a copy from before its last move
+                return query_telemetry(self._session, self.keys.all_telemetry, t, fresh=True)
+            except zenoh.ZError as exc:
+                raise NotConnected(f"telemetry query failed: {exc}") from exc
 
     def _adopt_target(self, rows: Sequence[dict[str, Any]]) -> None:
         """Take the target the system reports if it differs from the tracked one, but only

@@ -53,9 +53,20 @@ def launched(config: Path) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
                                             ep), env=child_env(), cwd=ROOT, stdout=log,
                                 stderr=subprocess.STDOUT)
         try:
+            _wait_up(Path(d) / "launch.log", proc)
             yield ep, proc
         finally:
             finish(proc)
+
+
+def _wait_up(log: Path, proc: subprocess.Popen[bytes]) -> None:
+    """Until launch says it is up: its endpoint listens and its operator credential is where
+    ``connect`` finds it."""
+    end = time.monotonic() + STARTUP_S
+    while b"Zenoh endpoint" not in log.read_bytes():
+        assert proc.poll() is None, log.read_text()[-2000:]
+        assert time.monotonic() < end, f"launch not up within {STARTUP_S} s"
+        time.sleep(0.05)
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +88,7 @@ def _toml(path: Path) -> dict:
 
 def test_connect_to_nothing_fails_within_its_timeout(tmp_path: Path) -> None:
     t0 = time.monotonic()
-    with pytest.raises(NotConnected, match="cannot reach"):
+    with pytest.raises(NotConnected, match=r"no Zenoh session to .*nobody\.sock"):
         connect(f"unixsock-stream/{tmp_path}/nobody.sock", timeout=1.0)
     assert time.monotonic() - t0 < 10.0
     with pytest.raises(UsageError, match="endpoint: expected"):
