@@ -150,14 +150,12 @@ def exits_promptly(fn: Callable[[argparse.Namespace], int]
 
 
 def _common(p: argparse.ArgumentParser, config_required: bool = True) -> None:
-    from lau_platform.transport.session import add_endpoint_args, add_security_args
-
     p.add_argument("--config", metavar="FILE", required=config_required,
                    default=None if config_required else "config/thesis_bench.toml",
                    help="TOML config" + ("" if config_required else
                                          " (default: config/thesis_bench.toml)"))
-    add_endpoint_args(p)
-    add_security_args(p)
+    _add_endpoint_args(p)
+    _add_security_args(p)
     p.add_argument("--log-level", default="warning",
                    choices=("debug", "info", "warning", "error"),
                    help="stderr log level (default: warning)")
@@ -471,7 +469,8 @@ def _launch_common(args: argparse.Namespace) -> list[str]:
 def _cmd_launch(args: argparse.Namespace) -> int:
     from lau_platform.system import load_config, system_of
     from lau_platform.transport import security as sec
-    from lau_platform.transport.processes import Children, connectable
+    from lau_platform.transport.processes import Children
+    from lau_platform.transport.security import connectable
     from lau_platform.transport.session import endpoints_for
 
     _setup_logging(args.log_level)
@@ -690,6 +689,55 @@ def seconds(text: str) -> float:
     return value
 
 
+#: Longest client ``--timeout`` (s): a day; more is a typo, and Zenoh's timers take
+#: milliseconds in 64 bits but a wait that long is no timeout.
+MAX_TIMEOUT_S = 86400.0
+
+
+def timeout_seconds(text: str) -> float:
+    """argparse type of a client's ``--timeout``: seconds in (0, :data:`MAX_TIMEOUT_S`]."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0 < value <= MAX_TIMEOUT_S):
+        raise argparse.ArgumentTypeError(f"expected seconds in (0, {MAX_TIMEOUT_S:g}], "
+                                         f"got {text!r}")
+    return value
+
+
+def _add_endpoint_args(parser: argparse.ArgumentParser) -> None:
+    """Add ``--zenoh-listen`` / ``--zenoh-connect`` (repeatable) to a program's parser."""
+    parser.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                        help="listen on ENDPOINT instead of the config's zenoh.listen "
+                             "(repeatable; 'none' for no listener)")
+    parser.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
+                        help="connect to ENDPOINT instead of the config's zenoh.connect "
+                             "(repeatable)")
+
+
+def _add_security_args(parser: argparse.ArgumentParser, client: bool = False) -> None:
+    """Add ``--credentials DIR`` and ``--open`` to a program's parser (docs/security.md);
+    ``client``: the operator tools' wording."""
+    if client:
+        parser.add_argument("--credentials", metavar="DIR",
+                            help="the operator's credential (a set made by 'lau-platform "
+                                 "credentials', or its operator folder); default: the "
+                                 "config's zenoh.credentials, else the one a 'launch' of "
+                                 "this user left for the endpoint, else none")
+        parser.add_argument("--open", action="store_true",
+                            help="connect without a credential, to an open platform "
+                                 "(loopback endpoints only)")
+        return
+    parser.add_argument("--credentials", metavar="DIR",
+                        help="credentials folder made by 'lau-platform credentials' (the whole "
+                             "set or this process's own folder; default: the config's "
+                             "zenoh.credentials)")
+    parser.add_argument("--open", action="store_true",
+                        help="open mode: no authentication, no access control (loopback "
+                             "endpoints only; any local process can then move the platform)")
+
+
 def _pose_value(dof: str, what: str) -> Callable[[str], str]:
     """argparse type of a move value: checked as the receiver parses it, passed on as typed
     (the receiver converts the unit)."""
@@ -733,15 +781,13 @@ _CHOSEN = ("The platform: --platform NAME, else the one --config FILE describes,
 
 
 def _client_args(p: argparse.ArgumentParser, timeout_s: float, what: str) -> None:
-    from lau_platform.transport.session import add_endpoint_args, add_security_args
-
     p.add_argument("--platform", metavar="NAME", help="platform name (the Zenoh key prefix "
                    "lau/NAME/); default: see above")
     p.add_argument("--config", metavar="FILE", help="TOML config: its platform name and "
                    "[zenoh] endpoints (default: none, discover the platform)")
-    add_endpoint_args(p)
-    add_security_args(p, client=True)
-    p.add_argument("--timeout", type=seconds, default=timeout_s, metavar="SECONDS",
+    _add_endpoint_args(p)
+    _add_security_args(p, client=True)
+    p.add_argument("--timeout", type=timeout_seconds, default=timeout_s, metavar="SECONDS",
                    help=f"seconds to wait for {what} (default: {timeout_s:g})")
     p.add_argument("--log-level", default="warning",
                    choices=("debug", "info", "warning", "error"),

@@ -159,7 +159,7 @@ def _one_line(proc: subprocess.CompletedProcess[str]) -> str:
         (("move", "--ry", "-10urad", "--rx", "1 parsec"), "argument --rx: expected an angle"),
         (("move", "--unit", "a/b", "--to", "1mm"), "--unit: expected 1-32 characters"),
         (("move",), "move: expected --unit ID --to LENGTH or one of --z/--rx/--ry"),
-        (("telemetry", "--timeout", "-1"), "argument --timeout: expected a number of seconds"),
+        (("telemetry", "--timeout", "-1"), "argument --timeout: expected seconds in (0, 86400]"),
         (("telemetry", "--platform", "a*"), "--platform: expected 1-32 characters"),
         (("run", "mm-step", "--duration", "-1"), "--duration: expected a number of seconds"),
         (("run", "mm-step", "--zenoh-listen", "tcp/127.0.0.1:0"), "with --transport zenoh"),

@@ -24,6 +24,7 @@ from typing import Any
 
 from lau_platform.system import System
 from lau_platform.transport.keys import COORDINATOR_ID
+from lau_platform.transport.security import connectable
 from lau_platform.transport.session import Endpoints
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -39,11 +40,6 @@ def child_env() -> dict[str, str]:
 
 def cli_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "lau_platform.cli", *args]
-
-
-def connectable(ep: str) -> str:
-    """An endpoint a client can connect to for a listen endpoint (0.0.0.0 -> loopback)."""
-    return ep.replace("tcp/0.0.0.0:", "tcp/127.0.0.1:").replace("tcp/[::]:", "tcp/[::1]:")
 
 
 def _connect_args(hub: Endpoints) -> list[str]:

@@ -454,11 +454,14 @@ def runtime_dir() -> Path:
             else Path.home() / ".local" / "state" / "lau-platform" / "run")
 
 
+def connectable(ep: str) -> str:
+    """An endpoint a client can connect to for a listen endpoint (0.0.0.0 -> loopback)."""
+    return ep.replace("tcp/0.0.0.0:", "tcp/127.0.0.1:").replace("tcp/[::]:", "tcp/[::1]:")
+
+
 def registered_path(endpoint: str) -> Path:
     """Where the operator credential of the launch listening on ``endpoint`` is left (one
     folder per endpoint, as a client names it: 0.0.0.0 is reached at 127.0.0.1)."""
-    from lau_platform.transport.processes import connectable
-
     digest = hashlib.sha256(connectable(endpoint).encode()).hexdigest()[:REGISTRY_NAME_CHARS]
     return runtime_dir() / digest
 

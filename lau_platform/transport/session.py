@@ -7,8 +7,8 @@ every session by user and password and enforces the access-control table; every 
 is a Zenoh *client* of the hub, listening on nothing. A short transport lease drops a frozen
 peer within about a second (``lease_ms``; killed processes are seen at once because their
 TCP/unix socket closes). Every program accepts ``--zenoh-listen ENDPOINT`` /
-``--zenoh-connect ENDPOINT`` overrides (:func:`add_endpoint_args`) and ``--credentials DIR`` /
-``--open`` (:func:`add_security_args`).
+``--zenoh-connect ENDPOINT`` overrides and ``--credentials DIR`` / ``--open`` (the programs'
+arguments, :mod:`lau_platform.programs`; checked here: :func:`check_endpoint_args`).
 
 Opening a session never blocks a program beyond what it asked: the open runs on a helper
 thread while the caller waits for it, its ``stop`` event or Ctrl-C (a client session retries
@@ -20,7 +20,6 @@ to the garbage collector at interpreter exit can make shutdown hang.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import logging
@@ -317,38 +316,6 @@ class ZenohSession:
         if self.session is not None and not self.session.is_closed():
             self.session.close()
         self.session = None
-
-
-def add_endpoint_args(parser: argparse.ArgumentParser) -> None:
-    """Add ``--zenoh-listen`` / ``--zenoh-connect`` (repeatable) to a program's parser."""
-    parser.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
-                        help="listen on ENDPOINT instead of the config's zenoh.listen "
-                             "(repeatable; 'none' for no listener)")
-    parser.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
-                        help="connect to ENDPOINT instead of the config's zenoh.connect "
-                             "(repeatable)")
-
-
-def add_security_args(parser: argparse.ArgumentParser, client: bool = False) -> None:
-    """Add ``--credentials DIR`` and ``--open`` to a program's parser (docs/security.md);
-    ``client``: the operator tools' wording."""
-    if client:
-        parser.add_argument("--credentials", metavar="DIR",
-                            help="the operator's credential (a set made by 'lau-platform "
-                                 "credentials', or its operator folder); default: the "
-                                 "config's zenoh.credentials, else the one a 'launch' of "
-                                 "this user left for the endpoint, else none")
-        parser.add_argument("--open", action="store_true",
-                            help="connect without a credential, to an open platform "
-                                 "(loopback endpoints only)")
-        return
-    parser.add_argument("--credentials", metavar="DIR",
-                        help="credentials folder made by 'lau-platform credentials' (the whole "
-                             "set or this process's own folder; default: the config's "
-                             "zenoh.credentials)")
-    parser.add_argument("--open", action="store_true",
-                        help="open mode: no authentication, no access control (loopback "
-                             "endpoints only; any local process can then move the platform)")
 
 
 def check_endpoint_args(listen: Sequence[str] | None, connect: Sequence[str] | None) -> None:
