@@ -309,8 +309,8 @@ def test_every_program_ends_within_a_second_of_sigterm_whatever_its_peers_do(
     sessions keep trying to connect) end within a second of SIGTERM."""
     hub = f"unixsock-stream/{hub_dir}/nobody.sock"
     procs = {name: subprocess.Popen(cli_command(*argv, "--config", str(PLATFORM_TOML),
-                                                "--zenoh-connect", hub, "--log-level",
-                                                "info"),
+                                                "--zenoh-connect", hub, "--open",
+                                                "--log-level", "info"),
                                     env=child_env(), cwd=ROOT, stderr=subprocess.PIPE,
                                     text=True)
              for name, argv in (("coordinator", ("coordinator",)),

@@ -121,7 +121,9 @@ def test_foreign_frames_and_log_requests_during_a_recorded_run_change_nothing(
     run(system, PlatformPlant(cfg), InProcessLink(system, "improved"), N_TICKS, ref,
         setup=_target)
     rec = Record("t", cfg.meta.seed, {})
-    with zenoh_link(system, tuning="improved") as link, foreign_client(cfg) as client:
+    # open mode: the foreign client stands for one that got in (tests/platform_harness.py)
+    with zenoh_link(system, tuning="improved", open_mode=True) as link, \
+            foreign_client(cfg) as client:
         attack = Attack(client, link.sim, system.unit_ids, system.ratio)
         stats = run(system, PlatformPlant(cfg), link, N_TICKS, rec, setup=_target,
                     schedule={ATTACK_AT: attack}).stats
