@@ -379,8 +379,17 @@ def default_panels(columns: Sequence[str], rows: Sequence[dict[str, Any]], n_set
 
 # ------------------------------------------------------------------------------- command
 def add_parser(sub: Any) -> None:
-    p = sub.add_parser("sweep", help="run a scenario over seeds and parameter variations in "
-                       "parallel processes: table, summary, histograms")
+    from lau_platform.cli import examples
+
+    p = sub.add_parser(
+        "sweep", help="run a scenario over seeds and parameter variations in "
+        "parallel processes: table, summary, histograms",
+        description="Run one scenario for every seed and every combination of the override "
+        "values; write one CSV row per run, a summary (mean, std and worst per variation) and "
+        "histograms to the output directory.",
+        epilog=examples("lau-platform sweep hold --seeds 4 --duration 2",
+                        "lau-platform sweep hold --seeds 3 --duration 6 --set-plant "
+                        "'pneumatic.gain_k_1_s2*=0.9' --set-plant 'pneumatic.gain_k_1_s2*=1.1'"))
     p.add_argument("scenario")
     p.add_argument("--seeds", type=int, required=True, help="number of seeds per variation")
     p.add_argument("--seed0", type=int, help="first seed (default: the config's meta.seed)")
@@ -389,12 +398,14 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--config", help="TOML config (default: the scenario's own)")
     p.add_argument("--duration", type=float, help="simulated seconds (default: scenario's)")
     p.add_argument("--tuning", choices=("thesis", "improved"),
-                   help="closed-loop tuning (closed-loop scenarios)")
+                   help="closed-loop bench scenarios: thesis or improved (default: the "
+                   "config's control.default_tuning)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="change the config of controller and plant (KEY*=FACTOR scales; "
-                   "repeat a key for variations)")
+                   "repeat a key for variations; default: none)")
     p.add_argument("--set-plant", dest="plant_sets", action="append", default=[],
-                   metavar="KEY=VALUE", help="change the simulated plant only")
+                   metavar="KEY=VALUE", help="change the simulated plant only (same forms; "
+                   "default: none)")
     p.add_argument("--hist", action="append", metavar="METRIC",
                    help="histogram panel for this metric (repeatable; default: the metrics "
                    f"that vary, up to {MAX_DEFAULT_PANELS})")
