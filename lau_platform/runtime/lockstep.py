@@ -158,10 +158,11 @@ def run(system: System, plant: SimPlant, link: Link, n_ticks: int,
     delay = ActuationDelay(system.delay_ticks)
     coordinated, ratio = system.coordinated, system.ratio
     rows = _Rows() if record is not None else None
-    pacer = Pacer(system.ts_s) if realtime else None
     link.start(record is not None, realtime)
     prev_hold: list[ActuatorCommand] = []
-    t0 = time.perf_counter()
+    # the wall clock of the stats and the pacer's slots start together (after link.start)
+    pacer = Pacer(system.ts_s) if realtime else None
+    t0 = time.perf_counter() if pacer is None else pacer.t0
     n_done = 0
     for k in range(n_ticks):
         if stop is not None and stop.is_set():
