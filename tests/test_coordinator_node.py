@@ -140,6 +140,46 @@ def test_coordinator_node_equals_the_coordinator_and_refuses_bad_moves(hub_dir: 
     assert not th.is_alive()
 
 
+def test_reports_that_come_after_their_pose_was_dropped_do_not_stall_the_coordinator(
+        hub_dir: Path) -> None:
+    """Lost frames: poses that no report joined in time are dropped, and their reports come
+    later. Those late reports are of no use; kept, they filled the bounded buffer of pending
+    reports, every new report was then the farthest tick and dropped, and the coordinator
+    never ran a tick again (seen under 1 % frame loss, docs/faults.md)."""
+    cfg = platform_on_hub(hub_dir)
+    keys = Keys(cfg.meta.platform)
+    system = system_of(cfg)
+    units, ratio, n = system.unit_ids, system.ratio, len(system.unit_ids)
+    session = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=True))
+    node = CoordinatorNode(session, keys, coordinator_host(system), units, zc=cfg.zenoh,
+                           ts_s=cfg.simulation.ts_s)
+    try:
+        def report(u: str, c: int) -> None:
+            node.handle_report(u, codec.encode_report(u, c, *_rep(c, units.index(u), n)))
+
+        node.handle_pose(codec.encode_pose(0, _pose(0)))
+        for u in units:
+            report(u, 0)
+        assert node.host.ticks == 1
+        late = list(range(ratio, 8 * ratio, ratio))
+        for c in late:
+            # pose c arrives: the one before, which no report joined, runs late: dropped
+            node.handle_pose(codec.encode_pose(c, _pose(c)))
+            if c > ratio:
+                for u in units:            # ... and then its reports come
+                    report(u, c - ratio)
+        assert node.host.ticks == 1 and node.poses_dropped == len(late) - 1
+        c = late[-1] + ratio
+        node.handle_pose(codec.encode_pose(c, _pose(c)))     # drops late[-1]
+        for u in units:
+            report(u, c)
+        assert node.host.ticks == 2 and node.last_coord_tick == c
+        assert all(len(node._reports[u]) == 0 for u in units)
+    finally:
+        node.close()
+        session.close()
+
+
 #: A tilt the platform does not hold (a unit out) may drift: a tenth of the tilt limit.
 UNHELD_TILT_NRAD = 100e3
 

@@ -24,8 +24,9 @@ tick brings it back into service (no bump: the coordinator's rate limit counts f
 force). Every frame is untrusted (:mod:`lau_platform.runtime.hosts`): poses and reports
 outside the tick window are rejected, the newest report of a tick counts, the buffers of
 pending poses and reports are bounded, a pose that no report of its tick ever joins is
-dropped instead of run (a spoofed tick is never adopted), implausible poses and reports are
-replaced by the last plausible ones.
+dropped instead of run (a spoofed tick is never adopted; reports of its tick or older that
+come later are refused), implausible poses and reports are replaced by the last plausible
+ones.
 """
 
 from __future__ import annotations
@@ -103,6 +104,7 @@ class CoordinatorNode(Node):
         self.lost_at: dict[str, int] = {}               # unit -> coordinator tick taken out
         self._waiting_since = 0.0
         self.last_coord_tick = -1
+        self._dropped_upto = -1          # newest pose tick dropped without running
         self.moves_accepted = 0
         self.moves_refused = 0
         self.poses_dropped = 0
@@ -261,7 +263,7 @@ class CoordinatorNode(Node):
         """Why a report of ``tick`` is refused (module doc): not a new coordinator tick, or
         more than the tick window ahead of the newest pose (agents that hold locally run
         ahead of a coordinator that is catching up, by less than that)."""
-        last = self.last_coord_tick
+        last = max(self.last_coord_tick, self._dropped_upto)
         ahead = max(last, self._pose_arrived)
         if tick % self.ratio or tick <= last:
             return (f"expected a new coordinator tick (multiple of {self.ratio}, > {last}), "
@@ -297,6 +299,13 @@ class CoordinatorNode(Node):
         if not any(have) or (self.host.ticks == 0 and not all(have)):
             del self._poses[k]
             self.poses_dropped += 1
+            # no tick up to k runs any more: reports of those ticks, pending or still on
+            # their way, would only fill the bounded buffer, whose newest entries - the
+            # ones needed next - are then dropped (a coordinator stalled for good)
+            self._dropped_upto = max(self._dropped_upto, k)
+            for pending in self._reports.values():
+                for t in [t for t in pending if t <= k]:
+                    del pending[t]
             self.counters.deadline_misses += 1
             self._waiting_since = time.perf_counter() if self._poses else 0.0
             return
