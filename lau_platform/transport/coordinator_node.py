@@ -139,9 +139,13 @@ class CoordinatorNode(Node):
         # let in (poses may wait in the inbox); a stalled stream: any
         data = sample.payload.to_bytes()
         tick, w = frame_tick(data), self._window
-        if (w.last < 0 or w.last < tick <= self._pose_arrived + w.span
-                or time.perf_counter() - self._last_pose_t > self.timeout_s):
-            self._pose_arrived = max(self._pose_arrived, tick)
+        in_window = w.last < 0 or w.last < tick <= self._pose_arrived + w.span
+        if in_window or time.perf_counter() - self._last_pose_t > self.timeout_s:
+            if in_window:
+                # a tick let in only because the stream stalled counts once the main loop's
+                # window adopts it: a foreign far-future tick must not make every real pose
+                # look stale
+                self._pose_arrived = max(self._pose_arrived, tick)
             self._inbox.put(("pose", None, data))
         else:
             self.reject("pose", f"pose frame ({len(data)} B, tick {tick}): refused on arrival, "
@@ -227,10 +231,13 @@ class CoordinatorNode(Node):
             self.poses_skipped += 1
             return
         now = time.perf_counter()
+        was = self._window.last
         reason = self._window.admit(tick, now - self._last_pose_t > self.timeout_s)
         if reason:
             self.reject("pose", f"pose frame: {reason}")
             return
+        if not (was < 0 or was < tick <= was + self._window.span):
+            self._pose_arrived = tick          # the window re-synced to this stream
         self._last_pose_t = now
         # A newer pose while an older one still waits: the older tick runs now (a miss).
         for old in sorted(t for t in self._poses if t < tick):
