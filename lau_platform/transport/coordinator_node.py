@@ -24,8 +24,9 @@ tick brings it back into service (no bump: the coordinator's rate limit counts f
 force). Every frame is untrusted (:mod:`lau_platform.runtime.hosts`): poses and reports
 outside the tick window are rejected, the newest report of a tick counts, the buffers of
 pending poses and reports are bounded, a pose that no report of its tick ever joins is
-dropped instead of run (a spoofed tick is never adopted), implausible poses and reports are
-replaced by the last plausible ones.
+dropped instead of run (a spoofed tick is never adopted; reports of its tick or older that
+come later are refused), implausible poses and reports are replaced by the last plausible
+ones.
 """
 
 from __future__ import annotations
@@ -103,6 +104,7 @@ class CoordinatorNode(Node):
         self.lost_at: dict[str, int] = {}               # unit -> coordinator tick taken out
         self._waiting_since = 0.0
         self.last_coord_tick = -1
+        self._dropped_upto = -1          # newest pose tick dropped without running
         self.moves_accepted = 0
         self.moves_refused = 0
         self.poses_dropped = 0
@@ -137,9 +139,13 @@ class CoordinatorNode(Node):
         # let in (poses may wait in the inbox); a stalled stream: any
         data = sample.payload.to_bytes()
         tick, w = frame_tick(data), self._window
-        if (w.last < 0 or w.last < tick <= self._pose_arrived + w.span
-                or time.perf_counter() - self._last_pose_t > self.timeout_s):
-            self._pose_arrived = max(self._pose_arrived, tick)
+        in_window = w.last < 0 or w.last < tick <= self._pose_arrived + w.span
+        if in_window or time.perf_counter() - self._last_pose_t > self.timeout_s:
+            if in_window:
+                # a tick let in only because the stream stalled counts once the main loop's
+                # window adopts it: a foreign far-future tick must not make every real pose
+                # look stale
+                self._pose_arrived = max(self._pose_arrived, tick)
             self._inbox.put(("pose", None, data))
         else:
             self.reject("pose", f"pose frame ({len(data)} B, tick {tick}): refused on arrival, "
@@ -225,10 +231,13 @@ class CoordinatorNode(Node):
             self.poses_skipped += 1
             return
         now = time.perf_counter()
+        was = self._window.last
         reason = self._window.admit(tick, now - self._last_pose_t > self.timeout_s)
         if reason:
             self.reject("pose", f"pose frame: {reason}")
             return
+        if not (was < 0 or was < tick <= was + self._window.span):
+            self._pose_arrived = tick          # the window re-synced to this stream
         self._last_pose_t = now
         # A newer pose while an older one still waits: the older tick runs now (a miss).
         for old in sorted(t for t in self._poses if t < tick):
@@ -261,7 +270,7 @@ class CoordinatorNode(Node):
         """Why a report of ``tick`` is refused (module doc): not a new coordinator tick, or
         more than the tick window ahead of the newest pose (agents that hold locally run
         ahead of a coordinator that is catching up, by less than that)."""
-        last = self.last_coord_tick
+        last = max(self.last_coord_tick, self._dropped_upto)
         ahead = max(last, self._pose_arrived)
         if tick % self.ratio or tick <= last:
             return (f"expected a new coordinator tick (multiple of {self.ratio}, > {last}), "
@@ -297,6 +306,13 @@ class CoordinatorNode(Node):
         if not any(have) or (self.host.ticks == 0 and not all(have)):
             del self._poses[k]
             self.poses_dropped += 1
+            # no tick up to k runs any more: reports of those ticks, pending or still on
+            # their way, would only fill the bounded buffer, whose newest entries - the
+            # ones needed next - are then dropped (a coordinator stalled for good)
+            self._dropped_upto = max(self._dropped_upto, k)
+            for pending in self._reports.values():
+                for t in [t for t in pending if t <= k]:
+                    del pending[t]
             self.counters.deadline_misses += 1
             self._waiting_since = time.perf_counter() if self._poses else 0.0
             return
