@@ -33,7 +33,6 @@ import json
 import os
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -44,13 +43,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from lau_platform.runtime import Controls, run  # noqa: E402
 from lau_platform.signals import ActuatorCommand, SensorFrame  # noqa: E402
 from lau_platform.transport import codec  # noqa: E402
 from lau_platform.transport.keys import COORDINATOR_ID, Keys  # noqa: E402
-from lau_platform.transport.zenoh_link import zenoh_link  # noqa: E402
 from tests.platform_harness import (  # noqa: E402
-    Z_OP_MM,
     RunningPlatform,
     alive,
     foreign_client,
@@ -66,28 +62,6 @@ OVERSIZED = 50000            # bytes: fits one 64 kB low-latency batch (docs/pro
 EXTREME = (1e300, -1e300, 1e308, -1e308, 1e-300, 5e15)
 QUERY_TIMEOUT_S = 10.0
 WAIT_S = 300.0
-
-
-class OpenPlatform(RunningPlatform):
-    """:class:`RunningPlatform` in the open mode (any client may write any key)."""
-
-    def __enter__(self) -> OpenPlatform:
-        self.link = self._stack.enter_context(zenoh_link(
-            self.system, tuning="improved", spawn=self.spawn, stop=self.stop, open_mode=True))
-
-        def target(c: Controls) -> None:
-            c.coordinator.set_target(z_m=Z_OP_MM * 1e-3, rx_rad=0.0, ry_rad=0.0)
-
-        def loop() -> None:
-            try:
-                run(self.system, self.plant, self.link, 2**40, None, setup=target,
-                    schedule=self.schedule, stop=self.stop)
-            except BaseException as exc:      # reported by the checks
-                self.error = exc
-
-        self._thread = threading.Thread(target=loop, name="lockstep", daemon=True)
-        self._thread.start()
-        return self
 
 
 def _json_junk(rng: np.random.Generator, field: str) -> bytes:
@@ -228,7 +202,7 @@ def fuzz(seed: int, n: int, query_every: int, rounds: int) -> int:
     failures: list[str] = []
     with tempfile.TemporaryDirectory(prefix="lfz", dir="/tmp") as d:
         cfg = platform_config(Path(d), lockstep_timeout_ms=1000.0)
-        with OpenPlatform(cfg) as p:
+        with RunningPlatform(cfg) as p:   # open mode: any client may write any key
             p.wait_tick(300, WAIT_S)
             names = sorted(p.link.children.procs) if p.link is not None else []
             pids = {nm: p.child_pid(nm) for nm in names}
