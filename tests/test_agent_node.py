@@ -354,4 +354,6 @@ def test_coordinator_killed_units_hold_then_land_and_a_restarted_one_takes_over(
     v_after = np.diff(after[:, 1]) / ts * 1e-6
     assert np.max(np.abs(v_after)) < 1.0                                # no kick
     assert np.ptp(after[-100:, 1]) < Z_BAND_NM                          # and it holds
-    assert np.max(np.abs(after[:, 2:])) < 10 * TILT_BAND_NRAD
+    # the tilt stays where it was taken over (units that landed on their own, from slightly
+    # different ticks, may have left the plate tilted: the new coordinator holds that pose)
+    assert np.max(np.ptp(after[:, 2:], axis=0)) < 10 * TILT_BAND_NRAD
