@@ -11,7 +11,7 @@ same run, interleaved with the agent in blocks (``BLOCK`` agent ticks, then ``BL
 ANCHOR_EVERY`` calls of each anchor), so that all three see the same machine load:
 
 * filterpy's ``ExtendedKalmanFilter`` predict + update on the same 4-state model (4.25),
-  (4.32)-(4.35): the anchor of the issue's table;
+  (4.32)-(4.35): the anchor of the agent-tick tables in docs/performance.md;
 * one fixed numpy operation, the covariance prediction ``F @ P @ F.T + Q`` on 4x4 arrays.
 
 Printed: the percentiles of each, the agent's ratio to each anchor at every percentile, the
