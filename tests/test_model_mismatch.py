@@ -57,8 +57,9 @@ def test_hold_on_a_weaker_pneumatic_gain_carries_no_steady_coil_current(
     assert df_d == pytest.approx(-shortfall_n, rel=0.02)
     coil_a = shortfall_n / (guarded_k_motor(2.555) * bench.current.k_current)
     assert coil_a > 0.5
-    # Steady coil current within 5 uA of the nominal plant's (the aim in docs/validation.md): the hand-over
-    # transient's tail is 2 mA at 1 s and e^(-5) of that at 2 s (its mean on [2, 3] s ~3 uA).
+    # Steady coil current within 5 uA of the nominal plant's (the aim in docs/validation.md):
+    # the hand-over transient's tail is 2 mA at 1 s and e^(-5) of that at 2 s (its mean on
+    # [2, 3] s ~3 uA).
     i_nom = mean(nominal, "applied_current_ma") * 1e3
     i_weak = mean(weak, "applied_current_ma") * 1e3
     assert abs(i_weak - i_nom) < 5.0
