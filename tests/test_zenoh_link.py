@@ -8,6 +8,7 @@ compared with the same system in one process, bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from pathlib import Path
@@ -218,7 +219,11 @@ def test_realtime_paces_to_the_wall_clock_and_reports_its_misses(bench: BenchCon
     # Late commands are rejected as stale, they never reach the plant out of order.
     assert sim.counters.rejected <= stats["deadline_misses"]
     assert rec["applied_pressure_bar"].shape == (n,)
-    assert np.isfinite(rec["x_hat_nm"]).all()        # the agent's log arrived complete
+    # the agent's log arrived complete: every row from the first tick it ran (ticks it
+    # skipped at the start, stale on arrival, were deadline misses; no row is shifted)
+    x_hat = rec["x_hat_nm"]
+    first = int(np.argmax(np.isfinite(x_hat)))
+    assert np.isfinite(x_hat[first:]).all() and first <= stats["deadline_misses"]
     print(f"realtime delay={delay}: {stats['deadline_misses']} misses, "
           f"{stats['overruns']} overruns in {n} ticks")
 
@@ -236,6 +241,40 @@ def test_distributed_platform_equals_in_process_bit_for_bit(hub_dir: Path, delay
     assert sorted(ref.signals) == sorted(rec.signals)
     differ = [k for k in ref.signals if not np.array_equal(ref[k], rec[k])]
     assert not differ, f"signals differ between in-process and Zenoh: {differ}"
+
+
+def test_a_recorded_run_survives_lost_poses(hub_dir: Path) -> None:
+    """Poses dropped by the simulator's injected faults: the coordinator never runs those
+    ticks, the units hold its last commands, and the record is complete, with the rows of the
+    ticks not run repeating the row before (every other row at its own tick)."""
+    cfg = platform_on_hub(hub_dir)
+    faults = dataclasses.replace(cfg.zenoh.faults, kinds=("pose",), drop_fraction=0.2)
+    cfg = dataclasses.replace(cfg, zenoh=dataclasses.replace(
+        cfg.zenoh, faults=faults, lockstep_timeout_ms=300.0))
+    system = system_of(cfg)
+    n = 400                                   # 40 coordinator ticks
+    rec = Record("t", cfg.meta.seed, {})
+    with zenoh_link(system, tuning=TUNING) as link:
+        run(system, PlatformPlant(cfg), link, n, rec,
+            setup=lambda c: c.coordinator.set_target(z_m=2.5e-3))
+        dropped = link.sim.telemetry()["faults_injected"]["dropped"]
+        coord = {t["role"]: t for t in query_telemetry(
+            link.sim.session, Keys(system.platform).all_telemetry, 10.0)}["coordinator"]
+    assert dropped >= 2                       # the seeded stream drops some (20 %)
+    # ticks not run: the poses lost, and those the coordinator dropped or skipped itself
+    # (no report in time on a loaded machine, a newer pose already there)
+    frames = coord["frames"]
+    not_run = dropped + frames["poses_dropped"] + frames["poses_skipped"]
+    t = rec["coord_t_s"]
+    rows = n // system.ratio
+    assert t.shape == (rows,)
+    # a tick not run repeats the row before (NaN for a first tick not run)
+    held = np.r_[False, t[1:] == t[:-1]] | np.isnan(t)
+    assert int(np.count_nonzero(held)) == not_run
+    row_time = np.arange(rows) * system.ratio * cfg.simulation.ts_s
+    assert np.array_equal(t[~held], row_time[~held])       # every other row at its own tick
+    assert np.isfinite(rec["z_true_nm"]).all()
+    assert np.ptp(rec["z_true_nm"][-100:]) < 1e3           # held within 1 um
 
 
 def test_four_unit_platform_distributed_equals_in_process(hub_dir: Path) -> None:

@@ -334,7 +334,7 @@ class SignalLog:
 
     def append_at(self, row: int, values: Sequence[float]) -> None:
         """Log ``values`` as row ``row``; rows skipped since the last one (a lost frame) repeat
-        the last values, as a sample-and-hold would."""
+        the last values, as a sample-and-hold would (NaN before the first)."""
         rows = self._rows
         if rows is None:
             return
@@ -342,13 +342,22 @@ class SignalLog:
         if rel >= self.max_rows:
             self.overflow = True
             return
-        width = len(self.schema)
-        missing = rel - len(rows) // width
+        missing = rel - len(self)
         if missing < 0:               # a row already logged
             return
-        if missing > 0 and rows:
-            rows.extend(rows[-width:] * missing)
+        self.hold_to(rel)
         rows.extend(values)
+
+    def hold_to(self, n_rows: int) -> int:
+        """Extend the log to ``n_rows`` rows by repeating the last one (NaN rows if there is
+        none); returns how many rows were added."""
+        rows = self._rows
+        missing = n_rows - len(self)
+        if rows is None or missing <= 0:
+            return 0
+        width = len(self.schema)
+        rows.extend((rows[-width:] if rows else array("d", [math.nan] * width)) * missing)
+        return missing
 
     def __len__(self) -> int:
         return 0 if self._rows is None else len(self._rows) // len(self.schema)
@@ -524,6 +533,7 @@ class CoordinatorHost:
         self.qp_solve_s: array[float] = array("d")   # of the logged ticks (wall clock)
         self.last_solve_time_s = 0.0
         self.ticks = 0
+        self._next_row = 0    # log row of the next coordinator tick: c_tick // ratio
         self._x_hi_mm = coordinator.cfg.contact.limiter_mm + PLAUSIBLE_MARGIN_MM
         self._good_pose: tuple[int, np.ndarray] | None = None
         self._good: list[Report | None] = [None] * coordinator.n
@@ -547,11 +557,16 @@ class CoordinatorHost:
         self.ticks += 1
         res = out.allocation
         self.last_solve_time_s = res.solve_time_s
+        row = c_tick // self.ratio
+        self._next_row = row + 1
         if self.log.active:
-            self.log.append((c_tick * self.ts_s, *pose, *out.reference, *out.tau_c,
-                             *res.unallocated, *out.f_cmd, *res.saturated.astype(float),
-                             *(float(b) for b in out.integrating),
-                             *self.coord.in_service.astype(float)))
+            # by coordinator tick: a tick that never ran (its pose lost) repeats the row before,
+            # as the units hold its commands
+            self.log.append_at(row, (c_tick * self.ts_s, *pose, *out.reference, *out.tau_c,
+                                     *res.unallocated, *out.f_cmd,
+                                     *res.saturated.astype(float),
+                                     *(float(b) for b in out.integrating),
+                                     *self.coord.in_service.astype(float)))
             self.qp_solve_s.append(res.solve_time_s)
         return out.f_cmd
 
@@ -609,5 +624,5 @@ class CoordinatorHost:
         self.coord.set_unit_out(i, lost, reason="lost")
 
     def start_log(self, max_rows: int | None = None) -> None:
-        self.log.start(self.ticks, max_rows)
+        self.log.start(self._next_row, max_rows)
         self.qp_solve_s = array("d")

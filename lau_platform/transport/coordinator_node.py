@@ -470,6 +470,12 @@ class CoordinatorNode(Node):
         key = self.keys.signal_log("coordinator", COORDINATOR_ID)
         log_ = self.host.log
         width = len(log_.schema)
+        held = log_.hold_to(want)
+        if held:
+            # the last coordinator ticks never ran (their poses lost): the units held the
+            # last commands, and so do the rows
+            log.warning("coordinator: signal log: last %d of %d rows held (ticks not run)",
+                        held, want)
         with query:
             # rows are numbered from the start of the log
             for part in codec.log_frames(COORDINATOR_ID, 0, log_.take(), width):
