@@ -247,6 +247,22 @@ def _in_band(p: RunningPlatform, since: int, z_band_nm: float = Z_BAND_NM,
     return pose
 
 
+#: Ticks the pose must stay inside half its bands to count as settled (5 ms).
+SETTLED_TICKS = 50
+
+
+def _settled(p: RunningPlatform) -> int:
+    """Trace index from which the pose is back inside its bands: a test before on the shared
+    platform may have left it recovering (a unit taken out tilts it). Waits at most WAIT_S."""
+    def back() -> bool:
+        recent = p.plant.pose_array(max(0, len(p.plant.trace) - SETTLED_TICKS))
+        return (recent.shape[0] >= SETTLED_TICKS
+                and bool(np.max(np.abs(recent[:, 1] - 2.5e6)) < Z_BAND_NM / 2)
+                and bool(np.max(np.abs(recent[:, 2:])) < TILT_BAND_NRAD / 2))
+    poll(back, what="the platform back inside its bands")
+    return len(p.plant.trace)
+
+
 def _coord(p: RunningPlatform) -> dict:
     return p.telemetry()["coordinator/coord"]
 
@@ -262,7 +278,7 @@ def test_floods_of_far_poses_and_reports_are_refused_at_no_cost(
     ticking on the real frames."""
     p = platform
     pid = p.child_pid("coordinator")
-    rss_before, since = rss_kb(pid), len(p.plant.trace)
+    rss_before, since = rss_kb(pid), _settled(p)
     before = _coord(p)
     with foreign_client(p.cfg) as client:
         pose = publisher(client, p.keys.pose)
