@@ -570,9 +570,16 @@ class Stage:
         """Running, degraded or fault, with the reasons (:class:`StageState`), from every
         process's telemetry and liveliness. Also takes the system's target if another client
         changed it."""
+        needed = required_processes(self.system)
         rows = self.telemetry(timeout)
-        missing = self._alive.missing(required_processes(self.system))
-        if not rows and len(missing) == len(required_processes(self.system)):
+        missing = self._alive.missing(needed)
+        answered = {f"{r.get('role')}/{r.get('id')}" for r in rows}
+        if any(n not in answered and n not in missing for n in needed):
+            # alive but silent: one reply can be lost on the way (the hub drops a query that
+            # comes too soon after another on a busy machine); silent twice is a fault
+            rows = self.telemetry(timeout)
+            missing = self._alive.missing(needed)
+        if not rows and len(missing) == len(needed):
             raise NotConnected(f"platform {self.system.platform!r}: no process answers")
         self._adopt_target(rows)
         return assess(self.system, rows, missing)
