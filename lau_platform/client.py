@@ -390,7 +390,7 @@ class Stage:
         self._alive = _Alive(self.keys)
         self._move_lock = threading.Lock()
         # The hub passes on telemetry_client_rate_hz queries per second from one session and
-        # drops the others unanswered: this session keeps below that (with a margin).
+        # drops the others unanswered: this Zenoh session keeps below that (with a margin).
         self._query_lock = threading.Lock()
         rate_hz = system.config.zenoh.telemetry_client_rate_hz
         self._query_interval_s = TELEMETRY_RATE_MARGIN / rate_hz
@@ -656,7 +656,7 @@ class Stage:
 # --- connecting ---------------------------------------------------------------------------------
 
 def _discover(session: zenoh.Session, endpoint: str, timeout_s: float) -> str:
-    """The platform whose simulator answers telemetry on this session."""
+    """The platform whose simulator answers telemetry on this Zenoh session."""
     try:
         rows = query_telemetry(session, "lau/*/proc/sim/*/telemetry", timeout_s)
     except zenoh.ZError as exc:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -162,6 +163,16 @@ class RunningPlatform:
         """Start child ``name`` again with its command line."""
         assert self.link is not None
         self.link.children.restart(name)
+
+
+@contextmanager
+def floating_platform(prefix: str) -> Iterator[RunningPlatform]:
+    """A :class:`RunningPlatform` of the default config floating at 2.5 mm, past its first
+    300 ticks (lockstep timeout 1 s), on a fresh unix socket named by ``prefix``."""
+    with tempfile.TemporaryDirectory(prefix=prefix, dir="/tmp") as d, \
+            RunningPlatform(platform_config(Path(d), lockstep_timeout_ms=1000.0)) as p:
+        p.wait_tick(300)
+        yield p
 
 
 @contextmanager

@@ -38,6 +38,7 @@ from tests.conftest import ROOT
 from tests.platform_harness import (
     WAIT_S,
     RunningPlatform,
+    floating_platform,
     foreign_client,
     platform_config,
     poll,
@@ -152,11 +153,8 @@ OVERSIZED = 50000
 
 @pytest.fixture(scope="module")
 def platform() -> Iterator[RunningPlatform]:
-    with tempfile.TemporaryDirectory(prefix="lza", dir="/tmp") as d:
-        cfg = platform_config(Path(d), lockstep_timeout_ms=1000.0)
-        with RunningPlatform(cfg) as p:
-            p.wait_tick(300)
-            yield p
+    with floating_platform("lza") as p:
+        yield p
 
 
 def _in_band(p: RunningPlatform, since: int) -> None:

@@ -11,9 +11,9 @@ restarted, the agent brings its unit back into service.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import queue
-import tempfile
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,8 +34,8 @@ from lau_platform.transport.session import endpoints_for, open_session
 from tests.platform_harness import (
     WAIT_S,
     RunningPlatform,
+    floating_platform,
     foreign_client,
-    platform_config,
     poll,
     publisher,
     rss_kb,
@@ -140,20 +140,31 @@ def test_coordinator_node_equals_the_coordinator_and_refuses_bad_moves(hub_dir: 
     assert not th.is_alive()
 
 
+@contextlib.contextmanager
+def _hub_coordinator(hub_dir: Path) -> Iterator[CoordinatorNode]:
+    """A CoordinatorNode of the default platform on its own hub session, its frames handed
+    to it directly by the test."""
+    cfg = platform_on_hub(hub_dir)
+    system = system_of(cfg)
+    session = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=True))
+    node = CoordinatorNode(session, Keys(cfg.meta.platform), coordinator_host(system),
+                           system.unit_ids, zc=cfg.zenoh, ts_s=cfg.simulation.ts_s)
+    try:
+        yield node
+    finally:
+        node.close()
+        session.close()
+
+
 def test_reports_that_come_after_their_pose_was_dropped_do_not_stall_the_coordinator(
         hub_dir: Path) -> None:
     """Lost frames: poses that no report joined in time are dropped, and their reports come
     later. Those late reports are of no use; kept, they filled the bounded buffer of pending
     reports, every new report was then the farthest tick and dropped, and the coordinator
     never ran a tick again (seen under 1 % frame loss, docs/faults.md)."""
-    cfg = platform_on_hub(hub_dir)
-    keys = Keys(cfg.meta.platform)
-    system = system_of(cfg)
-    units, ratio, n = system.unit_ids, system.ratio, len(system.unit_ids)
-    session = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=True))
-    node = CoordinatorNode(session, keys, coordinator_host(system), units, zc=cfg.zenoh,
-                           ts_s=cfg.simulation.ts_s)
-    try:
+    with _hub_coordinator(hub_dir) as node:
+        units, ratio = node.units, node.ratio
+        n = len(units)
         def report(u: str, c: int) -> None:
             node.handle_report(u, codec.encode_report(u, c, *_rep(c, units.index(u), n)))
 
@@ -175,9 +186,6 @@ def test_reports_that_come_after_their_pose_was_dropped_do_not_stall_the_coordin
             report(u, c)
         assert node.host.ticks == 2 and node.last_coord_tick == c
         assert all(len(node._reports[u]) == 0 for u in units)
-    finally:
-        node.close()
-        session.close()
 
 
 class _Sample:
@@ -194,14 +202,9 @@ def test_a_far_future_pose_let_in_while_the_stream_stalled_does_not_hide_the_rea
     far-future tick, refused by the window, used to count as the newest pose arrived
     nevertheless: every real pose after it was skipped as stale and the coordinator never ran
     a tick again (seen under fuzzing, docs/faults.md)."""
-    cfg = platform_on_hub(hub_dir)
-    keys = Keys(cfg.meta.platform)
-    system = system_of(cfg)
-    units, ratio, n = system.unit_ids, system.ratio, len(system.unit_ids)
-    session = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=True))
-    node = CoordinatorNode(session, keys, coordinator_host(system), units, zc=cfg.zenoh,
-                           ts_s=cfg.simulation.ts_s)
-    try:
+    with _hub_coordinator(hub_dir) as node:
+        units, ratio = node.units, node.ratio
+        n = len(units)
         def tick(c: int) -> None:
             node._on_pose(_Sample(codec.encode_pose(c, _pose(c))))   # type: ignore[arg-type]
             _, _, data = node._inbox.get(timeout=1.0)
@@ -220,9 +223,6 @@ def test_a_far_future_pose_let_in_while_the_stream_stalled_does_not_hide_the_rea
         for c in (ratio, 2 * ratio):
             tick(c)
         assert node.host.ticks == 3 and node.poses_skipped == 0
-    finally:
-        node.close()
-        session.close()
 
 
 #: A tilt the platform does not hold (a unit out) may drift: a tenth of the tilt limit.
@@ -231,11 +231,8 @@ UNHELD_TILT_NRAD = 100e3
 
 @pytest.fixture(scope="module")
 def platform() -> Iterator[RunningPlatform]:
-    with tempfile.TemporaryDirectory(prefix="lzc", dir="/tmp") as d:
-        cfg = platform_config(Path(d), lockstep_timeout_ms=1000.0)
-        with RunningPlatform(cfg) as p:
-            p.wait_tick(300)
-            yield p
+    with floating_platform("lzc") as p:
+        yield p
 
 
 def _in_band(p: RunningPlatform, since: int, z_band_nm: float = Z_BAND_NM,
