@@ -120,7 +120,9 @@ def _wait_until_up(expected: set[tuple[str, str]], endpoint: str, cwd: Path,
     deadline = time.monotonic() + START_TIMEOUT_S
     seen: set[tuple[str, str]] = set()
     while time.monotonic() < deadline:
-        assert all(p.poll() is None for p in procs), "a long-running process ended early"
+        ended = [k for k, p in enumerate(procs) if p.poll() is not None]
+        assert not ended, ("a long-running process ended early",
+                           [(cwd / f"bg{k}.log").read_text()[-2000:] for k in ended])
         proc = _cli(["telemetry", "--json", "--timeout", "1", "--zenoh-connect", endpoint], cwd)
         if proc.returncode == 0:
             seen = {(t["role"], t["id"]) for t in json.loads(proc.stdout)

@@ -120,6 +120,12 @@ def zenoh_config(zc: Any, ep: Endpoints, mode: str | None = None,
             # Gossip only passes on locators the peers themselves listen on (configured above);
             # secured, nobody but the hub listens, and the hub never dials anyone it learnt of.
             "scouting/gossip/enabled": bool(zc.gossip) and security.is_open,
+            # Two peers that learn of each other at once would both dial ("always"), and the
+            # crossing links can both be dropped as duplicates: the pair then never links
+            # (seen as a peer mesh that hangs at start-up about once in ten). Only the peer
+            # with the greater Zenoh id dials another peer; the hub is dialled as configured.
+            "scouting/gossip/autoconnect_strategy": {
+                "peer": {"to_router": "always", "to_peer": "greater-zid"}},
             "transport/link/tx/lease": int(zc.lease_ms),
             "transport/link/tx/keep_alive": int(zc.keep_alive),
             # Low-latency transport: one priority lane, no batching; every peer must agree
