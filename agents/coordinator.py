@@ -107,6 +107,12 @@ class PoseProfile:
         for prof, v in zip(self.dofs, q, strict=True):
             prof.reset(float(v))
 
+    def reset_moving(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """At the pose ``q`` moving at ``qd`` (per s), coming to rest at the returned pose
+        (:meth:`SetpointProfile.reset_moving`; target kept)."""
+        return np.array([prof.reset_moving(float(v), float(w), self.ts)
+                         for prof, v, w in zip(self.dofs, q, qd, strict=True)])
+
     def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance one tick towards the target; returns (r, r', r'') of the filter outputs
         (m or rad, per s, per s^2)."""
@@ -137,6 +143,7 @@ class Coordinator:
         self._ref_offset: np.ndarray | None = None   # null-space hand-over (bumpless_start)
         self._handover_decay = math.exp(-self.ts / NULL_HANDOVER_S)
         self._q_prev: np.ndarray | None = None
+        self._taking_over = False   # take_over on this tick (its speed counts as zero)
         # damping in generalised coordinates, D = B C B^T, and the diagonal the LQR keeps
         self.d_gen = (self.b_all * cfg.plant.c_damp_n_s_m) @ self.b_all.T
         self.a_damp = np.diag(self.body.m_q_inv @ self.d_gen).copy()
@@ -291,6 +298,35 @@ class Coordinator:
         # N = 3: no null space, no offset
         self._ref_offset = off if np.any(np.abs(off) > _NEGLIGIBLE_N) else None
 
+    def take_over(self, pose: Sequence[float], f_n: Sequence[float]) -> None:
+        """Take over a floating platform at ``pose`` [z m, rx rad, ry rad] whose units deliver
+        ``f_n`` (N): :meth:`bumpless_start` from the forces, :meth:`hold_here` at the pose,
+        and the pose speed taken as zero for this tick (the platform may still move, its units
+        landing on their own), so the output is the wrench the units already deliver; once
+        they all follow, :meth:`track` takes a motion left over."""
+        self.bumpless_start(f_n)
+        self.hold_here(pose)
+        self._taking_over = True
+
+    def hold_here(self, pose: Sequence[float]) -> None:
+        """Let the profiles rest at ``pose`` and make it the target (unless :meth:`set_target`
+        gave one)."""
+        q = np.asarray(pose, dtype=float)
+        if not self._target_given:
+            self.profile.target = q.copy()
+        self._started = True
+        self.profile.reset(q)
+
+    def track(self, pose: Sequence[float], speed: Sequence[float]) -> None:
+        """The profiles at ``pose`` moving at ``speed`` (m/s, rad/s), coming to rest with their
+        filter's time constant where the target is put (unless :meth:`set_target` gave one): a
+        platform taken over while it still moves (units that were landing) is stopped along
+        the profile, not pulled back to where the take-over began."""
+        stop = self.profile.reset_moving(np.asarray(pose, dtype=float),
+                                         np.asarray(speed, dtype=float))
+        if not self._target_given:
+            self.profile.target = stop
+
     def set_target(self, z_m: float | None = None, rx_rad: float | None = None,
                    ry_rad: float | None = None) -> None:
         """Set the pose target; refuses values outside the travel or the tilt limit."""
@@ -335,6 +371,9 @@ class Coordinator:
             self._start_profile(q)
         r, rd, rdd = self.profile.step()
         qd = self._pose_speed(q, reports)
+        if self._taking_over:
+            qd = np.zeros(N_DOF)
+            self._taking_over = False
         # integrators (anti-windup from the previous tick's allocation, and while resting)
         integ = (False, False, False) if resting else self.integrating
         self.xi = self.xi + self.ts * (r - q) * np.asarray(integ, dtype=float)

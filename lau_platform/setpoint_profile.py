@@ -69,6 +69,17 @@ class SetpointProfile:
         self._speed = 0.0
         self._acc = 0.0
 
+    def reset_moving(self, start: float, speed: float, ts_s: float) -> float:
+        """The filter output at ``start`` moving at ``speed`` (per second), the rate-limited
+        signal ``speed Ts / g`` ahead, where the output comes to rest (returned) with the
+        filter's time constant if the setpoint is there: the profile of a platform taken over
+        while it still moves."""
+        self._m = float(start)
+        self._q = self._m + speed * ts_s / self._gain
+        self._speed = float(speed)
+        self._acc = -self._gain / ts_s * speed
+        return self._q
+
     def shift(self, delta: float) -> None:
         """Move the whole profile state by ``delta``, keeping its speed (bumpless re-anchor)."""
         self._q += delta

@@ -32,7 +32,7 @@ from lau_platform.transport.zenoh_link import ZenohLink, zenoh_link
 from sim.platform_plant import PlatformPlant
 from tests.conftest import PLATFORM_TOML
 from tests.platform_cases import floating
-from tests.zenoh_cases import wait_matching
+from tests.zenoh_cases import LEASE_MS, wait_matching
 
 Z_OP_MM = 2.5
 #: Generous waits: two shared cores, several sessions running tests at once.
@@ -44,7 +44,7 @@ def platform_config(hub_dir: Path, **zenoh: Any) -> PlatformConfig:
     cfg = load_config(str(PLATFORM_TOML))
     assert isinstance(cfg, PlatformConfig)
     zc = dataclasses.replace(cfg.zenoh, listen=(f"unixsock-stream/{hub_dir}/hub.sock",),
-                             startup_timeout_s=90.0, **zenoh)
+                             startup_timeout_s=90.0, **{"lease_ms": LEASE_MS, **zenoh})
     return floating(dataclasses.replace(cfg, zenoh=zc), Z_OP_MM)
 
 

@@ -87,6 +87,20 @@ def test_setpoint_profile_against_explicit_recursion(thesis) -> None:
     assert out[-1] == pytest.approx(1e5, abs=1.0)     # unit DC gain: no 13 um offset
 
 
+def test_a_profile_reset_moving_starts_at_that_speed_and_stops_where_it_says(thesis) -> None:
+    """(4.4) from m0 = 2e6 nm at -0.5 mm/s (-5e5 nm/s): m(k) = q + p^k (m0 - q) with q fixed
+    where the filter's speed (g/Ts)(q - m0) is the given one, evaluated directly."""
+    p = SetpointProfile(thesis.profile, 0.0)
+    stop = p.reset_moving(2e6, -5e5, 1e-4)
+    pole, gain = math.exp(-0.02), 1 - math.exp(-0.02)
+    q = 2e6 - 5e5 * 1e-4 / gain                             # 2.5 um below (0.5 mm/s / 200/s)
+    assert stop == pytest.approx(q, abs=1e-6) and p.speed == -5e5
+    out = [p.step(stop, 1e-4) for _ in range(400)]
+    ref = [q + pole ** k * (2e6 - q) for k in range(1, 401)]
+    assert np.allclose(out, ref, rtol=0, atol=1e-6)
+    assert (out[0] - 2e6) / 1e-4 == pytest.approx(-5e5, rel=1e-9)     # no speed step
+
+
 def test_pi_lead_matches_lfilter_of_tustin_c(thesis, bench) -> None:
     c = PiLeadController(thesis.pi_lead, 1e-4)
     e = np.random.default_rng(2).standard_normal(500) * 1e-6

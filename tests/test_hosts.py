@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -218,10 +219,12 @@ def test_a_lost_unit_stands_in_with_its_height_from_the_pose(cfg3: PlatformConfi
 
 # --- coordinator lost: hold, land, take-over -------------------------------------------------
 
-def _run(cfg: PlatformConfig, n: int, k_lost: int, k_back: int) -> np.ndarray:
+def _run(cfg: PlatformConfig, n: int, k_lost: int, k_back: int,
+         late: Callable[[int, int], bool] = lambda _k, _i: False) -> np.ndarray:
     """The platform in one process; from ``k_lost`` to ``k_back`` no coordinator (every host
-    holds locally, as its agent process does), then a fresh coordinator. Returns rows (tick,
-    z m, rx rad, ry rad)."""
+    holds locally, as its agent process does), then a fresh coordinator whose commands of
+    coordinator tick k reach unit i too late to be used where ``late(k, i)``. Returns rows
+    (tick, z m, rx rad, ry rad)."""
     system = system_of(cfg)
     hosts = [agent_host(system, i, "improved") for i in range(system.n)]
     coord = coordinator_host(system)
@@ -241,8 +244,10 @@ def _run(cfg: PlatformConfig, n: int, k_lost: int, k_back: int) -> np.ndarray:
             if rep is not None:
                 reports.append(rep)
         if k % system.ratio == 0 and not k_lost <= k < k_back:
-            for h, f in zip(hosts, coord.tick(k, plant.measure_pose(), reports), strict=True):
-                h.offer_force(k, float(f))
+            forces = coord.tick(k, plant.measure_pose(), reports)
+            for i, (h, f) in enumerate(zip(hosts, forces, strict=True)):
+                if not late(k, i):
+                    h.offer_force(k, float(f))
         plant.step(cmds)
         rows.append((k, *plant.pose))
     return np.array(rows)
@@ -271,6 +276,33 @@ def test_coordinator_lost_units_hold_then_land_and_a_new_coordinator_takes_over(
     assert np.min(after) > -5.0 and np.max(after) < 5.0        # stops where it is
     assert np.max(np.abs(v[k_back:])) <= np.max(np.abs(v[k_back - 10:k_back])) + 0.05
     assert np.max(np.abs(rows[:, 2:])) < 5e-6                   # tip and tilt stay level
+
+
+def test_a_new_coordinator_whose_first_commands_come_late_takes_over_where_the_units_follow(
+        cfg3: PlatformConfig) -> None:
+    """The new coordinator's commands of its first 8 ticks come too late for units 1 and 2,
+    of its first 5 for unit 0 (they go on landing on their own meanwhile, one of them
+    following earlier): once the last unit follows, the platform's descent is stopped along
+    the profile a few um lower and it stays there, level; it does not go back up to where
+    the coordinator came."""
+    ts = cfg3.simulation.ts_s
+    cfg = _floating(cfg3, 0.3, coordinator_lost_hold_s=0.01, landing_speed_mm_s=0.5)
+    ratio = system_of(cfg).ratio
+    k_back = 200 + 100 + 1500
+    k_all = k_back + 8 * ratio              # the first command every unit applies
+
+    def late(k: int, i: int) -> bool:
+        return k >= k_back and k < k_back + (5 if i == 0 else 8) * ratio
+
+    rows = _run(cfg, k_all + 600, 200, k_back, late)
+    v = np.diff(rows[:, 1]) / ts * 1e3                          # mm/s
+    assert np.mean(v[k_back:k_all - ratio]) < -0.3              # it was still landing
+    after = rows[k_all + 1:] - rows[k_all]
+    # z stops from 0.5 mm/s within 5 um and never rises towards the 4 um higher pose where
+    # the coordinator started (m)
+    assert np.min(after[:, 1]) > -5e-6 and np.max(after[:, 1]) < 0.5e-6
+    assert np.ptp(after[-300:, 1]) < 0.3e-6                     # settled
+    assert np.max(np.abs(after[:, 2:])) < 1e-6                  # tip and tilt stay (rad)
 
 
 def test_landing_ends_on_the_o_rings_below_1_mm_s(cfg3: PlatformConfig) -> None:

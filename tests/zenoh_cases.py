@@ -18,13 +18,18 @@ from tests.conftest import PLATFORM_TOML
 
 #: Tuning of every agent in these tests.
 TUNING = "improved"
+#: Zenoh lease of the test sessions (ms): a process starved of the CPU for a few seconds on a
+#: loaded machine keeps its liveliness token (the default 1 s lease has dropped one and
+#: spoilt a bit-for-bit run); a killed process is still seen at once (its socket closes).
+LEASE_MS = 10000
 
 
 def hub_zenoh(zc: ZenohConfig, hub_dir: Path) -> ZenohConfig:
     """``zc`` with the hub on a unix socket in ``hub_dir`` and timeouts generous enough for a
-    loaded 2-core machine."""
+    loaded 2-core machine (:data:`LEASE_MS`)."""
     return dataclasses.replace(zc, listen=(f"unixsock-stream/{hub_dir}/hub.sock",),
-                               startup_timeout_s=60.0, lockstep_timeout_ms=5000.0)
+                               startup_timeout_s=60.0, lockstep_timeout_ms=5000.0,
+                               lease_ms=LEASE_MS)
 
 
 def bench_on_hub(bench: BenchConfig, hub_dir: Path, delay: int = 0) -> BenchConfig:

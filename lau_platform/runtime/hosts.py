@@ -55,6 +55,14 @@ TICK_WINDOW = 16
 #: re-syncs to them (a restarted simulator, or a spoofed first tick); a lone far tick, or a
 #: flood of unrelated ones, is never adopted.
 RESYNC_RUN = 3
+#: Coordinator ticks after its (re)start during which it keeps taking over from the units' own
+#: forces while some unit in service does not apply its commands yet (100 ms at 1 kHz; a unit
+#: that lags longer holds on its own under a coordinator in control).
+TAKEOVER_MAX_TICKS = 100
+#: Speed (mm/s) of the fastest unit below which a platform taken over counts as still: above
+#: it the coordinator stops the motion along its profile (0.5 mm/s landing; the triple-beam
+#: pose speed is ~0.5 um/s noisy at 1 kHz).
+TAKEOVER_STILL_MM_S = 0.005
 #: Margin beyond the travel [0, limiter] inside which a position reading is plausible (mm):
 #: the O-ring compresses below 0, the limiter cushion above its surface, by far less.
 PLAUSIBLE_MARGIN_MM = 1.0
@@ -539,20 +547,28 @@ class CoordinatorHost:
         self._good: list[Report | None] = [None] * coordinator.n
         self.implausible = 0
         self.last_rejection = ""
+        self.in_control = False   # the take-over is over (:meth:`tick`)
+        self._last_pose: tuple[int, np.ndarray] | None = None
 
     def tick(self, c_tick: int, pose: Sequence[float], reports: Sequence[Report]) -> np.ndarray:
-        """One coordinator tick: unit force commands (N) from the pose and the reports. The
-        first tick of a platform that floats (every unit above the O-ring contact) takes over
-        from the forces the units deliver (bumpless). FrameError for an implausible first
-        pose (nothing to replace it with)."""
+        """One coordinator tick: unit force commands (N) from the pose and the reports. On a
+        platform that floats (every unit above the O-ring contact) the first tick, and every
+        tick until each unit in service applies the coordinator's commands (a restarted
+        coordinator whose first commands come too late for units that hold on their own, or
+        reach some of them a tick later than others), takes over from the pose and the
+        forces the units deliver (bumpless transfer), for at most
+        :data:`TAKEOVER_MAX_TICKS`; a platform that still moves then (units that were landing)
+        is stopped along the profile, not pulled back.
+        FrameError for an implausible first pose (nothing to replace it with)."""
         if len(reports) != self.coord.n:
             raise UsageError(f"coordinator: expected {self.coord.n} reports, got {len(reports)}")
         self.last_rejection = ""
         pose = self._checked_pose(c_tick, pose)
         reports = [self._checked_report(i, r) for i, r in enumerate(reports)]
         units = [r.unit for r in reports]
-        if self.ticks == 0 and self.coord.floating(units):
-            self.coord.bumpless_start([r.f_unit_n for r in reports])
+        prev, self._last_pose = self._last_pose, (c_tick, np.asarray(pose, dtype=float))
+        if not self.in_control:
+            self._take_over(c_tick, pose, reports, prev)
         out = self.coord.tick(pose, units)
         self.ticks += 1
         res = out.allocation
@@ -569,6 +585,34 @@ class CoordinatorHost:
                                      *self.coord.in_service.astype(float)))
             self.qp_solve_s.append(res.solve_time_s)
         return out.f_cmd
+
+    def _take_over(self, c_tick: int, pose: Sequence[float], reports: Sequence[Report],
+                   prev: tuple[int, np.ndarray] | None) -> None:
+        """One tick of the take-over (:meth:`tick`): from the units' forces while they do not
+        all follow; then in control, a motion left over (units that were landing) taken
+        along the profile to a stop (:meth:`Coordinator.track`)."""
+        coord = self.coord
+        if not coord.floating([r.unit for r in reports]) or self.ticks >= TAKEOVER_MAX_TICKS:
+            self.in_control = True
+        elif not self._followed(reports):
+            coord.take_over(pose, [r.f_unit_n for r in reports])
+        else:
+            self.in_control = True
+            if prev is not None:
+                c0, q0 = prev
+                qd = (np.asarray(pose, dtype=float) - q0) / (max(c_tick - c0, 1) * self.ts_s)
+                fastest = float(np.max(np.abs(coord.unit_heights_mm(qd))))     # mm/s
+                if fastest > TAKEOVER_STILL_MM_S:
+                    coord.track(pose, qd)
+
+    def _followed(self, reports: Sequence[Report]) -> bool:
+        """Whether every unit in service delivers the coordinator's last command: a unit
+        reports the force in force at its tick, the command of the coordinator tick before (a
+        unit holding on its own reports its hold's force)."""
+        coord = self.coord
+        return self.ticks > 0 and all(
+            r.f_unit_n == f for r, f, s in zip(reports, coord.f_prev, coord.in_service,
+                                               strict=True) if s)
 
     def _checked_pose(self, c_tick: int, pose: Sequence[float]) -> Sequence[float]:
         heights = self.coord.unit_heights_mm(pose)
