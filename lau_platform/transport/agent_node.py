@@ -17,12 +17,12 @@ Faults (docs/platform.md): a force command that misses its deadline, or the coor
 liveliness token gone, makes the agent hold its unit's own height locally (bumpless, on top of
 the last force command) and, after ``control.coordinator_lost_hold_s``, land at
 ``control.landing_speed_mm_s``; it no longer waits for force commands until the coordinator is
-heard again, and the first command that arrives in time ends the hold. The simulator's token
-gone (or no sensor frame for :data:`SIM_SILENT_S`) stops the agent commanding: frames waiting
-for their command are dropped and telemetry says ``simulator lost``. Every frame is untrusted
-(:mod:`lau_platform.runtime.hosts`): ticks outside the window are rejected, an implausible
-sensor frame is replaced by the agent's prediction, the inbox is bounded
-(:mod:`lau_platform.transport.guards`).
+heard again (a force frame, not its liveliness token), and the first command that arrives in
+time ends the hold. The simulator's token gone (or no sensor frame for :data:`SIM_SILENT_S`)
+stops the agent commanding: frames waiting for their command are dropped and telemetry says
+``simulator lost``. Every frame is untrusted (:mod:`lau_platform.runtime.hosts`): ticks
+outside the window are rejected, an implausible sensor frame is replaced by the agent's
+prediction, the inbox is bounded (:mod:`lau_platform.transport.guards`).
 
 Per tick only the ACTUATOR frame is required; the ESTIMATE stream is decimated
 (``zenoh.estimate_every_ticks``, default every 10th tick = 1 kHz, what a coordinator or a
@@ -329,7 +329,10 @@ class AgentNode(Node):
                 log.warning("agent/%s: coordinator lost: holding locally", self.unit)
                 self._drain()
             elif self.coordinator == "lost":
-                self.coordinator = "present"
+                # not waited for before its first command: a restarted coordinator announces
+                # itself before it can run a tick, and units that stopped for it would stand
+                # on their last actuator command at the simulator's deadline, unevenly
+                self.coordinator = "late"
             return
         if not alive:
             self._simulator_lost("lost")
