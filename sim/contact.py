@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
+
 from lau_platform.params import ContactConfig
 
 
@@ -30,17 +32,26 @@ class ContactParams:
                    c.limiter_mm * 1e-3, c.limiter_stiffness_n_m, c.limiter_damping_n_s_m)
 
 
-def contact_force_n(x_m: float, v_m_s: float, c: ContactParams) -> float:
+@numba.njit(cache=True)
+def contact_force(x_m: float, v_m_s: float, oring_free_m: float, oring_k: float,
+                  oring_c: float, limiter_m: float, limiter_k: float, limiter_c: float) -> float:
     """Upward contact force in N (>= 0 from the O-ring, <= 0 from the limiter).
 
-    The single definition. The hot loops carry inlined copies (``sim.lau_dynamics.rk4_substep``,
-    ``sim.platform_plant.PlatformPlant._accel``); tests/test_lau_dynamics.py and
-    tests/test_platform_plant.py compare them with references built from this function.
+    The single definition, compiled: the plant's RK4 kernel (``sim.lau_dynamics.rk4_substep``)
+    calls it directly, :func:`contact_force_n` from Python. The platform's Python hot loop
+    carries an inlined copy (``sim.platform_plant.PlatformPlant._accel``);
+    tests/test_platform_plant.py compares it with a reference built from this function.
     """
-    if x_m < c.oring_free_m:
-        f = c.oring_k * (c.oring_free_m - x_m) - c.oring_c * v_m_s
+    if x_m < oring_free_m:
+        f = oring_k * (oring_free_m - x_m) - oring_c * v_m_s
         return f if f > 0.0 else 0.0
-    if x_m > c.limiter_m:
-        f = -c.limiter_k * (x_m - c.limiter_m) - c.limiter_c * v_m_s
+    if x_m > limiter_m:
+        f = -limiter_k * (x_m - limiter_m) - limiter_c * v_m_s
         return f if f < 0.0 else 0.0
     return 0.0
+
+
+def contact_force_n(x_m: float, v_m_s: float, c: ContactParams) -> float:
+    """:func:`contact_force` with the parameters of ``c``."""
+    return contact_force(x_m, v_m_s, c.oring_free_m, c.oring_k,
+                         c.oring_c, c.limiter_m, c.limiter_k, c.limiter_c)

@@ -34,8 +34,9 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline, PchipInterpolator
 
@@ -43,7 +44,7 @@ from lau_platform import lau_model
 from lau_platform.errors import ConfigError, ModelError
 from lau_platform.params import ANCHOR_LISTS, MagneticConfig
 
-#: Uniform table step (mm) for the pure-Python curve evaluation.
+#: Uniform table step (mm) of the curve tables.
 TABLE_STEP_MM = 0.005
 #: Spacing (mm) of the polynomial samples that the extension splines pass through.
 POLY_SAMPLE_MM = 0.05
@@ -86,7 +87,8 @@ class MagneticCurves:
     """Branch curves, motor factor and the Preisach tables for one ``MagneticConfig``.
 
     ``rows[i]`` holds cubic coefficients (in t = x_mm - i*h) of R, C, D, K_motor on interval i:
-    ``(r0, r1, r2, r3, c0, c1, c2, c3, d0, d1, d2, d3, k0, k1, k2, k3)``.
+    ``(r0, r1, r2, r3, c0, c1, c2, c3, d0, d1, d2, d3, k0, k1, k2, k3)``; ``table`` is the same
+    as a read-only (n, 16) float64 array for the compiled kernels.
     """
 
     x_lo_mm: float
@@ -99,6 +101,7 @@ class MagneticCurves:
     down: CubicHermiteSpline
     kmotor: CubicHermiteSpline
     k_h_n_per_mm: float
+    table: np.ndarray = field(repr=False, compare=False)
 
     # --- pure-Python evaluation (table) --------------------------------------------------
     def _row(self, x_mm: float) -> tuple[tuple[float, ...], float]:
@@ -246,7 +249,185 @@ def build_curves(mc: MagneticConfig) -> MagneticCurves:
     table = np.concatenate([rr, cr, dr, kr], axis=1)
     rows = tuple(tuple(float(v) for v in row) for row in table)
     total = float(rg[-1] - fu[-1])
-    return MagneticCurves(lo, hi, h, n, rows, total, up, down, km, k_h)
+    table = np.ascontiguousarray(table, dtype=np.float64)
+    table.setflags(write=False)  # shared by every magnet of this config (cached)
+    return MagneticCurves(lo, hi, h, n, rows, total, up, down, km, k_h, table)
+
+
+# The memory of one magnet lives in one float64 array ``mem`` of shape (5, MEM_COLUMNS), so that
+# the compiled kernels below read and update it in place: rows _S, _C, _D, _P hold the stack of
+# extrema (columns 0 .. top), the row _SC its scalars (column indices _LO .. _TOP).
+MEM_COLUMNS = 2 * MAX_PAIRS + 1
+_S, _C, _D, _P, _SC = 0, 1, 2, 3, 4
+# scalar row: travel ends (mm), table step and its inverse, last table row, epsilon (mm), then
+# the registered direction (1 up, 0 down), the running extremum r, C(r), D(r), the stack top.
+_LO, _HI, _INV_H, _H, _IMAX, _EPS, _UP, _R, _CR, _DR, _TOP = range(11)
+
+
+@numba.njit(cache=True)
+def preisach_eval(table: np.ndarray, mem: np.ndarray, x_mm: float
+                  ) -> tuple[float, float, float]:
+    """(F_magnetic [N], K_motor [N/A], H [N]) at a trial position; the memory is unchanged.
+
+    F = R(x) - H(x, history) of the module doc, with the Everett closed form
+    E(a, b) = max(0, C(a) - D(b)) along the registered extrema (wiping-out property). The
+    position is clipped to the travel (the operator saturates at both ends). This is the hot
+    path of the plant (called at every RK4 stage), hence written out in full.
+    """
+    sc = mem[_SC]
+    lo = sc[_LO]
+    hi = sc[_HI]
+    x = lo if x_mm < lo else (hi if x_mm > hi else x_mm)
+    xl = x - lo
+    i = int(xl * sc[_INV_H])
+    imax = int(sc[_IMAX])
+    if i > imax:
+        i = imax
+    t = xl - i * sc[_H]
+    row = table[i]
+    rx = ((row[3] * t + row[2]) * t + row[1]) * t + row[0]
+    kx = ((row[15] * t + row[14]) * t + row[13]) * t + row[12]
+    s, cs, ds, p = mem[_S], mem[_C], mem[_D], mem[_P]
+    top = int(sc[_TOP])
+    r = sc[_R]
+    if sc[_UP] != 0.0:
+        if x >= r:
+            cx = ((row[7] * t + row[6]) * t + row[5]) * t + row[4]
+            while top >= 2 and x > s[top - 1]:
+                top -= 2
+            e = cx - ds[top]
+            h = p[top] + (e if e > 0.0 else 0.0)
+        else:
+            dx = ((row[11] * t + row[10]) * t + row[9]) * t + row[8]
+            e = sc[_CR] - ds[top]
+            base = p[top] + (e if e > 0.0 else 0.0)
+            # trial reversal at r; wipe-out of minima that x passes below
+            if top >= 1 and x < s[top]:
+                top -= 1  # now s[top] is a maximum; walk down the stack
+                while top >= 2 and x < s[top - 1]:
+                    top -= 2
+                e = cs[top] - dx
+                h = p[top] - (e if e > 0.0 else 0.0)
+            else:
+                e = sc[_CR] - dx
+                h = base - (e if e > 0.0 else 0.0)
+    else:
+        if x <= r:
+            dx = ((row[11] * t + row[10]) * t + row[9]) * t + row[8]
+            while top >= 2 and x < s[top - 1]:
+                top -= 2
+            e = cs[top] - dx
+            h = p[top] - (e if e > 0.0 else 0.0)
+        else:
+            cx = ((row[7] * t + row[6]) * t + row[5]) * t + row[4]
+            e = cs[top] - sc[_DR]
+            base = p[top] - (e if e > 0.0 else 0.0)
+            if x > s[top]:
+                top -= 1  # s[top] is a minimum
+                while top >= 2 and x > s[top - 1]:
+                    top -= 2
+                e = cx - ds[top]
+                h = p[top] + (e if e > 0.0 else 0.0)
+            else:
+                e = cx - sc[_DR]
+                h = base + (e if e > 0.0 else 0.0)
+    return rx - h, kx, h
+
+
+@numba.njit(cache=True)
+def preisach_force(table: np.ndarray, mem: np.ndarray, x_mm: float) -> tuple[float, float]:
+    """(F_magnetic [N], K_motor [N/A]) of :func:`preisach_eval`."""
+    f, k, _ = preisach_eval(table, mem, x_mm)
+    return f, k
+
+
+@numba.njit(cache=True)
+def _set_r(table: np.ndarray, sc: np.ndarray, x: float) -> None:
+    """Running extremum r = x, with C(r) and D(r) from the table."""
+    xl = x - sc[_LO]
+    i = int(xl / sc[_H])
+    imax = int(sc[_IMAX])
+    if i > imax:
+        i = imax
+    t = xl - i * sc[_H]
+    row = table[i]
+    sc[_R] = x
+    sc[_CR] = ((row[7] * t + row[6]) * t + row[5]) * t + row[4]
+    sc[_DR] = ((row[11] * t + row[10]) * t + row[9]) * t + row[8]
+
+
+@numba.njit(cache=True)
+def _push(mem: np.ndarray, x: float, c: float, d: float, h_at: float) -> None:
+    """Register the extremum x (C, D and H there) on top of the stack."""
+    sc = mem[_SC]
+    top = int(sc[_TOP])
+    if top >= 2 * MAX_PAIRS:
+        # Merge away the innermost (most recent, smallest) pair: the new extremum then
+        # follows the extremum before it; H is recomputed from there (documented error).
+        top -= 2
+        if sc[_UP] != 0.0:
+            e = c - mem[_D, top]
+            h_at = mem[_P, top] + (e if e > 0.0 else 0.0)
+        else:
+            e = mem[_C, top] - d
+            h_at = mem[_P, top] - (e if e > 0.0 else 0.0)
+    top += 1
+    mem[_S, top] = x
+    mem[_C, top] = c
+    mem[_D, top] = d
+    mem[_P, top] = h_at
+    sc[_TOP] = top
+
+
+@numba.njit(cache=True)
+def _wipe_out(mem: np.ndarray, x: float, rising: bool) -> None:
+    """Delete the (max, min) pairs whose older extremum ``x`` has passed (deletion rule): a
+    stack top >= 2 holds its base and at least one pair."""
+    sc = mem[_SC]
+    s = mem[_S]
+    top = int(sc[_TOP])
+    if rising:
+        while top >= 2 and x > s[top - 1]:
+            top -= 2
+    else:
+        while top >= 2 and x < s[top - 1]:
+            top -= 2
+    sc[_TOP] = top
+
+
+@numba.njit(cache=True)
+def preisach_commit(table: np.ndarray, mem: np.ndarray, x_mm: float) -> None:
+    """Accept position ``x_mm`` (end of a sub-step) into the memory (clipped to the travel).
+
+    A reversal is registered only after the input moved back by more than epsilon; a NaN
+    position changes nothing (the callers check for it).
+    """
+    sc = mem[_SC]
+    lo = sc[_LO]
+    hi = sc[_HI]
+    x = lo if x_mm < lo else (hi if x_mm > hi else x_mm)
+    r = sc[_R]
+    top = int(sc[_TOP])
+    if sc[_UP] != 0.0:
+        if x >= r:
+            _set_r(table, sc, x)
+            _wipe_out(mem, x, True)
+        elif x < r - sc[_EPS]:
+            e = sc[_CR] - mem[_D, top]
+            _push(mem, r, sc[_CR], sc[_DR], mem[_P, top] + (e if e > 0.0 else 0.0))
+            sc[_UP] = 0.0
+            _set_r(table, sc, x)
+            _wipe_out(mem, x, False)
+    else:
+        if x <= r:
+            _set_r(table, sc, x)
+            _wipe_out(mem, x, False)
+        elif x > r + sc[_EPS]:
+            e = mem[_C, top] - sc[_DR]
+            _push(mem, r, sc[_CR], sc[_DR], mem[_P, top] - (e if e > 0.0 else 0.0))
+            sc[_UP] = 1.0
+            _set_r(table, sc, x)
+            _wipe_out(mem, x, True)
 
 
 class PreisachMagnet:
@@ -258,184 +439,70 @@ class PreisachMagnet:
     operator saturates there). A reversal is registered only after the input moved back by
     more than ``memory_epsilon_nm``; until then the exact trial-reversal value is returned,
     so the output is continuous in x.
+
+    The memory is the array :attr:`mem` (layout above), evaluated and updated by the compiled
+    kernels :func:`preisach_eval` and :func:`preisach_commit`; compiled plant code calls them
+    with :attr:`table` and :attr:`mem` directly.
     """
 
-    __slots__ = ("_c_of_r", "_d_of_r", "_eps", "_geo", "_h_last", "_rows", "_up", "cs",
-                 "curves", "ds", "p", "r", "s")
+    __slots__ = ("curves", "mem", "table")
 
     def __init__(self, curves: MagneticCurves, mc: MagneticConfig, x0_mm: float) -> None:
         self.curves = curves
-        self._rows = curves.rows
-        self._geo = (curves.x_lo_mm, curves.x_hi_mm, 1.0 / curves.h_mm, curves.h_mm, curves.n - 1)
-        self._eps = mc.memory_epsilon_nm * 1e-6
+        self.table = curves.table
         lo, hi = curves.x_lo_mm, curves.x_hi_mm
+        mem = np.zeros((5, MEM_COLUMNS))
+        sc = mem[_SC]
+        sc[_LO], sc[_HI], sc[_INV_H], sc[_H] = lo, hi, 1.0 / curves.h_mm, curves.h_mm
+        sc[_IMAX] = curves.n - 1
+        sc[_EPS] = mc.memory_epsilon_nm * 1e-6
+        self.mem = mem
         x0 = min(max(x0_mm, lo), hi)
         _, c_lo, d_lo, _ = curves.eval_all(lo)
-        # s: extrema (s[0] = lower saturation), cs/ds: C and D there, p: H at each extremum.
-        self.s = [lo]
-        self.cs = [c_lo]
-        self.ds = [d_lo]
-        self.p = [0.0]
+        # column 0: the lower saturation, H = 0 there
+        mem[_S, 0], mem[_C, 0], mem[_D, 0], mem[_P, 0] = lo, c_lo, d_lo, 0.0
         if mc.initial_branch == "down":
             # as if the mover came down from the top: one maximum at the upper saturation
             _, c_hi, d_hi, _ = curves.eval_all(hi)
-            self.s.append(hi)
-            self.cs.append(c_hi)
-            self.ds.append(d_hi)
-            self.p.append(max(0.0, c_hi - d_lo))
-            self._up = False
+            mem[_S, 1], mem[_C, 1], mem[_D, 1] = hi, c_hi, d_hi
+            mem[_P, 1] = max(0.0, c_hi - d_lo)
+            sc[_TOP] = 1.0
+            sc[_UP] = 0.0
         else:
-            self._up = True
-        self._h_last = 0.0
-        self._set_r(self.s[-1])
+            sc[_UP] = 1.0
+        _set_r(self.table, sc, float(mem[_S, int(sc[_TOP])]))
         self.commit(x0)
 
     # ------------------------------------------------------------------------------------
     @property
     def ascending(self) -> bool:
         """True while the current input segment is (registered as) increasing."""
-        return self._up
+        return bool(self.mem[_SC, _UP] != 0.0)
 
     @property
     def n_extrema(self) -> int:
         """Number of registered extrema in the memory (excluding the lower saturation)."""
-        return len(self.s) - 1
+        return int(self.mem[_SC, _TOP])
+
+    @property
+    def r(self) -> float:
+        """The running extremum of the current input segment (mm)."""
+        return float(self.mem[_SC, _R])
 
     def force(self, x_mm: float) -> tuple[float, float]:
-        """(F_magnetic [N], K_motor [N/A]) at a trial position; the memory is unchanged.
+        """(F_magnetic [N], K_motor [N/A]) at a trial position; the memory is unchanged."""
+        return preisach_force(self.table, self.mem, x_mm)
 
-        The position is clipped to the travel (the operator saturates at both ends). This is
-        the hot path of the plant (called at every RK4 stage), hence written out in full.
-        """
-        lo, hi, inv_h, hstep, imax = self._geo
-        x = lo if x_mm < lo else (hi if x_mm > hi else x_mm)
-        xl = x - lo
-        i = int(xl * inv_h)
-        if i > imax:
-            i = imax
-        t = xl - i * hstep
-        (r0, r1, r2, r3, c0, c1, c2, c3, d0, d1, d2, d3, k0, k1, k2, k3) = self._rows[i]
-        rx = ((r3 * t + r2) * t + r1) * t + r0
-        kx = ((k3 * t + k2) * t + k1) * t + k0
-        s, p = self.s, self.p
-        top = len(s) - 1
-        r = self.r
-        if self._up:
-            if x >= r:
-                cx = ((c3 * t + c2) * t + c1) * t + c0
-                while top >= 2 and x > s[top - 1]:
-                    top -= 2
-                e = cx - self.ds[top]
-                h = p[top] + (e if e > 0.0 else 0.0)
-            else:
-                dx = ((d3 * t + d2) * t + d1) * t + d0
-                e = self._c_of_r - self.ds[top]
-                base = p[top] + (e if e > 0.0 else 0.0)
-                # trial reversal at r; wipe-out of minima that x passes below
-                if top >= 1 and x < s[top]:
-                    top -= 1  # now s[top] is a maximum; walk down the stack
-                    while top >= 2 and x < s[top - 1]:
-                        top -= 2
-                    e = self.cs[top] - dx
-                    h = p[top] - (e if e > 0.0 else 0.0)
-                else:
-                    e = self._c_of_r - dx
-                    h = base - (e if e > 0.0 else 0.0)
-        else:
-            if x <= r:
-                dx = ((d3 * t + d2) * t + d1) * t + d0
-                while top >= 2 and x < s[top - 1]:
-                    top -= 2
-                e = self.cs[top] - dx
-                h = p[top] - (e if e > 0.0 else 0.0)
-            else:
-                cx = ((c3 * t + c2) * t + c1) * t + c0
-                e = self.cs[top] - self._d_of_r
-                base = p[top] - (e if e > 0.0 else 0.0)
-                if x > s[top]:
-                    top -= 1  # s[top] is a minimum
-                    while top >= 2 and x > s[top - 1]:
-                        top -= 2
-                    e = cx - self.ds[top]
-                    h = p[top] + (e if e > 0.0 else 0.0)
-                else:
-                    e = cx - self._d_of_r
-                    h = base + (e if e > 0.0 else 0.0)
-        self._h_last = h
-        return rx - h, kx
+    def evaluate(self, x_mm: float) -> tuple[float, float, float]:
+        """(F_magnetic [N], K_motor [N/A], H [N]) at a trial position, in one evaluation."""
+        return preisach_eval(self.table, self.mem, x_mm)
 
     def hysteresis_n(self, x_mm: float) -> float:
         """The Preisach output H(x) in N (F = R - H) at a trial position."""
-        self.force(x_mm)
-        return self._h_last
-
-    def _set_r(self, x: float) -> None:
-        """Running extremum r = x, with C(r) and D(r) from the table."""
-        cur = self.curves
-        xl = x - cur.x_lo_mm
-        i = int(xl / cur.h_mm)
-        if i >= cur.n:
-            i = cur.n - 1
-        t = xl - i * cur.h_mm
-        row = self._rows[i]
-        self.r = x
-        self._c_of_r = ((row[7] * t + row[6]) * t + row[5]) * t + row[4]
-        self._d_of_r = ((row[11] * t + row[10]) * t + row[9]) * t + row[8]
-
-    def _push(self, x: float, c: float, d: float, h_at: float) -> None:
-        s = self.s
-        if len(s) - 1 >= 2 * MAX_PAIRS:
-            # Merge away the innermost (most recent, smallest) pair: the new extremum then
-            # follows the extremum before it; H is recomputed from there (documented error).
-            del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
-            top = len(s) - 1
-            if self._up:
-                e = c - self.ds[top]
-                h_at = self.p[top] + (e if e > 0.0 else 0.0)
-            else:
-                e = self.cs[top] - d
-                h_at = self.p[top] - (e if e > 0.0 else 0.0)
-        s.append(x)
-        self.cs.append(c)
-        self.ds.append(d)
-        self.p.append(h_at)
+        return float(preisach_eval(self.table, self.mem, x_mm)[2])
 
     def commit(self, x_mm: float) -> None:
-        """Accept position ``x_mm`` (end of a sub-step) into the memory.
-
-        ``len(s) >= 3``: the stack holds its base and at least one (max, min) pair, which a
-        move past the pair's older extremum wipes out (Preisach deletion rule).
-        """
+        """Accept position ``x_mm`` (end of a sub-step) into the memory."""
         if x_mm != x_mm:
             raise ModelError("magnetic force: position must be a number, got NaN")
-        cur = self.curves
-        x = cur.x_lo_mm if x_mm < cur.x_lo_mm else (cur.x_hi_mm if x_mm > cur.x_hi_mm else x_mm)
-        s = self.s
-        if self._up:
-            if x >= self.r:
-                self._set_r(x)
-                while len(s) >= 3 and x > s[-2]:
-                    del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
-            elif x < self.r - self._eps:
-                top = len(s) - 1
-                e = self._c_of_r - self.ds[top]
-                self._push(self.r, self._c_of_r, self._d_of_r,
-                           self.p[top] + (e if e > 0.0 else 0.0))
-                self._up = False
-                self._set_r(x)
-                while len(s) >= 3 and x < s[-2]:
-                    del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
-        else:
-            if x <= self.r:
-                self._set_r(x)
-                while len(s) >= 3 and x < s[-2]:
-                    del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
-            elif x > self.r + self._eps:
-                top = len(s) - 1
-                e = self.cs[top] - self._d_of_r
-                self._push(self.r, self._c_of_r, self._d_of_r,
-                           self.p[top] - (e if e > 0.0 else 0.0))
-                self._up = True
-                self._set_r(x)
-                while len(s) >= 3 and x > s[-2]:
-                    del s[-2:], self.cs[-2:], self.ds[-2:], self.p[-2:]
+        preisach_commit(self.table, self.mem, x_mm)

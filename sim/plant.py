@@ -9,15 +9,21 @@ Signal chain per sample Ts (everything held constant over the sample by the DACs
 
 Integration: the linear actuators are discretised exactly (ZOH) and evaluated at the RK4 stage
 times; the mechanics use ``substeps`` RK4 steps per sample; the Preisach memory is committed
-after every sub-step. The plant applies a command in the sample it is given (the runtime, not
+after every sub-step. One compiled kernel (:func:`integrate_sample`) does the whole sample's
+stage outputs, RK4 steps and commits; the DACs, the seeded random streams and the sensors stay
+Python. The plant applies a command in the sample it is given (the runtime, not
 the plant, implements ``simulation.actuation_delay_ticks``). It imports nothing from
 ``agents/``: inputs are setpoints, outputs are sensor readings, the truth is for analysis only.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+
+import numba
+import numpy as np
 
 from lau_platform.errors import ModelError, UsageError
 from lau_platform.params import BAR_TO_PA, BenchConfig
@@ -34,7 +40,7 @@ from sim.current import current_zoh
 from sim.dac import Dac
 from sim.disturbance import PressureDisturbance
 from sim.lau_dynamics import MechParams, rk4_substep
-from sim.magnetic import PreisachMagnet, build_curves
+from sim.magnetic import PreisachMagnet, build_curves, preisach_commit, preisach_force
 from sim.pneumatic import pneumatic_zoh
 from sim.sensors import Interferometer, encoder_read_um
 
@@ -42,6 +48,35 @@ from sim.sensors import Interferometer, encoder_read_um
 #: once a step moves less than _REST_TOL_M (the O-ring is stiff: a few steps suffice).
 _REST_ITERATIONS = 50
 _REST_TOL_M = 1e-15
+
+
+@numba.njit(cache=True)
+def integrate_sample(x_m: float, v_m_s: float, h_s: float, z1: float, z2: float, i0: float,
+                     u_p: float, u_i: float, dp: float, stage: np.ndarray, hot: np.ndarray,
+                     table: np.ndarray, mem: np.ndarray) -> tuple[float, float]:
+    """The mechanics over one sample: ``(x_m, v_m_s)`` at its end (compiled).
+
+    Row j of ``stage`` gives the exact ZOH actuator outputs at stage time tau_j (module doc):
+    chamber pressure p = phi11 z1 + phi12 z2 + gamma1 u_p + d_p of (2.16), (2.18) and coil current
+    i = e^(-a tau) i0 + gamma u_i of (2.19), as columns (phi11, phi12, gamma1, e^(-a tau),
+    gamma). Each sub-step is one :func:`sim.lau_dynamics.rk4_substep` of (2.28) and a commit of
+    the reached position into the magnet's memory ``mem``. A NaN position commits nothing (the
+    caller's divergence check reports it).
+    """
+    n = (stage.shape[0] - 1) // 2
+    p0 = stage[0, 0] * z1 + stage[0, 1] * z2 + stage[0, 2] * u_p + dp
+    c0 = stage[0, 3] * i0 + stage[0, 4] * u_i
+    x, v = x_m, v_m_s
+    for s in range(n):
+        jm, j1 = 2 * s + 1, 2 * s + 2
+        pm = stage[jm, 0] * z1 + stage[jm, 1] * z2 + stage[jm, 2] * u_p + dp
+        p1 = stage[j1, 0] * z1 + stage[j1, 1] * z2 + stage[j1, 2] * u_p + dp
+        cm = stage[jm, 3] * i0 + stage[jm, 4] * u_i
+        c1 = stage[j1, 3] * i0 + stage[j1, 4] * u_i
+        x, v = rk4_substep(x, v, h_s, p0, pm, p1, c0, cm, c1, hot, table, mem)
+        preisach_commit(table, mem, x * 1e3)
+        p0, c0 = p1, c1
+    return x, v
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +121,9 @@ class LauPlant:
         self._cz = current_zoh(cfg.current, sim.ts_s, n)
         self._p_stage = self._pz.stage
         self._c_stage = self._cz.stage
+        # the same, side by side, for the compiled sample (columns as in integrate_sample)
+        self._stage = np.array([(*ps, *cs) for ps, cs in zip(self._p_stage, self._c_stage,
+                                                             strict=True)], dtype=np.float64)
         self._dac_p = Dac(cfg.dac.pressure_bar, "ActuatorCommand.pressure_bar")
         self._dac_i = Dac(cfg.dac.current_a, "ActuatorCommand.current_ma")
         self._curves = build_curves(cfg.magnetic)
@@ -108,8 +146,11 @@ class LauPlant:
         self._f_off = float(f_mag_offset_n)
         self.mag_force = self._spread_force()
         self.mech = self._mp
-        #: the raw (spread-free) magnet for hot loops that apply the spread themselves
-        self.mag_raw = self._mag.force
+        self._hot = self._mp.hot_array(self._k_scale, self._f_off)
+        #: the raw (spread-free) magnet for hot loops that apply the spread themselves (the
+        #: compiled kernel bound to this magnet's arrays: no Python method in between)
+        self.mag_raw: Callable[[float], tuple[float, float]] = functools.partial(
+            preisach_force, self._mag.table, self._mag.mem)
         self.k_motor_scale = self._k_scale
         self.f_mag_offset_n = self._f_off
         self._coil_fault = False
@@ -207,18 +248,10 @@ class LauPlant:
 
     def step(self, cmd: ActuatorCommand) -> None:
         """Apply ``cmd`` through the DACs for one sample Ts, integrate, and advance ``tick``."""
-        ps, cs = self.begin_sample(cmd)
+        u_p, u_i, dp = self._latch(cmd)
         mag = self._mag
-        force = self.mag_force
-        mp = self._mp
-        h = self._h
-        x, v = self._x, self._v
-        j = 0
-        for _ in range(self._n):
-            x, v = rk4_substep(x, v, h, ps[j], ps[j + 1], ps[j + 2], cs[j], cs[j + 1],
-                               cs[j + 2], force, mp)
-            j += 2
-            mag.commit(x * 1e3)
+        x, v = integrate_sample(self._x, self._v, self._h, self._z1, self._z2, self._i, u_p,
+                                u_i, dp, self._stage, self._hot, mag.table, mag.mem)
         if not (abs(x) < 1.0):  # NaN or a runaway: never silently continue
             raise ModelError(f"plant {self.unit}: integration diverged at tick {self.tick} "
                              f"(x = {x!r} m)")
@@ -229,6 +262,15 @@ class LauPlant:
         """Latch ``cmd`` through the DACs and return the chamber pressure (bar) and coil
         current (A) at the ``2 substeps + 1`` stage times of this sample (start, mid, end of
         every sub-step): the exact ZOH actuator outputs the mechanics integrate with."""
+        u_p, u_i, dp = self._latch(cmd)
+        z1, z2, i0 = self._z1, self._z2, self._i
+        ps = [a * z1 + b * z2 + g * u_p + dp for a, b, g in self._p_stage]
+        cs = [e * i0 + g * u_i for e, g in self._c_stage]
+        return ps, cs
+
+    def _latch(self, cmd: ActuatorCommand) -> tuple[float, float, float]:
+        """Latch ``cmd`` through the DACs: (pressure setpoint bar, current setpoint A, d_p bar)
+        held over this sample."""
         u_p = self._dac_p(cmd.pressure_bar)
         u_i = 0.0 if self._coil_fault else self._dac_i(cmd.current_ma * 1e-3)
         if self._coil_fault:
@@ -237,10 +279,7 @@ class LauPlant:
         # d_p of this sample: the state advanced at the end of the last step, scaled by u_p
         dp = self._dp if u_p == self._u_p else dist.value(u_p)
         self._u_p, self._u_i, self._dp = u_p, u_i, dp
-        z1, z2, i0 = self._z1, self._z2, self._i
-        ps = [a * z1 + b * z2 + g * u_p + dp for a, b, g in self._p_stage]
-        cs = [e * i0 + g * u_i for e, g in self._c_stage]
-        return ps, cs
+        return u_p, u_i, dp
 
     def commit_position(self, x_m: float) -> None:
         """Register the accepted mover position of a sub-step in the magnetic memory."""
@@ -269,14 +308,15 @@ class LauPlant:
     def truth(self) -> PlantTruth:
         """The true state at time tick * Ts."""
         x, v = self._x, self._v
-        f_mag, k = self.mag_force(x * 1e3)
+        f_raw, k_raw, hyst = self._mag.evaluate(x * 1e3)
+        f_mag, k = f_raw + self._f_off, k_raw * self._k_scale  # the spread, as mag_force
         p = self._z1 + self._dp
         return PlantTruth(
             t_s=self.tick * self.ts_s, x_m=x, v_m_s=v, p_bar=p, dp_bar=self._dp, i_a=self._i,
             f_mag_n=f_mag, f_coil_n=k * self._i,
             f_contact_n=contact_force_n(x, v, self._mp.contact), k_motor_n_a=k,
             pressure_set_bar=self._u_p, current_set_a=self._u_i,
-            hyst_h_n=self._mag.hysteresis_n(x * 1e3), hyst_ascending=self._mag.ascending,
+            hyst_h_n=hyst, hyst_ascending=self._mag.ascending,
             hyst_extrema=self._mag.n_extrema, ifm_lost_nm=self._ifm.lost_nm,
         )
 

@@ -11,15 +11,29 @@ from sim.magnetic import PreisachMagnet, build_curves
 from sim.plant import LauPlant
 
 
-def test_inlined_rk4_equals_the_reference_built_from_accel(bench: BenchConfig) -> None:
+def test_compiled_rk4_equals_the_reference_built_from_accel(bench: BenchConfig) -> None:
     mp = MechParams.from_config(bench)
     mag = PreisachMagnet(build_curves(bench.magnetic), bench.magnetic, 3.0)
+    hot = mp.hot_array()
     # free flight; O-ring pushing and (receding fast) clipped to 0; limiter likewise
     for x, v in ((3.0e-3, 1e-3), (1e-5, -2e-3), (1e-5, 5.0), (10.51e-3, 5e-3),
                  (10.51e-3, -5.0)):
-        a = rk4_substep(x, v, 5e-5, 0.5, 0.51, 0.52, 0.01, 0.02, 0.03, mag.force, mp)
+        a = rk4_substep(x, v, 5e-5, 0.5, 0.51, 0.52, 0.01, 0.02, 0.03, hot, mag.table, mag.mem)
         b = rk4_substep_reference(x, v, 5e-5, 0.5, 0.51, 0.52, 0.01, 0.02, 0.03, mag.force, mp)
         assert a == b
+
+
+def test_compiled_rk4_applies_the_unit_spread_like_the_reference(cfg3: PlatformConfig) -> None:
+    ucfg = cfg3.unit_bench_config(0)
+    mp = MechParams.from_config(ucfg)
+    plant = LauPlant(ucfg, x0_mm=2.5, k_motor_scale=1.07, f_mag_offset_n=-0.03)
+    mag = PreisachMagnet(build_curves(ucfg.magnetic), ucfg.magnetic, 2.5)
+    hot = mp.hot_array(1.07, -0.03)
+    for x, v in ((2.5e-3, 1e-4), (1e-5, -2e-3), (10.6e-3, 3e-4)):
+        a = rk4_substep(x, v, 5e-5, 0.45, 0.46, 0.47, 0.1, 0.12, 0.13, hot, mag.table, mag.mem)
+        b = rk4_substep_reference(x, v, 5e-5, 0.45, 0.46, 0.47, 0.1, 0.12, 0.13,
+                                  plant.mag_force, mp)
+        assert a == pytest.approx(b, rel=1e-15, abs=1e-18)
 
 
 def test_unit_force_is_2_28_without_the_weight(cfg3: PlatformConfig) -> None:
