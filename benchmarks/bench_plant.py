@@ -1,19 +1,32 @@
 """Cost of one 10 kHz plant step and the real-time factor, with yardsticks side by side.
 
-    PYTHONPATH=. python benchmarks/bench_plant.py [--steps N]
+    PYTHONPATH=. python benchmarks/bench_plant.py [--steps N] [--startup]
+    NUMBA_DISABLE_JIT=1 PYTHONPATH=. python benchmarks/bench_plant.py   # the same, interpreted
 
 Prints, in one run: the plant step (the configured substeps and twice as many), its parts
-(magnetic force evaluation, DAC), and a bare numpy 2x2 mat-vec product as a yardstick for
-"what one small numpy call costs". Real-time factor = Ts / cost per step.
+(the compiled sample kernel called from Python, magnetic force evaluation, DAC), and a bare
+numpy 2x2 mat-vec product as a yardstick for "what one small numpy call costs" (compare
+runs by the ratio to it: the machine is shared). Real-time factor = Ts / cost per step.
+
+``--startup`` adds what the compiled kernels cost a process before its first step, each in a
+fresh process: ``import numba``, then import + build + first step with an empty cache
+directory (``NUMBA_CACHE_DIR``: every kernel compiled), again with that cache filled, and
+interpreted (``NUMBA_DISABLE_JIT=1``: the same imports and set-up, no kernel), so the compile
+and load costs are the differences to the last.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from lau_platform.config import load, replace_path
@@ -21,9 +34,24 @@ from lau_platform.params import BenchConfig
 from lau_platform.signals import ActuatorCommand
 from sim.dac import Dac
 from sim.magnetic import PreisachMagnet, build_curves
-from sim.plant import LauPlant
+from sim.plant import LauPlant, integrate_sample
 
 ROOT = Path(__file__).resolve().parent.parent
+#: Runs in a fresh process: seconds for ``import numba`` and for import + first plant step.
+_STARTUP = """
+import time
+t0 = time.perf_counter()
+import numba
+t1 = time.perf_counter()
+from lau_platform.config import load
+from lau_platform.params import BenchConfig
+from lau_platform.signals import ActuatorCommand
+from sim.plant import LauPlant
+plant = LauPlant(load(BenchConfig, {cfg!r}), x0_mm=2.5)
+plant.step(ActuatorCommand(0, plant.initial_pressure_bar, 0.0))
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
 
 
 def _per_call(fn: Callable[[], None], n: int, repeats: int = 5) -> float:
@@ -35,9 +63,33 @@ def _per_call(fn: Callable[[], None], n: int, repeats: int = 5) -> float:
     return best
 
 
+def _startup(cache_dir: str, jit: bool = True) -> tuple[float, float]:
+    """(import numba s, import + build + first step s) of a fresh process using ``cache_dir``
+    (``jit=False``: interpreted, the same work without compiling or loading kernels)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": cache_dir,
+           "NUMBA_DISABLE_JIT": "0" if jit else "1"}
+    code = _STARTUP.format(cfg=str(ROOT / "config" / "thesis_bench.toml"))
+    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, text=True,
+                         capture_output=True, cwd=ROOT).stdout.split()
+    return float(out[0]), float(out[1])
+
+
+def startup_rows(repeats: int = 3) -> list[tuple[str, float, float]]:
+    """Cold (empty cache), cached and interpreted start-up, ``repeats`` fresh processes each."""
+    rows = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as d:
+            rows.append(("empty cache (compile)", *_startup(d)))
+            rows.append(("cache filled (load)", *_startup(d)))
+            rows.append(("interpreted (NUMBA_DISABLE_JIT=1)", *_startup(d, jit=False)))
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000, help="steps per timing repeat")
+    ap.add_argument("--startup", action="store_true",
+                    help="also time the kernels' compile and cache load in fresh processes")
     args = ap.parse_args()
     n = args.steps
     cfg = load(BenchConfig, ROOT / "config" / "thesis_bench.toml")
@@ -58,6 +110,17 @@ def main() -> None:
 
         run()
         rows.append((f"plant.step ({sub} RK4 substeps)", _per_call(run, n)))
+        if sub == cfg.simulation.substeps:
+            # the compiled part of the step alone (same arguments as LauPlant.step passes)
+            args_k = (plant._x, plant._v, plant._h, plant._z1, plant._z2, plant._i,
+                      plant.initial_pressure_bar, 0.0, 0.0, plant._stage, plant._hot,
+                      plant._mag.table, plant._mag.mem)
+
+            def kernel(a: tuple = args_k) -> None:  # type: ignore[type-arg]
+                for _ in range(n):
+                    integrate_sample(*a)
+
+            rows.append(("  of which integrate_sample", _per_call(kernel, n)))
 
     mag = PreisachMagnet(build_curves(cfg.magnetic), cfg.magnetic, 2.5)
     xs = (2.5 + 1e-4 * np.random.default_rng(1).standard_normal(n)).tolist()
@@ -85,11 +148,18 @@ def main() -> None:
 
     rows.append(("numpy 2x2 @ vector (yardstick)", _per_call(matvec, n)))
     base = rows[-1][1]
-    print(f"Ts = {ts * 1e6:.0f} us; best of 5 x {n} calls")
+    mode = "interpreted (NUMBA_DISABLE_JIT=1)" if numba.config.DISABLE_JIT else "compiled"
+    print(f"Ts = {ts * 1e6:.0f} us; best of 5 x {n} calls; plant kernels {mode}; "
+          f"load average {os.getloadavg()[0]:.1f}")
     print(f"{'operation':<34} {'us/call':>9} {'x numpy 2x2':>12} {'real-time factor':>17}")
     for name, sec in rows:
         rtf = f"{ts / sec:17.1f}" if name.startswith("plant") else f"{'':>17}"
         print(f"{name:<34} {sec * 1e6:9.2f} {sec / base:12.1f} {rtf}")
+    if args.startup:
+        print(f"\nstart-up, fresh processes: {'':<16} {'import numba s':>15} "
+              f"{'import+build+1st step s':>24}")
+        for name, t_numba, t_first in startup_rows():
+            print(f"{name:<43} {t_numba:15.2f} {t_first:24.2f}")
 
 
 if __name__ == "__main__":

@@ -89,7 +89,7 @@ def test_scenarios_are_listed_one_line_each() -> None:
 
 
 # ----------------------------------------------------------------------------- parser, help
-HEAVY = {"numpy", "scipy", "matplotlib", "tqdm", "daqp", "osqp", "qpsolvers"}
+HEAVY = {"numpy", "scipy", "matplotlib", "tqdm", "daqp", "osqp", "qpsolvers", "numba"}
 #: reStructuredText markup that must not reach a terminal.
 MARKUP = re.compile(r"``|:(func|class|mod|data|meth|attr):`")
 

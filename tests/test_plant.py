@@ -18,6 +18,7 @@ from lau_platform.params import BenchConfig
 from lau_platform.platform_params import PlatformConfig
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport.codec import decode_sensor, encode_sensor
+from sim.lau_dynamics import rk4_substep_reference
 from sim.magnetic import build_curves
 from sim.plant import LauPlant, PlantTruth
 
@@ -162,3 +163,32 @@ def test_coil_fault_zeroes_the_current_and_raises_the_flag(cfg3: PlatformConfig)
     # and the flag crosses the Zenoh codec
     fr = SensorFrame(7, 1.0, False, 2.0, 0.4, True)
     assert decode_sensor(encode_sensor("unit0", fr))[1] == fr
+
+
+def test_compiled_sample_follows_the_readable_rk4_and_commits(bench: BenchConfig) -> None:
+    """``step`` (one compiled kernel per sample) against the same sample assembled in Python:
+    the stage outputs of ``begin_sample``, ``rk4_substep_reference`` built from ``accel``, and
+    a commit per sub-step; from rest on the O-ring through lift-off, moves with coil current
+    and reversals (the Preisach memory) and the fall back onto the O-ring."""
+    a, b = LauPlant(bench), LauPlant(bench)
+    n, h = b.substeps, b.ts_s / b.substeps
+    cmds = [(0.0, 0.0)] * 50 + _commands(1500, seed=3, p0=0.47) + [(0.0, 0.0)] * 500
+    worst, landed = 0.0, False
+    for k, (p, i) in enumerate(cmds):
+        cmd = ActuatorCommand(k, p, i)
+        a.step(cmd)
+        ps, cs = b.begin_sample(cmd)
+        x, v = b.position_speed()
+        for s in range(n):
+            j = 2 * s
+            x, v = rk4_substep_reference(x, v, h, ps[j], ps[j + 1], ps[j + 2], cs[j],
+                                         cs[j + 1], cs[j + 2], b.mag_force, b.mech)
+            b.commit_position(x)
+        b.end_sample(x, v)
+        worst = max(worst, abs(a.position_speed()[0] - x))
+        ta, tb = a.truth(), b.truth()
+        assert ta.hyst_extrema == tb.hyst_extrema
+        landed = landed or (k > 1000 and ta.f_contact_n > 0.0)
+    # the two differ only in rounding (p (1e5 A) vs (p 1e5) A, * 1/m vs / m)
+    assert worst < 1e-12
+    assert landed
