@@ -186,9 +186,9 @@ class PlatformPlant:
         """q'' of the rigid body with the unit forces at stage ``j`` (module doc).
 
         The unit force is :func:`sim.lau_dynamics.unit_force_n` written out in line (the
-        platform's hot loop, as ``rk4_substep`` is the bench plant's; the ``fc`` block is an
-        inlined copy of :func:`sim.contact.contact_force_n`);
-        :meth:`accel_reference` builds the same from the function and the tests compare them.
+        platform's hot loop over Python floats; the ``fc`` block is an inlined copy of
+        :func:`sim.contact.contact_force`); :meth:`accel_reference` builds the same from the
+        function and the tests compare them.
         """
         if self.exact:
             srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
