@@ -256,12 +256,13 @@ def build_curves(mc: MagneticConfig) -> MagneticCurves:
 
 # The memory of one magnet lives in one float64 array ``mem`` of shape (5, MEM_COLUMNS), so that
 # the compiled kernels below read and update it in place: rows _S, _C, _D, _P hold the stack of
-# extrema (columns 0 .. top), the row _SC its scalars (column indices _LO .. _TOP).
-MEM_COLUMNS = 2 * MAX_PAIRS + 1
+# extrema (columns 0 .. top: s, C(s), D(s), H at s), the row _SC its scalars.
 _S, _C, _D, _P, _SC = 0, 1, 2, 3, 4
 # scalar row: travel ends (mm), table step and its inverse, last table row, epsilon (mm), then
 # the registered direction (1 up, 0 down), the running extremum r, C(r), D(r), the stack top.
 _LO, _HI, _INV_H, _H, _IMAX, _EPS, _UP, _R, _CR, _DR, _TOP = range(11)
+#: Columns of ``mem``: the lower saturation and MAX_PAIRS (max, min) pairs (at least the scalars).
+MEM_COLUMNS = max(2 * MAX_PAIRS + 1, _TOP + 1)
 
 
 @numba.njit(cache=True)

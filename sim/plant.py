@@ -11,9 +11,9 @@ Integration: the linear actuators are discretised exactly (ZOH) and evaluated at
 times; the mechanics use ``substeps`` RK4 steps per sample; the Preisach memory is committed
 after every sub-step. One compiled kernel (:func:`integrate_sample`) does the whole sample's
 stage outputs, RK4 steps and commits; the DACs, the seeded random streams and the sensors stay
-Python. The plant applies a command in the sample it is given (the runtime, not
-the plant, implements ``simulation.actuation_delay_ticks``). It imports nothing from
-``agents/``: inputs are setpoints, outputs are sensor readings, the truth is for analysis only.
+Python. The plant applies a command in the sample it is given (the runtime, not the plant,
+implements ``simulation.actuation_delay_ticks``). It imports nothing from ``agents/``: inputs
+are setpoints, outputs are sensor readings, the truth is for analysis only.
 """
 
 from __future__ import annotations
