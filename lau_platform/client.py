@@ -407,15 +407,24 @@ class Stage:
 
     # --- connection ---------------------------------------------------------------------------
     def _ready(self) -> None:
-        """Wait until every process needed is alive and a first frame was measured; then
-        take the system's current target."""
+        """Wait until every process needed is alive, a first frame was measured and no process
+        is still starting (state ``waiting``: a system just launched); then take the system's
+        current target."""
+        deadline = time.monotonic() + self.timeout
         missing = self._alive.wait(required_processes(self.system), self.timeout)
         if missing:
             raise NotConnected(f"platform {self.system.platform!r}: expected "
                                f"{', '.join(required_processes(self.system))} alive within "
                                f"{self.timeout:g} s, missing {', '.join(missing)}")
         self.position()
-        self.state()
+        while True:
+            starting = [r for r in self.state().reasons if r.endswith(": state waiting")]
+            if not starting:
+                return
+            if time.monotonic() >= deadline:
+                raise NotConnected(f"platform {self.system.platform!r}: expected every process "
+                                   f"running within {self.timeout:g} s, still starting: "
+                                   + "; ".join(starting))
 
     def close(self) -> None:
         """Undeclare the subscriptions and close the session (idempotent)."""
@@ -691,8 +700,9 @@ def connect(config_or_endpoint: str | Path, *, endpoint: str | None = None,
     clients), or a Zenoh endpoint such as ``tcp/127.0.0.1:7447``, where the platform is the
     one whose simulator answers and its config the repository's of that platform name.
     ``endpoint`` replaces the config's endpoint. ``timeout`` (s) bounds connecting and is the
-    default of every call. Raises NotConnected if nothing answers, or if a process the stage
-    needs is not alive, within ``timeout``.
+    default of every call. Returns once every process the stage needs is alive and running;
+    raises NotConnected if nothing answers, or if a process is not alive or still starting,
+    within ``timeout``.
     """
     if isinstance(timeout, bool) or not isinstance(timeout, int | float) or not (
             math.isfinite(timeout) and timeout > 0):
