@@ -38,9 +38,8 @@ def contact_force(x_m: float, v_m_s: float, oring_free_m: float, oring_k: float,
     """Upward contact force in N (>= 0 from the O-ring, <= 0 from the limiter).
 
     The single definition, compiled: the plant's RK4 kernel (``sim.lau_dynamics.rk4_substep``)
-    calls it directly, :func:`contact_force_n` from Python. The platform's Python hot loop
-    carries an inlined copy (``sim.platform_plant.PlatformPlant._accel``);
-    tests/test_platform_plant.py compares it with a reference built from this function.
+    and the platform's stage function (``sim.platform_plant.body_accel``) call it directly,
+    :func:`contact_force_n` from Python.
     """
     if x_m < oring_free_m:
         f = oring_k * (oring_free_m - x_m) - oring_c * v_m_s

@@ -263,6 +263,8 @@ _S, _C, _D, _P, _SC = 0, 1, 2, 3, 4
 _LO, _HI, _INV_H, _H, _IMAX, _EPS, _UP, _R, _CR, _DR, _TOP = range(11)
 #: Columns of ``mem``: the lower saturation and MAX_PAIRS (max, min) pairs (at least the scalars).
 MEM_COLUMNS = max(2 * MAX_PAIRS + 1, _TOP + 1)
+#: Rows of ``mem``: the four stack rows and the scalar row.
+MEM_ROWS = _SC + 1
 
 
 @numba.njit(cache=True)
@@ -452,7 +454,7 @@ class PreisachMagnet:
         self.curves = curves
         self.table = curves.table
         lo, hi = curves.x_lo_mm, curves.x_hi_mm
-        mem = np.zeros((5, MEM_COLUMNS))
+        mem = np.zeros((MEM_ROWS, MEM_COLUMNS))
         sc = mem[_SC]
         sc[_LO], sc[_HI], sc[_INV_H], sc[_H] = lo, hi, 1.0 / curves.h_mm, curves.h_mm
         sc[_IMAX] = curves.n - 1
@@ -507,3 +509,15 @@ class PreisachMagnet:
         if x_mm != x_mm:
             raise ModelError("magnetic force: position must be a number, got NaN")
         preisach_commit(self.table, self.mem, x_mm)
+
+    def move_memory(self, into: np.ndarray) -> None:
+        """Keep the memory in ``into`` from now on (a float64 C-contiguous array of the shape
+        of :attr:`mem`, e.g. one row of a platform's stacked memories, which its compiled
+        kernel updates in place): the state is copied there and :attr:`mem` becomes it."""
+        if (into.shape != self.mem.shape or into.dtype != np.float64
+                or not into.flags.c_contiguous or not into.flags.writeable):
+            raise ModelError(f"magnetic memory: expected a writeable C-contiguous float64 "
+                             f"array of shape {self.mem.shape}, got {into.dtype} "
+                             f"{into.shape}")
+        into[...] = self.mem
+        self.mem = into

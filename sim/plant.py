@@ -268,6 +268,31 @@ class LauPlant:
         cs = [e * i0 + g * u_i for e, g in self._c_stage]
         return ps, cs
 
+    def begin_sample_inputs(self, cmd: ActuatorCommand
+                            ) -> tuple[float, float, float, float, float, float]:
+        """Latch ``cmd`` through the DACs (as :meth:`begin_sample`) and return the sample's
+        actuator inputs ``(z1, z2, i0, u_p, u_i, d_p)``: with the rows of :attr:`stage_table`
+        they give the pressure and current at the stage times (a compiled caller's form)."""
+        u_p, u_i, dp = self._latch(cmd)
+        return self._z1, self._z2, self._i, u_p, u_i, dp
+
+    @property
+    def stage_table(self) -> np.ndarray:
+        """The exact ZOH actuator outputs at the stage times, one row per stage time:
+        columns (phi11, phi12, gamma1, e^(-a tau), gamma) of :func:`integrate_sample`."""
+        return self._stage
+
+    @property
+    def magnet_table(self) -> np.ndarray:
+        """The magnet's read-only curve table (:attr:`PreisachMagnet.table`)."""
+        return self._mag.table
+
+    def move_magnet_memory(self, into: np.ndarray) -> None:
+        """Keep the magnet's memory in ``into`` (:meth:`PreisachMagnet.move_memory`; a
+        platform stacks its units' memories for its compiled kernel)."""
+        self._mag.move_memory(into)
+        self.mag_raw = functools.partial(preisach_force, self._mag.table, self._mag.mem)
+
     def _latch(self, cmd: ActuatorCommand) -> tuple[float, float, float]:
         """Latch ``cmd`` through the DACs: (pressure setpoint bar, current setpoint A, d_p bar)
         held over this sample."""

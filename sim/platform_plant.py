@@ -15,8 +15,17 @@ command and gives the exact actuator outputs at the RK4 stage times; the rigid b
 integrated with ``substeps`` RK4 steps, ``f_i`` = :func:`sim.lau_dynamics.unit_force_n` at the
 unit's point (pressure, coil, magnetic, damping, contact); after every sub-step each unit's
 magnetic memory commits its height; ``end_sample`` advances its actuator states along the
-imposed trajectory. The hot loop is written over Python floats (3x3 inverse mass matrix
-unrolled, units in a list): numpy call overhead would dominate for N = 3.
+imposed trajectory.
+
+The whole sample's mechanics are one compiled numba kernel, :func:`integrate_platform_sample`:
+the units' pressures and currents at the stage times (from their latched actuator inputs), the
+RK4 steps whose stage function :func:`body_accel` sums the unit forces (the exact or
+small-angle kinematics, :func:`sim.contact.contact_force`, :func:`sim.magnetic.preisach_force`
+per unit) through the unrolled 3x3 inverse mass matrix, and the commits
+(:func:`sim.magnetic.preisach_commit`). The units' constants are one 2-D float64 array (a row
+per unit, columns ``_UX`` ..), their magnets' tables one stacked 3-D array, their memories one
+3-D array whose rows the units' :class:`sim.magnetic.PreisachMagnet` objects use as their
+``mem``. The DACs, the seeded random streams, ``end_sample`` and the sensors stay Python.
 
 Sensors: each unit's own interferometer + encoder (``LauPlant.measure``) at every sample, and
 the triple-beam interferometer under the plate (``TripleBeamInterferometer``), read when the
@@ -30,6 +39,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from lau_platform.errors import ModelError, UsageError
@@ -42,8 +52,16 @@ from lau_platform.platform_model import (
 )
 from lau_platform.platform_params import N_DOF, PlatformConfig, unit_spread
 from lau_platform.signals import POSE_TRUTH, UNIT_TRUTH, ActuatorCommand, SensorFrame
+from sim.contact import contact_force
 from sim.lau_dynamics import unit_force_n
-from sim.magnetic import PreisachMagnet, build_curves
+from sim.magnetic import (
+    MEM_COLUMNS,
+    MEM_ROWS,
+    PreisachMagnet,
+    build_curves,
+    preisach_commit,
+    preisach_force,
+)
 from sim.plant import LauPlant
 from sim.platform_dynamics import (
     TripleBeamInterferometer,
@@ -56,6 +74,123 @@ from sim.platform_dynamics import (
 #: a step moves the pose less than _REST_TOL_M.
 _REST_ITERATIONS = 30
 _REST_TOL_M = 1e-15
+
+
+#: Columns of the units' constants (:attr:`PlatformPlant.unit_params`, one row per unit):
+#: attachment point (m), O-ring free height, stiffness, damping, limiter height, stiffness,
+#: damping (SI), area * 1e5 (N/bar), C_damp (N s/m), K_motor factor, F_mag offset (N).
+(_UX, _UY, _OFREE, _OK, _OC, _LIM, _LK, _LC, _FA, _CD, _KS, _FO) = range(12)
+#: The body's constants (:attr:`PlatformPlant.body_params`): M_q^-1 row-major (9), the gravity
+#: wrench G (3), then 1.0 for exact kinematics (0.0: small angles).
+_MINV, _GRAV, _EXACT = 0, 9, 12
+
+
+@numba.njit(cache=True)
+def body_accel(z: float, rx: float, ry: float, vz: float, vrx: float, vry: float, j: int,
+               pc: np.ndarray, body: np.ndarray, units: np.ndarray, tables: np.ndarray,
+               mems: np.ndarray) -> tuple[float, float, float]:
+    """q'' = M_q^-1 (J^T f_units + G) of the rigid body at pose (q, q') with the unit forces at
+    stage time ``j`` (compiled; module doc).
+
+    ``pc[i, j]`` is unit i's (chamber pressure bar, coil current A) at stage j; ``body``, ``units``
+    as :attr:`PlatformPlant.body_params`, :attr:`PlatformPlant.unit_params`; ``tables[i]`` /
+    ``mems[i]`` unit i's magnet (not changed). The unit force is
+    :func:`sim.lau_dynamics.unit_force_n` (2.28, weight in G) at the unit's point:
+    ``p A + K_motor(x) k_s I - F_mag - F_off - C_damp v + F_contact``;
+    :meth:`PlatformPlant.accel_reference` builds the same from that function and
+    :func:`sim.platform_dynamics.accel`, and tests/test_platform_plant.py compares them.
+    """
+    if body[_EXACT] != 0.0:
+        srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
+    else:
+        srx, crx, sry, cry = rx, 1.0, ry, 1.0
+    gz = body[_GRAV]
+    gx = body[_GRAV + 1]
+    gy = body[_GRAV + 2]
+    for i in range(units.shape[0]):
+        u = units[i]
+        xi = u[_UX]
+        yi = u[_UY]
+        jx = yi * crx + xi * sry * srx
+        jy = -xi * cry * crx
+        h = z + yi * srx - xi * sry * crx
+        hv = vz + jx * vrx + jy * vry
+        fm, k = preisach_force(tables[i], mems[i], h * 1e3)
+        fc = contact_force(h, hv, u[_OFREE], u[_OK], u[_OC], u[_LIM], u[_LK], u[_LC])
+        f = pc[i, j, 0] * u[_FA] + k * u[_KS] * pc[i, j, 1] - fm - u[_FO] - u[_CD] * hv + fc
+        gz += f
+        gx += jx * f
+        gy += jy * f
+    m = body
+    return (m[0] * gz + m[1] * gx + m[2] * gy, m[3] * gz + m[4] * gx + m[5] * gy,
+            m[6] * gz + m[7] * gx + m[8] * gy)
+
+
+@numba.njit(cache=True)
+def integrate_platform_sample(z: float, rx: float, ry: float, vz: float, vrx: float,
+                              vry: float, h_s: float, act: np.ndarray, stage: np.ndarray,
+                              body: np.ndarray, units: np.ndarray, tables: np.ndarray,
+                              mems: np.ndarray, hv_out: np.ndarray
+                              ) -> tuple[float, float, float, float, float, float]:
+    """The rigid body ``M_q q'' = J^T f_units + G`` over one sample: the pose and its speeds
+    (z, rx, ry, vz, vrx, vry) at its end (compiled; module doc).
+
+    ``act[i]`` holds unit i's latched inputs (z1, z2, i0, u_p, u_i, d_p)
+    (:meth:`sim.plant.LauPlant.begin_sample_inputs`), ``stage[i]`` its
+    :attr:`sim.plant.LauPlant.stage_table`: pressure p = phi11 z1 + phi12 z2 + gamma1 u_p + d_p
+    (2.16), (2.18) and current i = e^(-a tau) i0 + gamma u_i (2.19) at the ``2 substeps + 1``
+    stage times. Each sub-step is one classical RK4 step of the body with :func:`body_accel`,
+    then every unit's height is committed into its magnet's memory ``mems[i]``. ``hv_out[i]``
+    receives unit i's (height m, speed m/s) at the end. A NaN height commits nothing (the
+    caller's divergence check reports it).
+    """
+    n = units.shape[0]
+    ns = stage.shape[1]
+    pc = np.empty((n, ns, 2))
+    for i in range(n):
+        z1, z2, i0, u_p, u_i, dp = act[i, 0], act[i, 1], act[i, 2], act[i, 3], act[i, 4], act[i, 5]
+        st = stage[i]
+        for j in range(ns):
+            pc[i, j, 0] = st[j, 0] * z1 + st[j, 1] * z2 + st[j, 2] * u_p + dp
+            pc[i, j, 1] = st[j, 3] * i0 + st[j, 4] * u_i
+    exact = body[_EXACT] != 0.0
+    h = h_s
+    hh = 0.5 * h
+    for s in range((ns - 1) // 2):
+        j = 2 * s
+        a1 = body_accel(z, rx, ry, vz, vrx, vry, j, pc, body, units, tables, mems)
+        z2_, rx2, ry2 = z + hh * vz, rx + hh * vrx, ry + hh * vry
+        v2 = (vz + hh * a1[0], vrx + hh * a1[1], vry + hh * a1[2])
+        a2 = body_accel(z2_, rx2, ry2, v2[0], v2[1], v2[2], j + 1, pc, body, units, tables,
+                        mems)
+        z3, rx3, ry3 = z + hh * v2[0], rx + hh * v2[1], ry + hh * v2[2]
+        v3 = (vz + hh * a2[0], vrx + hh * a2[1], vry + hh * a2[2])
+        a3 = body_accel(z3, rx3, ry3, v3[0], v3[1], v3[2], j + 1, pc, body, units, tables,
+                        mems)
+        z4, rx4, ry4 = z + h * v3[0], rx + h * v3[1], ry + h * v3[2]
+        v4 = (vz + h * a3[0], vrx + h * a3[1], vry + h * a3[2])
+        a4 = body_accel(z4, rx4, ry4, v4[0], v4[1], v4[2], j + 2, pc, body, units, tables,
+                        mems)
+        h6 = h / 6.0  # RK4 weights h/6 (1, 2, 2, 1)
+        z += h6 * (vz + 2.0 * (v2[0] + v3[0]) + v4[0])
+        rx += h6 * (vrx + 2.0 * (v2[1] + v3[1]) + v4[1])
+        ry += h6 * (vry + 2.0 * (v2[2] + v3[2]) + v4[2])
+        vz += h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0])
+        vrx += h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1])
+        vry += h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2])
+        # the units' heights and speeds at the reached pose (as PlatformPlant._kinematics)
+        if exact:
+            srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
+        else:
+            srx, crx, sry, cry = rx, 1.0, ry, 1.0
+        for i in range(n):
+            xi = units[i, _UX]
+            yi = units[i, _UY]
+            hi = z + yi * srx - xi * sry * crx
+            hv_out[i, 0] = hi
+            hv_out[i, 1] = vz + (yi * crx + xi * sry * srx) * vrx - xi * cry * crx * vry
+            preisach_commit(tables[i], mems[i], hi * 1e3)
+    return z, rx, ry, vz, vrx, vry
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,16 +249,27 @@ class PlatformPlant:
             for u in self.units:
                 u.prefill(0.0)
         self.ifm = TripleBeamInterferometer(cfg, self.seed)
-        minv = self.body.m_q_inv
-        self._minv = tuple(float(v) for v in minv.ravel())
-        self._grav = tuple(float(v) for v in self.body.gravity_wrench)
+        # the compiled sample's arrays (integrate_platform_sample): the units' magnets keep
+        # their memories in the rows of one stacked array from here on
+        self.mems = np.zeros((self.n, MEM_ROWS, MEM_COLUMNS))
+        for u, row in zip(self.units, self.mems, strict=True):
+            u.move_magnet_memory(row)
+        rows = max(u.magnet_table.shape[0] for u in self.units)
+        self.tables = np.zeros((self.n, rows, self.units[0].magnet_table.shape[1]))
+        for u, t in zip(self.units, self.tables, strict=True):
+            t[:u.magnet_table.shape[0]] = u.magnet_table  # rows beyond a magnet's own: unread
+        self.tables.setflags(write=False)
+        self.stages = np.stack([u.stage_table for u in self.units])
+        self.body_params = np.array([*self.body.m_q_inv.ravel(), *self.body.gravity_wrench,
+                                     1.0 if self.exact else 0.0], dtype=np.float64)
+        self.unit_params = np.array(
+            [(self.x[i], self.y[i], *u.mech.hot[:7], u.mech.hot[8], u.k_motor_scale,
+              u.f_mag_offset_n) for i, u in enumerate(self.units)], dtype=np.float64)
+        self._act = np.zeros((self.n, 6))
+        self._hv = np.zeros((self.n, 2))
         self._unit_rows = [(float(self.x[i]), float(self.y[i]), u.mag_raw, u.mech,
                             u.k_motor_scale, u.f_mag_offset_n)
                            for i, u in enumerate(self.units)]
-        # the same, flat, for the hot loop: (x, y, raw magnet, (O-ring free, k, c, limiter,
-        # k, c, A*1e5, C_damp), K_motor factor, F_mag offset)
-        self._hot_rows = [(xi, yi, mag, (*mp.hot[:7], mp.hot[8]), ks, fo)
-                          for xi, yi, mag, mp, ks, fo in self._unit_rows]
         self._frames: list[SensorFrame] | None = None
 
     # ------------------------------------------------------------------------------ set-up
@@ -183,39 +329,13 @@ class PlatformPlant:
     def _accel(self, z: float, rx: float, ry: float, vz: float, vrx: float, vry: float,
                j: int, stages: list[tuple[list[float], list[float]]]
                ) -> tuple[float, float, float]:
-        """q'' of the rigid body with the unit forces at stage ``j`` (module doc).
-
-        The unit force is :func:`sim.lau_dynamics.unit_force_n` written out in line (the
-        platform's hot loop over Python floats; the ``fc`` block is an inlined copy of
-        :func:`sim.contact.contact_force`); :meth:`accel_reference` builds the same from the
-        function and the tests compare them.
-        """
-        if self.exact:
-            srx, crx, sry, cry = math.sin(rx), math.cos(rx), math.sin(ry), math.cos(ry)
-        else:
-            srx, crx, sry, cry = rx, 1.0, ry, 1.0
-        gz, gx, gy = self._grav
-        for (xi, yi, mag, hot, ks, fo), (ps, cs) in zip(self._hot_rows, stages, strict=True):
-            jx = yi * crx + xi * sry * srx
-            jy = -xi * cry * crx
-            h = z + yi * srx - xi * sry * crx
-            hv = vz + jx * vrx + jy * vry
-            ofree, ok, oc, lim, lk, lc, fa, cd = hot
-            fm, k = mag(h * 1e3)
-            fc = 0.0
-            if h < ofree:
-                fc = ok * (ofree - h) - oc * hv
-                fc = fc if fc > 0.0 else 0.0
-            elif h > lim:
-                fc = -lk * (h - lim) - lc * hv
-                fc = fc if fc < 0.0 else 0.0
-            f = ps[j] * fa + k * ks * cs[j] - fm - fo - cd * hv + fc
-            gz += f
-            gx += jx * f
-            gy += jy * f
-        m = self._minv
-        return (m[0] * gz + m[1] * gx + m[2] * gy, m[3] * gz + m[4] * gx + m[5] * gy,
-                m[6] * gz + m[7] * gx + m[8] * gy)
+        """q'' of the rigid body with the unit forces at stage ``j``: the compiled stage
+        function :func:`body_accel` over the units' ``(pressures, currents)`` at the stage
+        times (:meth:`sim.plant.LauPlant.begin_sample`); the tests compare it with
+        :meth:`accel_reference`."""
+        pc = np.array([list(zip(ps, cs, strict=True)) for ps, cs in stages], dtype=np.float64)
+        return body_accel(z, rx, ry, vz, vrx, vry, j, pc, self.body_params, self.unit_params,
+                          self.tables, self.mems)
 
     def accel_reference(self, z: float, rx: float, ry: float, vz: float, vrx: float,
                         vry: float, j: int, stages: list[tuple[list[float], list[float]]]
@@ -237,40 +357,20 @@ class PlatformPlant:
         if len(cmds) != self.n:
             raise UsageError(f"platform plant: expected {self.n} actuator commands, got "
                              f"{len(cmds)}")
-        stages = [u.begin_sample(c) for u, c in zip(self.units, cmds, strict=True)]
+        act = self._act
+        for i, (u, c) in enumerate(zip(self.units, cmds, strict=True)):
+            act[i] = u.begin_sample_inputs(c)
         z, rx, ry = self._q
         vz, vrx, vry = self._qd
-        h = self._h
-        hh = 0.5 * h
-        acc = self._accel
-        for s in range(self._nsub):
-            j = 2 * s
-            a1 = acc(z, rx, ry, vz, vrx, vry, j, stages)
-            z2, rx2, ry2 = z + hh * vz, rx + hh * vrx, ry + hh * vry
-            v2 = (vz + hh * a1[0], vrx + hh * a1[1], vry + hh * a1[2])
-            a2 = acc(z2, rx2, ry2, v2[0], v2[1], v2[2], j + 1, stages)
-            z3, rx3, ry3 = z + hh * v2[0], rx + hh * v2[1], ry + hh * v2[2]
-            v3 = (vz + hh * a2[0], vrx + hh * a2[1], vry + hh * a2[2])
-            a3 = acc(z3, rx3, ry3, v3[0], v3[1], v3[2], j + 1, stages)
-            z4, rx4, ry4 = z + h * v3[0], rx + h * v3[1], ry + h * v3[2]
-            v4 = (vz + h * a3[0], vrx + h * a3[1], vry + h * a3[2])
-            a4 = acc(z4, rx4, ry4, v4[0], v4[1], v4[2], j + 2, stages)
-            h6 = h / 6.0  # RK4 weights h/6 (1, 2, 2, 1)
-            z += h6 * (vz + 2.0 * (v2[0] + v3[0]) + v4[0])
-            rx += h6 * (vrx + 2.0 * (v2[1] + v3[1]) + v4[1])
-            ry += h6 * (vry + 2.0 * (v2[2] + v3[2]) + v4[2])
-            vz += h6 * (a1[0] + 2.0 * (a2[0] + a3[0]) + a4[0])
-            vrx += h6 * (a1[1] + 2.0 * (a2[1] + a3[1]) + a4[1])
-            vry += h6 * (a1[2] + 2.0 * (a2[2] + a3[2]) + a4[2])
-            kin = self._kinematics(z, rx, ry, vz, vrx, vry)
-            for (hi, _), u in zip(kin, self.units, strict=True):
-                u.commit_position(hi)
+        z, rx, ry, vz, vrx, vry = integrate_platform_sample(
+            z, rx, ry, vz, vrx, vry, self._h, act, self.stages, self.body_params,
+            self.unit_params, self.tables, self.mems, self._hv)
         if not (abs(z) < 1.0 and abs(rx) < 1.0 and abs(ry) < 1.0):
             raise ModelError(f"platform: integration diverged at tick {self.tick} "
                              f"(q = {z!r}, {rx!r}, {ry!r})")
         self._q = [z, rx, ry]
         self._qd = [vz, vrx, vry]
-        for (hi, vi), u in zip(kin, self.units, strict=True):
+        for (hi, vi), u in zip(self._hv.tolist(), self.units, strict=True):
             u.end_sample(hi, vi)
         self.tick += 1
 

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from lau_platform.errors import ModelError
 from lau_platform.params import BenchConfig, MagneticConfig
 from sim.magnetic import MAX_PAIRS, MagneticCurves, PreisachMagnet, build_curves
 
@@ -273,3 +274,18 @@ def test_anchors_inside_band_or_crossing_branches_are_config_errors(
 def test_configs_are_hashable_for_the_curve_cache(bench: BenchConfig) -> None:
     m = dataclasses.replace(bench.magnetic)
     assert hash(m) == hash(bench.magnetic)
+
+
+def test_moved_memory_keeps_the_state_and_is_checked(bench: BenchConfig) -> None:
+    mag = _magnet(bench, 2.0)
+    for x in (3.0, 2.5, 2.8):
+        mag.commit(x)
+    f0 = mag.force(2.6)
+    into = np.zeros((3, *mag.mem.shape))
+    mag.move_memory(into[1])
+    assert np.shares_memory(mag.mem, into[1])
+    assert mag.force(2.6) == f0
+    mag.commit(2.2)
+    assert into[1, -1].any() and not into[0].any()
+    with pytest.raises(ModelError):
+        mag.move_memory(np.zeros(mag.mem.shape[::-1]))

@@ -62,7 +62,7 @@ def test_hard_stops_per_unit_and_independent_unit_disturbances(cfg3: PlatformCon
     assert np.std(d[:, 0]) > 0 and not np.allclose(d[:, 0], d[:, 1])  # own seeded d_p each
 
 
-def test_inlined_body_acceleration_matches_the_reference(cfg3: PlatformConfig) -> None:
+def test_compiled_body_acceleration_matches_the_reference(cfg3: PlatformConfig) -> None:
     plant = PlatformPlant(cfg3)
     stages = [u.begin_sample(ActuatorCommand(0, p, i)) for u, p, i in
               zip(plant.units, (0.45, 0.5, 0.1), (100.0, -50.0, 20.0), strict=True)]
@@ -91,3 +91,20 @@ def test_one_rk4_step_per_sample_is_enough(cfg3: PlatformConfig) -> None:
     # the magnetic memory is committed once per sample instead of twice: ~1.5 nm after a
     # 3 mm open-loop rise through the hysteresis, i.e. < 1e-6 of the travel
     assert np.max(np.abs(poses[0] - poses[1])) < 5e-9
+
+
+
+def test_units_magnets_keep_their_memory_in_the_kernels_stacked_array(
+        cfg3: PlatformConfig) -> None:
+    plant = PlatformPlant(cfg3)
+    before = plant.mems.copy()
+    cmds = [ActuatorCommand(0, p, 0.0) for p in (0.45, 0.5, 0.4)]
+    for _ in range(300):
+        plant.step(cmds)
+    for i, u in enumerate(plant.units):
+        mag = u._mag
+        assert np.shares_memory(mag.mem, plant.mems[i])
+        h = plant.unit_heights_speeds()[i][0]
+        assert mag.r == pytest.approx(h * 1e3, abs=1e-9)  # the kernel committed the heights
+        assert u.mag_raw(h * 1e3) == mag.force(h * 1e3)
+    assert not np.array_equal(plant.mems, before)
