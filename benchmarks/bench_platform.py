@@ -1,6 +1,14 @@
 """In-process platform: real-time factor and where the time goes.
 
 Run:  PYTHONPATH=$PWD python benchmarks/bench_platform.py [--seconds 3] [--config FILE]
+      PYTHONPATH=$PWD python benchmarks/bench_platform.py --step-only [--steps N]
+
+``--step`` / ``--step-only`` first time one plant step alone (``PlatformPlant.step``, floating
+hold at 2.5 mm, best of 5 x N steps), with its compiled sample kernel called from Python where
+there is one, side by side with a bare numpy 2x2 mat-vec product as the yardstick (compare
+runs by the ratio to it: the machine is shared). The plant is used through its public API
+only, so the same script times another checkout: ``PYTHONPATH=<checkout> python
+benchmarks/bench_platform.py --step-only``.
 
 3 units (config/npps100_6d.toml), agents at 10 kHz in platform mode, coordinator at 1 kHz,
 floating hold at 2.5 mm, full recording: the runtime's lockstep loop as the scenarios use it.
@@ -22,7 +30,9 @@ import numpy as np
 
 from lau_platform.records import Record
 from lau_platform.runtime import Controls, InProcessLink, run
+from lau_platform.signals import ActuatorCommand
 from lau_platform.system import load_config, system_of
+from sim import platform_plant
 from sim.platform_plant import PlatformPlant
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -85,11 +95,72 @@ def breakdown(path: str, seconds: float) -> dict[str, float]:
     return {k: v / n * 1e6 for k, v in acc.items()}
 
 
+def _per_call(fn: Callable[[], None], n: int, repeats: int = 5) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
+def step_rows(path: str, n: int) -> list[tuple[str, float]]:
+    """us per call: the plant step, its compiled sample kernel (if any), the yardstick."""
+    cfg = _cfg(path)
+    plant = PlatformPlant(cfg)
+    rng = np.random.default_rng(0)
+    p0 = [u.initial_pressure_bar for u in plant.units]
+    dp = (1e-3 * rng.standard_normal((n, plant.n))).tolist()
+    cmds = [[ActuatorCommand(k, p + d, 0.0) for p, d in zip(p0, row, strict=True)]
+            for k, row in enumerate(dp)]
+
+    def steps() -> None:
+        step = plant.step
+        for c in cmds:
+            step(c)
+
+    steps()
+    rows = [(f"plant.step ({plant.n} units, {cfg.simulation.substeps} RK4 substeps)",
+             _per_call(steps, n))]
+    kernel = getattr(platform_plant, "integrate_platform_sample", None)
+    if kernel is not None:
+        args_k = (*plant.pose, 0.0, 0.0, 0.0, plant._h, plant._act, plant.stages,
+                  plant.body_params, plant.unit_params, plant.tables, plant.mems, plant._hv)
+
+        def kern(a: tuple = args_k) -> None:  # type: ignore[type-arg]
+            for _ in range(n):
+                kernel(*a)
+
+        rows.append(("  of which integrate_platform_sample", _per_call(kern, n)))
+    a = np.array([[0.99996, 9.9418e-5], [-0.89490, 0.98836]])
+    v = np.array([0.1, 0.0])
+
+    def matvec() -> None:
+        w = v
+        for _ in range(n):
+            w = a @ w
+
+    rows.append(("numpy 2x2 @ vector (yardstick)", _per_call(matvec, n)))
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="simulated seconds per pass")
     ap.add_argument("--config", default=str(ROOT / "config" / "npps100_6d.toml"))
+    ap.add_argument("--step", action="store_true", help="also time one plant step alone")
+    ap.add_argument("--step-only", action="store_true", help="only time one plant step")
+    ap.add_argument("--steps", type=int, default=20000, help="steps per timing repeat")
     args = ap.parse_args()
+    if args.step or args.step_only:
+        rows = step_rows(args.config, args.steps)
+        base = rows[-1][1]
+        print(f"platform plant step ({Path(args.config).name}), best of 5 x {args.steps}")
+        print(f"  {'operation':<44} {'us/call':>8} {'x numpy 2x2':>12}")
+        for name, t in rows:
+            print(f"  {name:<44} {t * 1e6:8.2f} {t / base:12.1f}")
+        if args.step_only:
+            return
     rtf_wall, rtf_cpu, qp50 = real_time_factor(args.config, args.seconds)
     parts = breakdown(args.config, args.seconds)
     total = sum(parts.values())

@@ -135,7 +135,8 @@ def integrate_platform_sample(z: float, rx: float, ry: float, vz: float, vrx: fl
     """The rigid body ``M_q q'' = J^T f_units + G`` over one sample: the pose and its speeds
     (z, rx, ry, vz, vrx, vry) at its end (compiled; module doc).
 
-    ``act[i]`` holds unit i's latched inputs (z1, z2, i0, u_p, u_i, d_p)
+    ``act[i]`` holds unit i's latched inputs (z1, z2, i0, u_p, u_i, d_p): pneumatic state,
+    coil current, setpoints, disturbance
     (:meth:`sim.plant.LauPlant.begin_sample_inputs`), ``stage[i]`` its
     :attr:`sim.plant.LauPlant.stage_table`: pressure p = phi11 z1 + phi12 z2 + gamma1 u_p + d_p
     (2.16), (2.18) and current i = e^(-a tau) i0 + gamma u_i (2.19) at the ``2 substeps + 1``
@@ -148,10 +149,10 @@ def integrate_platform_sample(z: float, rx: float, ry: float, vz: float, vrx: fl
     ns = stage.shape[1]
     pc = np.empty((n, ns, 2))
     for i in range(n):
-        z1, z2, i0, u_p, u_i, dp = act[i, 0], act[i, 1], act[i, 2], act[i, 3], act[i, 4], act[i, 5]
+        y1, y2, i0, u_p, u_i, dp = act[i, 0], act[i, 1], act[i, 2], act[i, 3], act[i, 4], act[i, 5]
         st = stage[i]
         for j in range(ns):
-            pc[i, j, 0] = st[j, 0] * z1 + st[j, 1] * z2 + st[j, 2] * u_p + dp
+            pc[i, j, 0] = st[j, 0] * y1 + st[j, 1] * y2 + st[j, 2] * u_p + dp
             pc[i, j, 1] = st[j, 3] * i0 + st[j, 4] * u_i
     exact = body[_EXACT] != 0.0
     h = h_s
@@ -159,9 +160,9 @@ def integrate_platform_sample(z: float, rx: float, ry: float, vz: float, vrx: fl
     for s in range((ns - 1) // 2):
         j = 2 * s
         a1 = body_accel(z, rx, ry, vz, vrx, vry, j, pc, body, units, tables, mems)
-        z2_, rx2, ry2 = z + hh * vz, rx + hh * vrx, ry + hh * vry
+        z2, rx2, ry2 = z + hh * vz, rx + hh * vrx, ry + hh * vry
         v2 = (vz + hh * a1[0], vrx + hh * a1[1], vry + hh * a1[2])
-        a2 = body_accel(z2_, rx2, ry2, v2[0], v2[1], v2[2], j + 1, pc, body, units, tables,
+        a2 = body_accel(z2, rx2, ry2, v2[0], v2[1], v2[2], j + 1, pc, body, units, tables,
                         mems)
         z3, rx3, ry3 = z + hh * v2[0], rx + hh * v2[1], ry + hh * v2[2]
         v3 = (vz + hh * a2[0], vrx + hh * a2[1], vry + hh * a2[2])
