@@ -8,12 +8,18 @@ The coefficients are printed truncated to 4 decimals in (2.5)-(2.7), (2.15): abo
 x^5, x^6 terms dominate their rounding error and K_motor turns negative. The ``guarded_*``
 functions therefore clamp the position to the band where the polynomials are consistent with
 the reported operating points and floor K_motor, which is what a controller must use.
+
+The polynomial evaluations are compiled (numba, scalar in, scalar out): the agent calls them
+every tick, and the EKF's compiled prediction (:mod:`lau_platform.disturbance_observer`) calls
+the guarded derivatives from inside its kernel. tests/test_control_design.py checks them
+against numpy's ``poly1d`` of the same coefficients.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import signal
 
@@ -36,8 +42,9 @@ K_MOTOR_FLOOR_N_A = 0.5
 _ZERO_COEFF_REL = 1e-14
 
 
+@numba.njit(cache=True)
 def horner(coeffs: tuple[float, ...], x: float) -> float:
-    """Evaluate a polynomial (highest power first) at scalar ``x`` (fast, pure Python)."""
+    """Evaluate a polynomial (highest power first) at scalar ``x`` (compiled)."""
     acc = 0.0
     for c in coeffs:
         acc = acc * x + c
@@ -54,37 +61,44 @@ DF_AVG_COEFFS = derivative_coeffs(F_AVG_COEFFS)
 DK_MOTOR_COEFFS = derivative_coeffs(K_MOTOR_COEFFS)
 
 
+@numba.njit(cache=True)
 def f_mag_up(x_mm: float) -> float:
     """Up-branch magnetic force F_magnetic,up(x) in N, eq. (2.5) as printed."""
     return horner(F_UP_COEFFS, x_mm)
 
 
+@numba.njit(cache=True)
 def f_mag_down(x_mm: float) -> float:
     """Down-branch magnetic force F_magnetic,down(x) in N, eq. (2.6) as printed."""
     return horner(F_DOWN_COEFFS, x_mm)
 
 
+@numba.njit(cache=True)
 def f_mag_avg(x_mm: float) -> float:
     """Average magnetic force F_magnetic,avg(x) in N, eq. (2.7) as printed."""
     return horner(F_AVG_COEFFS, x_mm)
 
 
+@numba.njit(cache=True)
 def k_motor(x_mm: float) -> float:
     """Motor factor K_motor(x) in N/A, eq. (2.15) as printed."""
     return horner(K_MOTOR_COEFFS, x_mm)
 
 
+@numba.njit(cache=True)
 def _clamp(x_mm: float) -> float:
     if x_mm != x_mm:  # NaN
         raise ModelError("guarded model: position must be a number, got NaN")
     return min(max(x_mm, POLY_VALID_LO_MM), POLY_VALID_HI_MM)
 
 
+@numba.njit(cache=True)
 def guarded_f_mag_avg(x_mm: float) -> float:
     """(2.7) with the position clamped to the valid band [0.4, 4.5] mm (controller model)."""
     return horner(F_AVG_COEFFS, _clamp(x_mm))
 
 
+@numba.njit(cache=True)
 def guarded_df_mag_avg_dx_mm(x_mm: float) -> float:
     """dF_avg/dx in N/mm, zero outside the band (consistent with the clamped force)."""
     if x_mm < POLY_VALID_LO_MM or x_mm > POLY_VALID_HI_MM:
@@ -92,11 +106,13 @@ def guarded_df_mag_avg_dx_mm(x_mm: float) -> float:
     return horner(DF_AVG_COEFFS, x_mm)
 
 
+@numba.njit(cache=True)
 def guarded_k_motor(x_mm: float) -> float:
     """(2.15) with the position clamped to the band and the result floored at 0.5 N/A."""
     return max(horner(K_MOTOR_COEFFS, _clamp(x_mm)), K_MOTOR_FLOOR_N_A)
 
 
+@numba.njit(cache=True)
 def guarded_dk_motor_dx_mm(x_mm: float) -> float:
     """dK_motor/dx in N/(A mm), zero outside the band."""
     if x_mm < POLY_VALID_LO_MM or x_mm > POLY_VALID_HI_MM:

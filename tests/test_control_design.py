@@ -12,7 +12,7 @@ from agents.lau_agent import LauAgent
 from lau_platform import lau_model
 from lau_platform.design import derive_design
 from lau_platform.disturbance_observer import DisturbanceObserver
-from lau_platform.errors import UsageError
+from lau_platform.errors import ModelError, UsageError
 from lau_platform.frequency_split import FrequencySplit
 from lau_platform.kf_compensation import KfCompensation
 from lau_platform.pi_lead import PiLeadController
@@ -188,6 +188,31 @@ def test_kf_steady_state_gain_is_the_limit_of_the_recursion(thesis) -> None:
     for _ in range(3000):
         u = kf.step(0.4)
     assert u == pytest.approx(0.4, abs=1e-9)
+
+
+def test_compiled_polynomials_are_the_printed_ones_evaluated_by_numpy() -> None:
+    # (2.5)-(2.7), (2.15) and the guarded forms (clamped band, K_motor floor, zero slope
+    # outside the band), against numpy's Horner evaluation of the same coefficients.
+    lo, hi = lau_model.POLY_VALID_LO_MM, lau_model.POLY_VALID_HI_MM
+    for x in np.linspace(-1.0, 11.0, 241):
+        x = float(x)
+        xc = min(max(x, lo), hi)
+        inside = lo <= x <= hi
+        for fn, coeffs in ((lau_model.f_mag_up, lau_model.F_UP_COEFFS),
+                           (lau_model.f_mag_down, lau_model.F_DOWN_COEFFS),
+                           (lau_model.f_mag_avg, lau_model.F_AVG_COEFFS),
+                           (lau_model.k_motor, lau_model.K_MOTOR_COEFFS)):
+            assert fn(x) == pytest.approx(np.polyval(coeffs, x), rel=1e-12, abs=1e-12)
+        assert lau_model.guarded_f_mag_avg(x) == pytest.approx(
+            np.polyval(lau_model.F_AVG_COEFFS, xc), rel=1e-12, abs=1e-12)
+        assert lau_model.guarded_k_motor(x) == pytest.approx(
+            max(np.polyval(lau_model.K_MOTOR_COEFFS, xc), 0.5), rel=1e-12, abs=1e-12)
+        assert lau_model.guarded_df_mag_avg_dx_mm(x) == pytest.approx(
+            np.polyval(np.polyder(lau_model.F_AVG_COEFFS), x) if inside else 0.0, abs=1e-12)
+        assert lau_model.guarded_dk_motor_dx_mm(x) == pytest.approx(
+            np.polyval(np.polyder(lau_model.K_MOTOR_COEFFS), x) if inside else 0.0, abs=1e-12)
+    with pytest.raises(ModelError, match="NaN"):
+        lau_model.guarded_f_mag_avg(math.nan)
 
 
 def test_guarded_k_motor_stays_positive() -> None:
