@@ -12,23 +12,33 @@ The actuator input is not the command but the output of the actuator models (4.2
 ZOH model of G_pneumatic (4.23) driven by the pressure command, and the static K_current (4.24).
 :class:`OringContact` corrects the estimate for what (2.28) leaves out at the base: the O-ring.
 
-The 10 kHz arithmetic is unrolled over Python floats (P is symmetric: 10 entries), because numpy
-on 4x4 matrices costs more in call overhead than the whole filter does in float operations.
+The 10 kHz arithmetic is two compiled kernels (numba), :func:`ekf_correct` and
+:func:`ekf_predict`, over the state and covariance arrays that :class:`DisturbanceObserver`
+holds, unrolled over the entries (P is symmetric: 10 distinct entries), because numpy on 4x4
+matrices costs more in call overhead than the whole filter does in float operations.
+tests/test_control_design.py checks them against the equations evaluated with numpy.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
 
 from lau_platform import lau_model
 from lau_platform.errors import DesignError
 from lau_platform.params import BAR_TO_PA, CurrentConfig, EkfConfig, PlantConfig, PneumaticConfig
 
+#: Positions in :attr:`EkfDesign.hot`, the constants array the compiled kernels read.
+TS, MASS, WEIGHT, DAMP, AREA, Q0, Q1, Q2, Q3, R = range(10)
+
 
 @dataclass(frozen=True)
 class EkfDesign:
-    """Constants of the EKF, derived once from config."""
+    """Constants of the EKF, derived once from config; :attr:`hot` is the same as the float64
+    array the compiled kernels read (positions :data:`TS` .. :data:`R`)."""
 
     ts_s: float
     mass_kg: float
@@ -37,6 +47,13 @@ class EkfDesign:
     area_pa_to_n: float      # A * 1e5: N per bar (2.8)
     q: tuple[float, float, float, float]
     r: float
+    hot: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        hot = np.array([self.ts_s, self.mass_kg, self.weight_n, self.c_damp, self.area_pa_to_n,
+                        *self.q, self.r], dtype=np.float64)
+        hot.flags.writeable = False
+        object.__setattr__(self, "hot", hot)
 
 
 def design_ekf(e: EkfConfig, plant: PlantConfig, ts_s: float) -> EkfDesign:
@@ -50,131 +67,210 @@ def design_ekf(e: EkfConfig, plant: PlantConfig, ts_s: float) -> EkfDesign:
     )
 
 
-def lau_rhs_nm(x_nm: float, v_nm_s: float, f_d_n: float, p_bar: float, i_ma: float,
-               d: EkfDesign, k_motor_n_a: float | None = None,
-               f_mag_n: float | None = None) -> float:
-    """Acceleration in nm/s^2 of the nominal model (2.28) in the scaled coordinates (4.30).
+@numba.njit(cache=True)
+def rhs_nm(x_nm: float, v_nm_s: float, f_d_n: float, p_bar: float, i_ma: float,
+           k_motor_n_a: float, f_mag_n: float, hot: np.ndarray) -> float:
+    """Acceleration in nm/s^2 of the nominal model (2.28) in the scaled coordinates (4.30)
+    (compiled; ``hot`` is :attr:`EkfDesign.hot`).
 
     ``m a = A p + K_motor(x) i - F_weight - F_mag,avg(x) - C v + F_d``, with the guarded
-    polynomials (2.7), (2.15) evaluated at x in mm (or given, already evaluated at this x).
+    polynomials (2.7), (2.15) already evaluated at x.
     """
-    x_mm = x_nm * 1e-6
-    if k_motor_n_a is None:
-        k_motor_n_a = lau_model.guarded_k_motor(x_mm)
-    if f_mag_n is None:
-        f_mag_n = lau_model.guarded_f_mag_avg(x_mm)
-    f = (d.area_pa_to_n * p_bar + k_motor_n_a * i_ma * 1e-3
-         - d.weight_n - f_mag_n - d.c_damp * v_nm_s * 1e-9 + f_d_n)
-    return f * 1e9 / d.mass_kg
+    f = (hot[AREA] * p_bar + k_motor_n_a * i_ma * 1e-3
+         - hot[WEIGHT] - f_mag_n - hot[DAMP] * v_nm_s * 1e-9 + f_d_n)
+    return f * 1e9 / hot[MASS]
 
 
-def jacobian_a21(x_nm: float, i_ma: float, d: EkfDesign) -> float:
-    """Entry (2,1) of A_LAU (4.25): (dK_motor/dx_mm * K_current u2[mA] - 1e3 dF_mag/dx_mm) / m.
+@numba.njit(cache=True)
+def a21(x_nm: float, i_ma: float, hot: np.ndarray) -> float:
+    """Entry (2,1) of A_LAU (4.25): (dK_motor/dx_mm * K_current u2[mA] - 1e3 dF_mag/dx_mm) / m
+    (compiled; ``hot`` is :attr:`EkfDesign.hot`).
 
     Here ``i_ma`` is already the actuator-model output K_current u2 (4.24). The entry is the
     same in m and in nm coordinates because both position and speed are scaled by 1e9.
     """
     x_mm = x_nm * 1e-6
     return (lau_model.guarded_dk_motor_dx_mm(x_mm) * i_ma
-            - 1e3 * lau_model.guarded_df_mag_avg_dx_mm(x_mm)) / d.mass_kg
+            - 1e3 * lau_model.guarded_df_mag_avg_dx_mm(x_mm)) / hot[MASS]
+
+
+def lau_rhs_nm(x_nm: float, v_nm_s: float, f_d_n: float, p_bar: float, i_ma: float,
+               d: EkfDesign, k_motor_n_a: float | None = None,
+               f_mag_n: float | None = None) -> float:
+    """:func:`rhs_nm` for the design ``d``; the guarded (2.15) / (2.7) are evaluated at x (mm)
+    unless given, already evaluated at this x."""
+    x_mm = x_nm * 1e-6
+    if k_motor_n_a is None:
+        k_motor_n_a = lau_model.guarded_k_motor(x_mm)
+    if f_mag_n is None:
+        f_mag_n = lau_model.guarded_f_mag_avg(x_mm)
+    return float(rhs_nm(x_nm, v_nm_s, f_d_n, p_bar, i_ma, k_motor_n_a, f_mag_n, d.hot))
+
+
+def jacobian_a21(x_nm: float, i_ma: float, d: EkfDesign) -> float:
+    """:func:`a21` for the design ``d``."""
+    return float(a21(x_nm, i_ma, d.hot))
+
+
+@numba.njit(cache=True)
+def ekf_correct(x: np.ndarray, p: np.ndarray, z_nm: float, hot: np.ndarray) -> float:
+    """Correction (4.16)-(4.18) with H = [1, 0, 0, 0] of the state ``x`` (4) and covariance
+    ``p`` (4x4, symmetric) in place; returns the innovation (compiled)."""
+    p00, p01, p02, p03 = p[0, 0], p[0, 1], p[0, 2], p[0, 3]
+    s = p00 + hot[R]
+    inn = z_nm - x[0]
+    k0, k1, k2, k3 = p00 / s, p01 / s, p02 / s, p03 / s
+    x[0] += k0 * inn
+    x[1] += k1 * inn
+    x[2] += k2 * inn
+    x[3] += k3 * inn
+    # P = (I - K H) P: subtract K_i P_0j.
+    p11 = p[1, 1] - k1 * p01
+    p12 = p[1, 2] - k1 * p02
+    p13 = p[1, 3] - k1 * p03
+    p22 = p[2, 2] - k2 * p02
+    p23 = p[2, 3] - k2 * p03
+    p33 = p[3, 3] - k3 * p03
+    p00, p01, p02, p03 = p00 - k0 * p00, p01 - k0 * p01, p02 - k0 * p02, p03 - k0 * p03
+    _store_p(p, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33)
+    return inn
+
+
+@numba.njit(cache=True)
+def ekf_predict(x: np.ndarray, p: np.ndarray, p_act_bar: float, i_act_ma: float,
+                k_motor_n_a: float, f_mag_n: float, hot: np.ndarray) -> None:
+    """Prediction (4.14)-(4.15) of ``x`` and ``p`` in place (compiled): Euler step (4.33) and
+    P- = A_k P A_k^T + Q, (4.32), with the actuator-model outputs ``p_act_bar``, ``i_act_ma``
+    (4.22)-(4.24) and the guarded (2.15) / (2.7) at the corrected estimate."""
+    ts = hot[TS]
+    x0, x1, x2 = x[0], x[1], x[2]
+    acc = rhs_nm(x0, x1, x2, p_act_bar, i_act_ma, k_motor_n_a, f_mag_n, hot)
+    # Jacobian (4.25)-(4.29) at the corrected estimate, Euler-discretised (4.32):
+    # A_k = [[1, Ts, 0, 0], [c, dd, e, 0], [0, 0, 1, Ts], [0, 0, 0, 1]].
+    c = a21(x0, i_act_ma, hot) * ts
+    dd = 1.0 - hot[DAMP] / hot[MASS] * ts
+    e = 1e9 / hot[MASS] * ts
+    x[0] = x0 + x1 * ts
+    x[1] = x1 + acc * ts
+    x[2] = x2 + x[3] * ts
+    # x3 (dF_d/dt) is a random walk: unchanged.
+    p00, p01, p02, p03 = p[0, 0], p[0, 1], p[0, 2], p[0, 3]
+    p11, p12, p13 = p[1, 1], p[1, 2], p[1, 3]
+    p22, p23, p33 = p[2, 2], p[2, 3], p[3, 3]
+    # M = A_k P (rows 0..3; only the entries the symmetric product needs).
+    m00 = p00 + ts * p01
+    m01 = p01 + ts * p11
+    m02 = p02 + ts * p12
+    m03 = p03 + ts * p13
+    m10 = c * p00 + dd * p01 + e * p02
+    m11 = c * p01 + dd * p11 + e * p12
+    m12 = c * p02 + dd * p12 + e * p22
+    m13 = c * p03 + dd * p13 + e * p23
+    m22 = p22 + ts * p23
+    m23 = p23 + ts * p33
+    # P- = M A_k^T + Q.
+    _store_p(p, m00 + ts * m01 + hot[Q0], c * m00 + dd * m01 + e * m02, m02 + ts * m03, m03,
+             c * m10 + dd * m11 + e * m12 + hot[Q1], m12 + ts * m13, m13,
+             m22 + ts * m23 + hot[Q2], m23, p33 + hot[Q3])
+
+
+@numba.njit(cache=True)
+def _store_p(p: np.ndarray, p00: float, p01: float, p02: float, p03: float, p11: float,
+             p12: float, p13: float, p22: float, p23: float, p33: float) -> None:
+    """Write the 10 distinct entries of the symmetric P into both triangles of ``p``."""
+    p[0, 0] = p00
+    p[0, 1] = p[1, 0] = p01
+    p[0, 2] = p[2, 0] = p02
+    p[0, 3] = p[3, 0] = p03
+    p[1, 1] = p11
+    p[1, 2] = p[2, 1] = p12
+    p[1, 3] = p[3, 1] = p13
+    p[2, 2] = p22
+    p[2, 3] = p[3, 2] = p23
+    p[3, 3] = p33
 
 
 class DisturbanceObserver:
     """The EKF (4.14)-(4.18) on the model (4.19)-(4.33); one :meth:`correct` + :meth:`predict`
-    per sample. Attributes ``x0..x3`` are the current estimate (after correct: a posteriori)."""
+    per sample. ``x`` (4) and ``p`` (4x4) are the state and covariance arrays the compiled
+    kernels update in place; ``x0..x3`` read and write the current estimate (after correct: a
+    posteriori) as floats."""
 
-    __slots__ = ("_d", "innovation", "p00", "p01", "p02", "p03", "p11", "p12", "p13", "p22",
-                 "p23", "p33", "x0", "x1", "x2", "x3")
+    __slots__ = ("_hot", "innovation", "p", "x")
 
     def __init__(self, design: EkfDesign, x_nm: float, f_d_n: float = 0.0) -> None:
-        self._d = design
+        self._hot = design.hot
+        self.x = np.zeros(4)
+        self.p = np.zeros((4, 4))
         self.reset(x_nm, f_d_n)
 
     def reset(self, x_nm: float, f_d_n: float = 0.0) -> None:
         """Start at rest at ``x_nm`` with disturbance ``f_d_n``; P0 = Q (one step of doubt)."""
-        self.x0, self.x1, self.x2, self.x3 = float(x_nm), 0.0, float(f_d_n), 0.0
-        q = self._d.q
-        self.p00, self.p11, self.p22, self.p33 = q
-        self.p01 = self.p02 = self.p03 = self.p12 = self.p13 = self.p23 = 0.0
+        x = self.x
+        x[0], x[1], x[2], x[3] = float(x_nm), 0.0, float(f_d_n), 0.0
+        self.p[:] = np.diag(self._hot[Q0:Q3 + 1])
         self.innovation = 0.0
 
+    @property
+    def x0(self) -> float:
+        """Position estimate, nm."""
+        return float(self.x[0])
+
+    @x0.setter
+    def x0(self, v: float) -> None:
+        self.x[0] = v
+
+    @property
+    def x1(self) -> float:
+        """Speed estimate, nm/s."""
+        return float(self.x[1])
+
+    @x1.setter
+    def x1(self, v: float) -> None:
+        self.x[1] = v
+
+    @property
+    def x2(self) -> float:
+        """Disturbance force estimate F_d, N."""
+        return float(self.x[2])
+
+    @x2.setter
+    def x2(self, v: float) -> None:
+        self.x[2] = v
+
+    @property
+    def x3(self) -> float:
+        """Its derivative dF_d/dt, N/s."""
+        return float(self.x[3])
+
+    @x3.setter
+    def x3(self, v: float) -> None:
+        self.x[3] = v
+
     def correct(self, z_nm: float) -> None:
-        """Correction (4.16)-(4.18) with H = [1, 0, 0, 0]."""
-        p00, p01, p02, p03 = self.p00, self.p01, self.p02, self.p03
-        s = p00 + self._d.r
-        inn = z_nm - self.x0
-        self.innovation = inn
-        k0, k1, k2, k3 = p00 / s, p01 / s, p02 / s, p03 / s
-        self.x0 += k0 * inn
-        self.x1 += k1 * inn
-        self.x2 += k2 * inn
-        self.x3 += k3 * inn
-        # P = (I - K H) P: subtract K_i P_0j.
-        self.p11 -= k1 * p01
-        self.p12 -= k1 * p02
-        self.p13 -= k1 * p03
-        self.p22 -= k2 * p02
-        self.p23 -= k2 * p03
-        self.p33 -= k3 * p03
-        self.p00 = p00 - k0 * p00
-        self.p01 = p01 - k0 * p01
-        self.p02 = p02 - k0 * p02
-        self.p03 = p03 - k0 * p03
+        """Correction (4.16)-(4.18) with H = [1, 0, 0, 0] (:func:`ekf_correct`)."""
+        self.innovation = ekf_correct(self.x, self.p, z_nm, self._hot)
 
     def predict(self, p_act_bar: float, i_act_ma: float, k_motor_n_a: float | None = None,
                 f_mag_n: float | None = None) -> None:
-        """Prediction (4.14)-(4.15): Euler step (4.33) and P- = A_k P A_k^T + Q, (4.32).
+        """Prediction (4.14)-(4.15): Euler step (4.33) and P- = A_k P A_k^T + Q, (4.32)
+        (:func:`ekf_predict`).
 
         ``p_act_bar`` and ``i_act_ma`` are the actuator-model outputs (4.22)-(4.24).
         ``k_motor_n_a`` / ``f_mag_n``: the guarded (2.15) / (2.7) at the current estimate, if
         the caller has them already (the agent does: it linearised at the same x_hat).
         """
-        d = self._d
-        ts = d.ts_s
-        x0, x1, x2, x3 = self.x0, self.x1, self.x2, self.x3
-        acc = lau_rhs_nm(x0, x1, x2, p_act_bar, i_act_ma, d, k_motor_n_a, f_mag_n)
-        # Jacobian (4.25)-(4.29) at the corrected estimate, Euler-discretised (4.32):
-        # A_k = [[1, Ts, 0, 0], [c, dd, e, 0], [0, 0, 1, Ts], [0, 0, 0, 1]].
-        c = jacobian_a21(x0, i_act_ma, d) * ts
-        dd = 1.0 - d.c_damp / d.mass_kg * ts
-        e = 1e9 / d.mass_kg * ts
-        self.x0 = x0 + x1 * ts
-        self.x1 = x1 + acc * ts
-        self.x2 = x2 + x3 * ts
-        # x3 (dF_d/dt) is a random walk: unchanged.
-        p00, p01, p02, p03 = self.p00, self.p01, self.p02, self.p03
-        p11, p12, p13 = self.p11, self.p12, self.p13
-        p22, p23, p33 = self.p22, self.p23, self.p33
-        # M = A_k P (rows 0..3; only the entries the symmetric product needs).
-        m00 = p00 + ts * p01
-        m01 = p01 + ts * p11
-        m02 = p02 + ts * p12
-        m03 = p03 + ts * p13
-        m10 = c * p00 + dd * p01 + e * p02
-        m11 = c * p01 + dd * p11 + e * p12
-        m12 = c * p02 + dd * p12 + e * p22
-        m13 = c * p03 + dd * p13 + e * p23
-        m22 = p22 + ts * p23
-        m23 = p23 + ts * p33
-        q = d.q
-        # P- = M A_k^T + Q.
-        self.p00 = m00 + ts * m01 + q[0]
-        self.p01 = c * m00 + dd * m01 + e * m02
-        self.p02 = m02 + ts * m03
-        self.p03 = m03
-        self.p11 = c * m10 + dd * m11 + e * m12 + q[1]
-        self.p12 = m12 + ts * m13
-        self.p13 = m13
-        self.p22 = m22 + ts * m23 + q[2]
-        self.p23 = m23
-        self.p33 = p33 + q[3]
+        if k_motor_n_a is None or f_mag_n is None:
+            x_mm = self.x0 * 1e-6
+            if k_motor_n_a is None:
+                k_motor_n_a = lau_model.guarded_k_motor(x_mm)
+            if f_mag_n is None:
+                f_mag_n = lau_model.guarded_f_mag_avg(x_mm)
+        ekf_predict(self.x, self.p, p_act_bar, i_act_ma, k_motor_n_a, f_mag_n, self._hot)
 
     def covariance(self) -> list[list[float]]:
         """P as a nested list (for tests and telemetry)."""
-        return [[self.p00, self.p01, self.p02, self.p03],
-                [self.p01, self.p11, self.p12, self.p13],
-                [self.p02, self.p12, self.p22, self.p23],
-                [self.p03, self.p13, self.p23, self.p33]]
+        return self.p.tolist()
 
 
 class OringContact:
