@@ -6,7 +6,9 @@ by this stage. L(z) is a Butterworth low-pass designed by scipy; with order 3, 3
 Ts = 1e-4 s, ``scipy.signal.butter(3, 3, fs=1e4)`` gives exactly (3.39).
 
 The filter runs as second-order sections (same design, better conditioned than the direct form
-whose poles all sit within 2e-3 of z = 1) over Python floats.
+whose poles all sit within 2e-3 of z = 1) in a compiled kernel (numba), :func:`split_step`, over
+the coefficient and state arrays that :class:`FrequencySplit` holds; tests/test_control_design.py
+and tests/test_control2.py check it against ``scipy.signal.lfilter``.
 
 Coil desaturation (ours, off in the thesis tuning): the complement ``1 - L(s)`` of a low-pass
 has only a first-order zero at s = 0, ``1 - L(s) ~ (2/w_c) s`` for the 3rd-order Butterworth,
@@ -27,6 +29,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
+import numpy as np
 from scipy import signal
 
 from lau_platform.errors import DesignError
@@ -66,33 +70,50 @@ def design_split(order: int, cutoff_hz: float, ts_s: float,
     )
 
 
-class FrequencySplit:
-    """Stateful L(z) and its complement; :meth:`step` returns ``(f_c,l, f_c,h)``."""
+@numba.njit(cache=True)
+def split_step(sos: np.ndarray, z: np.ndarray, g: float, tau_n: float) -> float:
+    """f_c,l of (3.37) for one sample of tau_c in N (compiled): the sections ``sos`` (rows
+    ``(b0, b1, b2, a1, a2)``) with their states ``z[2j], z[2j+1]`` in place, then with ``g``
+    (the desaturation gain g Ts, 0: none) the integrator w = ``z[-1]`` (module doc)."""
+    x = tau_n
+    for j in range(sos.shape[0]):
+        # Transposed direct form II, as scipy.signal.sosfilt.
+        y = sos[j, 0] * x + z[2 * j]
+        z[2 * j] = sos[j, 1] * x - sos[j, 3] * y + z[2 * j + 1]
+        z[2 * j + 1] = sos[j, 2] * x - sos[j, 4] * y
+        x = y
+    if g != 0.0:
+        x += z[-1]
+        z[-1] += g * (tau_n - x)
+    return x
 
-    __slots__ = ("_g", "_sos", "_state", "_zi", "desat_n")
+
+class FrequencySplit:
+    """Stateful L(z) and its complement; :meth:`step` returns ``(f_c,l, f_c,h)``.
+
+    ``_z`` holds the sections' states and, last, the desaturation integrator w (:attr:`desat_n`).
+    """
+
+    __slots__ = ("_g", "_sos", "_z", "_zi")
 
     def __init__(self, design: SplitDesign, initial_n: float = 0.0) -> None:
-        self._sos = design.sos
-        self._zi = design.zi_unit
+        self._sos = np.array(design.sos, dtype=np.float64)
+        self._zi = np.array([*(z for zi in design.zi_unit for z in zi), 0.0], dtype=np.float64)
         self._g = design.desat_gain
+        self._z = np.zeros_like(self._zi)
         self.reset(initial_n)
+
+    @property
+    def desat_n(self) -> float:
+        """w: coil force moved to the pneumatic share, N."""
+        return float(self._z[-1])
 
     def reset(self, initial_n: float) -> None:
         """Settle the filter at a constant input ``initial_n`` (output = input, coil share 0)."""
-        self._state = [[z0 * initial_n, z1 * initial_n] for z0, z1 in self._zi]
-        self.desat_n = 0.0     # w: coil force moved to the pneumatic share, N
+        np.multiply(self._zi, initial_n, out=self._z)
+        self._z[-1] = 0.0     # w
 
     def step(self, tau_n: float) -> tuple[float, float]:
-        """(3.37)-(3.38) for one sample of tau_c in N."""
-        x = tau_n
-        for (b0, b1, b2, a1, a2), st in zip(self._sos, self._state, strict=True):
-            # Transposed direct form II, as scipy.signal.sosfilt.
-            y = b0 * x + st[0]
-            st[0] = b1 * x - a1 * y + st[1]
-            st[1] = b2 * x - a2 * y
-            x = y
-        if self._g:
-            x += self.desat_n
-            self.desat_n += self._g * (tau_n - x)
+        """(3.37)-(3.38) for one sample of tau_c in N (:func:`split_step`)."""
+        x = split_step(self._sos, self._z, self._g, tau_n)
         return x, tau_n - x
-
