@@ -203,6 +203,12 @@ class DisturbanceObserver:
         self.x = np.zeros(4)
         self.p = np.zeros((4, 4))
         self.reset(x_nm, f_d_n)
+        # Load (or compile) the kernels now, not in the first sample of a real-time loop: one
+        # correction and prediction on copies of the state.
+        x, p = self.x.copy(), self.p.copy()
+        ekf_correct(x, p, float(x_nm), self._hot)
+        ekf_predict(x, p, 0.0, 0.0, lau_model.guarded_k_motor(x[0] * 1e-6),
+                    lau_model.guarded_f_mag_avg(x[0] * 1e-6), self._hot)
 
     def reset(self, x_nm: float, f_d_n: float = 0.0) -> None:
         """Start at rest at ``x_nm`` with disturbance ``f_d_n``; P0 = Q (one step of doubt)."""

@@ -102,6 +102,8 @@ class FrequencySplit:
         self._g = design.desat_gain
         self._z = np.zeros_like(self._zi)
         self.reset(initial_n)
+        # Load (or compile) the kernel now, not in the first sample: one step on a copy.
+        split_step(self._sos, self._z.copy(), self._g, float(initial_n))
 
     @property
     def desat_n(self) -> float:
