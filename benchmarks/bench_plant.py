@@ -22,12 +22,11 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numba
 import numpy as np
+from yardstick import numpy_matvec_s, per_call  # benchmarks/, beside this script
 
 from lau_platform.config import load, replace_path
 from lau_platform.params import BenchConfig
@@ -52,15 +51,6 @@ plant.step(ActuatorCommand(0, plant.initial_pressure_bar, 0.0))
 t2 = time.perf_counter()
 print(t1 - t0, t2 - t1)
 """
-
-
-def _per_call(fn: Callable[[], None], n: int, repeats: int = 5) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best
 
 
 def _startup(cache_dir: str, jit: bool = True) -> tuple[float, float]:
@@ -109,7 +99,7 @@ def main() -> None:
                 step(cmd)
 
         run()
-        rows.append((f"plant.step ({sub} RK4 substeps)", _per_call(run, n)))
+        rows.append((f"plant.step ({sub} RK4 substeps)", per_call(run, n)))
         if sub == cfg.simulation.substeps:
             # the compiled part of the step alone (same arguments as LauPlant.step passes)
             args_k = (plant._x, plant._v, plant._h, plant._z1, plant._z2, plant._i,
@@ -120,7 +110,7 @@ def main() -> None:
                 for _ in range(n):
                     integrate_sample(*a)
 
-            rows.append(("  of which integrate_sample", _per_call(kernel, n)))
+            rows.append(("  of which integrate_sample", per_call(kernel, n)))
 
     mag = PreisachMagnet(build_curves(cfg.magnetic), cfg.magnetic, 2.5)
     xs = (2.5 + 1e-4 * np.random.default_rng(1).standard_normal(n)).tolist()
@@ -130,23 +120,15 @@ def main() -> None:
         for x in xs:
             f(x)
 
-    rows.append(("magnet.force (one RK4 stage)", _per_call(force, n)))
+    rows.append(("magnet.force (one RK4 stage)", per_call(force, n)))
     dac = Dac(cfg.dac.pressure_bar, "p")
 
     def dacs() -> None:
         for x in xs:
             dac(x)
 
-    rows.append(("DAC quantisation", _per_call(dacs, n)))
-    a = np.array([[0.99996, 9.9418e-5], [-0.89490, 0.98836]])
-    v = np.array([0.1, 0.0])
-
-    def matvec() -> None:
-        w = v
-        for _ in range(n):
-            w = a @ w
-
-    rows.append(("numpy 2x2 @ vector (yardstick)", _per_call(matvec, n)))
+    rows.append(("DAC quantisation", per_call(dacs, n)))
+    rows.append(("numpy 2x2 @ vector (yardstick)", numpy_matvec_s(n)))
     base = rows[-1][1]
     mode = "interpreted (NUMBA_DISABLE_JIT=1)" if numba.config.DISABLE_JIT else "compiled"
     print(f"Ts = {ts * 1e6:.0f} us; best of 5 x {n} calls; plant kernels {mode}; "

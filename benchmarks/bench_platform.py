@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from yardstick import numpy_matvec_s, per_call  # benchmarks/, beside this script
 
 from lau_platform.records import Record
 from lau_platform.runtime import Controls, InProcessLink, run
@@ -95,14 +96,6 @@ def breakdown(path: str, seconds: float) -> dict[str, float]:
     return {k: v / n * 1e6 for k, v in acc.items()}
 
 
-def _per_call(fn: Callable[[], None], n: int, repeats: int = 5) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best
-
 
 def step_rows(path: str, n: int) -> list[tuple[str, float]]:
     """us per call: the plant step, its compiled sample kernel (if any), the yardstick."""
@@ -121,7 +114,7 @@ def step_rows(path: str, n: int) -> list[tuple[str, float]]:
 
     steps()
     rows = [(f"plant.step ({plant.n} units, {cfg.simulation.substeps} RK4 substeps)",
-             _per_call(steps, n))]
+             per_call(steps, n))]
     kernel = getattr(platform_plant, "integrate_platform_sample", None)
     if kernel is not None:
         args_k = (*plant.pose, 0.0, 0.0, 0.0, plant._h, plant._act, plant.stages,
@@ -131,16 +124,8 @@ def step_rows(path: str, n: int) -> list[tuple[str, float]]:
             for _ in range(n):
                 kernel(*a)
 
-        rows.append(("  of which integrate_platform_sample", _per_call(kern, n)))
-    a = np.array([[0.99996, 9.9418e-5], [-0.89490, 0.98836]])
-    v = np.array([0.1, 0.0])
-
-    def matvec() -> None:
-        w = v
-        for _ in range(n):
-            w = a @ w
-
-    rows.append(("numpy 2x2 @ vector (yardstick)", _per_call(matvec, n)))
+        rows.append(("  of which integrate_platform_sample", per_call(kern, n)))
+    rows.append(("numpy 2x2 @ vector (yardstick)", numpy_matvec_s(n)))
     return rows
 
 
