@@ -548,7 +548,7 @@ class CoordinatorHost:
         self.implausible = 0
         self.last_rejection = ""
         self.in_control = False   # the take-over is over (:meth:`tick`)
-        self._last_pose: tuple[int, np.ndarray] | None = None
+        self._last_pose: tuple[int, np.ndarray] | None = None   # of the take-over's last tick
 
     def tick(self, c_tick: int, pose: Sequence[float], reports: Sequence[Report]) -> np.ndarray:
         """One coordinator tick: unit force commands (N) from the pose and the reports. On a
@@ -566,8 +566,8 @@ class CoordinatorHost:
         pose = self._checked_pose(c_tick, pose)
         reports = [self._checked_report(i, r) for i, r in enumerate(reports)]
         units = [r.unit for r in reports]
-        prev, self._last_pose = self._last_pose, (c_tick, np.asarray(pose, dtype=float))
-        if not self.in_control:
+        if not self.in_control:     # the take-over's ticks follow one another from the first
+            prev, self._last_pose = self._last_pose, (c_tick, np.asarray(pose, dtype=float))
             self._take_over(c_tick, pose, reports, prev)
         out = self.coord.tick(pose, units)
         self.ticks += 1
