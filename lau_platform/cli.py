@@ -120,7 +120,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise UsageError("--zenoh-listen / --zenoh-connect: expected with --transport zenoh")
     run_named(args.scenario, config=args.config, seed=args.seed, duration=args.duration,
               out=Path(args.out), plot=args.plot, quiet=args.quiet,
-              summary_json=args.summary_json, options=options)
+              summary_json=args.summary_json, options=options, mat=args.mat)
     return 0
 
 
@@ -141,11 +141,31 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_mat(args: argparse.Namespace) -> int:
+    from lau_platform.records import check_output_dir, mat_copy, write_atomic
+
+    rec = Path(args.record)
+    if rec.suffix != ".npz" or not rec.is_file():
+        raise UsageError(f"record: expected an existing .npz record written by 'run', "
+                         f"got {args.record!r}")
+    if args.out is not None and Path(args.out).suffix != ".mat":
+        raise UsageError(f"--out: expected a file name ending in .mat, got {args.out!r}")
+    target = rec.with_suffix(".mat") if args.out is None else Path(args.out)
+    check_output_dir(target.parent, "--out")
+    try:
+        data = mat_copy(rec)
+    except RecordError as exc:   # an unreadable or foreign file given as input
+        raise UsageError(str(exc)) from exc
+    write_atomic({target: data})
+    print(target)
+    return 0
+
+
 def _add_run(sub: Any) -> None:
     p = sub.add_parser(
         "run", help="run a scenario in-process and write its record and metrics",
-        description="Run a scenario and write its record (out/<scenario>.npz and .mat), "
-        "print its metrics (docs/metrics.md).",
+        description="Run a scenario and write its record (out/<scenario>.npz; with --mat its "
+        "MATLAB copy too), print its metrics (docs/metrics.md).",
         epilog=examples("lau-platform run mm-step --tuning thesis --duration 6",
                         "lau-platform run platform-hold --duration 5 --out out/hold"))
     p.add_argument("scenario", help="scenario name; 'lau-platform scenarios' lists them")
@@ -157,6 +177,8 @@ def _add_run(sub: Any) -> None:
     p.add_argument("--out", default="out", help="output directory (default: out/)")
     p.add_argument("--summary-json", metavar="FILE", help="also write the summary as JSON")
     p.add_argument("--plot", action="store_true", help="also write the thesis figures (PNG)")
+    p.add_argument("--mat", action="store_true", help="also write the record's MATLAB copy "
+                   "(out/<scenario>.mat)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     p.add_argument("--tuning", dest="opt_tuning", choices=("thesis", "improved"),
                    help="closed-loop bench scenarios: thesis (the published parameters) or "
@@ -213,6 +235,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("record", help="record .npz written by 'run'")
     p.add_argument("--out", help="output directory (default: beside the record)")
     p.set_defaults(func=_cmd_plot)
+    p = sub.add_parser("mat", help="write the MATLAB copy (.mat) of a record",
+                       description="Write the MATLAB v5 copy of a record written by 'run': "
+                       "the same signals bit for bit, with units and metadata in 'units' and "
+                       "'meta_json'.",
+                       epilog=examples("lau-platform mat out/mm-step.npz"))
+    p.add_argument("record", help="record .npz written by 'run'")
+    p.add_argument("--out", metavar="FILE", help="output file (default: beside the record, "
+                   ".mat)")
+    p.set_defaults(func=_cmd_mat)
     _add_design(sub)
     for mod in COMMAND_MODULES:
         importlib.import_module(mod).add_parser(sub)

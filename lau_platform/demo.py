@@ -2,9 +2,10 @@
 
 Runs ``platform-lift`` (rest on the O-rings -> z = 2.5 mm) and then ``platform-tilt`` (rx and
 ry steps of 50 urad at 2.5 mm) in-process on ``config/npps100_6d.toml`` (or ``--config``),
-writes each record (``.npz`` + ``.mat``) and its figures (pose, per-unit force split,
-allocation residual) into ``out/demo/`` (or ``--out``) and prints the metrics. The default
-durations (7 s + 2.5 s simulated) keep it within a couple of minutes on a loaded 2-core machine.
+writes each record (``.npz``; with ``--mat`` its MATLAB copy too) and its figures (pose,
+per-unit force split, allocation residual) into ``out/demo/`` (or ``--out``) and prints the
+metrics. The default durations (7 s + 2.5 s simulated) keep it within a couple of minutes on a
+loaded 2-core machine.
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ def add_parser(sub: Any) -> None:
                    help="multiply the simulated durations (default: 1, i.e. 7 s lift and "
                    "2.5 s tilt)")
     p.add_argument("--no-plot", action="store_true", help="records and metrics only")
+    p.add_argument("--mat", action="store_true", help="also write each record's MATLAB copy "
+                   "(.mat)")
     p.set_defaults(func=run_demo)
 
 
@@ -55,7 +58,7 @@ def run_demo(args: argparse.Namespace) -> int:
     for (name, _), duration in zip(DEMO_STEPS, durations, strict=True):
         ctx = RunContext(config=conf, config_path=config_path, seed=conf.meta.seed,
                          duration_s=duration, progress=sys.stderr.isatty())
-        summary[name] = run_and_save(get(name), ctx, out, plot=not args.no_plot)
+        summary[name] = run_and_save(get(name), ctx, out, plot=not args.no_plot, mat=args.mat)
     write_json(out / "demo_summary.json", summary)
     print(f"summary: {out / 'demo_summary.json'}")
     return 0

@@ -1,9 +1,14 @@
 """Self-describing run records: every signal with its unit, plus config, seed and version.
 
-A record is written as ``<name>.npz`` (numpy; one array per signal plus a ``__meta__`` JSON
-string) and, alongside, ``<name>.mat`` (MATLAB v5, via scipy) so that a lab can open it without
-this package. Both files hold the same signals; units and metadata are in ``__meta__`` (npz)
-and in the ``meta_json`` / ``units`` variables (mat).
+A record is one file, ``<name>.npz`` (numpy, zlib-compressed; one array per signal plus a
+``__meta__`` JSON string). Its MATLAB copy ``<name>.mat`` (MATLAB v5, zlib-compressed, via
+scipy) is written on request, with the run or afterwards from the ``.npz``
+(:func:`write_mat`); it holds the same signals, bit for bit, with units and metadata in its
+``meta_json`` / ``units`` variables. One file, not two, because the copy would double what a run writes:
+compression has little left to take (the true and estimated trajectories, most of a record,
+keep 75-95 % of their float64 bytes under zlib, their low mantissa bits being noise; lzma or
+byte shuffling take about 20 % more), and float32 would lose the nanometres (its step is
+0.25 nm at 2.5 mm). Measured in docs/performance.md, "Record size".
 
 Files are written atomically (:func:`write_atomic`): a failed write (full disk, read-only or
 vanished directory) leaves the previous file, or none, never a truncated one. Commands check
@@ -84,8 +89,9 @@ class Record:
             **self.meta,
         }
 
-    def save(self, path_stem: str | Path, *, mat: bool = True) -> list[Path]:
-        """Write ``<stem>.npz`` (and ``<stem>.mat``), each atomically; returns the paths.
+    def save(self, path_stem: str | Path, *, mat: bool = False) -> list[Path]:
+        """Write ``<stem>.npz`` (and with ``mat`` its MATLAB copy ``<stem>.mat``), each
+        atomically; returns the paths.
 
         Both files are complete before either replaces an older one; RecordError in one line
         if they cannot be written (nothing is left behind then).
@@ -98,9 +104,7 @@ class Record:
         np.savez_compressed(npz, allow_pickle=True, **arrays)
         files = {stem.with_suffix(".npz"): npz.getvalue()}
         if mat:
-            files[stem.with_suffix(".mat")] = _mat_bytes(
-                {**self.signals, "meta_json": meta_json,
-                 "units": {k: v for k, v in self.units.items()}})
+            files[stem.with_suffix(".mat")] = _mat_bytes(self.signals, meta_json, self.units)
         write_atomic(files)
         return list(files)
 
@@ -111,15 +115,18 @@ MAT_HEADER_TEXT = f"MATLAB 5.0 MAT-file, Platform: lau_platform {__version__}".e
 _MAT_TEXT_BYTES = 116
 
 
-def _mat_bytes(variables: Mapping[str, Any]) -> bytes:
-    """MATLAB v5 file contents, bit-reproducible: scipy's bytes with a fixed header text.
+def _mat_bytes(signals: Mapping[str, np.ndarray], meta_json: str,
+               units: Mapping[str, str]) -> bytes:
+    """MATLAB v5 file of a record (its signals, then ``meta_json`` and ``units``),
+    bit-reproducible: scipy's bytes with a fixed header text.
 
     The rest of scipy's output is deterministic (variables in dict order, zlib compression),
     so only the description field (bytes 0-115) is replaced; the version and endian fields
     (bytes 124-127) and the subsystem offset (116-123) stay as scipy wrote them.
     """
     buf = io.BytesIO()
-    scipy.io.savemat(buf, dict(variables), do_compression=True)
+    scipy.io.savemat(buf, {**signals, "meta_json": meta_json, "units": dict(units)},
+                     do_compression=True)
     data = bytearray(buf.getvalue())
     data[:_MAT_TEXT_BYTES] = MAT_HEADER_TEXT.ljust(_MAT_TEXT_BYTES, b" ")
     return bytes(data)
@@ -180,6 +187,48 @@ def check_output_dir(directory: str | Path, what: str = "--out") -> Path:
 def load_record(path: str | Path) -> Record:
     """Read a record written by :meth:`Record.save` (the ``.npz`` file); RecordError in one
     line for anything else."""
+    p, meta_json, signals = _read_npz(path)
+    try:
+        meta = json.loads(meta_json)
+        rec = Record(scenario=meta.pop("scenario"), seed=meta.pop("seed"),
+                     config=meta.pop("config"))
+        rec.units = meta.pop("units")
+    except (KeyError, ValueError, TypeError, AttributeError) as exc:
+        raise RecordError(f"{p}: not a lau_platform record (damaged __meta__: "
+                          f"{type(exc).__name__}: {exc})") from exc
+    meta.pop("package", None)
+    meta.pop("version", None)
+    rec.signals = signals
+    rec.meta = meta
+    return rec
+
+
+def write_mat(path: str | Path, out: str | Path | None = None) -> Path:
+    """Write the MATLAB copy of the record ``path`` (``.npz``) as ``out`` (default: beside
+    it, ``.mat``), atomically; RecordError in one line if ``path`` is not a record
+    (:func:`mat_copy`) or ``out`` cannot be written."""
+    data = mat_copy(path)
+    target = Path(path).with_suffix(".mat") if out is None else Path(out)
+    write_atomic({target: data})
+    return target
+
+
+def mat_copy(path: str | Path) -> bytes:
+    """The MATLAB v5 copy of the record ``path`` (``.npz``): the same bytes as
+    ``Record.save(..., mat=True)`` wrote with that run. RecordError in one line if ``path``
+    is not a record."""
+    p, meta_json, signals = _read_npz(path)
+    try:
+        units = json.loads(meta_json)["units"]
+    except (KeyError, ValueError, TypeError) as exc:
+        raise RecordError(f"{p}: not a lau_platform record (damaged __meta__: "
+                          f"{type(exc).__name__}: {exc})") from exc
+    return _mat_bytes(signals, meta_json, units)
+
+
+def _read_npz(path: str | Path) -> tuple[Path, str, dict[str, np.ndarray]]:
+    """``(path, __meta__ JSON text, signals in file order)`` of a record file; RecordError in
+    one line for anything that is not one."""
     p = Path(path)
     if p.suffix != ".npz":
         p = p.with_suffix(".npz")
@@ -191,21 +240,14 @@ def load_record(path: str | Path) -> Record:
         with np.load(p, allow_pickle=False) as data:
             if "__meta__" not in data.files:
                 raise RecordError(f"{p}: not a lau_platform record (no __meta__ entry)")
-            meta = json.loads(str(data["__meta__"]))
+            meta_json = str(data["__meta__"])
             signals = {k: data[k] for k in data.files if k != "__meta__"}
-        rec = Record(scenario=meta.pop("scenario"), seed=meta.pop("seed"),
-                     config=meta.pop("config"))
-        rec.units = meta.pop("units")
     except (OSError, KeyError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
         # numpy refuses object arrays by suggesting allow_pickle: never an option for a record
         detail = ("an entry holds Python objects, not an array" if "allow_pickle" in str(exc)
                   else f"{type(exc).__name__}: {exc}")
         raise RecordError(f"{p}: not a lau_platform record (damaged: {detail})") from exc
-    meta.pop("package", None)
-    meta.pop("version", None)
-    rec.signals = signals
-    rec.meta = meta
-    return rec
+    return p, meta_json, signals
 
 
 def _json_default(obj: Any) -> Any:

@@ -189,10 +189,12 @@ def test_a_damaged_record_is_bad_input(tmp_path: Path) -> None:
             full = rec.save(tmp_path / "full")[0].read_bytes()
             data = full[: len(full) // 2]
         p.write_bytes(data)
-        proc = _cli("plot", str(p))
-        assert proc.returncode == 2, proc.stderr
-        line = _one_line(proc)
-        assert "not a lau_platform record" in line and "pickle" not in line
+        for command in ("plot", "mat"):
+            proc = _cli(command, str(p))
+            assert proc.returncode == 2, proc.stderr
+            line = _one_line(proc)
+            assert "not a lau_platform record" in line and "pickle" not in line
+        assert not p.with_suffix(".mat").exists()
 
 
 # ------------------------------------------------------------------ output checked before a run

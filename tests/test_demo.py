@@ -12,7 +12,7 @@ def test_demo_writes_records_plots_and_summary(tmp_path: Path, capsys) -> None:
     out = tmp_path / "demo"
     assert main(["demo", "--scale", "0.08", "--out", str(out)]) == 0
     for name in ("platform-lift", "platform-tilt"):
-        assert (out / f"{name}.npz").exists() and (out / f"{name}.mat").exists()
+        assert (out / f"{name}.npz").exists() and not (out / f"{name}.mat").exists()
         for fig in ("pose", "force_split", "allocation_residual"):
             assert (out / f"{name}_{fig}.png").stat().st_size > 1000
     summary = json.loads((out / "demo_summary.json").read_text())

@@ -32,7 +32,7 @@ def _cli(tmp_path: Path, name: str, duration: float) -> dict:
     summ = tmp_path / f"{name}.json"
     proc = subprocess.run(
         [sys.executable, "-m", "lau_platform.cli", "run", name, "--duration", str(duration),
-         "--out", str(tmp_path), "--summary-json", str(summ), "--plot", "--quiet"],
+         "--out", str(tmp_path), "--summary-json", str(summ), "--plot", "--mat", "--quiet"],
         capture_output=True, text=True, timeout=300, cwd=ROOT, env={"PYTHONPATH": str(ROOT),
                                                                      "MPLBACKEND": "Agg"},
     )

@@ -180,8 +180,9 @@ def check_duration(duration: float, ts_s: float) -> float:
 
 
 def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: bool = False,
-                 indent: str = "") -> dict[str, Any]:
-    """Run a scenario, write its record (+ figures), print its metrics; return the summary.
+                 indent: str = "", mat: bool = False) -> dict[str, Any]:
+    """Run a scenario, write its record (+ MATLAB copy, figures), print its metrics; return
+    the summary.
 
     The summary is ``{"scenario", "config", "seed", "duration_s", "metrics"}`` (+ ``notes``,
     ``not_computed``, ``timing``). Wall-clock figures (``record.timing``) go into the summary,
@@ -199,7 +200,7 @@ def run_and_save(spec: Any, ctx: Any, out: Path, *, plot: bool = False, quiet: b
     rec.meta["notes"] = result.notes
     if result.not_computed:
         rec.meta["not_computed"] = result.not_computed
-    paths = rec.save(out / spec.name)
+    paths = rec.save(out / spec.name, mat=mat)
     summary: dict[str, Any] = {
         "scenario": spec.name, "config": ctx.config_path, "seed": ctx.seed,
         "duration_s": ctx.duration_s, "metrics": result.metrics,
@@ -245,8 +246,8 @@ def _fmt(v: Any) -> str:
 
 def run_named(name: str, *, config: str | None, seed: int | None, duration: float | None,
               out: Path, plot: bool = False, quiet: bool = False,
-              summary_json: str | None = None, options: dict[str, Any] | None = None
-              ) -> dict[str, Any]:
+              summary_json: str | None = None, options: dict[str, Any] | None = None,
+              mat: bool = False) -> dict[str, Any]:
     """``lau-platform run NAME``: load the config (the scenario's own by default), check the
     duration, run, write record, figures and summary; returns the summary."""
     from lau_platform.system import load_config, resolve_config_path
@@ -261,7 +262,7 @@ def run_named(name: str, *, config: str | None, seed: int | None, duration: floa
         check_output_dir(Path(summary_json).parent, "--summary-json")
     ctx = RunContext(config=conf, config_path=config_path, seed=conf.meta.seed, duration_s=dur,
                      progress=not quiet and sys.stderr.isatty(), options=dict(options or {}))
-    summary = run_and_save(spec, ctx, out, plot=plot, quiet=quiet)
+    summary = run_and_save(spec, ctx, out, plot=plot, quiet=quiet, mat=mat)
     if summary_json:
         write_json(Path(summary_json), summary)
     return summary
