@@ -39,6 +39,7 @@ derived from the config at construction (:mod:`lau_platform.design`).
 
 from __future__ import annotations
 
+import math
 from math import isfinite
 from typing import TYPE_CHECKING, Any
 
@@ -67,6 +68,11 @@ MAX_PLATFORM_FORCE_N = 100.0
 #: below the profile's 1 mm/s. A tenth (2 N/s) took the improved tuning's nominal lift-off
 #: to 1.004 mm/s (measured). A 10 % force shortfall (1.2 N) costs 1.2 s more on the O-ring.
 LIFTOFF_EXCESS_RATE_RATIO = 0.05
+#: Resting on the O-ring, a rise this many times faster than the O-ring relaxes under the
+#: lift-off ramp (ramp rate / O-ring stiffness: 20 N/s / 3.23e5 N/m = 0.062 mm/s on the
+#: bench) is a lift-off (disturbance_observer.OringContact): 0.25 mm/s, which the mover
+#: reaches 4 ms after a lift-off 2 % early, 0.5 um above the O-ring.
+LIFTOFF_SPEED_RATIO = 4.0
 
 _signal_values = AGENT_SIGNALS.getter()
 
@@ -186,7 +192,9 @@ class LauAgent:
         self._sig = _TickSignals()
         # Blocks (state is (re)initialised on the first frame).
         self.ekf = DisturbanceObserver(d.ekf, 0.0)
-        self.contact = OringContact(cfg.control.oring_contact_mm)
+        relax_mm_s = cfg.control.liftoff_force_rate_n_s / cfg.contact.oring_stiffness_n_m * 1e3
+        self.contact = OringContact(cfg.control.oring_contact_mm,
+                                    LIFTOFF_SPEED_RATIO * relax_mm_s, cfg.simulation.ts_s)
         self._position = PositionLoop(cfg, d, self._sig)
         self._platform = PlatformLoop(cfg, self._sig)
         self._loop: OuterLoop = self._position
@@ -200,6 +208,7 @@ class LauAgent:
         self._saturated = False
         self._tau_prev = 0.0   # tau_c of the previous tick, N
         self._lift_excess_n = 0.0   # lift-off excess over the model's tau_c (_liftoff_limit), N
+        self._ramp_short_n = 0.0    # the model's tau_c above the lift-off ramp's last tick, N
         self._tick = -1
         self._ifm_fault = False
         self._coil_fault = False
@@ -285,13 +294,9 @@ class LauAgent:
         ekf = self.ekf                                                # 2. observer correction
         ekf.correct(z)                                                # (4.16)-(4.18)
         oring = self.contact
-        contact = oring.apply(ekf)
-        if oring.lifted_off and self._lift_excess_n:
-            # What lifted the mover beyond the model's force is a model error: F_d_hat takes
-            # it over, so that tau_c does not drop at lift-off (_liftoff_limit).
-            ekf.x2 -= self._lift_excess_n
-            oring.f_d_hold_n = ekf.x2
-            self._lift_excess_n = 0.0
+        contact = oring.apply(ekf, math.nan if self._ifm_fault else z, self._ramp_short_n > 0.0)
+        if oring.lifted_off:
+            self._hand_over_lift(ekf, oring)
         if frame.coil_fault and not self._coil_fault:
             self._on_coil_fault(ekf.x0)
         x_hat = sig.x_hat_nm = ekf.x0
@@ -358,6 +363,7 @@ class LauAgent:
         self._tau_prev = f0
         self.kf.reset(p0)
         self._lift_excess_n = 0.0
+        self._ramp_short_n = 0.0
         self.actuators.start(p0, hold_command(frame), load)
         self._started = True
 
@@ -378,6 +384,21 @@ class LauAgent:
         """The split after a coil fault: kept settled at tau_c, nothing for the coil."""
         self.split.reset(tau_n)
         return tau_n, 0.0
+
+    def _hand_over_lift(self, ekf: DisturbanceObserver, oring: OringContact) -> None:
+        """The mover just lifted off: the force that lifted it is what (4.68) continues from.
+
+        Its difference from the model's tau_c is a model error, which F_d_hat takes over: the
+        lift-off excess of a plant weaker than its model, or the part of the model's force
+        the lift-off ramp had not reached yet when a stronger plant lifted early. Without it,
+        tau_c would drop (weaker) or jump (stronger) at lift-off.
+        """
+        error = self._ramp_short_n - self._lift_excess_n
+        if error:
+            ekf.x2 += error
+            oring.f_d_hold_n = ekf.x2
+        self._lift_excess_n = 0.0
+        self._ramp_short_n = 0.0
 
     def _liftoff_limit(self, tau_n: float, x_hat_nm: float, lifting: bool) -> float:
         """Resting on the O-ring, the mover needs no fast force, and no more force at all
@@ -405,11 +426,14 @@ class LauAgent:
             tau_n += self._lift_excess_n
         cap = self._tau_prev + (self._liftoff_step_n if lifting else 0.0)
         if tau_n > cap:
+            self._ramp_short_n = tau_n - cap if lifting else 0.0
             tau_n = cap
             self._loop.wait_at(x_hat_nm)
             self.split.reset(tau_n)
-        elif excess:
-            self._lift_excess_n += self._lift_excess_step_n
+        else:
+            self._ramp_short_n = 0.0
+            if excess:
+                self._lift_excess_n += self._lift_excess_step_n
         return tau_n
 
     # --------------------------------------------------------------------------- read-outs

@@ -279,6 +279,11 @@ class DisturbanceObserver:
         return self.p.tolist()
 
 
+#: Window of the measured rise speed resting on the O-ring (OringContact), ticks: 1 ms, over
+#: which the interferometer's noise (~0.3 nm) is a few um/s, against a 0.25 mm/s threshold.
+RISE_WINDOW_TICKS = 10
+
+
 class OringContact:
     """What the EKF's model (2.28) does not know: the O-ring the mover rests on at the base.
 
@@ -290,23 +295,55 @@ class OringContact:
     pressure still too low to lift, it drove the speed estimate to -11 mm/s at rest. Resting,
     the mover may rise (relaxation by 36 um, lift-off) but not fall: the negative part of the
     speed estimate is removed.
+
+    The band is wider than the O-ring's relaxation (0.05 vs 0.0365 mm on the bench), so a
+    mover that lifts off early (a plant stronger than its model, still under the lift-off
+    ramp) would cross the rest of it unobserved, accelerating: 2.7 mm/s at the band's edge
+    for a pneumatic gain 2 % high, past the interferometer's speed limit. So resting under
+    the ramp (``ramping``), a measured rise faster than ``liftoff_speed_mm_s`` (faster than
+    the O-ring relaxes) is a lift-off too: the mover counts as free until it leaves the band
+    upwards (``free``), and the loop brakes it. Past the ramp, the force rises slowly (the
+    lift-off excess) and the band decides: handing over there, inside the band, the loop met
+    a speed estimate still off by the model error and dropped tau_c by 0.6 N (a plant 10 %
+    weaker; 1.25 instead of 1.10 mm/s). The rise is measured, the interferometer's change over
+    :data:`RISE_WINDOW_TICKS`, not estimated: resting, the speed estimate follows the model's
+    force, and a plant weaker than its model had it at 0.24 mm/s while the mover rose at
+    0.056 mm/s. On the 1 um encoder (counts lost) the band alone decides.
     """
 
-    __slots__ = ("contact", "f_d_hold_n", "lifted_off", "oring_nm")
+    __slots__ = ("_rise", "_rise_i", "_rise_n", "_rise_scale", "contact", "f_d_hold_n", "free",
+                 "lifted_off", "liftoff_nm_s", "oring_nm")
 
-    def __init__(self, oring_contact_mm: float) -> None:
+    def __init__(self, oring_contact_mm: float, liftoff_speed_mm_s: float = math.inf,
+                 ts_s: float = 1e-4) -> None:
         self.oring_nm = oring_contact_mm * 1e6  # below it: on the O-ring
+        self.liftoff_nm_s = liftoff_speed_mm_s * 1e6   # resting, rising faster: lifted off
         self.contact = False       # the estimate of the last apply rests on the O-ring
         self.lifted_off = False    # ... and the one before did (the mover just lifted off)
+        self.free = False          # lifted off inside the band, not yet above it
         self.f_d_hold_n = 0.0      # F_d_hat kept while on the O-ring, N
+        self._rise = [0.0] * RISE_WINDOW_TICKS      # the last measured positions, nm
+        self._rise_i = 0
+        self._rise_n = 0           # how many of them are valid
+        self._rise_scale = 1.0 / (RISE_WINDOW_TICKS * ts_s)
 
     def reset(self, f_d_n: float) -> None:
         """Start with ``f_d_n`` as the F_d_hat to hold (the observer's initial one)."""
         self.f_d_hold_n = f_d_n
+        self.free = False
+        self._rise_n = 0
 
-    def apply(self, ekf: DisturbanceObserver) -> bool:
-        """Contact handling of the corrected estimate of ``ekf``; returns ``contact``."""
-        contact = ekf.x0 < self.oring_nm
+    def apply(self, ekf: DisturbanceObserver, z_nm: float = math.nan,
+              ramping: bool = False) -> bool:
+        """Contact handling of the corrected estimate of ``ekf``, with ``z_nm`` the
+        interferometer's reading (NaN: none) and ``ramping`` whether the lift-off ramp held
+        the force back last tick; returns ``contact``."""
+        rising = self._rise_nm_s(z_nm) > self.liftoff_nm_s
+        if ekf.x0 >= self.oring_nm:
+            self.free = False
+        elif self.contact and ramping and rising:
+            self.free = True
+        contact = ekf.x0 < self.oring_nm and not self.free
         if contact:
             ekf.x2 = self.f_d_hold_n
             ekf.x3 = 0.0
@@ -318,6 +355,21 @@ class OringContact:
             self.lifted_off = self.contact
         self.contact = contact
         return contact
+
+    def _rise_nm_s(self, z_nm: float) -> float:
+        """Measured speed over the window ending at ``z_nm`` (nm/s); -inf until the window
+        holds valid readings only."""
+        if not math.isfinite(z_nm):
+            self._rise_n = 0
+            return -math.inf
+        i = self._rise_i
+        oldest = self._rise[i]
+        self._rise[i] = z_nm
+        self._rise_i = i + 1 if i + 1 < RISE_WINDOW_TICKS else 0
+        if self._rise_n < RISE_WINDOW_TICKS:
+            self._rise_n += 1
+            return -math.inf
+        return (z_nm - oldest) * self._rise_scale
 
 
 class PneumaticModel:

@@ -2,13 +2,13 @@
 
 A record is one file, ``<name>.npz`` (numpy, zlib-compressed; one array per signal plus a
 ``__meta__`` JSON string). Its MATLAB copy ``<name>.mat`` (MATLAB v5, zlib-compressed, via
-scipy) is written on request, with the run or afterwards from the ``.npz``
-(:func:`write_mat`); it holds the same signals, bit for bit, with units and metadata in its
-``meta_json`` / ``units`` variables. One file, not two, because the copy would double what a run writes:
-compression has little left to take (the true and estimated trajectories, most of a record,
-keep 75-95 % of their float64 bytes under zlib, their low mantissa bits being noise; lzma or
-byte shuffling take about 20 % more), and float32 would lose the nanometres (its step is
-0.25 nm at 2.5 mm). Measured in docs/performance.md, "Record size".
+scipy) is written on request, with the run or afterwards from the ``.npz`` (:func:`write_mat`);
+it holds the same signals, bit for bit, with units and metadata in its ``meta_json`` / ``units``
+variables. One file, not two, because the copy would double what a run writes: compression has
+little left to take (the true and estimated trajectories, most of a record, keep 75-95 % of
+their float64 bytes under zlib, their low mantissa bits being noise; lzma or byte shuffling take
+about 20 % more), and float32 would lose the nanometres (its step is 0.25 nm at 2.5 mm).
+Measured in docs/performance.md, "Record size".
 
 Files are written atomically (:func:`write_atomic`): a failed write (full disk, read-only or
 vanished directory) leaves the previous file, or none, never a truncated one. Commands check

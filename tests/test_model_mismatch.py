@@ -76,3 +76,19 @@ def test_mover_lifts_off_a_plant_weaker_than_its_model(bench: BenchConfig, tunin
     assert x_mm[-1] > 0.3, f"still at {x_mm[-1]:.4f} mm after 2.5 s"
     assert float(np.max(np.abs(rec["v_true_mm_s"]))) < IFM_MAX_MM_S
     assert not np.any(rec["ifm_fault"] > 0.5)
+
+
+@pytest.mark.parametrize("tuning", ["thesis", "improved"])
+@pytest.mark.parametrize("plant_gain", [1.02, 1.1])
+def test_mover_lifts_off_a_plant_stronger_than_its_model_within_the_speed_limit(
+        bench: BenchConfig, tuning: str, plant_gain: float) -> None:
+    # A stronger plant leaves the O-ring under the 20 N/s lift-off ramp, before the commanded
+    # force reaches the model's, and 13.5 um below the contact band's edge (0.05 vs 0.0365 mm):
+    # accelerating with the ramp across that gap it reached 2.7 mm/s (x1.02) and 3.2 mm/s
+    # (x1.1). Detected by its measured rise, it must stay below the interferometer's limit,
+    # keep every count and reach the step.
+    rec = _run(bench, "mm-step", tuning, 2.5, plant_gain)
+    x_mm = rec["x_true_nm"] * 1e-6
+    assert x_mm[-1] > 0.5, f"still at {x_mm[-1]:.4f} mm after 2.5 s"
+    assert float(np.max(np.abs(rec["v_true_mm_s"]))) < 0.65 * IFM_MAX_MM_S
+    assert not np.any(rec["ifm_fault"] > 0.5)
