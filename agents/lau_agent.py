@@ -418,21 +418,25 @@ class LauAgent:
         needs more to leave the O-ring, which neither the integrators (frozen) nor F_d_hat
         (held) can supply; the proportional path alone gave the thesis tuning 0.33 N of the
         1.2 N a pneumatic gain 10 % low takes, and the mover never lifted. At lift-off the
-        excess is handed to F_d_hat (:meth:`tick`): it is a model error, and (4.68) continues
-        from the force that lifted the mover.
+        excess is handed to F_d_hat (:meth:`_hand_over_lift`): it is a model error, and (4.68)
+        continues from the force that lifted the mover. While the ramp holds tau_c back in
+        position mode, its shortfall is kept likewise: a plant stronger than its model lifts
+        off under the ramp (detected by its measured rise, :class:`OringContact`), and F_d_hat
+        takes the shortfall. Under the coordinator, whose command has no F_d_hat to take it,
+        neither applies: the platform's lift is the coordinator's.
         """
-        excess = lifting and self._loop is self._position
-        if excess:
+        position_lift = lifting and self._loop is self._position
+        if position_lift:
             tau_n += self._lift_excess_n
         cap = self._tau_prev + (self._liftoff_step_n if lifting else 0.0)
         if tau_n > cap:
-            self._ramp_short_n = tau_n - cap if lifting else 0.0
+            self._ramp_short_n = tau_n - cap if position_lift else 0.0
             tau_n = cap
             self._loop.wait_at(x_hat_nm)
             self.split.reset(tau_n)
         else:
             self._ramp_short_n = 0.0
-            if excess:
+            if position_lift:
                 self._lift_excess_n += self._lift_excess_step_n
         return tau_n
 
