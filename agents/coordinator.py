@@ -39,7 +39,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -72,8 +72,7 @@ OUT_REASONS = ("config", "fault", "lost", "operator")
 _NEGLIGIBLE_N = 1e-12
 
 
-@dataclass(frozen=True, slots=True)
-class UnitReport:
+class UnitReport(NamedTuple):  # a named tuple, fast to build per tick (see SensorFrame)
     """What a unit's agent reports each coordinator tick."""
 
     x_mm: float          # mover position (EKF estimate or interferometer), mm

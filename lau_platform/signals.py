@@ -18,12 +18,16 @@ from __future__ import annotations
 import operator
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 
-@dataclass(frozen=True, slots=True)
-class SensorFrame:
-    """Sensor readings of one LAU at sample ``tick`` (time = tick * Ts)."""
+class SensorFrame(NamedTuple):
+    """Sensor readings of one LAU at sample ``tick`` (time = tick * Ts).
+
+    The per-tick messages are named tuples, immutable like a frozen dataclass but built in a
+    sixth of its time (0.3 vs 1.9 us: a frozen dataclass sets each field through
+    ``object.__setattr__``), and several are built per unit and tick.
+    """
 
     tick: int
     x_ifm_nm: float          # laser-interferometer reading, nm (quantised, noisy)
@@ -33,8 +37,7 @@ class SensorFrame:
     coil_fault: bool = False # current controller reports a coil fault (open circuit)
 
 
-@dataclass(frozen=True, slots=True)
-class ActuatorCommand:
+class ActuatorCommand(NamedTuple):   # a named tuple, as SensorFrame
     """Setpoints for one LAU for sample ``tick``: pressure in bar, coil current in mA.
 
     These are the values the agent asks for; the DACs quantise and clip them.

@@ -79,21 +79,21 @@ def test_sensor_limits_follow_the_travel_the_count_loss_speed_and_the_pressure_r
     # one tick later: a step of 1.9 mm/s passes, one of twice the count-loss limit does not
     v_ok = 1.9e6 * ts
     v_bad = 2.0 * bench.interferometer.max_speed_mm_s * 1e6 * ts + 100.0
-    assert lim.check(dataclasses.replace(good, tick=101, x_ifm_nm=2.5e6 + v_ok), good) == ""
-    assert "count-loss" in lim.check(dataclasses.replace(good, tick=101,
+    assert lim.check(good._replace(tick=101, x_ifm_nm=2.5e6 + v_ok), good) == ""
+    assert "count-loss" in lim.check(good._replace(tick=101,
                                                          x_ifm_nm=2.5e6 + v_bad), good)
     # with the count-loss flag the interferometer reading is not used: no speed check on it
-    assert lim.check(dataclasses.replace(good, tick=101, x_ifm_nm=9e6, ifm_fault=True),
+    assert lim.check(good._replace(tick=101, x_ifm_nm=9e6, ifm_fault=True),
                      good) == ""
-    for bad, why in ((dataclasses.replace(good, x_ifm_nm=1e300), "positions"),
-                     (dataclasses.replace(good, x_enc_um=-2000.0), "positions"),
-                     (dataclasses.replace(good, x_ifm_nm=(bench.contact.limiter_mm + 1.5) * 1e6),
+    for bad, why in ((good._replace(x_ifm_nm=1e300), "positions"),
+                     (good._replace(x_enc_um=-2000.0), "positions"),
+                     (good._replace(x_ifm_nm=(bench.contact.limiter_mm + 1.5) * 1e6),
                       "positions"),
-                     (dataclasses.replace(good, p_sensor_bar=50.0), "pressure"),
-                     (dataclasses.replace(good, p_sensor_bar=-3.0), "pressure")):
+                     (good._replace(p_sensor_bar=50.0), "pressure"),
+                     (good._replace(p_sensor_bar=-3.0), "pressure")):
         assert why in lim.check(bad, None)
     # the encoder: 1 m/s is not physical for the mover
-    far = dataclasses.replace(good, tick=101, x_enc_um=2500.0 + 200.0, x_ifm_nm=2.7e6,
+    far = good._replace(tick=101, x_enc_um=2500.0 + 200.0, x_ifm_nm=2.7e6,
                               ifm_fault=True)
     assert "encoder step" in lim.check(far, good)
 
@@ -105,15 +105,15 @@ def test_an_implausible_frame_never_reaches_the_estimator(bench: BenchConfig) ->
     ref = LauAgent(bench, tuning="improved", unit="unit0")
     frame = SensorFrame(0, 2.5e6, False, 2500.0, 0.45)
     for k in range(50):
-        f = dataclasses.replace(frame, tick=k)
+        f = frame._replace(tick=k)
         assert host.tick(f)[0] == ref.tick(f)
     n_bad = 1000
     for k in range(50, 50 + n_bad):
-        bad = dataclasses.replace(frame, tick=k, x_ifm_nm=1e300, x_enc_um=1e300)
+        bad = frame._replace(tick=k, x_ifm_nm=1e300, x_enc_um=1e300)
         cmd, _ = host.tick(bad)
         # the reference: the same agent fed a frame at its own predicted position
         x_prior_nm = ref.report()[0] * 1e6
-        want = ref.tick(dataclasses.replace(frame, tick=k, x_ifm_nm=x_prior_nm,
+        want = ref.tick(frame._replace(tick=k, x_ifm_nm=x_prior_nm,
                                             x_enc_um=x_prior_nm * 1e-3))
         assert cmd == want and host.last_rejection
     assert host.implausible == n_bad
@@ -124,7 +124,7 @@ def test_an_implausible_frame_never_reaches_the_estimator(bench: BenchConfig) ->
     # and the first frame of an agent cannot be replaced: refused
     fresh = agent_host(system_of(bench), 0, "improved")
     with pytest.raises(FrameError, match="first frame"):
-        fresh.tick(dataclasses.replace(frame, x_ifm_nm=1e300))
+        fresh.tick(frame._replace(x_ifm_nm=1e300))
 
 
 # --- floating start and force bookkeeping ----------------------------------------------------

@@ -33,8 +33,8 @@ import math
 import operator
 from array import array
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
-from typing import Any, Protocol
+from dataclasses import dataclass
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -104,8 +104,7 @@ class UnitAgent(Protocol):
     def telemetry(self) -> dict[str, Any]: ...
 
 
-@dataclass(frozen=True, slots=True)
-class Report:
+class Report(NamedTuple):      # a named tuple, fast to build per tick (see SensorFrame)
     """A unit's report of coordinator tick ``tick``: the estimates the coordinator uses, and the
     force the unit delivers (its force command in force, the local hold included; at its first
     tick the force it delivered when it started), for a bumpless take-over by a coordinator
@@ -510,7 +509,7 @@ class AgentHost:
                              "predict from)")
         self.implausible += 1
         x_nm = self.agent.report()[0] * 1e6
-        return replace(good, tick=frame.tick, x_ifm_nm=x_nm, x_enc_um=x_nm * 1e-3)
+        return good._replace(tick=frame.tick, x_ifm_nm=x_nm, x_enc_um=x_nm * 1e-3)
 
     def _start(self, frame: SensorFrame) -> None:
         """The first frame: floating (above the O-ring contact) the unit starts from the force
