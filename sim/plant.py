@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -79,9 +79,12 @@ def integrate_sample(x_m: float, v_m_s: float, h_s: float, z1: float, z2: float,
     return x, v
 
 
-@dataclass(frozen=True, slots=True)
-class PlantTruth:
-    """True state of the plant at time ``t_s`` = tick * Ts (for analysis, never for control)."""
+class PlantTruth(NamedTuple):
+    """True state of the plant at time ``t_s`` = tick * Ts (for analysis, never for control).
+
+    A named tuple, as :class:`~lau_platform.signals.SensorFrame`: a recorded run builds one
+    per tick.
+    """
 
     t_s: float
     x_m: float                # position (0 = at rest on the O-ring at 0 bar)

@@ -4,7 +4,6 @@ independence from the agents.
 
 from __future__ import annotations
 
-import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -59,7 +58,7 @@ def test_public_interface(bench: BenchConfig) -> None:
     assert tr.t_s == pytest.approx(bench.simulation.ts_s)
     assert tr.f_coil_n == pytest.approx(tr.k_motor_n_a * tr.i_a)
     assert tr.p_bar == plant.measure().p_sensor_bar
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(AttributeError):         # immutable
         tr.x_m = 1.0  # type: ignore[misc]
 
 
