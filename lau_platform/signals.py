@@ -24,8 +24,8 @@ from typing import Any, NamedTuple
 class SensorFrame(NamedTuple):
     """Sensor readings of one LAU at sample ``tick`` (time = tick * Ts).
 
-    The per-tick messages are named tuples, immutable like a frozen dataclass but built in a
-    sixth of its time (0.3 vs 1.9 us: a frozen dataclass sets each field through
+    The per-tick messages are named tuples, immutable like a frozen dataclass but built in
+    about a third of its time (0.27 vs 0.73 us: a frozen dataclass sets each field through
     ``object.__setattr__``), and several are built per unit and tick.
     """
 
