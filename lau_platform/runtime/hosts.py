@@ -543,6 +543,7 @@ class CoordinatorHost:
         self._next_row = 0    # log row of the next coordinator tick: c_tick // ratio
         self._x_hi_mm = coordinator.cfg.contact.limiter_mm + PLAUSIBLE_MARGIN_MM
         self._good_pose: tuple[int, np.ndarray] | None = None
+        self._good_heights: list[float] = []    # unit heights (mm) of the last plausible pose
         self._good: list[Report | None] = [None] * coordinator.n
         self.implausible = 0
         self.last_rejection = ""
@@ -614,19 +615,21 @@ class CoordinatorHost:
                                                strict=True) if s)
 
     def _checked_pose(self, c_tick: int, pose: Sequence[float]) -> Sequence[float]:
-        heights = self.coord.unit_heights_mm(pose)
+        # Python floats from here: on N <= 24 values each numpy call costs more than its work
+        heights = self.coord.unit_heights_mm(pose).tolist()
         reason = ""
-        if not np.all((heights >= -PLAUSIBLE_MARGIN_MM) & (heights <= self._x_hi_mm)):
+        if not all(-PLAUSIBLE_MARGIN_MM <= h <= self._x_hi_mm for h in heights):
             reason = (f"expected unit heights in [{-PLAUSIBLE_MARGIN_MM:g}, {self._x_hi_mm:g}] "
-                      f"mm, got {np.round(heights, 6).tolist()}")
+                      f"mm, got {[round(h, 6) for h in heights]}")
         elif self._good_pose is not None:
-            c0, q0 = self._good_pose
-            step = np.max(np.abs(heights - self.coord.unit_heights_mm(q0)))
+            c0, _ = self._good_pose
+            step = max(abs(h - h0) for h, h0 in zip(heights, self._good_heights, strict=True))
             if c0 < c_tick and step > ENCODER_MAX_SPEED_MM_S * (c_tick - c0) * self.ts_s:
                 reason = (f"expected unit heights moving below {ENCODER_MAX_SPEED_MM_S:g} mm/s, "
                           f"got a step of {step:.6g} mm in {c_tick - c0} ticks")
         if not reason:
             self._good_pose = (c_tick, np.asarray(pose, dtype=float))
+            self._good_heights = heights
             return pose
         if self._good_pose is None:
             raise FrameError(f"pose of tick {c_tick}: {reason} (first pose: nothing to hold)")
