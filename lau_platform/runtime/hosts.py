@@ -578,11 +578,11 @@ class CoordinatorHost:
         if self.log.active:
             # by coordinator tick: a tick that never ran (its pose lost) repeats the row before,
             # as the units hold its commands
-            self.log.append_at(row, (c_tick * self.ts_s, *pose, *out.reference, *out.tau_c,
-                                     *res.unallocated, *out.f_cmd,
-                                     *res.saturated.astype(float),
-                                     *(float(b) for b in out.integrating),
-                                     *self.coord.in_service.astype(float)))
+            # tolist(): Python floats at once, not one numpy scalar per value
+            self.log.append_at(row, (c_tick * self.ts_s, *pose, *out.reference.tolist(),
+                                     *out.tau_c.tolist(), *res.unallocated.tolist(),
+                                     *out.f_cmd.tolist(), *res.saturated.tolist(),
+                                     *out.integrating, *self.coord.in_service.tolist()))
             self.qp_solve_s.append(res.solve_time_s)
         return out.f_cmd
 
