@@ -77,7 +77,8 @@ def main() -> None:
                      ("yardstick: python -c 'import numpy, scipy.signal'", anchor)):
         print(f"{name:<52} median {statistics.median(xs):6.3f} s  "
               f"(min {min(xs):.3f}, max {max(xs):.3f}; {len(xs)} runs)")
-    print(f"ratio demo / yardstick (medians): {statistics.median(demo) / statistics.median(anchor):.2f}")
+    ratio = statistics.median(demo) / statistics.median(anchor)
+    print(f"ratio demo / yardstick (medians): {ratio:.2f}")
 
 
 if __name__ == "__main__":
