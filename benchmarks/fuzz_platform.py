@@ -140,17 +140,17 @@ def messages(kind: str, n: int, query_every: int, rng: np.random.Generator, keys
             elif r == 1:
                 yield "put", key, codec.encode_actuator(u, ActuatorCommand(past, x, -x))
             elif r == 2:
-                yield "put", key, codec.encode_sensor(u, SensorFrame(k, 2.5e6, False, 2500.0,
-                                                                     0.45))
+                yield "put", key, codec.encode_sensors({u: SensorFrame(k, 2.5e6, False,
+                                                                       2500.0, 0.45)})
             else:
                 yield "put", key, _frame_junk(rng, good, i)
         elif kind == "agent":
             if r == 0:
-                yield "put", keys.sensor(u), codec.encode_sensor(u, SensorFrame(
-                    future, x, False, 2500.0, 0.45))
+                yield "put", keys.sensor, codec.encode_sensors({u: SensorFrame(
+                    future, x, False, 2500.0, 0.45)})
             elif r == 1:
-                yield "put", keys.sensor(u), codec.encode_sensor(u, SensorFrame(
-                    past, 2.5e6, False, 2500.0, 0.45))
+                yield "put", keys.sensor, codec.encode_sensors({u: SensorFrame(
+                    past, 2.5e6, False, 2500.0, 0.45)})
             elif r == 2:
                 yield "put", keys.force(u), codec.encode_force(
                     u, (future // ratio) * ratio, x)
@@ -158,8 +158,8 @@ def messages(kind: str, n: int, query_every: int, rng: np.random.Generator, keys
                 yield "put", keys.force(u), codec.encode_force(
                     u, (k // ratio + 1) * ratio, float("nan"))
             elif r == 4:
-                good = codec.encode_sensor(u, SensorFrame(k, 2.5e6, False, 2500.0, 0.45))
-                yield "put", keys.sensor(u), _frame_junk(rng, good, i)
+                good = codec.encode_sensors({u: SensorFrame(k, 2.5e6, False, 2500.0, 0.45)})
+                yield "put", keys.sensor, _frame_junk(rng, good, i)
             else:
                 good = codec.encode_force(u, (k // ratio) * ratio, 30.0)
                 yield "put", keys.force(u), _frame_junk(rng, good, i)

@@ -71,7 +71,7 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
             lambda s: acts.put(s.payload.to_bytes())))
         s2 = hub.declare_subscriber(keys.report(unit), zenoh.handlers.Callback(
             lambda s: reps.put(s.payload.to_bytes())))
-        sensor = hub.declare_publisher(keys.sensor(unit))
+        sensor = hub.declare_publisher(keys.sensor)
         force = hub.declare_publisher(keys.force(unit))
         path = write_config_json(cfg, hub_dir)
         proc = subprocess.Popen(agent_argv(str(path), unit, "improved",
@@ -85,7 +85,7 @@ def test_platform_agent_waits_for_its_force_and_equals_the_in_process_agent(
         f_cmd = 0.0
         for k in range(n):
             fr = SensorFrame(k, 30.0 + 0.5 * k, False, 0.0, 0.002 * k)
-            sensor.put(codec.encode_sensor(unit, fr))
+            sensor.put(codec.encode_sensors({unit: fr}))
             if k == ratio + 1:
                 # tick ratio+1 needs the force of coordinator tick `ratio`, not sent yet:
                 # the agent must wait for it (nothing arrives within 0.3 s)
@@ -170,28 +170,30 @@ def _rejected(p: RunningPlatform, proc: str, kind: str) -> int:
 
 
 def test_absurd_sensor_values_never_reach_the_estimator(platform: RunningPlatform) -> None:
-    """A foreign client answers every SENSOR frame k of unit0 with one of tick k + 1 carrying
-    x = 1e300 (or an absurd pressure), before the simulator's frame k + 1: the agent ticks on
-    its prediction, the estimate stays at the unit's height and the pose in its band."""
+    """A foreign client answers every SENSOR frame k with one of tick k + 1 carrying only
+    unit0's entry, x = 1e300 (or an absurd pressure), before the simulator's frame k + 1: the
+    agent of unit0 ticks on its prediction, the estimate stays at the unit's height and the
+    pose in its band; the other agents refuse the frame (no entry of theirs) and count it."""
     p = platform
     since = len(p.plant.trace)
     seen: queue.SimpleQueue[int] = queue.SimpleQueue()
     n_spoofs = 15          # each one that wins costs the simulator a deadline
     before = _rejected(p, "agent/unit0", "sensor")
+    before_1 = _rejected(p, "agent/unit1", "sensor")
     with foreign_client(p.cfg) as client:
-        pub = publisher(client, p.keys.sensor("unit0"))
+        pub = publisher(client, p.keys.sensor)
 
         def real(sample: zenoh.Sample) -> None:    # the simulator's frames, not our own
-            frame = codec.decode_sensor(sample.payload.to_bytes())[1]
+            frame = codec.decode_sensor(sample.payload.to_bytes(), "unit0")
             if frame.x_ifm_nm < 1e12 and frame.p_sensor_bar < 10.0:
                 seen.put(frame.tick)
 
-        sub = client.declare_subscriber(p.keys.sensor("unit0"), real)
+        sub = client.declare_subscriber(p.keys.sensor, real)
         for i in range(n_spoofs):
             k = seen.get(timeout=WAIT_S)
             bad = SensorFrame(k + 1, 1e300, False, 2500.0, 0.45) if i % 2 else \
                 SensorFrame(k + 1, 2.5e6, False, 2500.0, 40.0)
-            pub.put(codec.encode_sensor("unit0", bad))
+            pub.put(codec.encode_sensors({"unit0": bad}))
         sub.undeclare()
     p.wait_tick(p.tick + 100)
     tel = p.telemetry()["agent/unit0"]
@@ -199,6 +201,7 @@ def test_absurd_sensor_values_never_reach_the_estimator(platform: RunningPlatfor
     assert tel["counters"]["rejected_by_kind"]["sensor"] - before >= n_spoofs
     assert abs(tel["agent"]["x_hat_mm"] - 2.5) < 1e-3  # ... none reached the estimator
     assert "sensor frame" in tel["counters"]["last_rejection"]
+    assert _rejected(p, "agent/unit1", "sensor") - before_1 >= n_spoofs
     _in_band(p, since)
 
 
@@ -240,7 +243,7 @@ def _fuzz_payloads(rng: np.random.Generator, unit: str, k: int, ratio: int) -> I
         tuple[str, bytes]]:
     """(kind, payload) of FUZZ_MESSAGES frames: random bytes, truncated or corrupted frames,
     NaN, future and past ticks, extreme finite values, oversized payloads."""
-    good = codec.encode_sensor(unit, SensorFrame(k, 2.5e6, False, 2500.0, 0.45))
+    good = codec.encode_sensors({unit: SensorFrame(k, 2.5e6, False, 2500.0, 0.45)})
     extreme = (1e308, -1e308, 1e-308, 5e15)
     for i in range(FUZZ_MESSAGES):
         r = i % 8
@@ -253,9 +256,9 @@ def _fuzz_payloads(rng: np.random.Generator, unit: str, k: int, ratio: int) -> I
             bad[int(rng.integers(0, len(bad)))] ^= 0xFF
             yield "sensor", bytes(bad)
         elif r == 3:
-            yield "sensor", codec.encode_sensor(unit, SensorFrame(
+            yield "sensor", codec.encode_sensors({unit: SensorFrame(
                 int(rng.integers(k + 10**6, 2**63 - 1)), float(rng.choice(extreme)), False,
-                2500.0, 0.45))
+                2500.0, 0.45)})
         elif r == 4:
             yield "force", codec.encode_force(unit, int(rng.integers(0, 2**59)) * ratio,
                                               float(rng.choice(extreme)))
@@ -277,8 +280,8 @@ def test_fuzzing_an_agent_ends_nothing_and_moves_nothing(platform: RunningPlatfo
     rng = np.random.default_rng(20261215)
     rss_round = []
     with foreign_client(p.cfg) as client:
-        pubs = {kind: publisher(client, getattr(p.keys, kind)("unit2"))
-                for kind in ("sensor", "force")}
+        pubs = {"sensor": publisher(client, p.keys.sensor),
+                "force": publisher(client, p.keys.force("unit2"))}
         for _ in range(2):
             for kind, data in _fuzz_payloads(rng, "unit2", p.tick, p.system.ratio):
                 pubs[kind].put(data)

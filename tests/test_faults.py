@@ -35,14 +35,15 @@ def _binomial_ok(count: int, n: int, p: float) -> bool:
 def test_drops_and_duplicates_at_their_rates_seeded_per_key() -> None:
     cfg = _cfg(drop_fraction=0.1, duplicate_fraction=0.01)
     a = FrameFaults(cfg, 7, "sim/sim")
-    out = _sent(a, "lau/p/unit/unit0/sensor")
+    out = _sent(a, "lau/p/sensor")
     assert _binomial_ok(a.counts["dropped"], N, 0.1)
     assert _binomial_ok(a.counts["duplicated"], N, 0.01)
     assert len(out) == N - a.counts["dropped"] + a.counts["duplicated"]
     # the same seed, process and key: the same faults; another key: other ones
-    assert _sent(FrameFaults(cfg, 7, "sim/sim"), "lau/p/unit/unit0/sensor") == out
-    assert _sent(FrameFaults(cfg, 7, "sim/sim"), "lau/p/unit/unit1/sensor") != out
-    assert _sent(FrameFaults(cfg, 8, "sim/sim"), "lau/p/unit/unit0/sensor") != out
+    assert _sent(FrameFaults(cfg, 7, "sim/sim"), "lau/p/sensor") == out
+    assert _sent(FrameFaults(cfg, 7, "sim/sim"), "lau/q/sensor") != out
+    assert _sent(FrameFaults(cfg, 7, "agent/unit0"), "lau/p/sensor") != out
+    assert _sent(FrameFaults(cfg, 8, "sim/sim"), "lau/p/sensor") != out
 
 
 def test_a_reordered_frame_follows_the_next_one() -> None:

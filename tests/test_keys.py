@@ -17,7 +17,8 @@ def test_keys_let_an_acl_grant_each_writer_exactly_its_keys() -> None:
     # Agent unit0's write grant: its own actuator and estimate keys and its proc subtree.
     grant = [zenoh.KeyExpr(k.actuator("unit0")), zenoh.KeyExpr(k.estimate("unit0")),
              zenoh.KeyExpr(k.proc("agent", "unit0") + "/**")]
-    for other in (k.actuator("unit1"), k.sensor("unit0"), k.force("unit0"),
+    assert k.sensor == "lau/bench/sensor"
+    for other in (k.actuator("unit1"), k.sensor, k.force("unit0"),
                   k.telemetry("sim", "sim")):
         assert not any(g.intersects(zenoh.KeyExpr(other)) for g in grant), other
     # The coordinator's grant "lau/bench/unit/*/force" covers every unit's force key only.
@@ -33,11 +34,11 @@ def test_keys_let_an_acl_grant_each_writer_exactly_its_keys() -> None:
     # queryable; it cannot write any actuator, sensor, report or the pose.
     coord_grant = [coord, zenoh.KeyExpr(k.proc("coordinator", "coord") + "/**"),
                    zenoh.KeyExpr(k.move)]
-    for other in (k.actuator("unit0"), k.sensor("unit1"), k.report("unit2"), k.pose,
+    for other in (k.actuator("unit0"), k.sensor, k.report("unit2"), k.pose,
                   k.estimate("unit0"), k.telemetry("agent", "unit0")):
         assert not any(g.intersects(zenoh.KeyExpr(other)) for g in coord_grant), other
     # The simulator's grant (sensors, pose, its proc subtree) excludes every force key.
-    sim_grant = [zenoh.KeyExpr("lau/bench/unit/*/sensor"), zenoh.KeyExpr(k.pose),
+    sim_grant = [zenoh.KeyExpr(k.sensor), zenoh.KeyExpr(k.pose),
                  zenoh.KeyExpr(k.proc("sim", "sim") + "/**")]
     for other in (k.force("unit0"), k.actuator("unit0"), k.report("unit0"), k.move):
         assert not any(g.intersects(zenoh.KeyExpr(other)) for g in sim_grant), other
@@ -49,6 +50,6 @@ def test_keys_let_an_acl_grant_each_writer_exactly_its_keys() -> None:
     # Every process's telemetry key is answered by the platform-wide selector.
     assert zenoh.KeyExpr(k.all_telemetry).includes(zenoh.KeyExpr(k.telemetry("agent", "u1")))
     with pytest.raises(UsageError, match="1-32 characters"):
-        k.sensor("unit/0")
+        k.actuator("unit/0")
     with pytest.raises(UsageError):
         Keys("be*nch")

@@ -17,7 +17,7 @@ from lau_platform.errors import UsageError
 from lau_platform.params import BenchConfig
 from lau_platform.platform_params import PlatformConfig
 from lau_platform.signals import ActuatorCommand, SensorFrame
-from lau_platform.transport.codec import decode_sensor, encode_sensor
+from lau_platform.transport.codec import decode_sensor, encode_sensors
 from sim.lau_dynamics import rk4_substep_reference
 from sim.magnetic import build_curves
 from sim.plant import LauPlant, PlantTruth
@@ -162,7 +162,7 @@ def test_coil_fault_zeroes_the_current_and_raises_the_flag(cfg3: PlatformConfig)
     assert plant.coil_current_a == 0.0 and plant.measure().coil_fault
     # and the flag crosses the Zenoh codec
     fr = SensorFrame(7, 1.0, False, 2.0, 0.4, True)
-    assert decode_sensor(encode_sensor("unit0", fr))[1] == fr
+    assert decode_sensor(encode_sensors({"unit0": fr}), "unit0") == fr
 
 
 def test_compiled_sample_follows_the_readable_rk4_and_commits(bench: BenchConfig) -> None:

@@ -82,7 +82,7 @@ class Case:
 CASES = [
     Case("operator-force", "operator", "publish", KEYS.force("unit0"), "agent0",
          ("query", KEYS.setpoint("unit0")), "operator"),
-    Case("operator-sensor", "operator", "publish", KEYS.sensor("unit0"), "agent0",
+    Case("operator-sensor", "operator", "publish", KEYS.sensor, "agent0",
          ("query", KEYS.setpoint("unit0")), "operator"),
     Case("operator-pose", "operator", "publish", KEYS.pose, "coordinator",
          ("query", KEYS.move), "operator"),
@@ -101,8 +101,12 @@ CASES = [
                 ("agent-unit0", "asked", KEYS.setpoint("unit1")))),
     Case("sim-force", "sim", "publish", KEYS.force("unit0"), "agent0",
          ("query", KEYS.setpoint("unit0")), "sim"),
-    Case("coordinator-sensor", "coordinator", "publish", KEYS.sensor("unit0"), "agent0",
+    Case("coordinator-sensor", "coordinator", "publish", KEYS.sensor, "agent0",
          ("put", KEYS.force("unit0")), "coordinator"),
+    # every agent reads the one sensor stream; none may write it (the hub's own subscriber
+    # stands for the other agents)
+    Case("agent0-sensor", "agent0", "publish", KEYS.sensor, "hub",
+         ("put", KEYS.actuator("unit0")), "agent-unit0"),
 ]
 
 
@@ -133,9 +137,9 @@ class World:
                                   ("agent0", "agent", "unit0"),
                                   ("coordinator", "coordinator", "coord")):
             self.sessions[name] = self._client(_identity(creds, role, ident))
-        self._listen("hub", [KEYS.actuator(u) for u in system.unit_ids],
+        self._listen("hub", [*(KEYS.actuator(u) for u in system.unit_ids), KEYS.sensor],
                      [KEYS.telemetry("sim", "sim")])
-        self._listen("agent0", [KEYS.sensor("unit0"), KEYS.force("unit0")],
+        self._listen("agent0", [KEYS.sensor, KEYS.force("unit0")],
                      [KEYS.setpoint("unit0"), KEYS.signal_log("agent", "unit0"),
                       KEYS.setpoint("unit1")])
         self._listen("coordinator", [KEYS.pose, *(KEYS.report(u) for u in system.unit_ids)],
@@ -361,7 +365,9 @@ def test_rule_table_gives_each_key_one_writer(system: System) -> None:
     assert all(len(v) == 1 for v in writers.values()), writers
     assert all(len(v) == 1 for v in answerers.values()), answerers
     assert writers[KEYS.force("unit1")] == ["coordinator"]
-    assert writers[KEYS.sensor("unit2")] == writers[KEYS.pose] == ["sim"]
+    assert writers[KEYS.sensor] == writers[KEYS.pose] == ["sim"]
+    readers = sorted(user for user, g in table.items() if KEYS.sensor in g.subscribe)
+    assert readers == [sec.user_of("agent", u) for u in system.unit_ids]
     assert writers[KEYS.actuator("unit1")] == ["agent-unit1"]
     assert answerers[KEYS.move] == ["coordinator"]
     assert table["operator"].publish == () and table["operator"].answer == ()

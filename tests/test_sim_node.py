@@ -62,9 +62,10 @@ class Attack:
         self.refusals: list[str] = []
         self.pubs = {}
         for u in units:
-            for kind in ("sensor", "actuator", "force", "report"):
+            for kind in ("actuator", "force", "report"):
                 self.pubs[kind, u] = publisher(session, getattr(keys, kind)(u))
         self.pubs["pose", ""] = publisher(session, keys.pose)
+        self.pubs["sensor", ""] = publisher(session, keys.sensor)
 
     def __call__(self, c: Controls) -> None:
         k = ATTACK_AT
@@ -75,10 +76,7 @@ class Attack:
             for t in (k + 1, k + 1000, *FAR):
                 self.pubs["actuator", u].put(codec.encode_actuator(u, ActuatorCommand(
                     t, 1.9, 1300.0)))
-            # the agents: sensor frames of far ticks, force commands of far ticks
-            for t in (0, k + 5000, *FAR):
-                self.pubs["sensor", u].put(codec.encode_sensor(u, SensorFrame(
-                    t, 9e6, False, 9000.0, 1.9)))
+            # the agents: force commands of far ticks
             for t in (k + 10**6 * self.ratio, *FAR):
                 self.pubs["force", u].put(codec.encode_force(u, t, 50.0))
             # the coordinator: reports of far ticks, with the fault flag
@@ -86,6 +84,10 @@ class Attack:
                 self.pubs["report", u].put(codec.encode_report(u, t, 5.0, 0.0, 0.0, True))
         for t in (10**15, k + 10**6 * self.ratio):
             self.pubs["pose", ""].put(codec.encode_pose(t, (5e-3, 0.0, 0.0)))
+        # the agents: sensor frames of far ticks, every unit's entry in each
+        for t in (0, k + 5000, *FAR):
+            self.pubs["sensor", ""].put(codec.encode_sensors({u: SensorFrame(
+                t, 9e6, False, 9000.0, 1.9) for u in self.units}))
         # wait until the simulator has the k + 1 commands in its inbox (it books them while it
         # waits for tick k): their place in the run is then fixed
         poll(lambda: inbox.qsize() + sim_seen(self.sim) >= before + 4 * len(self.units),

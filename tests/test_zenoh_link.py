@@ -104,10 +104,10 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
     ref = _inprocess(cfg, 2.5)
     keys = Keys(cfg.meta.platform)
     good_act = codec.encode_actuator("unit0", ActuatorCommand(3, 0.45, 0.0))
-    good_sen = codec.encode_sensor("unit0", SensorFrame(0, 1.0, False, 1.0, 0.4))
+    good_sen = codec.encode_sensors({"unit0": SensorFrame(0, 1.0, False, 1.0, 0.4)})
     bad_actuator = [
         good_act[:-3],                                                   # truncated
-        good_act[:2] + bytes([2]) + good_act[3:],                        # wrong version
+        good_act[:2] + bytes([9]) + good_act[3:],                        # wrong version
         codec.encode_actuator("unit0", ActuatorCommand(10**6, 0.45, 0.0)),  # wrong tick
         codec.encode_actuator("unit0", ActuatorCommand(3, float("nan"), 0.0)),  # not finite
         good_sen,                                                        # wrong kind
@@ -115,8 +115,10 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
     bad_sensor = [
         good_sen[:25],                                                   # truncated
         good_sen[:2] + bytes([7]) + good_sen[3:],                        # wrong version
-        codec.encode_sensor("unit0", SensorFrame(1, 1.0, False, 1.0, 0.4)),  # stale tick
-        codec.encode_sensor("unit9", SensorFrame(50, 1.0, False, 1.0, 0.4)),  # wrong unit
+        codec.encode_sensors({"unit0": SensorFrame(1, 1.0, False, 1.0, 0.4)}),  # stale tick
+        codec.encode_sensors({"unit9": SensorFrame(50, 1.0, False, 1.0, 0.4)}),  # no unit0
+        codec.encode_sensors({u: SensorFrame(50, 1.0, False, 1.0, 0.4)          # twice unit0
+                              for u in ("unit0", "unit1")}).replace(b"unit1", b"unit0"),
         good_act,                                                        # wrong kind
     ]
     refusals: list[str] = []
@@ -126,7 +128,7 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
         for data in bad_actuator:
             s.put(keys.actuator("unit0"), data)
         for data in bad_sensor:
-            s.put(keys.sensor("unit0"), data)
+            s.put(keys.sensor, data)
         for req in (b"not json", b'{"to": "2.5 furlongs"}', b'{"r_mm": 20.0}'):
             try:
                 send_setpoint(s, keys, "unit0", req, 5.0)
@@ -144,7 +146,7 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
     assert sim.counters.rejected == len(bad_actuator)
     assert sim.counters.deadline_misses == 0
     agent = tel["agent"]["counters"]
-    # 5 bad sensor frames + 2 malformed setpoint requests; the out-of-range one is refused
+    # 6 bad sensor frames + 2 malformed setpoint requests; the out-of-range one is refused
     # by the controller (counted under setpoints.refused).
     assert agent["rejected"] == len(bad_sensor) + 2
     assert tel["agent"]["setpoints"] == {"accepted": 1, "refused": 3}

@@ -1,8 +1,9 @@
 """The agent process: one LAU's controller behind its Zenoh keys.
 
-Receives SENSOR frames of its unit, runs ``agent.tick`` and publishes the ACTUATOR frame (same
-tick) and an ESTIMATE frame; answers setpoint queries (JSON) with a JSON reply or a JSON error
-reply that says why nothing moved. Everything that reaches the controller passes through the
+Receives the SENSOR frames (one per tick, every unit's readings) and takes its unit's entry,
+runs ``agent.tick`` and publishes the ACTUATOR frame (same tick) and an ESTIMATE frame;
+answers setpoint queries (JSON) with a JSON reply or a JSON error reply that says why nothing
+moved. Everything that reaches the controller passes through the
 single main-loop thread, in arrival order: sensor frames and setpoint requests share one queue,
 so a setpoint acknowledged before tick k's frame was sent is in force at tick k (this is what
 makes distributed runs with setpoint schedules deterministic).
@@ -21,8 +22,9 @@ heard again (a force frame, not its liveliness token), and the first command tha
 time ends the hold. The simulator's token gone (or no sensor frame for :data:`SIM_SILENT_S`)
 stops the agent commanding: frames waiting for their command are dropped and telemetry says
 ``simulator lost``. Every frame is untrusted (:mod:`lau_platform.runtime.hosts`): ticks
-outside the window are rejected, an implausible sensor frame is replaced by the agent's
-prediction, the inbox is bounded (:mod:`lau_platform.transport.guards`).
+outside the window are rejected, a sensor frame without this unit's entry is rejected,
+an implausible reading is replaced by the agent's prediction, the inbox is bounded
+(:mod:`lau_platform.transport.guards`).
 
 Per tick only the ACTUATOR frame is required; the ESTIMATE stream is decimated
 (``zenoh.estimate_every_ticks``, default every 10th tick = 1 kHz, what a coordinator or a
@@ -118,6 +120,10 @@ class AgentNode(Node):
             keys.estimate(unit), encoding=codec.ENCODING_FRAME, **qos)
         self._put_act = self._act_pub.put if injector is None else injector.wrap(
             "actuator", keys.actuator(unit), self._act_pub.put)
+        # Declared before the setpoint queryable and the liveliness token: the simulator takes
+        # these as the sign that this agent receives the sensor stream (SimNode.wait_ready).
+        self._sensor_sub = session.declare_subscriber(
+            keys.sensor, direct_callback(self._enqueue_bytes("sensor")))
         self._setpoint_q = session.declare_queryable(
             keys.setpoint(unit), zenoh.handlers.Callback(self._enqueue("setpoint")))
         self._log_q = session.declare_queryable(
@@ -132,8 +138,6 @@ class AgentNode(Node):
                 "report", keys.report(unit), self._report_pub.put)
             self._platform_ents = [self._report_pub, session.declare_subscriber(
                 keys.force(unit), direct_callback(self._enqueue_bytes("force")))]
-        self._sensor_sub = session.declare_subscriber(
-            keys.sensor(unit), direct_callback(self._enqueue_bytes("sensor")))
         self.state = "waiting"
         if not host.coordinated:
             self.announce()
@@ -220,7 +224,7 @@ class AgentNode(Node):
     def handle_sensor(self, data: bytes) -> None:
         self.counters.received += 1
         try:
-            _, frame = codec.decode_sensor(data, self.unit)
+            frame = codec.decode_sensor(data, self.unit)
         except FrameError as exc:
             self.reject("sensor", exc)
             return

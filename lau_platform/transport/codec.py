@@ -6,9 +6,13 @@ Every binary frame is one little-endian ``struct`` with a fixed layout (docs/pro
     0      2    magic  b"LZ"
     2      1    schema version (SCHEMA_VERSION)
     3      1    kind   (1 SENSOR, 2 ACTUATOR, 3 ESTIMATE)
-    4      8    unit id, ASCII, NUL-padded
+    4      8    unit id, ASCII, NUL-padded (``platform`` for SENSOR and POSE)
     12     8    tick   (uint64; time = tick * Ts)
-    20     ...  payload, fixed per kind (float64 values, then uint32 flags for SENSOR)
+    20     ...  payload, fixed per kind (float64 values, then uint32 flags for REPORT)
+
+SENSOR is the one frame of variable size: after the header a uint32 unit count n (1 to
+:data:`MAX_SENSOR_UNITS`), then n entries of 36 bytes (unit id, ``x_ifm_nm``, ``x_enc_um``,
+``p_sensor_bar``, uint32 flags): every unit's readings of one tick in one message.
 
 Decoding checks length, magic, version, kind, unit and that every float is finite, and raises
 :class:`~lau_platform.errors.FrameError` saying what was expected and what arrived: a bad frame
@@ -20,20 +24,22 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 import sys
 from array import array
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
 from lau_platform.errors import FrameError
+from lau_platform.platform_params import MAX_UNITS
 from lau_platform.signals import AGENT_SIGNALS, ActuatorCommand, SensorFrame
 
 MAGIC = b"LZ"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 KIND_SENSOR = 1
 KIND_ACTUATOR = 2
 KIND_ESTIMATE = 3
@@ -47,7 +53,6 @@ UNIT_ID_BYTES = 8
 
 _HEADER = struct.Struct("<2sBB8sQ")
 HEADER_SIZE = _HEADER.size  # 20
-_SENSOR = struct.Struct("<2sBB8sQdddI")        # x_ifm_nm, x_enc_um, p_sensor_bar, flags
 _ACTUATOR = struct.Struct("<2sBB8sQdd")        # pressure_bar, current_ma
 FLAG_IFM_FAULT = 0x1
 FLAG_COIL_FAULT = 0x2
@@ -71,11 +76,49 @@ def _unit_bytes(unit: str) -> bytes:
     return raw.ljust(UNIT_ID_BYTES, b"\0")
 
 
-def encode_sensor(unit: str, f: SensorFrame) -> bytes:
-    """SENSOR frame of one unit."""
-    flags = (FLAG_IFM_FAULT if f.ifm_fault else 0) | (FLAG_COIL_FAULT if f.coil_fault else 0)
-    return _SENSOR.pack(MAGIC, SCHEMA_VERSION, KIND_SENSOR, _unit_bytes(unit), f.tick,
-                        f.x_ifm_nm, f.x_enc_um, f.p_sensor_bar, flags)
+# --- SENSOR: every unit's readings of one tick --------------------------------------------------
+#: Id of the SENSOR frame's header (the per-unit ids are in its entries).
+SENSOR_ID = "platform"
+#: Most entries of a SENSOR frame: the largest platform a config may describe.
+MAX_SENSOR_UNITS = MAX_UNITS
+#: SENSOR header: the common header, then uint32 unit count.
+_SENSOR_HEAD = struct.Struct("<2sBB8sQI")
+SENSOR_HEAD_SIZE = _SENSOR_HEAD.size  # 24
+#: One SENSOR entry: unit id, x_ifm_nm, x_enc_um, p_sensor_bar, flags.
+_SENSOR_ENTRY = struct.Struct("<8sdddI")
+SENSOR_ENTRY_SIZE = _SENSOR_ENTRY.size  # 36
+#: Unit id of an entry: 1-8 of A-Z a-z 0-9 _ - (a key chunk that fits the field), NUL-padded.
+_ENTRY_ID_RE = re.compile(rb"[A-Za-z0-9_\-]{1,8}\0*")
+_ID_STRUCTS: dict[int, struct.Struct] = {}
+
+
+def sensor_size(n: int) -> int:
+    """Bytes of a SENSOR frame of ``n`` units."""
+    return SENSOR_HEAD_SIZE + n * SENSOR_ENTRY_SIZE
+
+
+#: Largest SENSOR frame (bytes).
+SENSOR_MAX_BYTES = sensor_size(MAX_SENSOR_UNITS)
+
+
+def encode_sensors(frames: Mapping[str, SensorFrame]) -> bytes:
+    """SENSOR frame of one tick: every unit's readings, in the mapping's order (all frames of
+    the same tick; 1 to :data:`MAX_SENSOR_UNITS` units)."""
+    n = len(frames)
+    if not 1 <= n <= MAX_SENSOR_UNITS:
+        raise FrameError(f"sensor: expected 1 to {MAX_SENSOR_UNITS} units, got {n}")
+    tick = next(iter(frames.values())).tick
+    parts = [_SENSOR_HEAD.pack(MAGIC, SCHEMA_VERSION, KIND_SENSOR, _unit_bytes(SENSOR_ID),
+                               tick, n)]
+    for unit, f in frames.items():
+        if f.tick != tick:
+            raise FrameError(f"sensor: expected every unit at tick {tick}, got {unit} at "
+                             f"{f.tick}")
+        flags = ((FLAG_IFM_FAULT if f.ifm_fault else 0)
+                 | (FLAG_COIL_FAULT if f.coil_fault else 0))
+        parts.append(_SENSOR_ENTRY.pack(_unit_bytes(unit), f.x_ifm_nm, f.x_enc_um,
+                                        f.p_sensor_bar, flags))
+    return b"".join(parts)
 
 
 def encode_actuator(unit: str, c: ActuatorCommand) -> bytes:
@@ -243,26 +286,94 @@ def _check_finite(kind: str, names: tuple[str, ...], values: tuple[float, ...]) 
             raise FrameError(f"{kind} frame: expected a finite {n}, got {v!r}")
 
 
-def decode_sensor(data: bytes, unit: str | None = None) -> tuple[str, SensorFrame]:
-    """``(unit, SensorFrame)`` from a SENSOR frame; FrameError if it is not a valid one."""
-    got_unit = _check_header(data, KIND_SENSOR, _SENSOR.size, unit)
-    _, _, _, _, tick, x_ifm, x_enc, p, flags = _SENSOR.unpack(data)
+def _sensor_ids(data: bytes) -> tuple[int, dict[str, int]]:
+    """``(tick, {unit: entry index})`` of a SENSOR frame whose structure is valid: header,
+    count within 1..MAX_SENSOR_UNITS, exact size, valid and distinct unit ids; FrameError
+    otherwise. Entry values are not looked at."""
+    if len(data) < SENSOR_HEAD_SIZE:
+        _check_header(data, KIND_SENSOR, SENSOR_HEAD_SIZE, SENSOR_ID)   # raises, saying why
+        raise FrameError(f"sensor frame: expected at least {SENSOR_HEAD_SIZE} bytes, got "
+                         f"{len(data)}")
+    *_, tick, n = _SENSOR_HEAD.unpack_from(data)
+    if not 1 <= n <= MAX_SENSOR_UNITS:
+        _check_header(data, KIND_SENSOR, len(data), SENSOR_ID)
+        raise FrameError(f"sensor frame: expected 1 to {MAX_SENSOR_UNITS} units, got {n}")
+    _check_header(data, KIND_SENSOR, sensor_size(n), SENSOR_ID)
+    ids_struct = _ID_STRUCTS.get(n)
+    if ids_struct is None:
+        ids_struct = _ID_STRUCTS[n] = struct.Struct("<" + f"8s{SENSOR_ENTRY_SIZE - 8}x" * n)
+    index: dict[str, int] = {}
+    for i, raw in enumerate(ids_struct.unpack_from(data, SENSOR_HEAD_SIZE)):
+        if not _ENTRY_ID_RE.fullmatch(raw):
+            raise FrameError(f"sensor frame: entry {i}: expected a unit id of 1-"
+                             f"{UNIT_ID_BYTES} of A-Z a-z 0-9 _ -, NUL-padded, got {raw!r}")
+        unit = raw.rstrip(b"\0").decode("ascii")
+        if unit in index:
+            raise FrameError(f"sensor frame: expected distinct unit ids, got {unit!r} in "
+                             f"entries {index[unit]} and {i}")
+        index[unit] = i
+    return tick, index
+
+
+def _sensor_entry(data: bytes, tick: int, i: int, unit: str) -> SensorFrame:
+    _, x_ifm, x_enc, p, flags = _SENSOR_ENTRY.unpack_from(
+        data, SENSOR_HEAD_SIZE + i * SENSOR_ENTRY_SIZE)
     # Fast path (10 kHz): a sum of finite values is finite unless it overflows; NaN or inf
     # anywhere makes it non-finite. Only then look at each value (exact check and message).
     if not math.isfinite(x_ifm + x_enc + p):
-        _check_finite("sensor", ("x_ifm_nm", "x_enc_um", "p_sensor_bar"), (x_ifm, x_enc, p))
+        for name, v in (("x_ifm_nm", x_ifm), ("x_enc_um", x_enc), ("p_sensor_bar", p)):
+            if not math.isfinite(v):
+                raise FrameError(f"sensor frame: unit {unit}: expected a finite {name}, got "
+                                 f"{v!r}")
     if flags & ~_FLAGS:
-        raise FrameError(f"sensor frame: expected flags within 0x{_FLAGS:x}, "
+        raise FrameError(f"sensor frame: unit {unit}: expected flags within 0x{_FLAGS:x}, "
                          f"got 0x{flags:x}")
-    return got_unit, SensorFrame(tick, x_ifm, bool(flags & FLAG_IFM_FAULT), x_enc, p,
-                                 bool(flags & FLAG_COIL_FAULT))
+    return SensorFrame(tick, x_ifm, bool(flags & FLAG_IFM_FAULT), x_enc, p,
+                       bool(flags & FLAG_COIL_FAULT))
+
+
+#: Per unit, the layout of the last SENSOR frame it decoded: (size, count bytes, struct of the
+#: ids, ids, index of the unit's entry). A stream keeps one layout, so the next frame's
+#: structure is checked by comparing bytes (the fast path at 10 kHz).
+_LAYOUT: dict[str, tuple[int, bytes, struct.Struct, tuple[bytes, ...], int]] = {}
+_SENSOR_PREFIX = MAGIC + bytes((SCHEMA_VERSION, KIND_SENSOR)) + _unit_bytes(SENSOR_ID)
+
+
+def decode_sensor(data: bytes, unit: str) -> SensorFrame:
+    """The readings of ``unit`` in a SENSOR frame (what an agent takes); FrameError if the
+    frame is not a valid one, has no entry of ``unit`` or that entry's values are not valid.
+    The other units' values are not looked at: each is checked by the agent that uses it, so
+    a bad value of one unit never costs another unit its tick."""
+    layout = _LAYOUT.get(unit)
+    if layout is not None:
+        size, count, ids_struct, ids, i = layout
+        if (len(data) == size and data[:12] == _SENSOR_PREFIX and data[20:24] == count
+                and ids_struct.unpack_from(data, SENSOR_HEAD_SIZE) == ids):
+            return _sensor_entry(data, int.from_bytes(data[12:20], "little"), i, unit)
+    tick, index = _sensor_ids(data)
+    at = index.get(unit)
+    if at is None:
+        shown = ", ".join(index) if len(index) <= 4 else f"{len(index)} other units"
+        raise FrameError(f"sensor frame: expected an entry of unit {unit!r}, got {shown}")
+    n = len(index)
+    ids_struct = _ID_STRUCTS[n]
+    _LAYOUT[unit] = (sensor_size(n), data[20:24], ids_struct,
+                     ids_struct.unpack_from(data, SENSOR_HEAD_SIZE), at)
+    return _sensor_entry(data, tick, at, unit)
+
+
+def decode_sensors(data: bytes) -> dict[str, SensorFrame]:
+    """Every unit's readings of a SENSOR frame, in frame order; FrameError if the frame or any
+    of its entries is not valid."""
+    tick, index = _sensor_ids(data)
+    return {u: _sensor_entry(data, tick, i, u) for u, i in index.items()}
 
 
 def decode_actuator(data: bytes, unit: str | None = None) -> tuple[str, ActuatorCommand]:
     """``(unit, ActuatorCommand)`` from an ACTUATOR frame; FrameError if not a valid one."""
     got_unit = _check_header(data, KIND_ACTUATOR, _ACTUATOR.size, unit)
     _, _, _, _, tick, p, i = _ACTUATOR.unpack(data)
-    if not math.isfinite(p + i):   # fast path, as in decode_sensor
+    if not math.isfinite(p + i):   # fast path, as in _sensor_entry
         _check_finite("actuator", ("pressure_bar", "current_ma"), (p, i))
     return got_unit, ActuatorCommand(tick, p, i)
 

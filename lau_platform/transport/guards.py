@@ -48,8 +48,9 @@ def frame_tick(data: bytes) -> int:
 
 #: Offset of the tick in a frame header (docs/protocol.md: magic, version, kind, unit id).
 TICK_OFFSET = 12
-#: Longest per-tick frame (bytes): ESTIMATE, 188 B; SENSOR, POSE, REPORT and FORCE are shorter.
-MAX_FRAME_BYTES = 256
+#: Longest per-tick frame (bytes): SENSOR of the largest platform (888 B); ESTIMATE (188 B),
+#: POSE, REPORT and FORCE are shorter.
+MAX_FRAME_BYTES = max(256, codec.SENSOR_MAX_BYTES)
 
 
 class Inbox:

@@ -3,7 +3,8 @@
 Layout, designed so that an access-control policy can grant each process exactly the keys it
 may write (a later issue enforces it)::
 
-    lau/<platform>/unit/<unit>/sensor      simulator/bridge -> agent   binary SENSOR frames
+    lau/<platform>/sensor                  simulator/bridge -> agents  binary SENSOR frames
+                                                                       (every unit, one per tick)
     lau/<platform>/unit/<unit>/actuator    agent -> simulator/bridge   binary ACTUATOR frames
     lau/<platform>/unit/<unit>/estimate    agent -> anyone             binary ESTIMATE frames
     lau/<platform>/unit/<unit>/setpoint    anyone -> agent (query)     JSON request / reply
@@ -15,10 +16,10 @@ may write (a later issue enforces it)::
     lau/<platform>/proc/<role>/<id>/alive       liveliness token
     lau/<platform>/proc/<role>/<id>/log         queryable: the process's per-tick signal log
 
-Writers per key: the simulator writes ``unit/*/sensor`` and ``pose``; the agent of unit U
-writes only ``unit/U/actuator``, ``unit/U/estimate`` and ``unit/U/report``; only the
-coordinator writes ``unit/*/force`` (and answers ``move``);
-each process replies only under its own ``proc/<role>/<id>/``.
+Writers per key: the simulator writes ``sensor`` and ``pose`` (every agent reads ``sensor`` and
+takes its own unit's entry); the agent of unit U writes only ``unit/U/actuator``,
+``unit/U/estimate`` and ``unit/U/report``; only the coordinator writes ``unit/*/force`` (and
+answers ``move``); each process replies only under its own ``proc/<role>/<id>/``.
 """
 
 from __future__ import annotations
@@ -72,10 +73,6 @@ class Keys:
     def unit(self, unit: str) -> str:
         return f"{self.prefix}/unit/{check_chunk('unit', unit)}"
 
-    def sensor(self, unit: str) -> str:
-        """SENSOR frames, simulator (or hardware bridge) -> agent."""
-        return f"{self.unit(unit)}/sensor"
-
     def actuator(self, unit: str) -> str:
         """ACTUATOR frames, agent -> simulator (or hardware bridge)."""
         return f"{self.unit(unit)}/actuator"
@@ -97,6 +94,12 @@ class Keys:
         return f"{self.unit(unit)}/report"
 
     # --- platform ---------------------------------------------------------------------------
+    @property
+    def sensor(self) -> str:
+        """SENSOR frames (every unit's readings of a tick), simulator (or hardware bridge) ->
+        every agent."""
+        return f"{self.prefix}/sensor"
+
     @property
     def pose(self) -> str:
         """POSE frames (triple-beam interferometer) simulator/bridge -> coordinator."""

@@ -109,7 +109,7 @@ def grants(keys: Keys, units: Sequence[str], coordinated: bool) -> dict[str, Gra
 
     alive, telemetry = keys.all_alive, keys.all_telemetry
     out = {"sim": Grant(
-        publish=each(keys.sensor) + ((keys.pose,) if coordinated else ()),
+        publish=(keys.sensor,) + ((keys.pose,) if coordinated else ()),
         subscribe=each(keys.actuator),
         # the simulator also runs the experiment: its schedule's setpoints / moves, and the
         # agents' and coordinator's signal logs for the record
@@ -122,7 +122,8 @@ def grants(keys: Keys, units: Sequence[str], coordinated: bool) -> dict[str, Gra
         out[user_of("agent", u)] = Grant(
             publish=(keys.actuator(u), keys.estimate(u)) + ((keys.report(u),) if coordinated
                                                             else ()),
-            subscribe=(keys.sensor(u),) + ((keys.force(u),) if coordinated else ()),
+            # the one sensor stream carries every unit's readings; the agent takes its own
+            subscribe=(keys.sensor,) + ((keys.force(u),) if coordinated else ()),
             answer=(keys.setpoint(u), keys.signal_log("agent", u), keys.telemetry("agent", u)),
             asked=(keys.setpoint(u), keys.signal_log("agent", u), telemetry),
             token=(keys.alive("agent", u),), watch=(alive,))

@@ -1,11 +1,12 @@
 """The simulator side of the lockstep protocol: the clock of a distributed run.
 
-Per tick k the simulator publishes every unit's SENSOR frame k, then (lockstep) waits for each
-unit's ACTUATOR frame k until ``zenoh.lockstep_timeout_ms``; a unit that misses it gets its last
-command again (or the hold command before the first one) and a deadline miss is counted. An
-agent whose liveliness token is gone is not waited for at all, nor is one that missed its
-deadline until a frame from it arrives again, for any tick (a hung agent costs one deadline,
-not one per tick; a restarted one answering past ticks is waited for from the next tick on).
+Per tick k the simulator publishes SENSOR frame k (one message, every unit's readings), then
+(lockstep) waits for each unit's ACTUATOR frame k until ``zenoh.lockstep_timeout_ms``; a unit
+that misses it gets its last command again (or the hold command before the first one) and a
+deadline miss is counted. An agent whose liveliness token is gone is not waited for at all,
+nor is one that missed its deadline until a frame from it arrives again, for any tick (a hung
+agent costs one deadline, not one per tick; a restarted one answering past ticks is waited for
+from the next tick on).
 Frames that do not decode, are for another unit, or carry another tick are rejected and
 counted: they never reach the plant; the inbox is bounded (:mod:`lau_platform.transport.guards`).
 
@@ -64,17 +65,14 @@ class SimNode(Node):
         qos = {"priority": priority_of(zc.priority), "express": zc.express,
                "congestion_control": congestion_of(zc.congestion_control)}
         self._match = threading.Condition()
-        self._pubs = {}
-        self._put_sensor: dict[str, Any] = {}
+        self._sensor_pub = session.declare_publisher(keys.sensor, encoding=codec.ENCODING_FRAME,
+                                                     **qos)
+        self._put_sensor = self._sensor_pub.put if injector is None else injector.wrap(
+            "sensor", keys.sensor, self._sensor_pub.put)
+        self._matching = [self._sensor_pub.declare_matching_listener(
+            zenoh.handlers.Callback(self._on_matching))]
         self._subs = []
-        self._matching = []
         for u in self.units:
-            pub = session.declare_publisher(keys.sensor(u), encoding=codec.ENCODING_FRAME, **qos)
-            self._pubs[u] = pub
-            self._put_sensor[u] = pub.put if injector is None else injector.wrap(
-                "sensor", keys.sensor(u), pub.put)
-            self._matching.append(pub.declare_matching_listener(
-                zenoh.handlers.Callback(self._on_matching)))
             self._subs.append(session.declare_subscriber(
                 keys.actuator(u), direct_callback(self._on_frame(codec.KIND_ACTUATOR, u))))
         self.last_cmd: dict[str, ActuatorCommand | None] = {u: None for u in self.units}
@@ -144,10 +142,13 @@ class SimNode(Node):
 
     # --- start-up ---------------------------------------------------------------------------
     def wait_ready(self, timeout_s: float, stop: threading.Event | None = None) -> None:
-        """Wait until every unit's agent is alive and subscribed to its sensor stream.
+        """Wait until every unit's agent is alive and subscribed to the sensor stream.
 
         A frame put before the agent's subscriber is known here would be lost (pitfall 2 in
-        docs/protocol.md), so the clock does not start before every publisher matches.
+        docs/protocol.md), so the clock does not start before it is. The one sensor publisher
+        matches as soon as any agent subscribes; that each one has is known from what it
+        declares after its sensor subscriber, over the same link and so arriving after it:
+        its setpoint queryable (matched by this unit's querier) and its liveliness token.
         """
         deadline = time.monotonic() + timeout_s
         peers = [f"agent/{u}" for u in self.units]
@@ -156,8 +157,9 @@ class SimNode(Node):
         missing = self.wait_peers(peers, timeout_s, stop)
         with self._match:
             while True:
-                unmatched = [u for u, p in self._pubs.items()
-                             if not matched(p) or not matched(self._setpoint_queriers[u])]
+                unmatched = [u for u, q in self._setpoint_queriers.items() if not matched(q)]
+                if not matched(self._sensor_pub):
+                    unmatched.append("sensor")
                 if self.coordinated and not (matched(self._pose_pub)
                                              and matched(self._move_querier)):
                     unmatched.append("coordinator")
@@ -174,10 +176,12 @@ class SimNode(Node):
 
     # --- per tick ---------------------------------------------------------------------------
     def publish(self, frames: dict[str, SensorFrame]) -> None:
-        for u, f in frames.items():
-            self._put_sensor[u](codec.encode_sensor(u, f))
-        self.counters.published += len(frames)
-        self.tick = next(iter(frames.values())).tick if frames else self.tick
+        """SENSOR frame of one tick: every unit's readings in one message."""
+        if not frames:
+            return
+        self._put_sensor(codec.encode_sensors(frames))
+        self.counters.published += 1
+        self.tick = next(iter(frames.values())).tick
 
     def publish_pose(self, tick: int, pose: tuple[float, float, float]) -> None:
         """POSE frame of coordinator tick ``tick`` (platform runs)."""
@@ -298,7 +302,7 @@ class SimNode(Node):
             return None
 
     def close(self) -> None:
-        undeclare_all((*self._matching, *self._subs, *self._pubs.values(),
+        undeclare_all((*self._matching, *self._subs, self._sensor_pub,
                        *self._setpoint_queriers.values(), self._pose_pub, self._move_querier))
         if self._injector is not None:
             self._injector.close()

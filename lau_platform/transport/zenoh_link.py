@@ -1,9 +1,10 @@
 """The lockstep loop's link over Zenoh: the simulator's side of a distributed run.
 
 :class:`ZenohLink` is what :func:`lau_platform.runtime.run` calls between the plant and the
-controllers when these run in their own processes: ``send`` publishes every unit's SENSOR
-frame (and on a coordinator tick the POSE frame), ``receive`` waits for the units' ACTUATOR
-frames of a tick (:class:`~lau_platform.transport.sim_node.SimNode`, with its deadline rule).
+controllers when these run in their own processes: ``send`` publishes the tick's SENSOR
+frame, one message with every unit's readings (and on a coordinator tick the POSE frame),
+``receive`` waits for the units' ACTUATOR frames of a tick
+(:class:`~lau_platform.transport.sim_node.SimNode`, with its deadline rule).
 Per tick only these frames cross the link; the agents' and the coordinator's signals come from
 their signal logs, fetched once after the last tick. Floats travel as IEEE-754 float64,
 unchanged, and the processes run the same hosts as the in-process link, so a distributed run
