@@ -117,7 +117,10 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
         good_sen[:2] + bytes([7]) + good_sen[3:],                        # wrong version
         codec.encode_sensors({"unit0": SensorFrame(1, 1.0, False, 1.0, 0.4)}),  # stale tick
         codec.encode_sensors({"unit9": SensorFrame(50, 1.0, False, 1.0, 0.4)}),  # no unit0
-        codec.encode_sensors({u: SensorFrame(50, 1.0, False, 1.0, 0.4)          # twice unit0
+        # no unit0 / unit0 twice, at a tick the agent's window would take: refused without
+        # making the simulator's frames 3..5 look stale (they would be skipped)
+        codec.encode_sensors({"unit9": SensorFrame(8, 1.0, False, 1.0, 0.4)}),
+        codec.encode_sensors({u: SensorFrame(8, 1.0, False, 1.0, 0.4)
                               for u in ("unit0", "unit1")}).replace(b"unit1", b"unit0"),
         good_act,                                                        # wrong kind
     ]
@@ -146,7 +149,7 @@ def test_bad_frames_and_setpoints_are_rejected_counted_and_change_nothing(
     assert sim.counters.rejected == len(bad_actuator)
     assert sim.counters.deadline_misses == 0
     agent = tel["agent"]["counters"]
-    # 6 bad sensor frames + 2 malformed setpoint requests; the out-of-range one is refused
+    # 7 bad sensor frames + 2 malformed setpoint requests; the out-of-range one is refused
     # by the controller (counted under setpoints.refused).
     assert agent["rejected"] == len(bad_sensor) + 2
     assert tel["agent"]["setpoints"] == {"accepted": 1, "refused": 3}

@@ -22,8 +22,9 @@ heard again (a force frame, not its liveliness token), and the first command tha
 time ends the hold. The simulator's token gone (or no sensor frame for :data:`SIM_SILENT_S`)
 stops the agent commanding: frames waiting for their command are dropped and telemetry says
 ``simulator lost``. Every frame is untrusted (:mod:`lau_platform.runtime.hosts`): ticks
-outside the window are rejected, a sensor frame without this unit's entry is rejected,
-an implausible reading is replaced by the agent's prediction, the inbox is bounded
+outside the window are rejected, a sensor frame without a valid entry of this unit is
+rejected on arrival (so it never counts as the newest frame let in), an implausible reading
+is replaced by the agent's prediction, the inbox is bounded
 (:mod:`lau_platform.transport.guards`).
 
 Per tick only the ACTUATOR frame is required; the ESTIMATE stream is decimated
@@ -123,7 +124,7 @@ class AgentNode(Node):
         # Declared before the setpoint queryable and the liveliness token: the simulator takes
         # these as the sign that this agent receives the sensor stream (SimNode.wait_ready).
         self._sensor_sub = session.declare_subscriber(
-            keys.sensor, direct_callback(self._enqueue_bytes("sensor")))
+            keys.sensor, direct_callback(self._enqueue_sensor()))
         self._setpoint_q = session.declare_queryable(
             keys.setpoint(unit), zenoh.handlers.Callback(self._enqueue("setpoint")))
         self._log_q = session.declare_queryable(
@@ -145,9 +146,32 @@ class AgentNode(Node):
         # linked (Node.announce_when_matched)
 
     # --- callbacks: enqueue only ------------------------------------------------------------
+    def _enqueue_sensor(self) -> Any:
+        put = self._inbox.put
+        unit = self.unit
+
+        def cb(sample: zenoh.Sample) -> None:
+            # (Zenoh's thread) decoded here, so that a frame this agent cannot use (none of
+            # its unit's, corrupt) never counts as the newest one let in: it would make the
+            # real frames before it look stale (STALE_BEHIND)
+            data = sample.payload.to_bytes()
+            tick = frame_tick(data)
+            if not self._sensor_ticks_ok(tick):
+                self.reject("sensor", f"sensor frame ({len(data)} B, tick {tick}): refused "
+                                      "on arrival, not a tick this agent can use")
+                return
+            try:
+                frame = codec.decode_sensor(data, unit)
+            except FrameError as exc:
+                self.reject("sensor", exc)
+                return
+            self._arrived = max(self._arrived, tick)
+            put(("sensor", frame))
+        return cb
+
     def _enqueue_bytes(self, kind: str) -> Any:
         put = self._inbox.put
-        usable = self._sensor_usable if kind == "sensor" else self._force_usable
+        usable = self._force_usable
 
         def cb(sample: zenoh.Sample) -> None:
             data = sample.payload.to_bytes()
@@ -163,16 +187,13 @@ class AgentNode(Node):
         with self._reject_lock:
             super().reject(kind, exc)
 
-    def _sensor_usable(self, tick: int) -> bool:
+    def _sensor_ticks_ok(self, tick: int) -> bool:
         """(Zenoh's thread) a sensor tick the window may admit: newer than the last one
         handled, not far ahead of the last one let in (frames may wait in the inbox: an agent
         slower than the simulator's clock); a stalled stream: any."""
         w = self._window
-        if (w.last < 0 or (w.last < tick <= self._arrived + w.span)
-                or time.perf_counter() - self._last_frame_t > self._stall_s):
-            self._arrived = max(self._arrived, tick)
-            return True
-        return False
+        return (w.last < 0 or (w.last < tick <= self._arrived + w.span)
+                or time.perf_counter() - self._last_frame_t > self._stall_s)
 
     def _force_usable(self, tick: int) -> bool:
         """(Zenoh's thread) a force tick the host may take (hosts.AgentHost.offer_force), or
@@ -221,13 +242,9 @@ class AgentNode(Node):
         return out
 
     # --- frames -----------------------------------------------------------------------------
-    def handle_sensor(self, data: bytes) -> None:
+    def handle_sensor(self, frame: SensorFrame) -> None:
+        """A decoded sensor frame of this unit (decoded on arrival, :meth:`_enqueue_sensor`)."""
         self.counters.received += 1
-        try:
-            frame = codec.decode_sensor(data, self.unit)
-        except FrameError as exc:
-            self.reject("sensor", exc)
-            return
         if frame.tick < self._arrived - STALE_BEHIND and self._window.last < frame.tick:
             self._window.pass_over(frame.tick)
             self.skipped += 1
