@@ -121,10 +121,6 @@ class AgentNode(Node):
             keys.estimate(unit), encoding=codec.ENCODING_FRAME, **qos)
         self._put_act = self._act_pub.put if injector is None else injector.wrap(
             "actuator", keys.actuator(unit), self._act_pub.put)
-        # Declared before the setpoint queryable and the liveliness token: the simulator takes
-        # these as the sign that this agent receives the sensor stream (SimNode.wait_ready).
-        self._sensor_sub = session.declare_subscriber(
-            keys.sensor, direct_callback(self._enqueue_sensor()))
         self._setpoint_q = session.declare_queryable(
             keys.setpoint(unit), zenoh.handlers.Callback(self._enqueue("setpoint")))
         self._log_q = session.declare_queryable(
@@ -139,6 +135,10 @@ class AgentNode(Node):
                 "report", keys.report(unit), self._report_pub.put)
             self._platform_ents = [self._report_pub, session.declare_subscriber(
                 keys.force(unit), direct_callback(self._enqueue_bytes("force")))]
+        # Declared before the liveliness token, over the same link: the simulator takes the
+        # token as the sign that this agent receives the sensor stream (SimNode.wait_ready).
+        self._sensor_sub = session.declare_subscriber(
+            keys.sensor, direct_callback(self._enqueue_sensor()))
         self.state = "waiting"
         if not host.coordinated:
             self.announce()

@@ -146,9 +146,9 @@ class SimNode(Node):
 
         A frame put before the agent's subscriber is known here would be lost (pitfall 2 in
         docs/protocol.md), so the clock does not start before it is. The one sensor publisher
-        matches as soon as any agent subscribes; that each one has is known from what it
-        declares after its sensor subscriber, over the same link and so arriving after it:
-        its setpoint queryable (matched by this unit's querier) and its liveliness token.
+        matches as soon as any agent subscribes; that each one has is known from its
+        liveliness token, which it declares after its sensor subscriber over the same link
+        (so the token arrives after the subscriber).
         """
         deadline = time.monotonic() + timeout_s
         peers = [f"agent/{u}" for u in self.units]
