@@ -5,6 +5,7 @@ a run whose logs are incomplete fails in one line instead of writing NaN columns
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -20,8 +21,10 @@ from lau_platform.runtime import Controls, InProcessLink, run
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.system import system_of
 from lau_platform.transport import codec
-from lau_platform.transport.keys import COORDINATOR_ID
+from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.requests import query_telemetry
+from lau_platform.transport.session import endpoints_for, open_session
+from lau_platform.transport.sim_node import SimNode
 from lau_platform.transport.zenoh_link import zenoh_link
 from sim.platform_plant import PlatformPlant
 from tests.platform_harness import (
@@ -32,6 +35,7 @@ from tests.platform_harness import (
     poll,
     publisher,
 )
+from tests.zenoh_cases import platform_on_hub
 
 N_TICKS = 500
 ATTACK_AT = 200
@@ -169,3 +173,50 @@ def test_a_run_that_loses_an_agent_fails_in_one_line_without_a_record(hub_dir: P
     msg = str(exc.value)
     assert "\n" not in msg and "incomplete signal log of agent/unit1" in msg, msg
     assert not rec.signals                                # nothing half-written
+
+
+def test_a_tick_no_unit_answered_marks_nobody_late(hub_dir: Path) -> None:
+    """A lost SENSOR message reaches no agent: none answers that tick, and the simulator still
+    waits for every unit at the next one (it does not run ahead of all agents); a unit that
+    misses a tick other units answered is late and not waited for until heard from again."""
+    cfg = platform_on_hub(hub_dir)
+    cfg = dataclasses.replace(cfg, zenoh=dataclasses.replace(cfg.zenoh,
+                                                             lockstep_timeout_ms=300.0))
+    keys = Keys(cfg.meta.platform)
+    system = system_of(cfg)
+    units = system.unit_ids
+    hub = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=True))
+    peer = open_session(cfg.zenoh, endpoints_for(cfg.zenoh, hub=False))
+    node = SimNode(hub, keys, units, zc=cfg.zenoh, ts_s=cfg.simulation.ts_s)
+    node.peer_alive = lambda _role, _ident: True         # type: ignore[method-assign]
+    hold = {u: ActuatorCommand(-1, 1.9, 1300.0) for u in units}
+    try:
+        pubs = {u: publisher(peer, keys.actuator(u)) for u in units}
+
+        def answer(k: int, who: tuple[str, ...]) -> None:
+            seen = node._inbox.qsize()
+            for u in who:
+                pubs[u].put(codec.encode_actuator(u, ActuatorCommand(k, 1.9, 1300.0)))
+            poll(lambda: node._inbox.qsize() >= seen + len(who), what="the commands")
+
+        def collect(k: int) -> float:
+            t0 = time.perf_counter()
+            node.collect_commands(k, hold)
+            return time.perf_counter() - t0
+
+        assert collect(0) >= node.timeout_s                 # lost for every unit
+        assert node.extra_telemetry()["late_units"] == []
+        answer(1, units[:1])
+        assert collect(1) >= node.timeout_s                 # every unit waited for again
+        assert node.extra_telemetry()["late_units"] == sorted(units[1:])
+        answer(2, units[:1])
+        assert collect(2) < node.timeout_s                  # the late ones not waited for
+        answer(3, units[1:])            # heard from (booked first): waited for again
+        answer(3, units[:1])
+        assert collect(3) < node.timeout_s
+        assert node.extra_telemetry()["late_units"] == []
+        assert node.deadline_misses_by_unit == {u: 1 if u == units[0] else 3 for u in units}
+    finally:
+        node.close()
+        peer.close()
+        hub.close()

@@ -4,9 +4,11 @@ Per tick k the simulator publishes SENSOR frame k (one message, every unit's rea
 (lockstep) waits for each unit's ACTUATOR frame k until ``zenoh.lockstep_timeout_ms``; a unit
 that misses it gets its last command again (or the hold command before the first one) and a
 deadline miss is counted. An agent whose liveliness token is gone is not waited for at all,
-nor is one that missed its deadline until a frame from it arrives again, for any tick (a hung
-agent costs one deadline, not one per tick; a restarted one answering past ticks is waited for
-from the next tick on).
+nor is one that missed its deadline while another unit's command of that tick came, until a
+frame from it arrives again, for any tick (a hung agent costs one deadline, not one per tick;
+a restarted one answering past ticks is waited for from the next tick on). A tick that no
+unit answered (a lost SENSOR message) marks nobody late: the next tick waits for every live
+agent again, so the simulator never runs ahead of all of them.
 Frames that do not decode, are for another unit, or carry another tick are rejected and
 counted: they never reach the plant; the inbox is bounded (:mod:`lau_platform.transport.guards`).
 
@@ -237,7 +239,15 @@ class SimNode(Node):
             self._cmd_next = {}
             self._waiting_tick = k
         missing = self._wait(k, self._cmd_at, end)
-        if deadline is None:          # a full lockstep timeout passed (not a realtime tick end)
+        if deadline is None and len(missing) < len(self.units):
+            # Not a realtime tick end, and another unit's command of this tick came: the
+            # missing ones are late (a hung agent costs one timeout, not one per tick). When
+            # none came, the tick was lost for every unit (a lost SENSOR message reaches no
+            # agent; a lost POSE or REPORT frame holds every agent's force command) and
+            # nobody is marked late: were all late, the next ticks would wait for none and
+            # the simulator would run ahead of every agent on their last commands. So a
+            # unit that answered is never late and is waited for; only when every live agent
+            # is stalled does each tick cost one timeout.
             self._late.update(missing)
         out: dict[str, ActuatorCommand] = {}
         for u in self.units:
