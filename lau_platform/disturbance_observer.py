@@ -190,6 +190,18 @@ def _store_p(p: np.ndarray, p00: float, p01: float, p02: float, p03: float, p11:
     p[3, 3] = p33
 
 
+def _state_slot(i: int, doc: str) -> property:
+    """Element ``i`` of the observer's state array as a float attribute (read and write)."""
+
+    def get(self: DisturbanceObserver) -> float:
+        return float(self.x[i])
+
+    def set_(self: DisturbanceObserver, v: float) -> None:
+        self.x[i] = v
+
+    return property(get, set_, doc=doc)
+
+
 class DisturbanceObserver:
     """The EKF (4.14)-(4.18) on the model (4.19)-(4.33); one :meth:`correct` + :meth:`predict`
     per sample. ``x`` (4) and ``p`` (4x4) are the state and covariance arrays the compiled
@@ -217,41 +229,10 @@ class DisturbanceObserver:
         self.p[:] = np.diag(self._hot[Q0:Q3 + 1])
         self.innovation = 0.0
 
-    @property
-    def x0(self) -> float:
-        """Position estimate, nm."""
-        return float(self.x[0])
-
-    @x0.setter
-    def x0(self, v: float) -> None:
-        self.x[0] = v
-
-    @property
-    def x1(self) -> float:
-        """Speed estimate, nm/s."""
-        return float(self.x[1])
-
-    @x1.setter
-    def x1(self, v: float) -> None:
-        self.x[1] = v
-
-    @property
-    def x2(self) -> float:
-        """Disturbance force estimate F_d, N."""
-        return float(self.x[2])
-
-    @x2.setter
-    def x2(self, v: float) -> None:
-        self.x[2] = v
-
-    @property
-    def x3(self) -> float:
-        """Its derivative dF_d/dt, N/s."""
-        return float(self.x[3])
-
-    @x3.setter
-    def x3(self, v: float) -> None:
-        self.x[3] = v
+    x0 = _state_slot(0, "Position estimate, nm.")
+    x1 = _state_slot(1, "Speed estimate, nm/s.")
+    x2 = _state_slot(2, "Disturbance force estimate F_d, N.")
+    x3 = _state_slot(3, "Its derivative dF_d/dt, N/s.")
 
     def correct(self, z_nm: float) -> None:
         """Correction (4.16)-(4.18) with H = [1, 0, 0, 0] (:func:`ekf_correct`)."""
