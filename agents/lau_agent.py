@@ -29,8 +29,14 @@ shared by the blocks that need them. On its first frame the agent takes the move
 rest, held by the measured pressure (:meth:`LauAgent._start`): on the O-ring or at an operating
 point, it starts in equilibrium.
 
-Every value of a tick is set by name, where it is computed, in slots named after
-:data:`lau_platform.signals.AGENT_SIGNALS`, and read out in that schema's order.
+The tick is one compiled call (numba), :func:`agent_tick`, over two float64 arrays: the
+agent's state (first the tick's values, one slot per signal of
+:data:`lau_platform.signals.AGENT_SIGNALS`, set where they are computed and read out in that
+schema's order; then the agent's own state; then every block's) and its constants. It calls
+the blocks' own kernels on views of those arrays, and the block objects the agent holds
+(``ekf``, ``contact``, ``split``, ...) are views of the same memory, so that what happens
+between ticks (a setpoint, the start, the read-outs) is plain Python on the blocks, and a
+numba dispatch per block (0.2-0.9 us) is paid once per tick, not ten times.
 
 The agent only sees :class:`SensorFrame` and returns :class:`ActuatorCommand`: it does not know
 whether a simulator, a Zenoh link or hardware is on the other side. Design (gains, filters) is
@@ -40,20 +46,56 @@ derived from the config at construction (:mod:`lau_platform.design`).
 from __future__ import annotations
 
 import math
+import operator
 from math import isfinite
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from lau_platform.actuation import DelayLine, hold_command
+import numba
+import numpy as np
+
+from lau_platform import kf_compensation, outer_loop, output_stage
+from lau_platform.actuation import check_delay, delay_push, hold_command
 from lau_platform.design import ControlDesign, derive_design
-from lau_platform.disturbance_observer import DisturbanceObserver, OringContact, PneumaticModel
+from lau_platform.disturbance_observer import (
+    F_D_HOLD,
+    LIFTED_OFF,
+    N_CONTACT_CONST,
+    N_CONTACT_STATE,
+    N_EKF_CONST,
+    N_EKF_STATE,
+    N_PNEUMATIC_CONST,
+    N_PNEUMATIC_STATE,
+    DisturbanceObserver,
+    OringContact,
+    PneumaticModel,
+    ekf_correct,
+    ekf_predict,
+    oring_apply,
+    pneumatic_reset,
+    pneumatic_step,
+)
 from lau_platform.errors import UsageError
 from lau_platform.feedback_linearisation import tau_c_n
-from lau_platform.frequency_split import FrequencySplit
-from lau_platform.kf_compensation import KfCompensation
+from lau_platform.frequency_split import FrequencySplit, split_reset, split_sizes, split_step
+from lau_platform.kernel_state import slot
+from lau_platform.kf_compensation import KfCompensation, kf_step
 from lau_platform.lau_model import guarded_f_mag_avg, guarded_k_motor
-from lau_platform.outer_loop import OuterLoop, PlatformLoop, PositionLoop
-from lau_platform.output_stage import OutputStage
+from lau_platform.outer_loop import (
+    F_CMD,
+    HOLD_ON,
+    HOLD_X,
+    N_PLATFORM_CONST,
+    N_PLATFORM_STATE,
+    N_POSITION_CONST,
+    N_POSITION_STATE,
+    PlatformLoop,
+    PositionLoop,
+    platform_step,
+    position_step,
+)
+from lau_platform.output_stage import OutputStage, output_command
 from lau_platform.params import BAR_TO_PA, BenchConfig
+from lau_platform.setpoint_profile import profile_reset
 from lau_platform.signals import AGENT_SIGNALS, ActuatorCommand, SensorFrame
 from lau_platform.transformation import current_ma, pressure_bar
 
@@ -74,22 +116,61 @@ LIFTOFF_EXCESS_RATE_RATIO = 0.05
 #: reaches 4 ms after a lift-off 2 % early, 0.5 um above the O-ring.
 LIFTOFF_SPEED_RATIO = 4.0
 
-_signal_values = AGENT_SIGNALS.getter()
+#: The agent's per-tick values: slots 0.. of its state array, one per signal of
+#: :data:`AGENT_SIGNALS` (read out in that schema's order, :meth:`LauAgent.signal_values`).
+(Z_NM, R_NM, R0_NM, X_HAT_NM, V_HAT_NM_S, F_D_HAT_N, DF_D_HAT_N_S, INNOVATION_NM, V_M_S2,
+ TAU_C_N, F_LOW_N, F_HIGH_N, U_C_PRESSURE_BAR, U_C_CURRENT_MA, U_PRESSURE_BAR, U_CURRENT_MA,
+ CMD_PRESSURE_BAR, CMD_CURRENT_MA, P_MODEL_BAR, FREEZE, SATURATED) = range(21)
+_SIGNAL_SLOTS = {
+    "z_nm": Z_NM, "r_nm": R_NM, "r0_nm": R0_NM, "x_hat_nm": X_HAT_NM,
+    "v_hat_nm_s": V_HAT_NM_S, "f_d_hat_n": F_D_HAT_N, "df_d_hat_n_s": DF_D_HAT_N_S,
+    "innovation_nm": INNOVATION_NM, "v_m_s2": V_M_S2, "tau_c_n": TAU_C_N,
+    "f_low_n": F_LOW_N, "f_high_n": F_HIGH_N, "u_c_pressure_bar": U_C_PRESSURE_BAR,
+    "u_c_current_ma": U_C_CURRENT_MA, "u_pressure_bar": U_PRESSURE_BAR,
+    "u_current_ma": U_CURRENT_MA, "cmd_pressure_bar": CMD_PRESSURE_BAR,
+    "cmd_current_ma": CMD_CURRENT_MA, "p_model_bar": P_MODEL_BAR, "freeze": FREEZE,
+    "saturated": SATURATED,
+}
+if set(_SIGNAL_SLOTS) != set(AGENT_SIGNALS.names):   # the schema is the one place of the names
+    raise ImportError("agents.lau_agent: the signal slots do not match AGENT_SIGNALS: "
+                      f"{sorted(set(_SIGNAL_SLOTS) ^ set(AGENT_SIGNALS.names))}")
+_signal_values = operator.itemgetter(*(_SIGNAL_SLOTS[n] for n in AGENT_SIGNALS.names))
 
+#: The agent's own state after the signals: started, mode (0 position, 1 platform), the
+#: last tick, interferometer / coil lost, tau_c of the last tick (N), the lift-off excess
+#: over the model's tau_c (N), the model's tau_c above the ramp's last tick (N).
+STARTED, MODE, TICK, IFM_FAULT, COIL_FAULT, TAU_PREV, LIFT_EXCESS, RAMP_SHORT = range(21, 29)
+#: The actuator inputs (4.22)-(4.24) of the last prediction: pressure (bar, a known load
+#: included) and current (mA).
+PRED_P_BAR, PRED_I_MA = range(29, 31)
+#: The actuator models (4.22)-(4.24): the delay line's slot (pressure bar, current mA,
+#: unrounded pressure bar, load N), the ZOH model of the sent pressures and, for the coil
+#: compensation, of the unrounded ones.
+ACT_SLOT = 31
+P_SENT = ACT_SLOT + 4
+P_IDEAL = P_SENT + N_PNEUMATIC_STATE
+#: The blocks' states, in the order of the tick; the split last (its length is the design's).
+P_EKF = P_IDEAL + N_PNEUMATIC_STATE
+P_CONTACT = P_EKF + N_EKF_STATE
+P_POSITION = P_CONTACT + N_CONTACT_STATE
+P_PLATFORM = P_POSITION + N_POSITION_STATE
+P_KF = P_PLATFORM + N_PLATFORM_STATE
+P_OUTPUT = P_KF + kf_compensation.N_STATES
+P_SPLIT = P_OUTPUT + output_stage.N_STATE
 
-class _TickSignals:
-    """One tick's values of :data:`AGENT_SIGNALS`, one slot per signal, 0 before the first."""
-
-    __slots__ = AGENT_SIGNALS.names
-
-    if TYPE_CHECKING:
-        def __getattr__(self, name: str) -> float: ...
-
-        def __setattr__(self, name: str, value: float) -> None: ...
-
-    def __init__(self) -> None:
-        for name in AGENT_SIGNALS.names:
-            setattr(self, name, 0.0)
+#: Slots of the agent's constants array: weight (N), area (m^2), N per bar, K_current,
+#: 1/K_current, the lift-off ramp and excess steps per tick (N), the actuation delay
+#: (ticks), the coil compensation (1 / 0); then the blocks' constants.
+(WEIGHT, AREA, N_PER_BAR, K_CURRENT, INV_K_CURRENT, LIFTOFF_STEP, LIFT_EXCESS_STEP, DELAY,
+ ROUNDING) = range(9)
+C_PNEUMATIC = 9
+C_EKF = C_PNEUMATIC + N_PNEUMATIC_CONST
+C_CONTACT = C_EKF + N_EKF_CONST
+C_POSITION = C_CONTACT + N_CONTACT_CONST
+C_PLATFORM = C_POSITION + N_POSITION_CONST
+C_KF = C_PLATFORM + N_PLATFORM_CONST
+C_OUTPUT = C_KF + kf_compensation.N_CONST
+C_SPLIT = C_OUTPUT + output_stage.N_CONST
 
 
 def interferometer_lost(frame: SensorFrame) -> bool:
@@ -97,80 +178,203 @@ def interferometer_lost(frame: SensorFrame) -> bool:
     return frame.ifm_fault or not isfinite(frame.x_ifm_nm)
 
 
-class _ActuatorModels:
-    """The actuator models (4.22)-(4.24) as the plant drives them: with what acts in [k, k+1).
+@numba.njit(cache=True)
+def agent_tick(st: np.ndarray, co: np.ndarray, tick: int, x_ifm_nm: float, ifm_fault: bool,
+               x_enc_um: float, p_sensor_bar: float, coil_fault: bool) -> tuple[float, float]:
+    """One sample of Fig. 4.1 over the agent's state ``st`` and constants ``co`` (compiled):
+    the blocks in the order of the module doc; returns the sent ``(pressure bar, current
+    mA)``. The sensor frame comes as its fields."""
+    if ifm_fault or not math.isfinite(x_ifm_nm):                  # 1. measurement
+        st[IFM_FAULT] = 1.0      # counts lost: the 1 um encoder until a re-reference
+        z = x_enc_um * 1e3
+    else:
+        z = x_ifm_nm
+    st[Z_NM] = z
+    st[TICK] = tick
+    x = st[P_EKF:P_EKF + 4]                                       # 2. observer correction
+    p = st[P_EKF + 4:P_CONTACT].reshape((4, 4))
+    hot = co[C_EKF:C_CONTACT]
+    st[INNOVATION_NM] = ekf_correct(x, p, z, hot)                 # (4.16)-(4.18)
+    cs = st[P_CONTACT:P_POSITION]
+    contact = oring_apply(cs, co[C_CONTACT:C_POSITION], x,
+                          math.nan if st[IFM_FAULT] != 0.0 else z, st[RAMP_SHORT] > 0.0)
+    if cs[LIFTED_OFF] != 0.0:
+        _hand_over_lift(st, x, cs)
+    if coil_fault and st[COIL_FAULT] == 0.0:
+        # the split sends everything to the pneumatic path from now on, and the platform
+        # loop holds the present height
+        st[COIL_FAULT] = 1.0
+        st[P_PLATFORM + HOLD_ON] = 1.0
+        st[P_PLATFORM + HOLD_X] = x[0]
+    x_hat = x[0]
+    st[X_HAT_NM], st[V_HAT_NM_S], st[F_D_HAT_N], st[DF_D_HAT_N_S] = x[0], x[1], x[2], x[3]
+    freeze = contact or st[SATURATED] != 0.0                      # anti-windup
+    st[FREEZE] = 1.0 if freeze else 0.0
+    p_model = st[P_MODEL_BAR] = st[P_SENT]                        # (4.23) at k
+    position = st[MODE] == 0.0                                    # 3. outer loop
+    if position:
+        ps = st[P_POSITION:P_PLATFORM]
+        m_v, f_d, f_add, r0, v = position_step(ps, co[C_POSITION:C_PLATFORM], x,
+                                               cs[LIFTED_OFF] != 0.0, freeze)
+        st[R_NM] = ps[outer_loop.R_NM]
+        lifting = ps[outer_loop.R_NM] > co[C_POSITION + outer_loop.ORING_NM]
+        load = 0.0
+    else:
+        m_v, f_d, f_add, r0, v = platform_step(st[P_PLATFORM:P_KF], co[C_PLATFORM:C_KF],
+                                               x_hat, contact, freeze, p_sensor_bar, p_model)
+        lifting = True
+        load = st[P_PLATFORM + F_CMD]
+    st[R0_NM], st[V_M_S2] = r0, v
+    x_mm = x_hat * 1e-6
+    f_mag = guarded_f_mag_avg(x_mm)                               # (2.7) at x_hat
+    tau = tau_c_n(co[WEIGHT], f_mag, f_d, m_v) + f_add            # 4. (4.68)
+    if contact:
+        tau = _liftoff_limit(st, co, tau, x_hat, lifting, position)   # 5. lift-off limit
+    st[TAU_C_N] = st[TAU_PREV] = tau
+    ss, sc = st[P_SPLIT:], co[C_SPLIT:]                           # 6. (3.37)-(3.38)
+    if st[COIL_FAULT] != 0.0:
+        split_reset(ss, sc, tau)   # kept settled at tau_c, nothing for the coil
+        f_low = tau
+    else:
+        f_low = split_step(ss, sc, tau)
+    f_high = tau - f_low
+    st[F_LOW_N], st[F_HIGH_N] = f_low, f_high
+    k_m = guarded_k_motor(x_mm)                                   # (2.15) at x_hat
+    u_c_p = st[U_C_PRESSURE_BAR] = pressure_bar(f_low, co[AREA])  # 7. (3.40)
+    u_c_i = st[U_C_CURRENT_MA] = current_ma(f_high, k_m)          # (3.41)
+    u_p = st[U_PRESSURE_BAR] = kf_step(st[P_KF:P_OUTPUT], co[C_KF:C_OUTPUT], u_c_p)  # 8.
+    u_i = st[U_CURRENT_MA] = u_c_i * co[INV_K_CURRENT]            # (3.59)
+    err = _rounding_error_bar(st, co) if co[ROUNDING] != 0.0 else 0.0   # 9. output stage
+    os = st[P_OUTPUT:P_SPLIT]
+    p_cmd, i_cmd = output_command(os, co[C_OUTPUT:C_SPLIT], u_p, u_i, k_m, err)
+    st[CMD_PRESSURE_BAR], st[CMD_CURRENT_MA] = p_cmd, i_cmd
+    st[SATURATED] = os[output_stage.SATURATED]
+    _, i_act, load = _actuators_send(st, co, p_cmd, i_cmd, u_p, load)   # 10. prediction
+    # (4.22)-(4.24): a known load enters as the pressure that would carry it; a failed
+    # coil carries no current whatever was sent.
+    p_in = st[PRED_P_BAR] = p_model - load / co[N_PER_BAR]
+    i_in = st[PRED_I_MA] = 0.0 if st[COIL_FAULT] != 0.0 else co[K_CURRENT] * i_act
+    ekf_predict(x, p, p_in, i_in, k_m, f_mag, hot)
+    return p_cmd, i_cmd
 
-    ``sent`` is the ZOH model (4.23) of the applied pressures, the EKF's pressure input (4.22).
-    What acts comes out of a :class:`DelayLine` as ``(pressure bar, current mA, unrounded
-    pressure bar, load N)``.
+
+@numba.njit(cache=True)
+def _hand_over_lift(st: np.ndarray, x: np.ndarray, cs: np.ndarray) -> None:
+    """The mover just lifted off: the force that lifted it is what (4.68) continues from.
+
+    Its difference from the model's tau_c is a model error, which F_d_hat takes over: the
+    lift-off excess of a plant weaker than its model, or the part of the model's force
+    the lift-off ramp had not reached yet when a stronger plant lifted early. Without it,
+    tau_c would drop (weaker) or jump (stronger) at lift-off.
     """
-
-    __slots__ = ("_cfg", "_line", "sent")
-
-    def __init__(self, cfg: BenchConfig) -> None:
-        self._cfg = cfg
-        self._line = DelayLine(cfg.simulation.actuation_delay_ticks, (0.0, 0.0, 0.0, 0.0))
-        self.sent = PneumaticModel(cfg.pneumatic, cfg.simulation.ts_s)
-
-    def start(self, p0_bar: float, hold: ActuatorCommand, load_n: float) -> None:
-        """Models settled at ``p0_bar``; ``hold`` acts until the first command does."""
-        self.sent = PneumaticModel(self._cfg.pneumatic, self._cfg.simulation.ts_s, p0_bar)
-        # a pressure that is no number cannot drive a model: the model's own start instead
-        p_hold = hold.pressure_bar if isfinite(hold.pressure_bar) else p0_bar
-        self._line.reset((p_hold, hold.current_ma, p_hold, load_n))
-
-    def rounding_error_bar(self) -> float:
-        """``p_sent - p_ideal`` when this tick's coil command acts: not modelled here, 0."""
-        return 0.0
-
-    def send(self, p_bar: float, i_ma: float, u_bar: float,
-             load_n: float) -> tuple[float, float, float, float]:
-        """This tick's command in, what acts during [k, k+1) out; the models advance with it."""
-        acting = self._line.push((p_bar, i_ma, u_bar, load_n))
-        self.sent.step(acting[0])
-        return acting
+    error = st[RAMP_SHORT] - st[LIFT_EXCESS]
+    if error != 0.0:
+        x[2] += error
+        cs[F_D_HOLD] = x[2]
+    st[LIFT_EXCESS] = 0.0
+    st[RAMP_SHORT] = 0.0
 
 
-class _RoundingModels(_ActuatorModels):
-    """The actuator models plus ``ideal``, the same model (4.23) of the unrounded commands
-    behind the applied ones: their difference is the force of the pressure rounding that the
-    output stage's coil compensation cancels."""
+@numba.njit(cache=True)
+def _liftoff_limit(st: np.ndarray, co: np.ndarray, tau_n: float, x_hat_nm: float,
+                   lifting: bool, position: bool) -> float:
+    """Resting on the O-ring, the mover needs no fast force, and no more force at all
+    unless it must lift off: the base carries it.
 
-    __slots__ = ("_early", "ideal")
+    Lifting off, while tau_c is above what has been applied so far it rises at most at
+    ``liftoff_force_rate_n_s``, all of it pneumatic (the split is kept settled at tau_c:
+    the coil gets nothing), and the outer loop waits at the estimate (the profile rests
+    there); once the ramp has caught up, the normal split (coil included) and outer loop
+    take over. Not lifting off (a setpoint on the O-ring, or none yet: the unit holds where
+    it is), tau_c stays at what is applied or falls: an idle start on the O-ring (chamber at
+    p0, no coil current) commands p0 and no current, not the weight the base already
+    carries.
 
-    def __init__(self, cfg: BenchConfig) -> None:
-        super().__init__(cfg)
-        # The coil command of tick k acts from k + delay on, so the compensation needs the
-        # models at k + 1 with a delay: they advance before the output stage, with what acts
-        # during [k, k+1) (sent at k-1, known already).
-        self._early = self._line.ticks > 0
-        self.ideal = PneumaticModel(cfg.pneumatic, cfg.simulation.ts_s)
+    Lifting off in position mode, a *lift-off excess* is added from then on, rising at
+    :data:`LIFTOFF_EXCESS_RATE_RATIO` of the ramp rate until the mover lifts off: tau_c of
+    (4.68) is the model's force that holds the mover, and a plant weaker than its model
+    needs more to leave the O-ring, which neither the integrators (frozen) nor F_d_hat
+    (held) can supply; the proportional path alone gave the thesis tuning 0.33 N of the
+    1.2 N a pneumatic gain 10 % low takes, and the mover never lifted. At lift-off the
+    excess is handed to F_d_hat (:func:`_hand_over_lift`): it is a model error, and (4.68)
+    continues from the force that lifted the mover. While the ramp holds tau_c back in
+    position mode, its shortfall is kept likewise: a plant stronger than its model lifts
+    off under the ramp (detected by its measured rise, :class:`OringContact`), and F_d_hat
+    takes the shortfall. Under the coordinator, whose command has no F_d_hat to take it,
+    neither applies: the platform's lift is the coordinator's.
+    """
+    position_lift = lifting and position
+    if position_lift:
+        tau_n += st[LIFT_EXCESS]
+    cap = st[TAU_PREV] + (co[LIFTOFF_STEP] if lifting else 0.0)
+    if tau_n > cap:
+        st[RAMP_SHORT] = tau_n - cap if position_lift else 0.0
+        tau_n = cap
+        if position:
+            # r0 waits at the estimate, so that it does not run away from a mover that
+            # cannot follow yet (no catch-up sprint after lift-off)
+            profile_reset(st[P_POSITION + outer_loop.P_PROFILE:P_POSITION + outer_loop.P_PI],
+                          x_hat_nm)
+            st[R0_NM] = x_hat_nm
+        split_reset(st[P_SPLIT:], co[C_SPLIT:], tau_n)
+    else:
+        st[RAMP_SHORT] = 0.0
+        if position_lift:
+            st[LIFT_EXCESS] += co[LIFT_EXCESS_STEP]
+    return tau_n
 
-    def start(self, p0_bar: float, hold: ActuatorCommand, load_n: float) -> None:
-        super().start(p0_bar, hold, load_n)
-        self.ideal = PneumaticModel(self._cfg.pneumatic, self._cfg.simulation.ts_s, p0_bar)
 
-    def rounding_error_bar(self) -> float:
-        """``p_sent - p_ideal`` of the models when this tick's coil command acts: now (no
-        delay), or at k+1 (delay 1: the models advance now with the command sent at k-1)."""
-        if self._early:
-            p, _, u, _ = self._line.acting
-            return self.sent.step(p) - self.ideal.step(u)
-        return self.sent.s1 - self.ideal.s1
+@numba.njit(cache=True)
+def _rounding_error_bar(st: np.ndarray, co: np.ndarray) -> float:
+    """``p_sent - p_ideal`` of the actuator models when this tick's coil command acts (the
+    force of the pressure rounding the output stage's coil compensation cancels): now (no
+    delay), or at k+1 (delay 1: the models advance now with the command sent at k-1, known
+    already, since the coil command of tick k acts from k + 1 on)."""
+    if co[DELAY] != 0.0:
+        pc = co[C_PNEUMATIC:C_EKF]
+        return (pneumatic_step(st[P_SENT:P_IDEAL], pc, st[ACT_SLOT])
+                - pneumatic_step(st[P_IDEAL:P_EKF], pc, st[ACT_SLOT + 2]))
+    return st[P_SENT] - st[P_IDEAL]
 
-    def send(self, p_bar: float, i_ma: float, u_bar: float,
-             load_n: float) -> tuple[float, float, float, float]:
-        """This tick's command in, what acts during [k, k+1) out; the models advance with it
-        now unless they did before the output stage."""
-        acting = self._line.push((p_bar, i_ma, u_bar, load_n))
-        if not self._early:
-            self.sent.step(acting[0])
-            self.ideal.step(acting[2])
-        return acting
+
+@numba.njit(cache=True)
+def _actuators_send(st: np.ndarray, co: np.ndarray, p_bar: float, i_ma: float, u_bar: float,
+                    load_n: float) -> tuple[float, float, float]:
+    """This tick's command in, what acts during [k, k+1) out as ``(pressure bar, current mA,
+    load N)`` (:mod:`lau_platform.actuation`: the command of tick k - delay); the models
+    advance with it unless they did before the output stage (:func:`_rounding_error_bar`)."""
+    p_act, i_act, u_act, l_act = delay_push(st[ACT_SLOT:P_SENT], co[DELAY], p_bar, i_ma,
+                                            u_bar, load_n)
+    if co[ROUNDING] == 0.0 or co[DELAY] == 0.0:
+        pc = co[C_PNEUMATIC:C_EKF]
+        pneumatic_step(st[P_SENT:P_IDEAL], pc, p_act)
+        if co[ROUNDING] != 0.0:
+            pneumatic_step(st[P_IDEAL:P_EKF], pc, u_act)
+    return p_act, i_act, l_act
+
+
+class _Signals:
+    """The signal slots of the agent's state array as attributes (for the outer loops'
+    Python methods, which write ``r_nm`` / ``r0_nm`` / ``v_m_s2``)."""
+
+    __slots__ = ("st",)
+
+    def __init__(self, st: np.ndarray) -> None:
+        self.st = st
+
+    r_nm = slot(R_NM, "Operator setpoint r, nm.", "st")
+    r0_nm = slot(R0_NM, "Profile output r0, nm.", "st")
+    v_m_s2 = slot(V_M_S2, "Linear controller output v, m/s^2.", "st")
 
 
 class LauAgent:
-    """Controller of one LAU (see module doc). ``tuning`` selects ``[control.<tuning>]``."""
+    """Controller of one LAU (see module doc). ``tuning`` selects ``[control.<tuning>]``.
+
+    Its state lives in one float64 array (signals, its own state, then every block's), its
+    constants in another; the blocks (``ekf``, ``contact``, ``split``, ``kf``, ``output``
+    and the two outer loops) are views into them, and :func:`agent_tick` runs a tick over
+    both in one compiled call.
+    """
 
     def __init__(self, cfg: BenchConfig, *, tuning: str = "improved", unit: str = "unit0") -> None:
         if tuning not in TUNINGS:
@@ -180,38 +384,43 @@ class LauAgent:
         self.tuning = tuning
         self.design: ControlDesign = derive_design(cfg, tuning)
         d = self.design
-        self._weight = cfg.plant.weight_n
-        self._area = cfg.plant.area_m2
+        n_split, c_split = split_sizes(d.split)
+        st = self._st = np.zeros(P_SPLIT + n_split)
+        co = self._co = np.zeros(C_SPLIT + c_split)
         self._n_per_bar = cfg.plant.area_m2 * BAR_TO_PA
-        self._k_current = cfg.current.k_current
-        self._inv_k_current = d.inv_k_current
+        self._weight = cfg.plant.weight_n
         self._travel_mm = (0.0, cfg.contact.limiter_mm)
-        self._liftoff_step_n = cfg.control.liftoff_force_rate_n_s * cfg.simulation.ts_s
-        self._lift_excess_step_n = self._liftoff_step_n * LIFTOFF_EXCESS_RATE_RATIO
         self._report_pressure = cfg.control.platform_disturbance == "pressure"
-        self._sig = _TickSignals()
-        # Blocks (state is (re)initialised on the first frame).
-        self.ekf = DisturbanceObserver(d.ekf, 0.0)
+        liftoff_step_n = cfg.control.liftoff_force_rate_n_s * cfg.simulation.ts_s
+        co[WEIGHT], co[AREA], co[N_PER_BAR] = self._weight, cfg.plant.area_m2, self._n_per_bar
+        co[K_CURRENT], co[INV_K_CURRENT] = cfg.current.k_current, d.inv_k_current
+        co[LIFTOFF_STEP] = liftoff_step_n
+        co[LIFT_EXCESS_STEP] = liftoff_step_n * LIFTOFF_EXCESS_RATE_RATIO
+        co[DELAY] = check_delay(cfg.simulation.actuation_delay_ticks)
+        co[ROUNDING] = 1.0 if d.tuning.output.coil_quantisation_compensation else 0.0
+        co[C_EKF:C_CONTACT] = d.ekf.hot
+        self._sig = _Signals(st)
+        # The blocks, over views of the two arrays (state is (re)initialised on the first
+        # frame).
+        ts = cfg.simulation.ts_s
+        self.sent = PneumaticModel(cfg.pneumatic, ts, 0.0, st[P_SENT:P_IDEAL],
+                                   co[C_PNEUMATIC:C_EKF])
+        self.ekf = DisturbanceObserver(d.ekf, 0.0, 0.0, st[P_EKF:P_CONTACT])
         relax_mm_s = cfg.control.liftoff_force_rate_n_s / cfg.contact.oring_stiffness_n_m * 1e3
         self.contact = OringContact(cfg.control.oring_contact_mm,
-                                    LIFTOFF_SPEED_RATIO * relax_mm_s, cfg.simulation.ts_s)
-        self._position = PositionLoop(cfg, d, self._sig)
-        self._platform = PlatformLoop(cfg, self._sig)
-        self._loop: OuterLoop = self._position
-        self.split = FrequencySplit(d.split, 0.0)
-        self._split_step = self.split.step
-        self.kf = KfCompensation(d.kf, 0.0)
-        self.output = OutputStage(cfg.dac, d.tuning.output, self._n_per_bar, d.inv_k_current)
-        self.actuators = (_RoundingModels(cfg) if d.tuning.output.coil_quantisation_compensation
-                          else _ActuatorModels(cfg))
-        self._started = False
-        self._saturated = False
-        self._tau_prev = 0.0   # tau_c of the previous tick, N
-        self._lift_excess_n = 0.0   # lift-off excess over the model's tau_c (_liftoff_limit), N
-        self._ramp_short_n = 0.0    # the model's tau_c above the lift-off ramp's last tick, N
-        self._tick = -1
-        self._ifm_fault = False
-        self._coil_fault = False
+                                    LIFTOFF_SPEED_RATIO * relax_mm_s, ts,
+                                    st[P_CONTACT:P_POSITION], co[C_CONTACT:C_POSITION])
+        self._position = PositionLoop(cfg, d, self._sig, st[P_POSITION:P_PLATFORM],
+                                      co[C_POSITION:C_PLATFORM])
+        self._platform = PlatformLoop(cfg, self._sig, st[P_PLATFORM:P_KF],
+                                      co[C_PLATFORM:C_KF])
+        self.kf = KfCompensation(d.kf, 0.0, st[P_KF:P_OUTPUT], co[C_KF:C_OUTPUT])
+        self.output = OutputStage(cfg.dac, d.tuning.output, self._n_per_bar, d.inv_k_current,
+                                  st[P_OUTPUT:P_SPLIT], co[C_OUTPUT:C_SPLIT])
+        self.split = FrequencySplit(d.split, 0.0, st[P_SPLIT:], co[C_SPLIT:])
+        # Load (or compile) the kernel now, not in the first tick of a real-time loop: one
+        # tick on copies of the arrays.
+        agent_tick(st.copy(), co, 0, 0.0, False, 0.0, 0.0, False)
 
     # ---------------------------------------------------------------- commands from outside
     def set_setpoint_mm(self, r_mm: float) -> None:
@@ -227,9 +436,9 @@ class LauAgent:
         if not lo <= r <= hi:
             raise UsageError(f"setpoint: expected a position inside the travel [{lo:g}, {hi:g}] "
                              f"mm, got {r:g} mm")
-        if self._loop is not self._position:
+        if self._st[MODE] != 0.0:
             self._position.enter(self.ekf.x0)
-            self._loop = self._position
+            self._st[MODE] = 0.0
         self._position.set_setpoint_nm(r * 1e6)
 
     def set_platform_command_n(self, f_n: float) -> None:
@@ -252,8 +461,8 @@ class LauAgent:
             raise UsageError(f"platform force command: expected a finite force within "
                              f"+-{MAX_PLATFORM_FORCE_N:g} N, got {f_n!r}")
         self._platform.f_cmd_n = f
-        self._loop = self._platform
-        self._lift_excess_n = 0.0      # a position-mode lift-off excess ends with the mode
+        self._st[MODE] = 1.0
+        self._st[LIFT_EXCESS] = 0.0    # a position-mode lift-off excess ends with the mode
 
     def platform_force_from_frame_n(self, frame: SensorFrame) -> float:
         """The platform force this unit delivers according to ``frame`` (no coil current):
@@ -273,71 +482,28 @@ class LauAgent:
         mover's own inertia and damping and the actuator-model lag, not the unit's actuator
         errors (docs/platform.md); the pressure sensor does see them.
         """
-        e = self.ekf
-        f_d = self._platform.p_dist_n if self._report_pressure else e.x2
-        return e.x0 * 1e-6, e.x1 * 1e-6, f_d, self._coil_fault
+        x0, x1, x2 = self.ekf.x[:3].tolist()
+        f_d = self._platform.p_dist_n if self._report_pressure else x2
+        return x0 * 1e-6, x1 * 1e-6, f_d, bool(self._st[COIL_FAULT] != 0.0)
 
     @property
     def mode(self) -> str:
         """``position`` or ``platform``: the strategy of the outer loop."""
-        return self._loop.mode
+        return PlatformLoop.mode if self._st[MODE] != 0.0 else PositionLoop.mode
 
     # ---------------------------------------------------------------------------- the tick
     def tick(self, frame: SensorFrame) -> ActuatorCommand:
-        """One sample of Fig. 4.1, the blocks in the order of the module doc."""
-        sig = self._sig
-        z = sig.z_nm = (self._count_loss(frame) if interferometer_lost(frame)   # 1. measurement
-                        else frame.x_ifm_nm)
-        if not self._started:
-            self._start(frame, z)
-        self._tick = frame.tick
-        ekf = self.ekf                                                # 2. observer correction
-        ekf.correct(z)                                                # (4.16)-(4.18)
-        oring = self.contact
-        contact = oring.apply(ekf, math.nan if self._ifm_fault else z, self._ramp_short_n > 0.0)
-        if oring.lifted_off:
-            self._hand_over_lift(ekf, oring)
-        if frame.coil_fault and not self._coil_fault:
-            self._on_coil_fault(ekf.x0)
-        x_hat = sig.x_hat_nm = ekf.x0
-        sig.v_hat_nm_s = ekf.x1
-        sig.f_d_hat_n = ekf.x2
-        sig.df_d_hat_n_s = ekf.x3
-        sig.innovation_nm = ekf.innovation
-        freeze = sig.freeze = contact or self._saturated             # anti-windup
-        act = self.actuators
-        p_model = sig.p_model_bar = act.sent.s1                       # (4.23) at k
-        loop = self._loop                                             # 3. outer loop
-        m_v, f_d, f_add = loop.step(ekf, oring, freeze, frame, p_model)
-        x_mm = x_hat * 1e-6
-        f_mag = guarded_f_mag_avg(x_mm)                               # (2.7) at x_hat
-        tau = tau_c_n(self._weight, f_mag, f_d, m_v) + f_add          # 4. (4.68)
-        if contact:
-            tau = self._liftoff_limit(tau, x_hat, loop.lifting)       # 5. lift-off limit
-        sig.tau_c_n = self._tau_prev = tau
-        f_low, f_high = self._split_step(tau)                         # 6. (3.37)-(3.38)
-        sig.f_low_n = f_low
-        sig.f_high_n = f_high
-        k_m = guarded_k_motor(x_mm)                                   # (2.15) at x_hat
-        u_c_p = sig.u_c_pressure_bar = pressure_bar(f_low, self._area)    # 7. (3.40)
-        u_c_i = sig.u_c_current_ma = current_ma(f_high, k_m)              # (3.41)
-        u_p = sig.u_pressure_bar = self.kf.step(u_c_p)                    # 8. (3.58)
-        u_i = sig.u_current_ma = u_c_i * self._inv_k_current              # (3.59)
-        out = self.output                                             # 9. output stage
-        p_cmd, i_cmd = out.command(u_p, u_i, k_m, act)
-        sig.cmd_pressure_bar = p_cmd
-        sig.cmd_current_ma = i_cmd
-        sig.saturated = self._saturated = out.saturated
-        _, i_act, _, load = act.send(p_cmd, i_cmd, u_p, loop.load_n)  # 10. observer prediction
-        # (4.22)-(4.24): a known load enters as the pressure that would carry it; a failed
-        # coil carries no current whatever was sent.
-        ekf.predict(p_model - load / self._n_per_bar,
-                    0.0 if self._coil_fault else self._k_current * i_act, k_m, f_mag)
+        """One sample of Fig. 4.1 (:func:`agent_tick`; the first frame starts the agent)."""
+        if self._st[STARTED] == 0.0:
+            self._start(frame)
+        p_cmd, i_cmd = agent_tick(self._st, self._co, frame.tick, frame.x_ifm_nm,
+                                  frame.ifm_fault, frame.x_enc_um, frame.p_sensor_bar,
+                                  frame.coil_fault)
         return ActuatorCommand(frame.tick, p_cmd, i_cmd)
 
-    def _start(self, frame: SensorFrame, z_nm: float) -> None:
-        """Initial state from the first frame: the mover is taken to be at rest at ``z_nm``,
-        held by the measured pressure with no coil current.
+    def _start(self, frame: SensorFrame) -> None:
+        """Initial state from the first frame: the mover is taken to be at rest where it is
+        measured, held by the measured pressure with no coil current.
 
         Resting on the O-ring, F_d_hat starts at 0 (the contact force is not a disturbance).
         Held in the air, F_d_hat starts at the force balance of (2.28) at rest,
@@ -348,9 +514,11 @@ class LauAgent:
         bumpless start at an operating point (``LauPlant(x0_mm=...)`` or a unit handed over in
         flight). Until the first command acts, the plant applies :func:`hold_command`.
         """
+        st = self._st
+        z_nm = frame.x_enc_um * 1e3 if interferometer_lost(frame) else frame.x_ifm_nm
         p0 = frame.p_sensor_bar if isfinite(frame.p_sensor_bar) else 0.0
         p0 = self.output.clip_pressure(p0)
-        load = self._loop.load_n
+        load = self._platform.f_cmd_n if st[MODE] != 0.0 else 0.0
         f_d0 = 0.0
         if z_nm >= self.contact.oring_nm and p0 > 0.0:
             f_d0 = (self._weight + guarded_f_mag_avg(z_nm * 1e-6) - p0 * self._n_per_bar)
@@ -360,102 +528,42 @@ class LauAgent:
         self._position.start(z_nm)
         f0 = p0 * self._n_per_bar
         self.split.reset(f0)
-        self._tau_prev = f0
+        st[TAU_PREV] = f0
         self.kf.reset(p0)
-        self._lift_excess_n = 0.0
-        self._ramp_short_n = 0.0
-        self.actuators.start(p0, hold_command(frame), load)
-        self._started = True
-
-    def _count_loss(self, frame: SensorFrame) -> float:
-        """Counts lost: the interferometer is no longer a valid position; the 1 um encoder
-        keeps the loop stable (at um precision) until a re-reference."""
-        self._ifm_fault = True
-        return frame.x_enc_um * 1e3
-
-    def _on_coil_fault(self, x_hat_nm: float) -> None:
-        """The current controller reports the coil gone: the split sends everything to the
-        pneumatic path from now on, and the platform loop holds the present height."""
-        self._coil_fault = True
-        self._platform.on_coil_fault(x_hat_nm)
-        self._split_step = self._pneumatic_only
-
-    def _pneumatic_only(self, tau_n: float) -> tuple[float, float]:
-        """The split after a coil fault: kept settled at tau_c, nothing for the coil."""
-        self.split.reset(tau_n)
-        return tau_n, 0.0
-
-    def _hand_over_lift(self, ekf: DisturbanceObserver, oring: OringContact) -> None:
-        """The mover just lifted off: the force that lifted it is what (4.68) continues from.
-
-        Its difference from the model's tau_c is a model error, which F_d_hat takes over: the
-        lift-off excess of a plant weaker than its model, or the part of the model's force
-        the lift-off ramp had not reached yet when a stronger plant lifted early. Without it,
-        tau_c would drop (weaker) or jump (stronger) at lift-off.
-        """
-        error = self._ramp_short_n - self._lift_excess_n
-        if error:
-            ekf.x2 += error
-            oring.f_d_hold_n = ekf.x2
-        self._lift_excess_n = 0.0
-        self._ramp_short_n = 0.0
-
-    def _liftoff_limit(self, tau_n: float, x_hat_nm: float, lifting: bool) -> float:
-        """Resting on the O-ring, the mover needs no fast force, and no more force at all
-        unless it must lift off: the base carries it.
-
-        Lifting off, while tau_c is above what has been applied so far it rises at most at
-        ``liftoff_force_rate_n_s``, all of it pneumatic (the split is kept settled at tau_c:
-        the coil gets nothing), and the outer loop waits at the estimate; once the ramp has
-        caught up, the normal split (coil included) and outer loop take over. Not lifting off
-        (a setpoint on the O-ring, or none yet: the unit holds where it is), tau_c stays at
-        what is applied or falls: an idle start on the O-ring (chamber at p0, no coil current)
-        commands p0 and no current, not the weight the base already carries.
-
-        Lifting off in position mode, a *lift-off excess* is added from then on, rising at
-        :data:`LIFTOFF_EXCESS_RATE_RATIO` of the ramp rate until the mover lifts off: tau_c of
-        (4.68) is the model's force that holds the mover, and a plant weaker than its model
-        needs more to leave the O-ring, which neither the integrators (frozen) nor F_d_hat
-        (held) can supply; the proportional path alone gave the thesis tuning 0.33 N of the
-        1.2 N a pneumatic gain 10 % low takes, and the mover never lifted. At lift-off the
-        excess is handed to F_d_hat (:meth:`_hand_over_lift`): it is a model error, and (4.68)
-        continues from the force that lifted the mover. While the ramp holds tau_c back in
-        position mode, its shortfall is kept likewise: a plant stronger than its model lifts
-        off under the ramp (detected by its measured rise, :class:`OringContact`), and F_d_hat
-        takes the shortfall. Under the coordinator, whose command has no F_d_hat to take it,
-        neither applies: the platform's lift is the coordinator's.
-        """
-        position_lift = lifting and self._loop is self._position
-        if position_lift:
-            tau_n += self._lift_excess_n
-        cap = self._tau_prev + (self._liftoff_step_n if lifting else 0.0)
-        if tau_n > cap:
-            self._ramp_short_n = tau_n - cap if position_lift else 0.0
-            tau_n = cap
-            self._loop.wait_at(x_hat_nm)
-            self.split.reset(tau_n)
-        else:
-            self._ramp_short_n = 0.0
-            if position_lift:
-                self._lift_excess_n += self._lift_excess_step_n
-        return tau_n
+        st[LIFT_EXCESS] = 0.0
+        st[RAMP_SHORT] = 0.0
+        # the actuator models settled at p0; the hold command acts until the first one does
+        self.sent.reset(p0)
+        pneumatic_reset(st[P_IDEAL:P_EKF], self._co[C_PNEUMATIC:C_EKF], p0)
+        hold = hold_command(frame)
+        # a pressure that is no number cannot drive a model: the model's own start instead
+        p_hold = hold.pressure_bar if isfinite(hold.pressure_bar) else p0
+        st[ACT_SLOT:ACT_SLOT + 4] = (p_hold, hold.current_ma, p_hold, load)
+        st[STARTED] = 1.0
 
     # --------------------------------------------------------------------------- read-outs
     def signal_values(self) -> tuple[float, ...]:
         """Values of :data:`AGENT_SIGNALS` of the last tick, in that order (cheap, for
         recording)."""
-        return _signal_values(self._sig)
+        return _signal_values(self._st[:len(_SIGNAL_SLOTS)].tolist())
+
+    def prediction_inputs(self) -> tuple[float, float]:
+        """The actuator-model outputs (4.22)-(4.24) the EKF's last prediction was driven with:
+        ``(pressure bar, a known load included; current mA)``."""
+        return float(self._st[PRED_P_BAR]), float(self._st[PRED_I_MA])
 
     def signals(self) -> dict[str, float]:
         """Every internal signal of the last tick by name (units in :data:`AGENT_SIGNALS`)."""
-        return dict(zip(AGENT_SIGNALS.names, _signal_values(self._sig), strict=True))
+        return dict(zip(AGENT_SIGNALS.names, self.signal_values(), strict=True))
 
     def telemetry(self) -> dict[str, Any]:
         """JSON-able status summary of the last tick."""
         s = self.signals()
         r = self._position.setpoint_nm
+        st = self._st
         return {
-            "unit": self.unit, "tuning": self.tuning, "mode": self.mode, "tick": self._tick,
+            "unit": self.unit, "tuning": self.tuning, "mode": self.mode,
+            "tick": int(st[TICK]) if st[STARTED] != 0.0 else -1,
             "controller": self.design.tuning.controller,
             "setpoint_mm": None if r is None else r * 1e-6,
             "r0_mm": s["r0_nm"] * 1e-6, "x_hat_mm": s["x_hat_nm"] * 1e-6,
@@ -463,5 +571,5 @@ class LauAgent:
             "tau_c_n": s["tau_c_n"], "pressure_bar": s["cmd_pressure_bar"],
             "current_ma": s["cmd_current_ma"], "force_command_n": self._platform.f_cmd_n,
             "saturated": bool(s["saturated"]), "integrator_frozen": bool(s["freeze"]),
-            "ifm_fault": self._ifm_fault, "coil_fault": self._coil_fault,
+            "ifm_fault": bool(st[IFM_FAULT] != 0.0), "coil_fault": bool(st[COIL_FAULT] != 0.0),
         }

@@ -7,21 +7,19 @@ hold what the unit had: :func:`hold_command`, the measured pressure and no coil 
 Two parts of the product need this rule and both take it from here: the runtime, which applies
 the command of tick ``k - d`` (:meth:`ActuationDelay.source_tick`), and the agent, whose
 actuator models (4.22)-(4.24) must be driven by what the plant applies, not by what it just
-sent (:class:`DelayLine`).
+sent (:func:`delay_push`).
 """
 
 from __future__ import annotations
 
-from typing import Generic, TypeVar
+import numba
+import numpy as np
 
 from lau_platform.errors import ConfigError
 from lau_platform.signals import ActuatorCommand, SensorFrame
 
 #: Delays the runtime and the agent implement (ticks).
 DELAYS = (0, 1)
-
-T = TypeVar("T")
-
 
 def check_delay(delay_ticks: int) -> int:
     """``delay_ticks`` if it is one of :data:`DELAYS`, else a ConfigError naming the key."""
@@ -49,29 +47,15 @@ class ActuationDelay:
         return src if src >= 0 else None
 
 
-class DelayLine(Generic[T]):
-    """The agent's side: a FIFO of ``delay`` slots; :meth:`push` returns what acts now.
-
-    With delay 0 it returns what was pushed; with delay 1 what was pushed one tick before
-    (``initial`` on the first tick: the values of the hold command).
-    """
-
-    __slots__ = ("_slot", "ticks")
-
-    def __init__(self, delay_ticks: int, initial: T) -> None:
-        self.ticks = check_delay(delay_ticks)
-        self._slot = initial
-
-    def reset(self, initial: T) -> None:
-        self._slot = initial
-
-    def push(self, sent: T) -> T:
-        if self.ticks == 0:
-            return sent
-        acting, self._slot = self._slot, sent
-        return acting
-
-    @property
-    def acting(self) -> T:
-        """With delay 1: what acts during this tick, before :meth:`push` (the slot)."""
-        return self._slot
+@numba.njit(cache=True)
+def delay_push(slot: np.ndarray, delay_ticks: float, p_bar: float, i_ma: float, u_bar: float,
+               load_n: float) -> tuple[float, float, float, float]:
+    """The agent's side (compiled): this tick's command record ``(pressure bar, current mA,
+    unrounded pressure bar, load N)`` in, what acts during [k, k+1) out. With delay 0 that
+    is what was pushed; with delay 1 what was pushed one tick before, kept in ``slot`` (4
+    values; on the first tick the hold command's)."""
+    if delay_ticks == 0.0:
+        return p_bar, i_ma, u_bar, load_n
+    acting = (slot[0], slot[1], slot[2], slot[3])
+    slot[0], slot[1], slot[2], slot[3] = p_bar, i_ma, u_bar, load_n
+    return acting

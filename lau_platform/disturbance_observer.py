@@ -29,10 +29,12 @@ import numpy as np
 
 from lau_platform import lau_model
 from lau_platform.errors import DesignError
+from lau_platform.kernel_state import array_of, flag, slot
 from lau_platform.params import BAR_TO_PA, CurrentConfig, EkfConfig, PlantConfig, PneumaticConfig
 
 #: Positions in :attr:`EkfDesign.hot`, the constants array the compiled kernels read.
 TS, MASS, WEIGHT, DAMP, AREA, Q0, Q1, Q2, Q3, R = range(10)
+N_EKF_CONST = 10
 
 
 @dataclass(frozen=True)
@@ -190,30 +192,25 @@ def _store_p(p: np.ndarray, p00: float, p01: float, p02: float, p03: float, p11:
     p[3, 3] = p33
 
 
-def _state_slot(i: int, doc: str) -> property:
-    """Element ``i`` of the observer's state array as a float attribute (read and write)."""
-
-    def get(self: DisturbanceObserver) -> float:
-        return float(self.x[i])
-
-    def set_(self: DisturbanceObserver, v: float) -> None:
-        self.x[i] = v
-
-    return property(get, set_, doc=doc)
+#: Length of the observer's state array: the estimate x (4), then P (4x4, row by row).
+N_EKF_STATE = 20
 
 
 class DisturbanceObserver:
     """The EKF (4.14)-(4.18) on the model (4.19)-(4.33); one :meth:`correct` + :meth:`predict`
     per sample. ``x`` (4) and ``p`` (4x4) are the state and covariance arrays the compiled
-    kernels update in place; ``x0..x3`` read and write the current estimate (after correct: a
-    posteriori) as floats."""
+    kernels update in place, views of ``state`` (:data:`N_EKF_STATE` values, an owner's view
+    if given); ``x0..x3`` read and write the current estimate (after correct: a posteriori)
+    as floats."""
 
-    __slots__ = ("_hot", "innovation", "p", "x")
+    __slots__ = ("_hot", "innovation", "p", "state", "x")
 
-    def __init__(self, design: EkfDesign, x_nm: float, f_d_n: float = 0.0) -> None:
+    def __init__(self, design: EkfDesign, x_nm: float, f_d_n: float = 0.0,
+                 state: np.ndarray | None = None) -> None:
         self._hot = design.hot
-        self.x = np.zeros(4)
-        self.p = np.zeros((4, 4))
+        self.state = array_of(N_EKF_STATE, state)
+        self.x = self.state[:4]
+        self.p = self.state[4:].reshape((4, 4))
         self.reset(x_nm, f_d_n)
         # Load (or compile) the kernels now, not in the first sample of a real-time loop: one
         # correction and prediction on copies of the state.
@@ -229,10 +226,10 @@ class DisturbanceObserver:
         self.p[:] = np.diag(self._hot[Q0:Q3 + 1])
         self.innovation = 0.0
 
-    x0 = _state_slot(0, "Position estimate, nm.")
-    x1 = _state_slot(1, "Speed estimate, nm/s.")
-    x2 = _state_slot(2, "Disturbance force estimate F_d, N.")
-    x3 = _state_slot(3, "Its derivative dF_d/dt, N/s.")
+    x0 = slot(0, "Position estimate, nm.", "x")
+    x1 = slot(1, "Speed estimate, nm/s.", "x")
+    x2 = slot(2, "Disturbance force estimate F_d, N.", "x")
+    x3 = slot(3, "Its derivative dF_d/dt, N/s.", "x")
 
     def correct(self, z_nm: float) -> None:
         """Correction (4.16)-(4.18) with H = [1, 0, 0, 0] (:func:`ekf_correct`)."""
@@ -265,6 +262,60 @@ class DisturbanceObserver:
 RISE_WINDOW_TICKS = 10
 
 
+#: Slots of the contact handling's state array: contact now, lifted off now, lifted off
+#: inside the band (free), F_d_hat held on the O-ring (N), the rise window's next index and
+#: valid count, then the window's positions (nm).
+CONTACT, LIFTED_OFF, FREE, F_D_HOLD, RISE_I, RISE_N, RISE = range(7)
+N_CONTACT_STATE = RISE + RISE_WINDOW_TICKS
+#: Slots of its constants: the contact height (nm), the lift-off rise speed (nm/s) and
+#: 1 / (window length in s).
+ORING_NM, LIFTOFF_NM_S, RISE_SCALE = range(3)
+N_CONTACT_CONST = 3
+
+
+@numba.njit(cache=True)
+def rise_nm_s(s: np.ndarray, c: np.ndarray, z_nm: float) -> float:
+    """Measured speed over the window ending at ``z_nm`` (nm/s); -inf until the window holds
+    valid readings only (compiled; :class:`OringContact`)."""
+    if not math.isfinite(z_nm):
+        s[RISE_N] = 0.0
+        return -math.inf
+    i = int(s[RISE_I])
+    oldest = s[RISE + i]
+    s[RISE + i] = z_nm
+    s[RISE_I] = i + 1 if i + 1 < RISE_WINDOW_TICKS else 0
+    if s[RISE_N] < RISE_WINDOW_TICKS:
+        s[RISE_N] += 1.0
+        return -math.inf
+    return (z_nm - oldest) * c[RISE_SCALE]
+
+
+@numba.njit(cache=True)
+def oring_apply(s: np.ndarray, c: np.ndarray, x: np.ndarray, z_nm: float,
+                ramping: bool) -> bool:
+    """Contact handling of the corrected estimate ``x`` in place, with ``z_nm`` the
+    interferometer's reading (NaN: none) and ``ramping`` whether the lift-off ramp held the
+    force back last tick; returns whether the estimate rests on the O-ring (compiled)."""
+    rising = rise_nm_s(s, c, z_nm) > c[LIFTOFF_NM_S]
+    was = s[CONTACT] != 0.0
+    if x[0] >= c[ORING_NM]:
+        s[FREE] = 0.0
+    elif was and ramping and rising:
+        s[FREE] = 1.0
+    contact = x[0] < c[ORING_NM] and s[FREE] == 0.0
+    if contact:
+        x[2] = s[F_D_HOLD]
+        x[3] = 0.0
+        if x[1] < 0.0:
+            x[1] = 0.0
+        s[LIFTED_OFF] = 0.0
+    else:
+        s[F_D_HOLD] = x[2]
+        s[LIFTED_OFF] = 1.0 if was else 0.0
+    s[CONTACT] = 1.0 if contact else 0.0
+    return contact
+
+
 class OringContact:
     """What the EKF's model (2.28) does not know: the O-ring the mover rests on at the base.
 
@@ -292,95 +343,101 @@ class OringContact:
     0.056 mm/s. On the 1 um encoder (counts lost) the band alone decides.
     """
 
-    __slots__ = ("_rise", "_rise_i", "_rise_n", "_rise_scale", "contact", "f_d_hold_n", "free",
-                 "lifted_off", "liftoff_nm_s", "oring_nm")
+    __slots__ = ("c", "s")
 
     def __init__(self, oring_contact_mm: float, liftoff_speed_mm_s: float = math.inf,
-                 ts_s: float = 1e-4) -> None:
-        self.oring_nm = oring_contact_mm * 1e6  # below it: on the O-ring
-        self.liftoff_nm_s = liftoff_speed_mm_s * 1e6   # resting, rising faster: lifted off
-        self.contact = False       # the estimate of the last apply rests on the O-ring
-        self.lifted_off = False    # ... and the one before did (the mover just lifted off)
-        self.free = False          # lifted off inside the band, not yet above it
-        self.f_d_hold_n = 0.0      # F_d_hat kept while on the O-ring, N
-        self._rise = [0.0] * RISE_WINDOW_TICKS      # the last measured positions, nm
-        self._rise_i = 0
-        self._rise_n = 0           # how many of them are valid
-        self._rise_scale = 1.0 / (RISE_WINDOW_TICKS * ts_s)
+                 ts_s: float = 1e-4, state: np.ndarray | None = None,
+                 const: np.ndarray | None = None) -> None:
+        self.s = array_of(N_CONTACT_STATE, state)
+        c = self.c = array_of(N_CONTACT_CONST, const)
+        c[ORING_NM] = oring_contact_mm * 1e6           # below it: on the O-ring
+        c[LIFTOFF_NM_S] = liftoff_speed_mm_s * 1e6     # resting, rising faster: lifted off
+        c[RISE_SCALE] = 1.0 / (RISE_WINDOW_TICKS * ts_s)
+
+    contact = flag(CONTACT, "The estimate of the last apply rests on the O-ring.")
+    lifted_off = flag(LIFTED_OFF, "... and the one before did (the mover just lifted off).")
+    free = flag(FREE, "Lifted off inside the band, not yet above it.")
+    f_d_hold_n = slot(F_D_HOLD, "F_d_hat kept while on the O-ring, N.")
+
+    @property
+    def oring_nm(self) -> float:
+        """Below this estimate (nm) the mover rests on the O-ring."""
+        return float(self.c[ORING_NM])
 
     def reset(self, f_d_n: float) -> None:
         """Start with ``f_d_n`` as the F_d_hat to hold (the observer's initial one)."""
-        self.f_d_hold_n = f_d_n
-        self.free = False
-        self._rise_n = 0
+        s = self.s
+        s[F_D_HOLD] = f_d_n
+        s[FREE] = 0.0
+        s[RISE_N] = 0.0
 
     def apply(self, ekf: DisturbanceObserver, z_nm: float = math.nan,
               ramping: bool = False) -> bool:
         """Contact handling of the corrected estimate of ``ekf``, with ``z_nm`` the
         interferometer's reading (NaN: none) and ``ramping`` whether the lift-off ramp held
-        the force back last tick; returns ``contact``."""
-        rising = self._rise_nm_s(z_nm) > self.liftoff_nm_s
-        if ekf.x0 >= self.oring_nm:
-            self.free = False
-        elif self.contact and ramping and rising:
-            self.free = True
-        contact = ekf.x0 < self.oring_nm and not self.free
-        if contact:
-            ekf.x2 = self.f_d_hold_n
-            ekf.x3 = 0.0
-            if ekf.x1 < 0.0:
-                ekf.x1 = 0.0
-            self.lifted_off = False
-        else:
-            self.f_d_hold_n = ekf.x2
-            self.lifted_off = self.contact
-        self.contact = contact
-        return contact
+        the force back last tick; returns ``contact`` (:func:`oring_apply`)."""
+        return bool(oring_apply(self.s, self.c, ekf.x, float(z_nm), bool(ramping)))
 
-    def _rise_nm_s(self, z_nm: float) -> float:
-        """Measured speed over the window ending at ``z_nm`` (nm/s); -inf until the window
-        holds valid readings only."""
-        if not math.isfinite(z_nm):
-            self._rise_n = 0
-            return -math.inf
-        i = self._rise_i
-        oldest = self._rise[i]
-        self._rise[i] = z_nm
-        self._rise_i = i + 1 if i + 1 < RISE_WINDOW_TICKS else 0
-        if self._rise_n < RISE_WINDOW_TICKS:
-            self._rise_n += 1
-            return -math.inf
-        return (z_nm - oldest) * self._rise_scale
+
+#: Slots of a pneumatic model's state array: ``[p bar, dp/dt bar/s]``.
+S1, S2 = range(2)
+N_PNEUMATIC_STATE = 2
+#: Slots of its constants: the ZOH model's A and B, and its DC gain.
+PA11, PA12, PA21, PA22, PB1, PB2, PDC = range(7)
+N_PNEUMATIC_CONST = 7
+
+
+@numba.njit(cache=True)
+def pneumatic_step(s: np.ndarray, c: np.ndarray, u_bar: float) -> float:
+    """Advance the model ``s`` one sample with input ``u_bar``; returns the new output
+    (compiled; :class:`PneumaticModel`)."""
+    s1, s2 = s[S1], s[S2]
+    s[S1] = c[PA11] * s1 + c[PA12] * s2 + c[PB1] * u_bar
+    s[S2] = c[PA21] * s1 + c[PA22] * s2 + c[PB2] * u_bar
+    return s[S1]
+
+
+@numba.njit(cache=True)
+def pneumatic_reset(s: np.ndarray, c: np.ndarray, p0_bar: float) -> None:
+    """Settle the model at the constant input ``p0_bar`` (0 if it is no number) (compiled)."""
+    s[S1] = p0_bar * c[PDC] if math.isfinite(p0_bar) else 0.0
+    s[S2] = 0.0
 
 
 class PneumaticModel:
-    """G_pneumatic(z) of (4.23) as the ZOH state-space model of (2.16), scalar arithmetic.
+    """G_pneumatic(z) of (4.23) as the ZOH state-space model of (2.16).
 
     Drives the EKF input (4.22) and the coil's quantisation compensation. State
-    ``[p bar, dp/dt bar/s]``; output ``p`` (one sample behind the input, as (4.23)).
+    ``[p bar, dp/dt bar/s]`` (:func:`pneumatic_step` over ``s``, a view of an owner's array
+    if given); output ``p`` (one sample behind the input, as (4.23)).
     """
 
-    __slots__ = ("_a11", "_a12", "_a21", "_a22", "_b1", "_b2", "s1", "s2")
+    __slots__ = ("c", "s")
 
-    def __init__(self, p: PneumaticConfig, ts_s: float, p0_bar: float = 0.0) -> None:
+    def __init__(self, p: PneumaticConfig, ts_s: float, p0_bar: float = 0.0,
+                 state: np.ndarray | None = None, const: np.ndarray | None = None) -> None:
         ss = lau_model.pneumatic_ss_zoh(p, ts_s)
-        self._a11, self._a12 = float(ss.a[0, 0]), float(ss.a[0, 1])
-        self._a21, self._a22 = float(ss.a[1, 0]), float(ss.a[1, 1])
-        self._b1, self._b2 = float(ss.b[0, 0]), float(ss.b[1, 0])
-        dc = p.gain_k_1_s2 / p.a0_1_s2
-        self.s1 = p0_bar * dc if math.isfinite(p0_bar) else 0.0
-        self.s2 = 0.0
+        self.s = array_of(N_PNEUMATIC_STATE, state)
+        c = self.c = array_of(N_PNEUMATIC_CONST, const)
+        c[PA11], c[PA12], c[PA21], c[PA22] = ss.a[0, 0], ss.a[0, 1], ss.a[1, 0], ss.a[1, 1]
+        c[PB1], c[PB2] = ss.b[0, 0], ss.b[1, 0]
+        c[PDC] = p.gain_k_1_s2 / p.a0_1_s2
+        self.reset(p0_bar)
+
+    s1 = slot(S1, "Pressure, bar.")
+    s2 = slot(S2, "Its rate, bar/s.")
+
+    def reset(self, p0_bar: float) -> None:
+        """Settle at the constant input ``p0_bar`` (0 if it is no number)."""
+        pneumatic_reset(self.s, self.c, float(p0_bar))
 
     @property
     def output_bar(self) -> float:
-        return self.s1
+        return float(self.s[S1])
 
     def step(self, u_bar: float) -> float:
         """Advance one sample with input ``u_bar``; returns the new output."""
-        s1, s2 = self.s1, self.s2
-        self.s1 = self._a11 * s1 + self._a12 * s2 + self._b1 * u_bar
-        self.s2 = self._a21 * s1 + self._a22 * s2 + self._b2 * u_bar
-        return self.s1
+        return float(pneumatic_step(self.s, self.c, float(u_bar)))
 
 
 def current_model_gain(c: CurrentConfig) -> float:

@@ -18,7 +18,10 @@ nonlinearity only, ``F_d_hat = 0`` here (the coordinator compensates the reporte
 
 from __future__ import annotations
 
+import numba
 
+
+@numba.njit(cache=True)
 def tau_c_n(weight_n: float, f_mag_avg_n: float, f_d_hat_n: float, m_v_n: float) -> float:
     """(4.68): ``(F_weight + F_mag,avg(x1_hat) - F_d_hat) + m v``, all in N."""
     return (weight_n + f_mag_avg_n - f_d_hat_n) + m_v_n

@@ -7,7 +7,7 @@ Ts = 1e-4 s, ``scipy.signal.butter(3, 3, fs=1e4)`` gives exactly (3.39).
 
 The filter runs as second-order sections (same design, better conditioned than the direct form
 whose poles all sit within 2e-3 of z = 1) in a compiled kernel (numba), :func:`split_step`, over
-the coefficient and state arrays that :class:`FrequencySplit` holds; tests/test_control_design.py
+the constants and state arrays that :class:`FrequencySplit` holds; tests/test_control_design.py
 and tests/test_control2.py check it against ``scipy.signal.lfilter``.
 
 Coil desaturation (ours, off in the thesis tuning): the complement ``1 - L(s)`` of a low-pass
@@ -34,6 +34,7 @@ import numpy as np
 from scipy import signal
 
 from lau_platform.errors import DesignError
+from lau_platform.kernel_state import array_of
 
 
 @dataclass(frozen=True)
@@ -70,52 +71,86 @@ def design_split(order: int, cutoff_hz: float, ts_s: float,
     )
 
 
+#: Slots of the constants array: the desaturation gain g Ts, then the sections' rows ``(b0,
+#: b1, b2, a1, a2)``, then their steady state at a unit input (``sosfilt_zi``), two per section.
+DESAT = 0
+SOS = 1
+
+
+def split_sizes(design: SplitDesign) -> tuple[int, int]:
+    """Lengths of the state (two per section, then w) and constants arrays of ``design``."""
+    n = len(design.sos)
+    return 2 * n + 1, 1 + 7 * n
+
+
+def split_const(design: SplitDesign, into: np.ndarray | None = None) -> np.ndarray:
+    """The constants array of :func:`split_step` for ``design``."""
+    n_const = split_sizes(design)[1]
+    c = array_of(n_const, into)
+    c[DESAT] = design.desat_gain
+    n = len(design.sos)
+    c[SOS:SOS + 5 * n] = np.array(design.sos, dtype=np.float64).ravel()
+    c[SOS + 5 * n:] = np.array(design.zi_unit, dtype=np.float64).ravel()
+    return c
+
+
 @numba.njit(cache=True)
-def split_step(sos: np.ndarray, z: np.ndarray, g: float, tau_n: float) -> float:
-    """f_c,l of (3.37) for one sample of tau_c in N (compiled): the sections ``sos`` (rows
-    ``(b0, b1, b2, a1, a2)``) with their states ``z[2j], z[2j+1]`` in place, then with ``g``
-    (the desaturation gain g Ts, 0: none) the integrator w = ``z[-1]`` (module doc)."""
+def split_step(s: np.ndarray, c: np.ndarray, tau_n: float) -> float:
+    """f_c,l of (3.37) for one sample of tau_c in N (compiled): the sections of ``c`` with
+    their states ``s[2j], s[2j+1]`` in place, then with the desaturation gain g Ts (0: none)
+    the integrator w = ``s[-1]`` (module doc)."""
     x = tau_n
-    for j in range(sos.shape[0]):
+    for j in range((c.shape[0] - SOS) // 7):
+        b = SOS + 5 * j
         # Transposed direct form II, as scipy.signal.sosfilt.
-        y = sos[j, 0] * x + z[2 * j]
-        z[2 * j] = sos[j, 1] * x - sos[j, 3] * y + z[2 * j + 1]
-        z[2 * j + 1] = sos[j, 2] * x - sos[j, 4] * y
+        y = c[b] * x + s[2 * j]
+        s[2 * j] = c[b + 1] * x - c[b + 3] * y + s[2 * j + 1]
+        s[2 * j + 1] = c[b + 2] * x - c[b + 4] * y
         x = y
+    g = c[DESAT]
     if g != 0.0:
-        x += z[-1]
-        z[-1] += g * (tau_n - x)
+        x += s[-1]
+        s[-1] += g * (tau_n - x)
     return x
+
+
+@numba.njit(cache=True)
+def split_reset(s: np.ndarray, c: np.ndarray, initial_n: float) -> None:
+    """Settle the filter at a constant input ``initial_n`` (output = input, coil share 0)
+    (compiled)."""
+    n2 = s.shape[0] - 1
+    zi = c.shape[0] - n2
+    for i in range(n2):
+        s[i] = c[zi + i] * initial_n
+    s[-1] = 0.0     # w
 
 
 class FrequencySplit:
     """Stateful L(z) and its complement; :meth:`step` returns ``(f_c,l, f_c,h)``.
 
-    ``_z`` holds the sections' states and, last, the desaturation integrator w (:attr:`desat_n`).
+    ``s`` holds the sections' states and, last, the desaturation integrator w
+    (:attr:`desat_n`); ``c`` the constants (:func:`split_const`). Both are views of an owner's
+    arrays if given (:func:`split_sizes` long).
     """
 
-    __slots__ = ("_g", "_sos", "_z", "_zi")
+    __slots__ = ("c", "s")
 
-    def __init__(self, design: SplitDesign, initial_n: float = 0.0) -> None:
-        self._sos = np.array(design.sos, dtype=np.float64)
-        self._zi = np.array([*(z for zi in design.zi_unit for z in zi), 0.0], dtype=np.float64)
-        self._g = design.desat_gain
-        self._z = np.zeros_like(self._zi)
+    def __init__(self, design: SplitDesign, initial_n: float = 0.0,
+                 state: np.ndarray | None = None, const: np.ndarray | None = None) -> None:
+        self.s = array_of(split_sizes(design)[0], state)
+        self.c = split_const(design, const)
         self.reset(initial_n)
-        # Load (or compile) the kernel now, not in the first sample: one step on a copy.
-        split_step(self._sos, self._z.copy(), self._g, float(initial_n))
 
     @property
     def desat_n(self) -> float:
         """w: coil force moved to the pneumatic share, N."""
-        return float(self._z[-1])
+        return float(self.s[-1])
 
     def reset(self, initial_n: float) -> None:
         """Settle the filter at a constant input ``initial_n`` (output = input, coil share 0)."""
-        np.multiply(self._zi, initial_n, out=self._z)
-        self._z[-1] = 0.0     # w
+        split_reset(self.s, self.c, float(initial_n))
 
     def step(self, tau_n: float) -> tuple[float, float]:
         """(3.37)-(3.38) for one sample of tau_c in N (:func:`split_step`)."""
-        x = split_step(self._sos, self._z, self._g, tau_n)
+        x = split_step(self.s, self.c, float(tau_n))
         return x, tau_n - x

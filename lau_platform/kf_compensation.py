@@ -21,10 +21,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.linalg
 
 from lau_platform.errors import DesignError
+from lau_platform.kernel_state import array_of, slot
 from lau_platform.lau_model import pneumatic_ss_zoh
 from lau_platform.params import AllocationConfig, CurrentConfig, PneumaticConfig
 
@@ -68,36 +70,68 @@ def design_kf(al: AllocationConfig, pn: PneumaticConfig, ts_s: float) -> KfDesig
                     p_prior=p_prior, gain=(float(k[0, 0]), float(k[1, 0]), float(k[2, 0])))
 
 
+#: Slots of the filter's state array: the estimate [x_u, x_act] of (3.43).
+XU, XA1, XA2 = range(3)
+#: Slots of its constants array: A~ (3.52), B~ (3.53) and the steady-state gain.
+A11, A12, A21, A22, B1, B2, K0, K1, K2 = range(9)
+N_CONST = 9
+
+
+def kf_const(design: KfDesign, into: np.ndarray | None = None) -> np.ndarray:
+    """The constants array of :func:`kf_step` for ``design``."""
+    c = array_of(N_CONST, into)
+    a, b = design.a_tilde, design.b_tilde
+    c[A11], c[A12], c[A21], c[A22] = a[0, 0], a[0, 1], a[1, 0], a[1, 1]
+    c[B1], c[B2] = b[0, 0], b[1, 0]
+    c[K0], c[K1], c[K2] = design.gain
+    return c
+
+
+@numba.njit(cache=True)
+def kf_step(s: np.ndarray, c: np.ndarray, u_c_bar: float) -> float:
+    """Predict (3.45) with the last estimate ``s``, correct (3.48) with z = u_c in place;
+    returns x_u_hat, the pressure setpoint (3.51), (3.58) (compiled)."""
+    xu, xa1, xa2 = s[XU], s[XA1], s[XA2]
+    p1 = c[B1] * xu + c[A11] * xa1 + c[A12] * xa2
+    p2 = c[B2] * xu + c[A21] * xa1 + c[A22] * xa2
+    inn = u_c_bar - p1
+    s[XU] = xu + c[K0] * inn
+    s[XA1] = p1 + c[K1] * inn
+    s[XA2] = p2 + c[K2] * inn
+    return s[XU]
+
+
+@numba.njit(cache=True)
+def kf_reset(s: np.ndarray, u0_bar: float) -> None:
+    """Settle at a constant command (G_pneumatic has unit DC gain) (compiled)."""
+    s[XU] = u0_bar
+    s[XA1] = u0_bar
+    s[XA2] = 0.0
+
+
 class KfCompensation:
-    """The filter (3.45)-(3.49) with its steady-state gain; :meth:`step` returns u_pressure."""
+    """The filter (3.45)-(3.49) with its steady-state gain; :meth:`step` returns u_pressure
+    (:func:`kf_step` over the state array ``s``, a view of an owner's array if given)."""
 
-    __slots__ = ("_a11", "_a12", "_a21", "_a22", "_b1", "_b2", "_k0", "_k1", "_k2", "xa1",
-                 "xa2", "xu")
+    __slots__ = ("c", "s")
 
-    def __init__(self, design: KfDesign, u0_bar: float = 0.0) -> None:
-        a, b = design.a_tilde, design.b_tilde
-        self._a11, self._a12 = float(a[0, 0]), float(a[0, 1])
-        self._a21, self._a22 = float(a[1, 0]), float(a[1, 1])
-        self._b1, self._b2 = float(b[0, 0]), float(b[1, 0])
-        self._k0, self._k1, self._k2 = design.gain
+    def __init__(self, design: KfDesign, u0_bar: float = 0.0, state: np.ndarray | None = None,
+                 const: np.ndarray | None = None) -> None:
+        self.s = array_of(N_STATES, state)
+        self.c = kf_const(design, const)
         self.reset(u0_bar)
+
+    xu = slot(XU, "Virtual input estimate x_u, bar: the pressure setpoint.")
+    xa1 = slot(XA1, "Pneumatic model state 1, bar.")
+    xa2 = slot(XA2, "Pneumatic model state 2, bar/s.")
 
     def reset(self, u0_bar: float) -> None:
         """Settle at a constant command (G_pneumatic has unit DC gain)."""
-        self.xu = float(u0_bar)
-        self.xa1 = float(u0_bar)
-        self.xa2 = 0.0
+        kf_reset(self.s, float(u0_bar))
 
     def step(self, u_c_bar: float) -> float:
         """Predict (3.45) with the last estimate, correct (3.48) with z = u_c; returns x_u_hat."""
-        xu, xa1, xa2 = self.xu, self.xa1, self.xa2
-        p1 = self._b1 * xu + self._a11 * xa1 + self._a12 * xa2
-        p2 = self._b2 * xu + self._a21 * xa1 + self._a22 * xa2
-        inn = u_c_bar - p1
-        self.xu = xu + self._k0 * inn
-        self.xa1 = p1 + self._k1 * inn
-        self.xa2 = p2 + self._k2 * inn
-        return self.xu
+        return kf_step(self.s, self.c, float(u_c_bar))
 
 
 def inverse_current_gain(c: CurrentConfig) -> float:

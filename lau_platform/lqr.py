@@ -16,11 +16,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+import numba
 import numpy as np
 import scipy.linalg
 from scipy import signal
 
 from lau_platform.errors import DesignError
+from lau_platform.kernel_state import array_of, slot
 
 #: State scaling of (4.70): T = LQR_SCALE I, m -> nm (rad -> nrad).
 LQR_SCALE = 1e9
@@ -89,25 +91,53 @@ def design_lqr(w: LqrWeights, a_damp: float, ts_s: float, scale: float = LQR_SCA
     )
 
 
+#: Slot of the controller's state array: z3 = int(r0 - x) (nm s).
+INTEGRAL = 0
+N_STATE = 1
+#: Slots of its constants array: K_LQR (4.73) and Ts.
+K1, K2, K3, TS = range(4)
+N_CONST = 4
+
+
+def lqr_const(design: LqrDesign, ts_s: float, into: np.ndarray | None = None) -> np.ndarray:
+    """The constants array of :func:`lqr_step` for ``design``."""
+    c = array_of(N_CONST, into)
+    c[K1], c[K2], c[K3] = design.k
+    c[TS] = ts_s
+    return c
+
+
+@numba.njit(cache=True)
+def lqr_step(s: np.ndarray, c: np.ndarray, error_nm: float, speed_err_nm_s: float,
+             freeze: bool) -> float:
+    """v = -K z (4.75) over the state ``s`` (compiled): ``error_nm = x_hat - r0``,
+    ``speed_err_nm_s = v_hat (- r0')``; returns v in m/s^2. The integral state z3 =
+    int(r0 - x) advances by forward Euler unless ``freeze``."""
+    v = -(c[K1] * error_nm + c[K2] * speed_err_nm_s + c[K3] * s[INTEGRAL])
+    if not freeze:
+        s[INTEGRAL] -= error_nm * c[TS]
+    return v
+
+
 class LqrController:
-    """v = -K z (4.75) with a frozen-able integrator (anti-windup)."""
+    """v = -K z (4.75) with a frozen-able integrator (anti-windup) (:func:`lqr_step` over the
+    state array ``s``, a view of an owner's array if given)."""
 
-    __slots__ = ("_k1", "_k2", "_k3", "_ts", "integral_nm_s")
+    __slots__ = ("c", "s")
 
-    def __init__(self, design: LqrDesign, ts_s: float) -> None:
-        self._k1, self._k2, self._k3 = design.k
-        self._ts = ts_s
-        self.integral_nm_s = 0.0
+    def __init__(self, design: LqrDesign, ts_s: float, state: np.ndarray | None = None,
+                 const: np.ndarray | None = None) -> None:
+        self.s = array_of(N_STATE, state)
+        self.c = lqr_const(design, ts_s, const)
 
     def reset(self) -> None:
-        self.integral_nm_s = 0.0
+        self.s[INTEGRAL] = 0.0
+
+    integral_nm_s = slot(INTEGRAL, "z3 = int(r0 - x), nm s.")
 
     def step(self, error_nm: float, speed_err_nm_s: float, freeze: bool) -> float:
         """``error_nm = x_hat - r0``, ``speed_err_nm_s = v_hat (- r0')``; returns v in m/s^2.
 
         The integral state z3 = int(r0 - x) advances by forward Euler unless ``freeze``.
         """
-        v = -(self._k1 * error_nm + self._k2 * speed_err_nm_s + self._k3 * self.integral_nm_s)
-        if not freeze:
-            self.integral_nm_s -= error_nm * self._ts
-        return v
+        return lqr_step(self.s, self.c, float(error_nm), float(speed_err_nm_s), bool(freeze))

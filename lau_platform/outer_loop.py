@@ -27,12 +27,17 @@ from __future__ import annotations
 import math
 from typing import ClassVar, Protocol
 
+import numba
+import numpy as np
+
+from lau_platform import lqr, pi_lead, setpoint_profile
 from lau_platform.design import ControlDesign
 from lau_platform.disturbance_observer import DisturbanceObserver, OringContact
-from lau_platform.lqr import LqrController
+from lau_platform.kernel_state import array_of, slot
+from lau_platform.lqr import LqrController, lqr_step
 from lau_platform.params import BAR_TO_PA, BenchConfig
-from lau_platform.pi_lead import PiLeadController
-from lau_platform.setpoint_profile import SetpointProfile
+from lau_platform.pi_lead import PiLeadController, pi_lead_step
+from lau_platform.setpoint_profile import SetpointProfile, profile_step
 from lau_platform.signals import SensorFrame
 
 #: The three inputs of (4.68) an outer loop returns: (m v, F_d compensated, added force), N.
@@ -80,55 +85,118 @@ class OuterLoop(Protocol):
         ...
 
 
+#: Slots of the position loop's state array: the operator setpoint r (nm; NaN until set or
+#: taken from the first frame), the filtered profile acceleration of the feedforward
+#: (nm/s^2), then the profile's, the PI-lead's and the LQR's states.
+R_NM, FF_ACC = range(2)
+P_PROFILE = 2
+P_PI = P_PROFILE + setpoint_profile.N_STATE
+P_LQR = P_PI + pi_lead.N_STATE
+N_POSITION_STATE = P_LQR + lqr.N_STATE
+#: Slots of its constants: Ts, m, C/m, the O-ring contact height (nm), LQR (1) or PI-lead
+#: (0), the reference feedforward (1 / 0) and its filter (4.4), then the profile's, the
+#: PI-lead's and the LQR's constants.
+TS, MASS, C_OVER_M, ORING_NM, USE_LQR, FEEDFORWARD, FF_POLE, FF_GAIN = range(8)
+C_PROFILE = 8
+C_PI = C_PROFILE + setpoint_profile.N_CONST
+C_LQR = C_PI + pi_lead.N_CONST
+N_POSITION_CONST = C_LQR + lqr.N_CONST
+
+
+@numba.njit(cache=True)
+def position_step(s: np.ndarray, c: np.ndarray, x: np.ndarray, lifted_off: bool,
+                  freeze: bool) -> tuple[float, float, float, float, float]:
+    """:meth:`PositionLoop.step` over the state ``s`` and constants ``c`` with the corrected
+    EKF estimate ``x`` (compiled): r -> r0 (4.1)-(4.4) -> v (4.75) or (4.78); returns
+    ``(m v, F_d_hat, 0, r0, v)``."""
+    x_hat = x[0]
+    prof = s[P_PROFILE:P_PI]
+    prof_c = c[C_PROFILE:C_PI]
+    pi_s, pi_c = s[P_PI:P_LQR], c[C_PI:C_LQR]
+    lqr_s, lqr_c = s[P_LQR:N_POSITION_STATE], c[C_LQR:N_POSITION_CONST]
+    if lifted_off:
+        # From now on F_d_hat carries the model error that the position error carried while
+        # the estimate was held on the O-ring. Re-anchor the profile at the estimate
+        # (keeping its speed) so that the two do not add up to a kick.
+        delta = x_hat - prof[setpoint_profile.M]
+        prof[setpoint_profile.Q] += delta
+        prof[setpoint_profile.M] += delta
+        pi_s[:] = 0.0
+        lqr_s[:] = 0.0
+    ts = c[TS]
+    r0 = profile_step(prof, prof_c, s[R_NM], ts)                   # (4.1)-(4.4)
+    if c[FEEDFORWARD] != 0.0:
+        sp = prof[setpoint_profile.SPEED]
+        # r0'' of (4.4) jumps by w_c r_dot at every corner of the rate-limited ramp: a
+        # 100 nm step is a one-tick 0.18 m/s^2 pulse (80 mA of coil). Feed forward the
+        # acceleration passed once more through the profile filter (4.4) instead: the
+        # same velocity change, spread over 1/w_c, no pulse (docs/validation.md).
+        s[FF_ACC] = c[FF_POLE] * s[FF_ACC] + c[FF_GAIN] * prof[setpoint_profile.ACC]
+        ff = (s[FF_ACC] + c[C_OVER_M] * sp) * 1e-9
+    else:
+        sp = 0.0
+        ff = 0.0
+    if c[USE_LQR] != 0.0:
+        v = lqr_step(lqr_s, lqr_c, x_hat - r0, x[1] - sp, freeze)   # (4.75)
+    else:
+        v = pi_lead_step(pi_s, pi_c, (r0 - x_hat) * 1e-9, freeze)   # (4.78)
+    v += ff
+    return c[MASS] * v, x[2], 0.0, r0, v
+
+
 class PositionLoop:
     """Setpoint profile, linear controller and reference feedforward of one unit (module doc).
 
     ``v`` is the PI-lead (4.78) on ``r0 - x_hat`` or the LQR (4.75) on ``(x_hat - r0, v_hat -
     r0')``, plus with ``reference_feedforward`` the profile's acceleration (filtered once more
     through (4.4)) and damping term ``(C/m) r0'``: with (4.66)-(4.67) that is the force the
-    linearised mover needs to follow r0 exactly.
+    linearised mover needs to follow r0 exactly. :func:`position_step` over the arrays ``s``,
+    ``c`` (views of an owner's arrays if given), which hold the profile's and controllers'
+    arrays too.
     """
 
     mode: ClassVar[str] = "position"
     #: Force the unit applies to something other than its mover: none.
     load_n: ClassVar[float] = 0.0
 
-    __slots__ = ("_c_over_m", "_feedforward", "_ff_acc", "_ff_gain", "_ff_pole", "_mass",
-                 "_oring_nm", "_r_nm", "_sig", "_ts", "_use_lqr", "lqr", "pi", "profile")
+    __slots__ = ("_sig", "c", "lqr", "pi", "profile", "s")
 
-    def __init__(self, cfg: BenchConfig, design: ControlDesign, sig: LoopSignals) -> None:
+    def __init__(self, cfg: BenchConfig, design: ControlDesign, sig: LoopSignals,
+                 state: np.ndarray | None = None, const: np.ndarray | None = None) -> None:
         ts = cfg.simulation.ts_s
         out = design.tuning.output
-        self._ts = ts
         self._sig = sig
-        self._mass = cfg.plant.mass_kg
-        self._c_over_m = cfg.plant.c_damp_n_s_m / cfg.plant.mass_kg
-        self._oring_nm = cfg.control.oring_contact_mm * 1e6
-        self._use_lqr = design.tuning.controller == "lqr"
-        self._feedforward = out.reference_feedforward
-        self._ff_pole, self._ff_gain = design.profile.pole, design.profile.gain
-        self._ff_acc = 0.0     # filtered profile acceleration (feedforward), nm/s^2
-        self._r_nm = math.nan  # operator setpoint; NaN until set or taken from the first frame
-        self.profile = SetpointProfile(design.profile, 0.0)
-        self.pi = PiLeadController(design.pi_lead, ts)
-        self.lqr = LqrController(design.lqr, ts)
+        s = self.s = array_of(N_POSITION_STATE, state)
+        c = self.c = array_of(N_POSITION_CONST, const)
+        c[TS], c[MASS] = ts, cfg.plant.mass_kg
+        c[C_OVER_M] = cfg.plant.c_damp_n_s_m / cfg.plant.mass_kg
+        c[ORING_NM] = cfg.control.oring_contact_mm * 1e6
+        c[USE_LQR] = 1.0 if design.tuning.controller == "lqr" else 0.0
+        c[FEEDFORWARD] = 1.0 if out.reference_feedforward else 0.0
+        c[FF_POLE], c[FF_GAIN] = design.profile.pole, design.profile.gain
+        s[R_NM] = math.nan
+        self.profile = SetpointProfile(design.profile, 0.0, s[P_PROFILE:P_PI],
+                                       c[C_PROFILE:C_PI])
+        self.pi = PiLeadController(design.pi_lead, ts, s[P_PI:P_LQR], c[C_PI:C_LQR])
+        self.lqr = LqrController(design.lqr, ts, s[P_LQR:], c[C_LQR:])
 
     @property
     def setpoint_nm(self) -> float | None:
         """The operator setpoint r in nm, None before one is set or the loop has started."""
-        return None if math.isnan(self._r_nm) else self._r_nm
+        r = float(self.s[R_NM])
+        return None if math.isnan(r) else r
 
     def set_setpoint_nm(self, r_nm: float) -> None:
         """New operator setpoint r (nm, checked by the caller); the profile ramps to it."""
-        self._r_nm = r_nm
+        self.s[R_NM] = r_nm
 
     def start(self, z_nm: float) -> None:
         """First frame: the profile rests at the measurement, which is also the setpoint unless
         one was given (the unit holds where it is)."""
         self.profile.reset(z_nm)
-        if math.isnan(self._r_nm):
-            self._r_nm = z_nm
-        self._sig.r_nm = self._r_nm
+        if math.isnan(self.s[R_NM]):
+            self.s[R_NM] = z_nm
+        self._sig.r_nm = float(self.s[R_NM])
 
     def enter(self, x_hat_nm: float) -> None:
         """Take over from another strategy: the profile restarts at the estimate and the
@@ -140,43 +208,18 @@ class PositionLoop:
     def step(self, ekf: DisturbanceObserver, contact: OringContact, freeze: bool,
              frame: SensorFrame, p_model_bar: float) -> LoopForces:
         """r -> r0 (4.1)-(4.4) -> v (4.75) or (4.78); returns ``(m v, F_d_hat, 0)``."""
-        x_hat = ekf.x0
-        profile = self.profile
-        if contact.lifted_off:
-            # From now on F_d_hat carries the model error that the position error carried while
-            # the estimate was held on the O-ring. Re-anchor the profile at the estimate
-            # (keeping its speed) so that the two do not add up to a kick.
-            profile.shift(x_hat - profile.output)
-            self.pi.reset()
-            self.lqr.reset()
+        m_v, f_d, f_add, r0, v = position_step(self.s, self.c, ekf.x, contact.lifted_off,
+                                               bool(freeze))
         sig = self._sig
-        r = self._r_nm
-        sig.r_nm = r
-        r0 = profile.step(r, self._ts)                                # (4.1)-(4.4)
+        sig.r_nm = float(self.s[R_NM])
         sig.r0_nm = r0
-        if self._feedforward:
-            sp = profile.speed
-            # r0'' of (4.4) jumps by w_c r_dot at every corner of the rate-limited ramp: a
-            # 100 nm step is a one-tick 0.18 m/s^2 pulse (80 mA of coil). Feed forward the
-            # acceleration passed once more through the profile filter (4.4) instead: the
-            # same velocity change, spread over 1/w_c, no pulse (docs/validation.md).
-            self._ff_acc = self._ff_pole * self._ff_acc + self._ff_gain * profile.accel
-            ff = (self._ff_acc + self._c_over_m * sp) * 1e-9
-        else:
-            sp = 0.0
-            ff = 0.0
-        if self._use_lqr:
-            v = self.lqr.step(x_hat - r0, ekf.x1 - sp, freeze)        # (4.75)
-        else:
-            v = self.pi.step((r0 - x_hat) * 1e-9, freeze)             # (4.78)
-        v += ff
         sig.v_m_s2 = v
-        return self._mass * v, ekf.x2, 0.0
+        return m_v, f_d, f_add
 
     @property
     def lifting(self) -> bool:
         """Resting on the O-ring, is the setpoint above it (the mover must lift off)?"""
-        return self._r_nm > self._oring_nm
+        return bool(self.s[R_NM] > self.c[ORING_NM])
 
     def wait_at(self, x_hat_nm: float) -> None:
         """The lift-off ramp holds tau_c back: r0 waits at the estimate, so that it does not
@@ -185,58 +228,79 @@ class PositionLoop:
         self._sig.r0_nm = x_hat_nm
 
 
+#: Slots of the platform loop's state array: the coordinator's force command (N), the
+#: reported disturbance A (p_sensor - p_model) of the last free tick (N), whether the fault
+#: hold is on, the height it holds (nm) and its integral (m s).
+F_CMD, P_DIST, HOLD_ON, HOLD_X, HOLD_INT = range(5)
+N_PLATFORM_STATE = 5
+#: Slots of its constants: Ts, m, N per bar, the fault hold's K_p (N/m) and K_i (N/(m s)).
+PTS, PMASS, N_PER_BAR, HOLD_KP, HOLD_KI = range(5)
+N_PLATFORM_CONST = 5
+
+
+@numba.njit(cache=True)
+def platform_step(s: np.ndarray, c: np.ndarray, x_hat_nm: float, contact: bool,
+                  freeze: bool, p_sensor_bar: float,
+                  p_model_bar: float) -> tuple[float, float, float, float, float]:
+    """:meth:`PlatformLoop.step` over the state ``s`` and constants ``c`` (compiled); returns
+    ``(f_cmd, 0, fault hold force, r0, v)`` and updates the reported disturbance."""
+    f = s[F_CMD]
+    if not contact and math.isfinite(p_sensor_bar):
+        # d_p of (2.18) as the unit's pressure sensor sees it, against the ZOH model (4.23)
+        # of what was applied. Resting on the O-ring, the base takes the unit's force
+        # error, not the platform: the last free value is kept.
+        s[P_DIST] = (p_sensor_bar - p_model_bar) * c[N_PER_BAR]
+    hold = 0.0
+    if s[HOLD_ON] != 0.0:
+        e_m = (s[HOLD_X] - x_hat_nm) * 1e-9
+        if not freeze:
+            s[HOLD_INT] += e_m * c[PTS]
+        hold = c[HOLD_KP] * e_m + c[HOLD_KI] * s[HOLD_INT]
+    return f, 0.0, hold, x_hat_nm, f / c[PMASS]
+
+
 class PlatformLoop:
     """The coordinator's unit (module doc): ``m v`` is the coordinator's force command.
 
     After a coil fault the coordinator freezes this unit's force; the unit then holds its own
     height with the pneumatic path, a PI on the damping-dominated point ``C s``: crossover
     ``w = K_p / C``, ``K_i = K_p w / 4`` (``control.fault_hold_omega_rad_s``), so that the DoF
-    it alone drove does not drift onto a stop.
+    it alone drove does not drift onto a stop. :func:`platform_step` over the arrays ``s``,
+    ``c`` (views of an owner's arrays if given).
     """
 
     mode: ClassVar[str] = "platform"
 
-    __slots__ = ("_hold_int", "_hold_ki", "_hold_kp", "_hold_x_nm", "_mass", "_n_per_bar",
-                 "_sig", "_ts", "f_cmd_n", "p_dist_n")
+    __slots__ = ("_sig", "c", "s")
 
-    def __init__(self, cfg: BenchConfig, sig: LoopSignals) -> None:
-        self._ts = cfg.simulation.ts_s
+    def __init__(self, cfg: BenchConfig, sig: LoopSignals, state: np.ndarray | None = None,
+                 const: np.ndarray | None = None) -> None:
         self._sig = sig
-        self._mass = cfg.plant.mass_kg
-        self._n_per_bar = cfg.plant.area_m2 * BAR_TO_PA
+        self.s = array_of(N_PLATFORM_STATE, state)
+        c = self.c = array_of(N_PLATFORM_CONST, const)
+        c[PTS], c[PMASS] = cfg.simulation.ts_s, cfg.plant.mass_kg
+        c[N_PER_BAR] = cfg.plant.area_m2 * BAR_TO_PA
         w_h = cfg.control.fault_hold_omega_rad_s
-        self._hold_kp = cfg.plant.c_damp_n_s_m * w_h           # N/m
-        self._hold_ki = self._hold_kp * w_h / HOLD_KI_RATIO    # N/(m s)
-        self._hold_x_nm: float | None = None                   # height held after a coil fault
-        self._hold_int = 0.0                                   # m s
-        self.f_cmd_n = 0.0     # the coordinator's force command, N
-        self.p_dist_n = 0.0    # A (p_sensor - p_model) of the last free tick, N
+        c[HOLD_KP] = cfg.plant.c_damp_n_s_m * w_h           # N/m
+        c[HOLD_KI] = c[HOLD_KP] * w_h / HOLD_KI_RATIO        # N/(m s)
+
+    f_cmd_n = slot(F_CMD, "The coordinator's force command, N.")
+    p_dist_n = slot(P_DIST, "A (p_sensor - p_model) of the last free tick, N.")
 
     def on_coil_fault(self, x_hat_nm: float) -> None:
         """The coil is gone: from now on hold the height the unit has now."""
-        self._hold_x_nm = x_hat_nm
+        self.s[HOLD_ON] = 1.0
+        self.s[HOLD_X] = x_hat_nm
 
     def step(self, ekf: DisturbanceObserver, contact: OringContact, freeze: bool,
              frame: SensorFrame, p_model_bar: float) -> LoopForces:
         """Returns ``(f_cmd, 0, fault hold force)``; updates the reported disturbance."""
-        x_hat = ekf.x0
-        sig = self._sig
-        sig.r0_nm = x_hat
-        f = self.f_cmd_n
-        sig.v_m_s2 = f / self._mass
-        p_sensor = frame.p_sensor_bar
-        if not contact.contact and math.isfinite(p_sensor):
-            # d_p of (2.18) as the unit's pressure sensor sees it, against the ZOH model (4.23)
-            # of what was applied. Resting on the O-ring, the base takes the unit's force
-            # error, not the platform: the last free value is kept.
-            self.p_dist_n = (p_sensor - p_model_bar) * self._n_per_bar
-        hold = 0.0
-        if self._hold_x_nm is not None:
-            e_m = (self._hold_x_nm - x_hat) * 1e-9
-            if not freeze:
-                self._hold_int += e_m * self._ts
-            hold = self._hold_kp * e_m + self._hold_ki * self._hold_int
-        return f, 0.0, hold
+        f, f_d, hold, r0, v = platform_step(self.s, self.c, ekf.x0, contact.contact,
+                                            bool(freeze), float(frame.p_sensor_bar),
+                                            float(p_model_bar))
+        self._sig.r0_nm = r0
+        self._sig.v_m_s2 = v
+        return f, f_d, hold
 
     @property
     def lifting(self) -> bool:
@@ -246,7 +310,7 @@ class PlatformLoop:
     @property
     def load_n(self) -> float:
         """The force command goes into the platform: a known load on the mover (EKF input)."""
-        return self.f_cmd_n
+        return float(self.s[F_CMD])
 
     def wait_at(self, x_hat_nm: float) -> None:
         """Nothing waits: r0 is the estimate already."""

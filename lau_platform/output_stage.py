@@ -21,6 +21,10 @@ from __future__ import annotations
 
 from typing import Protocol
 
+import numba
+import numpy as np
+
+from lau_platform.kernel_state import array_of, flag
 from lau_platform.params import DacChannel, DacConfig, OutputConfig
 
 #: mA per A: the current channel is configured in A, the agent commands mA.
@@ -42,57 +46,90 @@ class PressureModels(Protocol):
         ...
 
 
-class DacOutput:
-    """One channel of the output stage: clipping to its DAC range and, with ``shaping``, the
-    first-order error-feedback rounding to its grid (module doc)."""
+#: Slots of a channel's constants: its range, its grid and whether it rounds noise-shaped.
+LO, LSB, HI, SHAPING = range(4)
+N_CHANNEL = 4
+#: Slots of the output stage's state array: the two error-feedback memories (in the
+#: channel's unit), then whether a channel clipped on the last command.
+E_PRESSURE, E_CURRENT, SATURATED = range(3)
+N_STATE = 3
+#: Slots of its constants array: the pressure channel, the current channel (N_CHANNEL each),
+#: then the coil compensation (on / off), mA N/A per bar (3.41) and 1/K_current (3.59).
+PRESSURE, CURRENT = 0, N_CHANNEL
+COIL_COMP, COMP_MA, INV_K_CURRENT = range(2 * N_CHANNEL, 2 * N_CHANNEL + 3)
+N_CONST = 2 * N_CHANNEL + 3
 
-    __slots__ = ("_e", "hi", "lo", "lsb", "shaping")
 
-    def __init__(self, lo: float, lsb: float, hi: float, shaping: bool) -> None:
-        self.lo, self.lsb, self.hi = lo, lsb, hi
-        self.shaping = shaping
-        self._e = 0.0          # error-feedback memory, in the channel's unit
+@numba.njit(cache=True)
+def dac_send(s: np.ndarray, e: int, c: np.ndarray, ch: int, u: float) -> tuple[float, bool]:
+    """``(value sent, clipped)`` of the channel whose constants start at ``c[ch]`` (and error
+    memory is ``s[e]``) for the command ``u`` (compiled; module doc)."""
+    lo, hi = c[ch + LO], c[ch + HI]
+    if c[ch + SHAPING] == 0.0:
+        if u < lo or u > hi:
+            return (lo if u < lo else hi), True
+        return u, False
+    want = u + s[e]
+    lsb = c[ch + LSB]
+    # rint rounds half to even, as Python's round()
+    q = lo + np.rint((want - lo) / lsb) * lsb
+    if q < lo or q > hi:
+        s[e] = 0.0
+        return (lo if q < lo else hi), True
+    s[e] = want - q
+    return q, False
 
-    def send(self, u: float) -> tuple[float, bool]:
-        """``(value sent, clipped)`` for the command ``u``."""
-        lo, hi = self.lo, self.hi
-        if not self.shaping:
-            if u < lo or u > hi:
-                return (lo if u < lo else hi), True
-            return u, False
-        want = u + self._e
-        q = lo + round((want - lo) / self.lsb) * self.lsb
-        if q < lo or q > hi:
-            self._e = 0.0
-            return (lo if q < lo else hi), True
-        self._e = want - q
-        return q, False
+
+@numba.njit(cache=True)
+def output_command(s: np.ndarray, c: np.ndarray, u_p_bar: float, u_i_ma: float,
+                   k_motor_n_a: float, rounding_error_bar: float) -> tuple[float, float]:
+    """Sent ``(pressure bar, current mA)`` for the commands ``u_p_bar``, ``u_i_ma`` (compiled;
+    :meth:`OutputStage.command`); ``rounding_error_bar`` is the models' ``p_sent - p_ideal``
+    (used with the coil compensation only)."""
+    p, sat_p = dac_send(s, E_PRESSURE, c, PRESSURE, u_p_bar)
+    i = u_i_ma
+    if c[COIL_COMP] != 0.0:
+        i -= c[COMP_MA] * rounding_error_bar / k_motor_n_a * c[INV_K_CURRENT]
+    i, sat_i = dac_send(s, E_CURRENT, c, CURRENT, i)
+    s[SATURATED] = 1.0 if sat_p or sat_i else 0.0
+    return p, i
 
 
 class OutputStage:
     """Clipping, optional error-feedback rounding and coil compensation (module doc).
 
     :meth:`command` takes the pressure (bar) and current (mA) commands of one tick and returns
-    what is sent; :attr:`saturated` says whether a channel clipped.
+    what is sent (:func:`output_command` over the arrays ``s``, ``c``, views of an owner's
+    arrays if given); :attr:`saturated` says whether a channel clipped.
     """
 
-    __slots__ = ("_coil_comp", "_comp_ma", "_inv_k_current", "current", "pressure",
-                 "saturated")
+    __slots__ = ("c", "s")
 
     def __init__(self, dac: DacConfig, output: OutputConfig, n_per_bar: float,
-                 inv_k_current: float) -> None:
-        shaping = output.dac_shaping == "error_feedback"
-        self.pressure = DacOutput(*dac_range(dac.pressure_bar), shaping)
-        self.current = DacOutput(*dac_range(dac.current_a, MA_PER_A), shaping)
-        self._coil_comp = output.coil_quantisation_compensation
+                 inv_k_current: float, state: np.ndarray | None = None,
+                 const: np.ndarray | None = None) -> None:
+        self.s = array_of(N_STATE, state)
+        c = self.c = array_of(N_CONST, const)
+        shaping = 1.0 if output.dac_shaping == "error_feedback" else 0.0
+        c[PRESSURE:PRESSURE + 3] = dac_range(dac.pressure_bar)
+        c[CURRENT:CURRENT + 3] = dac_range(dac.current_a, MA_PER_A)
+        c[PRESSURE + SHAPING] = c[CURRENT + SHAPING] = shaping
+        c[COIL_COMP] = 1.0 if output.coil_quantisation_compensation else 0.0
         # mA * N/A of coil per bar of pressure error, before 1/K_motor: (3.41) of A dp.
-        self._comp_ma = MA_PER_A * n_per_bar
-        self._inv_k_current = inv_k_current
-        self.saturated = False
+        c[COMP_MA] = MA_PER_A * n_per_bar
+        c[INV_K_CURRENT] = inv_k_current
+
+    saturated = flag(SATURATED, "A channel clipped on the last command.")
+
+    @property
+    def coil_compensation(self) -> bool:
+        """Does the coil cancel the pressure rounding (``coil_quantisation_compensation``)?"""
+        return bool(self.c[COIL_COMP] != 0.0)
 
     def clip_pressure(self, p_bar: float) -> float:
         """``p_bar`` limited to the pressure DAC's range."""
-        return min(max(p_bar, self.pressure.lo), self.pressure.hi)
+        c = self.c
+        return min(max(p_bar, float(c[PRESSURE + LO])), float(c[PRESSURE + HI]))
 
     def command(self, u_p_bar: float, u_i_ma: float, k_motor_n_a: float,
                 models: PressureModels) -> tuple[float, float]:
@@ -101,11 +138,7 @@ class OutputStage:
         ``k_motor_n_a`` is the guarded K_motor (2.15) at the estimate; ``models`` are asked for
         the pressure rounding error only with the coil compensation.
         """
-        p, sat_p = self.pressure.send(u_p_bar)
-        i = u_i_ma
-        if self._coil_comp:
-            i -= (self._comp_ma * models.rounding_error_bar() / k_motor_n_a
-                  * self._inv_k_current)
-        i, sat_i = self.current.send(i)
-        self.saturated = sat_p or sat_i
-        return p, i
+        err = models.rounding_error_bar() if self.coil_compensation else 0.0
+        p, i = output_command(self.s, self.c, float(u_p_bar), float(u_i_ma),
+                              float(k_motor_n_a), err)
+        return float(p), float(i)

@@ -16,10 +16,12 @@ import math
 from dataclasses import dataclass
 from typing import overload
 
+import numba
 import numpy as np
 from scipy import optimize, signal
 
 from lau_platform.errors import DesignError
+from lau_platform.kernel_state import array_of, slot
 from lau_platform.params import PiLeadConfig, PlantConfig
 
 #: Search grid of the crossover (rad/s): 10^-3 .. 10^6, far around any usable bandwidth.
@@ -88,32 +90,58 @@ def design_pi_lead(p: PiLeadConfig, plant: PlantConfig, ts_s: float) -> PiLeadDe
                         phase_margin_deg=float(pm))
 
 
+#: Slots of the controller's state array: K_i int(e) (m/s^2), e(k-1) (m), the PI output
+#: and the lead output of the previous sample (m/s^2).
+INTEGRAL, E_PREV, U_PREV, Y_PREV = range(4)
+N_STATE = 4
+#: Slots of its constants array: K_p, Ts K_i / 2 (Tustin), the lead's b0, b1, a1.
+KP, HALF_TS_KI, B0, B1, A1 = range(5)
+N_CONST = 5
+
+
+def pi_lead_const(design: PiLeadDesign, ts_s: float, into: np.ndarray | None = None
+                  ) -> np.ndarray:
+    """The constants array of :func:`pi_lead_step` for ``design``."""
+    c = array_of(N_CONST, into)
+    c[KP], c[HALF_TS_KI] = design.kp, 0.5 * ts_s * design.ki
+    c[B0], c[B1] = design.lead_b
+    c[A1] = design.lead_a1
+    return c
+
+
+@numba.njit(cache=True)
+def pi_lead_step(s: np.ndarray, c: np.ndarray, error_m: float, freeze: bool) -> float:
+    """One sample of C(z) over the state ``s`` (compiled): error r0 - x_hat in m -> v in
+    m/s^2; the integrator holds while ``freeze``."""
+    if not freeze:
+        s[INTEGRAL] += c[HALF_TS_KI] * (error_m + s[E_PREV])
+    s[E_PREV] = error_m
+    u = c[KP] * error_m + s[INTEGRAL]
+    y = c[B0] * u + c[B1] * s[U_PREV] - c[A1] * s[Y_PREV]
+    s[U_PREV] = u
+    s[Y_PREV] = y
+    return y
+
+
 class PiLeadController:
-    """Discrete C(z): Tustin PI (frozen-able integrator) in series with the Tustin lead."""
+    """Discrete C(z): Tustin PI (frozen-able integrator) in series with the Tustin lead
+    (:func:`pi_lead_step` over the state array ``s``, a view of an owner's array if given)."""
 
-    __slots__ = ("_a1", "_b0", "_b1", "_half_ts_ki", "_kp", "e_prev", "integral", "u_prev",
-                 "y_prev")
+    __slots__ = ("c", "s")
 
-    def __init__(self, design: PiLeadDesign, ts_s: float) -> None:
-        self._kp = design.kp
-        self._half_ts_ki = 0.5 * ts_s * design.ki
-        self._b0, self._b1 = design.lead_b
-        self._a1 = design.lead_a1
-        self.reset()
+    def __init__(self, design: PiLeadDesign, ts_s: float, state: np.ndarray | None = None,
+                 const: np.ndarray | None = None) -> None:
+        self.s = array_of(N_STATE, state)
+        self.c = pi_lead_const(design, ts_s, const)
 
     def reset(self) -> None:
-        self.integral = 0.0    # K_i * int(e): m/s^2
-        self.e_prev = 0.0      # m
-        self.u_prev = 0.0      # PI output of the previous sample, m/s^2
-        self.y_prev = 0.0      # lead output of the previous sample, m/s^2
+        self.s[:] = 0.0
+
+    integral = slot(INTEGRAL, "K_i * int(e): m/s^2.")
+    e_prev = slot(E_PREV, "Error of the previous sample, m.")
+    u_prev = slot(U_PREV, "PI output of the previous sample, m/s^2.")
+    y_prev = slot(Y_PREV, "Lead output of the previous sample, m/s^2.")
 
     def step(self, error_m: float, freeze: bool) -> float:
         """One sample: error r0 - x_hat in m -> v in m/s^2."""
-        if not freeze:
-            self.integral += self._half_ts_ki * (error_m + self.e_prev)
-        self.e_prev = error_m
-        u = self._kp * error_m + self.integral
-        y = self._b0 * u + self._b1 * self.u_prev - self._a1 * self.y_prev
-        self.u_prev = u
-        self.y_prev = y
-        return y
+        return pi_lead_step(self.s, self.c, float(error_m), bool(freeze))

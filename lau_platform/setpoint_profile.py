@@ -15,7 +15,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
+import numpy as np
+
 from lau_platform.errors import DesignError
+from lau_platform.kernel_state import array_of, slot
 from lau_platform.params import ProfileConfig
 
 
@@ -45,8 +49,58 @@ def profile_from_rate(rate_max_per_s: float, omega_c_rad_s: float, ts_s: float
     return ProfileDesign(step=rate_max_per_s * ts_s, pole=pole, gain=1.0 - pole)
 
 
+#: Slots of a profile's state array: rate-limited q, output m = r0, its speed and acceleration.
+Q, M, SPEED, ACC = range(4)
+N_STATE = 4
+#: Slots of its constants array: the rate-limit step, the pole and gain of (4.4).
+STEP, POLE, GAIN = range(3)
+N_CONST = 3
+
+
+def profile_const(design: ProfileDesign, into: np.ndarray | None = None) -> np.ndarray:
+    """The constants array of :func:`profile_step` for ``design``."""
+    c = array_of(N_CONST, into)
+    c[STEP], c[POLE], c[GAIN] = design.step, design.pole, design.gain
+    return c
+
+
+@numba.njit(cache=True)
+def profile_step(s: np.ndarray, c: np.ndarray, r: float, ts_s: float) -> float:
+    """Advance the state ``s`` one sample towards the operator setpoint ``r``; returns r0
+    (compiled; ``m(k) = p m(k-1) + g q(k-1)``, :class:`SetpointProfile`)."""
+    q_prev = s[Q]
+    m = c[POLE] * s[M] + c[GAIN] * q_prev                    # (4.4)
+    # (4.1)-(4.3): saturate the change of q to +- r_dot_max Ts.
+    q = r
+    hi = q_prev + c[STEP]
+    lo = q_prev - c[STEP]
+    if q > hi:
+        q = hi
+    elif q < lo:
+        q = lo
+    s[Q] = q
+    # Continuous-time view of the first-order filter: dm/dt = w_c (q - m), d2m/dt2 =
+    # w_c (dq/dt - dm/dt) with dq/dt the rate-limited slope.
+    w_c = c[GAIN] / ts_s
+    speed = w_c * (q - m)
+    s[ACC] = w_c * ((q - q_prev) / ts_s - speed)
+    s[SPEED] = speed
+    s[M] = m
+    return m
+
+
+@numba.njit(cache=True)
+def profile_reset(s: np.ndarray, start: float) -> None:
+    """Rest at ``start``: rate limiter and filter both settled there (compiled)."""
+    s[Q] = start
+    s[M] = start
+    s[SPEED] = 0.0
+    s[ACC] = 0.0
+
+
 class SetpointProfile:
-    """Stateful profile generator; :meth:`step` is called once per sample.
+    """Stateful profile generator; :meth:`step` is called once per sample
+    (:func:`profile_step` over the state array ``s``, a view of an owner's array if given).
 
     ``m(k) = p m(k-1) + g q(k-1)``: (4.4) read as a difference equation, so the output lags
     the rate-limited signal by one sample, as ``g / (z - p)`` does. Also gives the output's
@@ -54,70 +108,41 @@ class SetpointProfile:
     per second squared) for a reference feedforward.
     """
 
-    __slots__ = ("_acc", "_gain", "_m", "_pole", "_q", "_speed", "_step")
+    __slots__ = ("c", "s")
 
-    def __init__(self, design: ProfileDesign, start: float) -> None:
-        self._step = design.step
-        self._pole = design.pole
-        self._gain = design.gain
+    def __init__(self, design: ProfileDesign, start: float, state: np.ndarray | None = None,
+                 const: np.ndarray | None = None) -> None:
+        self.s = array_of(N_STATE, state)
+        self.c = profile_const(design, const)
         self.reset(start)
 
     def reset(self, start: float) -> None:
         """Rest at ``start``: rate limiter and filter both settled there."""
-        self._q = float(start)
-        self._m = float(start)
-        self._speed = 0.0
-        self._acc = 0.0
+        profile_reset(self.s, float(start))
 
     def reset_moving(self, start: float, speed: float, ts_s: float) -> float:
         """The filter output at ``start`` moving at ``speed`` (per second), the rate-limited
         signal ``speed Ts / g`` ahead, where the output comes to rest (returned) with the
         filter's time constant if the setpoint is there: the profile of a platform taken over
         while it still moves."""
-        self._m = float(start)
-        self._q = self._m + speed * ts_s / self._gain
-        self._speed = float(speed)
-        self._acc = -self._gain / ts_s * speed
-        return self._q
+        s, gain = self.s, float(self.c[GAIN])
+        s[M] = float(start)
+        s[Q] = s[M] + speed * ts_s / gain
+        s[SPEED] = float(speed)
+        s[ACC] = -gain / ts_s * speed
+        return float(s[Q])
 
     def shift(self, delta: float) -> None:
         """Move the whole profile state by ``delta``, keeping its speed (bumpless re-anchor)."""
-        self._q += delta
-        self._m += delta
+        self.s[Q] += delta
+        self.s[M] += delta
 
-    @property
-    def output(self) -> float:
-        """r0: the internal setpoint of the last :meth:`step` (the setpoint's unit)."""
-        return self._m
-
-    @property
-    def speed(self) -> float:
-        """dr0/dt of the filter output, exact for (4.4): (g/Ts)(q - m), per second."""
-        return self._speed
-
-    @property
-    def accel(self) -> float:
-        """d^2 r0/dt^2 estimated from the filter state, used by the reference feedforward."""
-        return self._acc
+    output = slot(M, "r0: the internal setpoint of the last :meth:`step` (the setpoint's unit).")
+    speed = slot(SPEED, "dr0/dt of the filter output, exact for (4.4): (g/Ts)(q - m), per "
+                        "second.")
+    accel = slot(ACC, "d^2 r0/dt^2 estimated from the filter state, used by the reference "
+                      "feedforward.")
 
     def step(self, r: float, ts_s: float) -> float:
         """Advance one sample towards the operator setpoint ``r``; returns r0."""
-        q_prev = self._q
-        m = self._pole * self._m + self._gain * q_prev          # (4.4)
-        # (4.1)-(4.3): saturate the change of q to +- r_dot_max Ts.
-        q = r
-        hi = q_prev + self._step
-        lo = q_prev - self._step
-        if q > hi:
-            q = hi
-        elif q < lo:
-            q = lo
-        self._q = q
-        # Continuous-time view of the first-order filter: dm/dt = w_c (q - m), d2m/dt2 =
-        # w_c (dq/dt - dm/dt) with dq/dt the rate-limited slope.
-        w_c = self._gain / ts_s
-        speed = w_c * (q - m)
-        self._acc = w_c * ((q - q_prev) / ts_s - speed)
-        self._speed = speed
-        self._m = m
-        return m
+        return profile_step(self.s, self.c, float(r), ts_s)

@@ -11,14 +11,18 @@ and the output stage.
 
 from __future__ import annotations
 
+import numba
+
 from lau_platform.params import BAR_TO_PA
 
 
+@numba.njit(cache=True)
 def pressure_bar(f_low_n: float, area_m2: float) -> float:
     """(3.40): pneumatic force share in N -> pressure command in bar."""
     return f_low_n / (area_m2 * BAR_TO_PA)
 
 
+@numba.njit(cache=True)
 def current_ma(f_high_n: float, k_motor_n_a: float) -> float:
     """(3.41): coil force share in N -> current command in mA, for the motor factor
     ``k_motor_n_a`` (N/A, > 0: the guarded K_motor at the estimate)."""

@@ -13,34 +13,19 @@ import scipy.linalg
 
 from agents.lau_agent import LauAgent
 from lau_platform.config import replace_path
-from lau_platform.disturbance_observer import DisturbanceObserver
 from lau_platform.errors import ConfigError, LauError
 from lau_platform.params import BenchConfig
 from lau_platform.records import Record
 from lau_platform.runtime import InProcessLink, run
 from lau_platform.scenarios import RunContext
 from lau_platform.scenarios import closed_loop as cl
+from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.system import load_config, system_of
 from sim.plant import BenchPlant, LauPlant
 
 X0_MM = 2.555        # the nm scenarios' operating point (closed_loop.run_nm_steps)
 N_TICKS = 600
 STEP_AT = 100        # tick of a +100 nm setpoint step: the coil current moves
-
-
-class _RecordingObserver(DisturbanceObserver):
-    """The agent's real EKF, also keeping the actuator inputs of every prediction."""
-
-    __slots__ = ("inputs",)
-
-    def __init__(self, *args: object) -> None:
-        super().__init__(*args)  # type: ignore[arg-type]
-        self.inputs: list[tuple[float, float]] = []
-
-    def predict(self, p_act_bar: float, i_act_ma: float, k_motor_n_a: float | None = None,
-                f_mag_n: float | None = None) -> None:
-        self.inputs.append((p_act_bar, i_act_ma))
-        super().predict(p_act_bar, i_act_ma, k_motor_n_a, f_mag_n)
 
 
 def _run(bench: BenchConfig, delay: int) -> tuple[Record, LauAgent, list[tuple[float, float]]]:
@@ -50,13 +35,20 @@ def _run(bench: BenchConfig, delay: int) -> tuple[Record, LauAgent, list[tuple[f
     link = InProcessLink(system, "improved")
     agent = link.hosts[0].agent
     assert isinstance(agent, LauAgent)
-    ekf = _RecordingObserver(agent.design.ekf, 0.0)
-    agent.ekf = ekf
+    inputs: list[tuple[float, float]] = []
+    tick = agent.tick
+
+    def recording_tick(frame: SensorFrame) -> ActuatorCommand:
+        cmd = tick(frame)
+        inputs.append(agent.prediction_inputs())
+        return cmd
+
+    agent.tick = recording_tick  # type: ignore[method-assign]
     rec = Record("delay", cfg.meta.seed, {})
     run(system, BenchPlant(LauPlant(cfg, seed=cfg.meta.seed, x0_mm=X0_MM)), link, N_TICKS,
         rec, setup=lambda c: c.units[0].set_setpoint_mm(X0_MM),
         schedule={STEP_AT: lambda c: c.units[0].set_setpoint_mm(X0_MM + 100e-6)})
-    return rec, agent, ekf.inputs
+    return rec, agent, inputs
 
 
 def _pneumatic_zoh(cfg: BenchConfig) -> tuple[np.ndarray, np.ndarray]:
