@@ -46,7 +46,6 @@ derived from the config at construction (:mod:`lau_platform.design`).
 from __future__ import annotations
 
 import math
-import operator
 from math import isfinite
 from typing import Any
 
@@ -134,7 +133,11 @@ _SIGNAL_SLOTS = {
 if set(_SIGNAL_SLOTS) != set(AGENT_SIGNALS.names):   # the schema is the one place of the names
     raise ImportError("agents.lau_agent: the signal slots do not match AGENT_SIGNALS: "
                       f"{sorted(set(_SIGNAL_SLOTS) ^ set(AGENT_SIGNALS.names))}")
-_signal_values = operator.itemgetter(*(_SIGNAL_SLOTS[n] for n in AGENT_SIGNALS.names))
+if [_SIGNAL_SLOTS[n] for n in AGENT_SIGNALS.names] != list(range(len(_SIGNAL_SLOTS))):
+    # a compiled caller copies the first N_SIGNALS slots as a row of the schema
+    raise ImportError("agents.lau_agent: the signal slots are not in AGENT_SIGNALS' order")
+#: Slots of the signals: the first this many of the state array, in AGENT_SIGNALS' order.
+N_SIGNALS = len(_SIGNAL_SLOTS)
 
 #: The agent's own state after the signals: started, mode (0 position, 1 platform), the
 #: last tick, interferometer / coil lost, tau_c of the last tick (N), the lift-off excess
@@ -179,11 +182,13 @@ def interferometer_lost(frame: SensorFrame) -> bool:
 
 
 @numba.njit(cache=True)
-def agent_tick(st: np.ndarray, co: np.ndarray, tick: int, x_ifm_nm: float, ifm_fault: bool,
-               x_enc_um: float, p_sensor_bar: float, coil_fault: bool) -> tuple[float, float]:
+def agent_tick(st: np.ndarray, co: np.ndarray, tick: float, x_ifm_nm: float,
+               ifm_fault: bool, x_enc_um: float, p_sensor_bar: float,
+               coil_fault: bool) -> tuple[float, float]:
     """One sample of Fig. 4.1 over the agent's state ``st`` and constants ``co`` (compiled):
     the blocks in the order of the module doc; returns the sent ``(pressure bar, current
-    mA)``. The sensor frame comes as its fields."""
+    mA)``. The sensor frame comes as its fields, its tick as a float (a tick from the network
+    may be any 64-bit count)."""
     if ifm_fault or not math.isfinite(x_ifm_nm):                  # 1. measurement
         st[IFM_FAULT] = 1.0      # counts lost: the 1 um encoder until a re-reference
         z = x_enc_um * 1e3
@@ -420,7 +425,7 @@ class LauAgent:
         self.split = FrequencySplit(d.split, 0.0, st[P_SPLIT:], co[C_SPLIT:])
         # Load (or compile) the kernel now, not in the first tick of a real-time loop: one
         # tick on copies of the arrays.
-        agent_tick(st.copy(), co, 0, 0.0, False, 0.0, 0.0, False)
+        agent_tick(st.copy(), co, 0.0, 0.0, False, 0.0, 0.0, False)
 
     # ---------------------------------------------------------------- commands from outside
     def set_setpoint_mm(self, r_mm: float) -> None:
@@ -487,6 +492,21 @@ class LauAgent:
         return x0 * 1e-6, x1 * 1e-6, f_d, bool(self._st[COIL_FAULT] != 0.0)
 
     @property
+    def started(self) -> bool:
+        """Whether the agent has had its first frame (:meth:`_start`)."""
+        return bool(self._st[STARTED] != 0.0)
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state array :func:`agent_tick` updates (module doc; for compiled callers)."""
+        return self._st
+
+    @property
+    def constants(self) -> np.ndarray:
+        """The constants array :func:`agent_tick` reads (do not change it)."""
+        return self._co
+
+    @property
     def mode(self) -> str:
         """``position`` or ``platform``: the strategy of the outer loop."""
         return PlatformLoop.mode if self._st[MODE] != 0.0 else PositionLoop.mode
@@ -496,7 +516,7 @@ class LauAgent:
         """One sample of Fig. 4.1 (:func:`agent_tick`; the first frame starts the agent)."""
         if self._st[STARTED] == 0.0:
             self._start(frame)
-        p_cmd, i_cmd = agent_tick(self._st, self._co, frame.tick, frame.x_ifm_nm,
+        p_cmd, i_cmd = agent_tick(self._st, self._co, float(frame.tick), frame.x_ifm_nm,
                                   frame.ifm_fault, frame.x_enc_um, frame.p_sensor_bar,
                                   frame.coil_fault)
         return ActuatorCommand(frame.tick, p_cmd, i_cmd)
@@ -545,7 +565,7 @@ class LauAgent:
     def signal_values(self) -> tuple[float, ...]:
         """Values of :data:`AGENT_SIGNALS` of the last tick, in that order (cheap, for
         recording)."""
-        return _signal_values(self._st[:len(_SIGNAL_SLOTS)].tolist())
+        return tuple(self._st[:N_SIGNALS].tolist())
 
     def prediction_inputs(self) -> tuple[float, float]:
         """The actuator-model outputs (4.22)-(4.24) the EKF's last prediction was driven with:

@@ -33,9 +33,10 @@ import math
 import operator
 from array import array
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
+import numba
 import numpy as np
 
 from agents.coordinator import Coordinator, UnitReport
@@ -172,13 +173,46 @@ class TickWindow:
         return True
 
 
+#: Verdicts of :func:`sensor_verdict`: plausible, or which rule the frame breaks.
+PLAUSIBLE, BAD_PRESSURE, BAD_POSITION, BAD_ENCODER_STEP, BAD_IFM_STEP = range(5)
+#: Slots of :attr:`SensorLimits.hot`, the array the compiled verdict reads.
+LIM_X_LO, LIM_X_HI, LIM_IFM_STEP, LIM_ENC_STEP, LIM_ENC_JITTER, LIM_P_LO, LIM_P_HI = range(7)
+
+
+@numba.njit(cache=True)
+def sensor_verdict(lim: np.ndarray, last_tick: float, last_x_ifm_nm: float,
+                   last_ifm_fault: bool, last_x_enc_um: float, tick: float, x_ifm_nm: float,
+                   ifm_fault: bool, x_enc_um: float, p_sensor_bar: float) -> int:
+    """Whether a unit's frame is plausible after the last plausible one (``last_tick`` < 0:
+    none yet), by the rules of :class:`SensorLimits` (compiled): :data:`PLAUSIBLE` or the
+    rule it breaks. Ticks come as floats: a tick from the network may be any 64-bit count,
+    and a compiled int64 argument would not take it."""
+    enc = x_enc_um * 1e3
+    if not lim[LIM_P_LO] <= p_sensor_bar <= lim[LIM_P_HI]:
+        return BAD_PRESSURE
+    lo, hi = lim[LIM_X_LO], lim[LIM_X_HI]
+    ifm = not (ifm_fault or not math.isfinite(x_ifm_nm))
+    if not lo <= enc <= hi or (ifm and not lo <= x_ifm_nm <= hi):
+        return BAD_POSITION
+    dk = tick - last_tick
+    if last_tick < 0 or dk <= 0:      # nothing to compare with (first or re-synced frame)
+        return PLAUSIBLE
+    if abs(enc - last_x_enc_um * 1e3) > dk * lim[LIM_ENC_STEP] + lim[LIM_ENC_JITTER]:
+        return BAD_ENCODER_STEP
+    if (ifm and not last_ifm_fault
+            and abs(x_ifm_nm - last_x_ifm_nm) > dk * lim[LIM_IFM_STEP] + IFM_JITTER_NM):
+        return BAD_IFM_STEP
+    return PLAUSIBLE
+
+
 @dataclass(frozen=True, slots=True)
 class SensorLimits:
     """What one unit's sensors can physically read (module doc): positions (nm) inside the
     travel plus :data:`PLAUSIBLE_MARGIN_MM`; per tick since the last plausible frame, an
     interferometer step below :data:`IFM_SPEED_FACTOR` times its count-loss speed (unless the
     frame flags the count loss) and an encoder step below :data:`ENCODER_MAX_SPEED_MM_S`;
-    pressure inside the sensor range plus :data:`PRESSURE_MARGIN_BAR`."""
+    pressure inside the sensor range plus :data:`PRESSURE_MARGIN_BAR`. The verdict is
+    :func:`sensor_verdict` over :attr:`hot`."""
 
     x_lo_nm: float
     x_hi_nm: float
@@ -187,6 +221,13 @@ class SensorLimits:
     enc_jitter_nm: float
     p_lo_bar: float
     p_hi_bar: float
+    hot: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        hot = np.array([self.x_lo_nm, self.x_hi_nm, self.ifm_nm_per_tick, self.enc_nm_per_tick,
+                        self.enc_jitter_nm, self.p_lo_bar, self.p_hi_bar], dtype=np.float64)
+        hot.flags.writeable = False
+        object.__setattr__(self, "hot", hot)
 
     @classmethod
     def of(cls, cfg: BenchConfig) -> SensorLimits:
@@ -202,26 +243,30 @@ class SensorLimits:
     def check(self, f: SensorFrame, last: SensorFrame | None) -> str:
         """``""`` if frame ``f`` is plausible after ``last`` (the last plausible frame, None at
         the first), else why not."""
-        p, enc = f.p_sensor_bar, f.x_enc_um * 1e3
-        if not self.p_lo_bar <= p <= self.p_hi_bar:
+        if last is None:
+            verdict = sensor_verdict(self.hot, -1.0, 0.0, False, 0.0, float(f.tick),
+                                     f.x_ifm_nm, f.ifm_fault, f.x_enc_um, f.p_sensor_bar)
+        else:
+            verdict = sensor_verdict(self.hot, float(last.tick), last.x_ifm_nm,
+                                     last.ifm_fault, last.x_enc_um, float(f.tick), f.x_ifm_nm,
+                                     f.ifm_fault, f.x_enc_um, f.p_sensor_bar)
+        return "" if verdict == PLAUSIBLE else self.reason(verdict, f, last)
+
+    def reason(self, verdict: int, f: SensorFrame, last: SensorFrame | None) -> str:
+        """What the rule ``verdict`` of :func:`sensor_verdict` expected and what ``f`` had."""
+        if verdict == BAD_PRESSURE:
             return (f"expected a pressure in [{self.p_lo_bar:g}, {self.p_hi_bar:g}] bar, got "
-                    f"{p!r}")
-        lo, hi = self.x_lo_nm, self.x_hi_nm
-        ifm = not (f.ifm_fault or not math.isfinite(f.x_ifm_nm))
-        if not lo <= enc <= hi or (ifm and not lo <= f.x_ifm_nm <= hi):
-            return (f"expected positions in [{lo * 1e-6:g}, {hi * 1e-6:g}] mm, got "
-                    f"interferometer {f.x_ifm_nm!r} nm, encoder {f.x_enc_um!r} um")
-        dk = 0 if last is None else f.tick - last.tick
-        if last is None or dk <= 0:      # nothing to compare with (first or re-synced frame)
-            return ""
-        if abs(enc - last.x_enc_um * 1e3) > dk * self.enc_nm_per_tick + self.enc_jitter_nm:
+                    f"{f.p_sensor_bar!r}")
+        if verdict == BAD_POSITION:
+            return (f"expected positions in [{self.x_lo_nm * 1e-6:g}, {self.x_hi_nm * 1e-6:g}] "
+                    f"mm, got interferometer {f.x_ifm_nm!r} nm, encoder {f.x_enc_um!r} um")
+        lx_enc, lx_ifm, dk = ((last.x_enc_um, last.x_ifm_nm, f.tick - last.tick)
+                              if last is not None else (math.nan, math.nan, 0))
+        if verdict == BAD_ENCODER_STEP:
             return (f"expected an encoder step below {ENCODER_MAX_SPEED_MM_S:g} mm/s, got "
-                    f"{last.x_enc_um!r} -> {f.x_enc_um!r} um in {dk} ticks")
-        if (ifm and not last.ifm_fault and abs(f.x_ifm_nm - last.x_ifm_nm)
-                > dk * self.ifm_nm_per_tick + IFM_JITTER_NM):
-            return (f"expected an interferometer step below its count-loss speed, got "
-                    f"{last.x_ifm_nm!r} -> {f.x_ifm_nm!r} nm in {dk} ticks without a count loss")
-        return ""
+                    f"{lx_enc!r} -> {f.x_enc_um!r} um in {dk} ticks")
+        return (f"expected an interferometer step below its count-loss speed, got "
+                f"{lx_ifm!r} -> {f.x_ifm_nm!r} nm in {dk} ticks without a count loss")
 
 
 @dataclass(frozen=True, slots=True)
@@ -366,6 +411,21 @@ class SignalLog:
         rows.extend((rows[-width:] if rows else array("d", [math.nan] * width)) * missing)
         return missing
 
+    def extend_rows(self, row: int, values: np.ndarray) -> None:
+        """Log the rows of ``values`` (an ``(n, len(schema))`` float64 array) as rows ``row``
+        on, as :meth:`append_at` would one by one (a compiled caller's rows)."""
+        rows = self._rows
+        if rows is None:
+            return
+        rel = row - self.first
+        n = min(values.shape[0], self.max_rows - rel)
+        if n < values.shape[0]:
+            self.overflow = True
+        if n <= 0 or rel < len(self):
+            return
+        self.hold_to(rel)
+        rows.frombytes(np.ascontiguousarray(values[:n], dtype=np.float64).tobytes())
+
     def __len__(self) -> int:
         return 0 if self._rows is None else len(self._rows) // len(self.schema)
 
@@ -406,6 +466,18 @@ class AgentHost:
     @property
     def coordinated(self) -> bool:
         return self.ratio is not None
+
+    @property
+    def last_good(self) -> SensorFrame | None:
+        """The last plausible frame (None before the first)."""
+        return self._good
+
+    def ran_to(self, frame: SensorFrame) -> None:
+        """Ticks up to ``frame``'s ran outside :meth:`tick` (a compiled stretch of a unit with
+        no coordinator), every frame plausible, ``frame`` the last: take up from there."""
+        self.last_tick = frame.tick
+        self._good = frame
+        self.last_rejection = ""
 
     # --- force commands ----------------------------------------------------------------
     def offer_force(self, c_tick: int, f_n: float) -> str:

@@ -25,6 +25,7 @@ returned in :class:`RunResult`).
 
 from __future__ import annotations
 
+import bisect
 import threading
 import time
 from array import array
@@ -34,8 +35,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from agents.lau_agent import LauAgent
 from lau_platform.actuation import ActuationDelay, hold_command
 from lau_platform.records import Record
+from lau_platform.runtime.compiled import STRETCH_MAX_TICKS, CompiledBench
 from lau_platform.runtime.hosts import AgentHost, CoordinatorHost, Report
 from lau_platform.runtime.units import KINDS, agent_host, coordinator_host
 from lau_platform.signals import (
@@ -46,6 +49,7 @@ from lau_platform.signals import (
     coordinator_signals,
 )
 from lau_platform.system import System
+from sim.plant import BenchPlant
 
 #: Progress callbacks are called every this many ticks (1 s at 10 kHz).
 PROGRESS_EVERY = 10000
@@ -87,6 +91,8 @@ class Link(Protocol):
     """Between the plant and the controllers (module doc)."""
 
     def controls(self, plant: Any) -> Controls: ...
+    def compiled(self, plant: Any) -> CompiledBench | None:
+        """The compiled stretches of ticks for this plant, or None (the Python loop only)."""
     def start(self, recording: bool, realtime: bool) -> None: ...
     def send(self, k: int, frames: Sequence[SensorFrame],
              pose: tuple[float, float, float] | None) -> None: ...
@@ -133,7 +139,7 @@ class Pacer:
 
 
 @dataclass
-class _Rows:
+class Rows:
     """The simulator's per-tick rows of a recorded run (flat float64 buffers)."""
 
     sim: array[float] = field(default_factory=lambda: array("d"))
@@ -149,7 +155,9 @@ def run(system: System, plant: SimPlant, link: Link, n_ticks: int,
 
     ``setup`` acts on the controls before tick 0 (e.g. the first setpoint), ``schedule`` maps
     ticks to actions; ``stop`` ends the run early; ``realtime`` paces the ticks to the wall
-    clock (:class:`Pacer`).
+    clock (:class:`Pacer`). Where the link offers it (:meth:`Link.compiled`: the in-process
+    bench), the ticks between two actions run in one compiled call each
+    (:mod:`lau_platform.runtime.compiled`), the same ticks in the same order.
     """
     schedule = schedule or {}
     controls = link.controls(plant)
@@ -157,16 +165,18 @@ def run(system: System, plant: SimPlant, link: Link, n_ticks: int,
         setup(controls)
     delay = ActuationDelay(system.delay_ticks)
     coordinated, ratio = system.coordinated, system.ratio
-    rows = _Rows() if record is not None else None
+    rows = Rows() if record is not None else None
+    fast = None if realtime else link.compiled(plant)
+    events = sorted(schedule)
     link.start(record is not None, realtime)
     prev_hold: list[ActuatorCommand] = []
     # the wall clock of the stats and the pacer's slots start together (after link.start)
     pacer = Pacer(system.ts_s) if realtime else None
     t0 = time.perf_counter() if pacer is None else pacer.t0
-    n_done = 0
-    for k in range(n_ticks):
-        if stop is not None and stop.is_set():
-            break
+
+    def python_tick(k: int) -> None:
+        """Steps 1-6 of the module doc for tick ``k``."""
+        nonlocal prev_hold
         frames = plant.measure()
         act = schedule.get(k)
         if act is not None:
@@ -185,9 +195,29 @@ def run(system: System, plant: SimPlant, link: Link, n_ticks: int,
             for c in applied:
                 rows.applied.extend((c.pressure_bar, c.current_ma))
         plant.step(applied)
-        n_done += 1
+
+    k = 0
+    while k < n_ticks:
+        if stop is not None and stop.is_set():
+            break
+        if fast is not None and k not in schedule and fast.ready():
+            end = min(n_ticks, k + STRETCH_MAX_TICKS,
+                      events[bisect.bisect_right(events, k)] if events and events[-1] > k
+                      else n_ticks)
+            k_end = fast.run(k, end, rows)
+            if progress is not None:
+                for m in range(-(-k // PROGRESS_EVERY) * PROGRESS_EVERY, k_end, PROGRESS_EVERY):
+                    progress(m)
+            if k_end > k:
+                prev_hold = [hold_command(fast.last_frame)]
+            k = k_end
+            if k == end:
+                continue
+        python_tick(k)
         if progress is not None and k % PROGRESS_EVERY == 0:
             progress(k)
+        k += 1
+    n_done = k
     link.finish(n_done, prev_hold)
     wall = time.perf_counter() - t0
     stats: dict[str, Any] = {"ticks": n_done, "wall_s": wall, "delay_ticks": system.delay_ticks,
@@ -220,7 +250,7 @@ def record_schema(system: System, plant: SimPlant) -> Schema:
     return out
 
 
-def _assemble(record: Record, system: System, plant: SimPlant, link: Link, rows: _Rows,
+def _assemble(record: Record, system: System, plant: SimPlant, link: Link, rows: Rows,
               n: int) -> None:
     """Name the columns of a run (:func:`record_schema`, then the coordinator's rows)."""
     sim = np.frombuffer(rows.sim, dtype=float).reshape(n, -1)
@@ -250,8 +280,9 @@ def rows_array(rows: array[float], n_rows: int, schema: Schema) -> np.ndarray:
 class InProcessLink:
     """The controllers in this process: agents and coordinator called directly."""
 
-    def __init__(self, system: System, tuning: str) -> None:
+    def __init__(self, system: System, tuning: str, *, compiled: bool = True) -> None:
         self.system = system
+        self._compiled = compiled
         self.hosts: list[AgentHost] = [agent_host(system, i, tuning) for i in range(system.n)]
         self.coordinator: CoordinatorHost | None = (
             coordinator_host(system) if system.coordinated else None)
@@ -260,6 +291,25 @@ class InProcessLink:
     def controls(self, plant: Any) -> Controls:
         coord = self.coordinator.coord if self.coordinator is not None else None
         return Controls(plant, [h.agent for h in self.hosts], coord)
+
+    def compiled(self, plant: Any) -> CompiledBench | None:
+        """The bench (one LAU, no coordinator, a :class:`sim.plant.BenchPlant`) runs its
+        ticks compiled unless the link was made with ``compiled=False``."""
+        if (not self._compiled or self.system.coordinated or len(self.hosts) != 1
+                or not isinstance(plant, BenchPlant)
+                or not isinstance(self.hosts[0].agent, LauAgent)):
+            return None
+        return CompiledBench(self, plant)
+
+    def take_sent(self, k: int) -> ActuatorCommand | None:
+        """The command the agent sent at tick ``k`` (for the compiled stretch that applies
+        it next), taken out of the link."""
+        cmds = self._cmds.pop(k, None)
+        return None if cmds is None else cmds[0]
+
+    def keep_sent(self, k: int, cmd: ActuatorCommand) -> None:
+        """The command a compiled stretch's last tick ``k`` sent, for the tick after it."""
+        self._cmds[k] = [cmd]
 
     def start(self, recording: bool, realtime: bool) -> None:
         if recording:

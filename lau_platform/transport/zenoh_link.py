@@ -114,6 +114,10 @@ class ZenohLink:
     def controls(self, plant: Any) -> Controls:
         return Controls(plant, [RemoteUnit(self.sim, u) for u in self.units], self.coordinator)
 
+    def compiled(self, plant: Any) -> None:
+        """Every tick crosses the network: no compiled stretches."""
+        return None
+
     def start(self, recording: bool, realtime: bool) -> None:
         sim = self.sim
         sim.realtime = realtime
