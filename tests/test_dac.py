@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from lau_platform.errors import UsageError
 from lau_platform.params import BenchConfig
 from lau_platform.signals import ActuatorCommand
-from sim.dac import Dac, dac_output
+from sim.dac import Dac, dac_output, dac_quantise
 from sim.plant import LauPlant
 
 
@@ -44,3 +46,20 @@ def test_plant_applies_the_dac_and_rejects_non_finite_commands(bench: BenchConfi
     assert plant.tick == tick                             # nothing happened
     plant.step(ActuatorCommand(tick, 0.1, 0.0))
     assert plant.tick == tick + 1
+
+
+def test_compiled_dac_rounds_half_to_even_clips_and_flags_non_finite(bench: BenchConfig) -> None:
+    """dac_quantise on the pressure channel (LSB 2^-15 bar: half codes are exact ties) against
+    the codes counted by hand: ties go to the even code, as Python's round does."""
+    d = Dac(bench.dac.pressure_bar, "p")
+    assert d.consts == (0.0, 2.0**-15, 2.0**15, 65535.0)
+    for code, even in ((0.5, 0), (1.5, 2), (2.5, 2), (100.5, 100), (32767.5, 32768),
+                       (65533.5, 65534), (0.49, 0), (7.51, 8)):
+        assert dac_quantise(code * 2.0**-15, *d.consts) == even * 2.0**-15
+    assert dac_quantise(1e300, *d.consts) == 65535 * 2.0**-15     # clipped to the top code
+    assert dac_quantise(-1e300, *d.consts) == 0.0
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        assert math.isnan(dac_quantise(bad, *d.consts))
+        with pytest.raises(UsageError, match="p: expected a finite number"):
+            d(bad)
+    assert d(0) == 0.0                                    # an int command is a number too
