@@ -36,3 +36,20 @@ def test_disturbance_scales_with_the_setpoint(bench: BenchConfig) -> None:
     off = PressureDisturbance(replace_path(bench, "pressure_disturbance.enabled", False)
                               .pressure_disturbance, 1e-4, child_rng(6, "dp"))
     assert off.value(0.45) == 0.0
+
+
+def test_disturbance_follows_its_recursion_over_block_refills(bench: BenchConfig) -> None:
+    """The process against (2.18) recomputed from the same seeded stream: the stationary start
+    draw, then the draws w_k in blocks of 4096 (three blocks used)."""
+    cfg = bench.pressure_disturbance
+    ts = 1e-4
+    d = PressureDisturbance(cfg, ts, child_rng(7, "dp"))
+    ref = child_rng(7, "dp")
+    n = float(ref.standard_normal()) * cfg.std_bar
+    w = np.concatenate([ref.standard_normal(4096) for _ in range(3)]).tolist()
+    phi = math.exp(-ts / cfg.corr_time_s)
+    drive = cfg.std_bar * math.sqrt(1.0 - phi * phi)
+    for k in range(9000):
+        assert d.value(0.3) == 0.3 * (1.0 / cfg.reference_bar) * (cfg.offset_bar + n)
+        d.advance()
+        n = phi * n + drive * w[k]
