@@ -10,65 +10,132 @@ of motion), so the reading lags the truth by a growing count error; the loss rai
 fault flag (the bench would need a new reference run).
 
 Linear encoder (Numerik Jena LIK4): 1 um counts (nearest count), no noise.
+
+The interferometer's state is one float64 array (layout ``IFM_*`` below: noise, lost counts,
+fault flag, the index into the block of noise draws, the block itself) and its constants
+another, so that the plant's compiled sample kernel advances it in place with
+:func:`ifm_advance` and reads it with :func:`ifm_read`; :class:`Interferometer` owns the
+arrays and the seeded stream that refills the block.
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from lau_platform.params import EncoderConfig, InterferometerConfig
 
+#: Noise draws per block: one ``standard_normal(_BLOCK)`` call per 4096 samples.
 _BLOCK = 4096
+#: State layout: white noise of the coming reading (nm), reading minus truth from lost counts
+#: (nm), sticky fault flag (1.0 / 0.0), index of the next draw, then the block of draws (nm).
+IFM_NOISE, IFM_LOST, IFM_FAULT, IFM_INDEX, IFM_DRAWS = range(5)
+IFM_STATE_SIZE = IFM_DRAWS + _BLOCK
+#: Constants layout: count (nm) and its inverse, speed limit (m/s), loss fraction, drift (nm/s).
+_Q, _INV_Q, _VMAX, _LOSS, _DRIFT = range(5)
+IFM_CONST_SIZE = _DRIFT + 1
+
+
+@numba.njit(cache=True)
+def ifm_advance(st: np.ndarray, c: np.ndarray, v_m_s: float, ts_s: float) -> bool:
+    """End of a sample (compiled): count loss at speed ``v_m_s``, the next draw as the noise of
+    the coming reading. True once the block of draws is used up (the owner refills it)."""
+    speed = abs(v_m_s)
+    vmax = c[_VMAX]
+    if speed > vmax:
+        lost = c[_LOSS] * (speed - vmax) * ts_s * 1e9
+        counts = math.floor(lost * c[_INV_Q] + 0.5)
+        if counts > 0:
+            st[IFM_FAULT] = 1.0
+            st[IFM_LOST] -= math.copysign(counts * c[_Q], v_m_s)
+    k = int(st[IFM_INDEX])
+    st[IFM_NOISE] = st[IFM_DRAWS + k]
+    st[IFM_INDEX] = k + 1
+    return k + 1 >= _BLOCK
+
+
+@numba.njit(cache=True)
+def ifm_read(st: np.ndarray, c: np.ndarray, x_m: float, t_s: float) -> float:
+    """Reading in nm for true position ``x_m`` at time ``t_s``: whole counts of position +
+    drift + noise, plus the lost-count error (compiled)."""
+    raw = x_m * 1e9 + c[_DRIFT] * t_s + st[IFM_NOISE]
+    return np.rint(raw * c[_INV_Q]) * c[_Q] + st[IFM_LOST]
 
 
 class Interferometer:
-    """Interferometer state: noise stream, lost-count offset and the sticky fault flag."""
+    """Interferometer state (module doc): noise stream, lost-count offset, sticky fault flag."""
 
-    __slots__ = ("_buf", "_i", "_inv_q", "_loss", "_q", "_rng", "_sigma", "_vmax", "drift_nm_s",
-                 "fault", "lost_nm", "noise_nm")
+    __slots__ = ("_rng", "_sigma", "consts", "state")
 
     def __init__(self, cfg: InterferometerConfig, rng: np.random.Generator) -> None:
-        self._q = cfg.resolution_nm
-        self._inv_q = 1.0 / cfg.resolution_nm
         self._sigma = cfg.noise_std_nm
-        self._vmax = cfg.max_speed_mm_s * 1e-3
-        self._loss = cfg.count_loss_fraction
-        self.drift_nm_s = cfg.drift_nm_per_s
         self._rng = rng
-        self._buf: list[float] = []
-        self._i = 0
-        self.fault = False
-        self.lost_nm = 0.0  # reading minus truth due to lost counts (nm)
-        self.noise_nm = self._draw()
+        c = np.zeros(IFM_CONST_SIZE)
+        c[_Q], c[_INV_Q] = cfg.resolution_nm, 1.0 / cfg.resolution_nm
+        c[_VMAX], c[_LOSS] = cfg.max_speed_mm_s * 1e-3, cfg.count_loss_fraction
+        c[_DRIFT] = cfg.drift_nm_per_s
+        c.setflags(write=False)
+        self.consts = c
+        self.state = np.zeros(IFM_STATE_SIZE)
+        self.refill()
+        self.state[IFM_NOISE] = self.state[IFM_DRAWS]  # the first reading's noise
+        self.state[IFM_INDEX] = 1.0
 
-    def _draw(self) -> float:
-        if self._i >= len(self._buf):
-            self._buf = (self._rng.standard_normal(_BLOCK) * self._sigma).tolist()
-            self._i = 0
-        w = self._buf[self._i]
-        self._i += 1
-        return w
+    def refill(self) -> None:
+        """A fresh block of noise draws (nm), used from its start."""
+        st = self.state
+        st[IFM_DRAWS:] = self._rng.standard_normal(_BLOCK) * self._sigma
+        st[IFM_INDEX] = 0.0
+
+    def refill_if_used(self) -> None:
+        """:meth:`refill` if the block of draws is used up."""
+        if self.state[IFM_INDEX] >= _BLOCK:
+            self.refill()
+
+    def bind(self, into: np.ndarray) -> None:
+        """Keep the state in ``into`` (a float64 view of ``IFM_STATE_SIZE`` entries, e.g. part
+        of the plant's state row) from now on: the state is copied there."""
+        into[...] = self.state
+        self.state = into
+
+    @property
+    def drift_nm_s(self) -> float:
+        return float(self.consts[_DRIFT])
+
+    @property
+    def fault(self) -> bool:
+        """True once counts were lost (sticky)."""
+        return bool(self.state[IFM_FAULT] != 0.0)
+
+    @property
+    def lost_nm(self) -> float:
+        """Reading minus truth due to lost counts (nm)."""
+        return float(self.state[IFM_LOST])
+
+    @property
+    def noise_nm(self) -> float:
+        """White noise of the coming reading (nm)."""
+        return float(self.state[IFM_NOISE])
 
     def advance(self, v_m_s: float, ts_s: float) -> None:
         """End of a sample: count loss at speed ``v_m_s``, fresh noise for the next reading."""
-        speed = abs(v_m_s)
-        if speed > self._vmax:
-            lost = self._loss * (speed - self._vmax) * ts_s * 1e9
-            counts = math.floor(lost * self._inv_q + 0.5)
-            if counts > 0:
-                self.fault = True
-                self.lost_nm -= math.copysign(counts * self._q, v_m_s)
-        self.noise_nm = self._draw()
+        if ifm_advance(self.state, self.consts, v_m_s, ts_s):
+            self.refill()
 
     def read_nm(self, x_m: float, t_s: float) -> float:
         """Reading in nm for true position ``x_m`` at time ``t_s`` (quantised)."""
-        raw = x_m * 1e9 + self.drift_nm_s * t_s + self.noise_nm
-        return round(raw * self._inv_q) * self._q + self.lost_nm
+        return ifm_read(self.state, self.consts, x_m, t_s)
+
+
+@numba.njit(cache=True)
+def encoder_read(x_m: float, resolution_um: float) -> float:
+    """Linear-encoder reading in um: the nearest count of ``resolution_um`` (compiled)."""
+    # + 0.0: a count of zero is +0.0, as from Python's int-valued round (rint gives -0.0)
+    return (np.rint(x_m * 1e6 / resolution_um) + 0.0) * resolution_um
 
 
 def encoder_read_um(x_m: float, cfg: EncoderConfig) -> float:
     """Linear-encoder reading in um: the nearest 1 um count."""
-    res = cfg.resolution_um
-    return round(x_m * 1e6 / res) * res
+    return encoder_read(x_m, cfg.resolution_um)

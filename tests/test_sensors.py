@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -89,3 +91,25 @@ def test_encoder_has_1um_counts(bench: BenchConfig) -> None:
     assert encoder_read_um(1.23456e-3, bench.encoder) == 1235.0
     assert encoder_read_um(0.4e-6, bench.encoder) == 0.0
     assert encoder_read_um(-1.6e-6, bench.encoder) == -2.0
+
+
+def test_interferometer_noise_is_its_seeded_stream_over_block_refills(
+        bench: BenchConfig) -> None:
+    """Readings against whole counts of position + noise recomputed from the same seeded
+    stream (blocks of 4096 draws times sigma, three blocks used)."""
+    cfg = bench.interferometer
+    ifm = Interferometer(cfg, child_rng(4, "ifm"))
+    ref = child_rng(4, "ifm")
+    noise = np.concatenate([ref.standard_normal(4096) * cfg.noise_std_nm
+                            for _ in range(3)]).tolist()
+    x_m = 2.5e-3
+    for k in range(9000):
+        assert ifm.read_nm(x_m, 0.0) == round((x_m * 1e9 + noise[k]) * (1.0 / Q_NM)) * Q_NM
+        ifm.advance(0.0, 1e-4)
+
+
+def test_encoder_zero_count_is_positive_zero(bench: BenchConfig) -> None:
+    """A reading of 0 um is +0.0 (a record compares bytes), also just below zero."""
+    for x_m in (0.0, -0.3e-6, 0.3e-6):
+        r = encoder_read_um(x_m, bench.encoder)
+        assert r == 0.0 and math.copysign(1.0, r) == 1.0
