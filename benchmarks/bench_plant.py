@@ -4,7 +4,8 @@
     NUMBA_DISABLE_JIT=1 PYTHONPATH=. python benchmarks/bench_plant.py   # the same, interpreted
 
 Prints, in one run: the plant step (the configured substeps and twice as many), its parts
-(the compiled sample kernel called from Python, magnetic force evaluation, DAC), and a bare
+(the compiled mechanics kernel called from Python, magnetic force evaluation, DAC), a recorded
+bench tick's plant work (measure, truth row, step, as the lockstep runtime calls them), and a bare
 numpy 2x2 mat-vec product as a yardstick for "what one small numpy call costs" (compare
 runs by the ratio to it: the machine is shared). Real-time factor = Ts / cost per step.
 
@@ -33,7 +34,7 @@ from lau_platform.params import BenchConfig
 from lau_platform.signals import ActuatorCommand
 from sim.dac import Dac
 from sim.magnetic import PreisachMagnet, build_curves
-from sim.plant import LauPlant, integrate_sample
+from sim.plant import BenchPlant, LauPlant, integrate_sample
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Runs in a fresh process: seconds for ``import numba`` and for import + first plant step.
@@ -75,6 +76,38 @@ def startup_rows(repeats: int = 3) -> list[tuple[str, float, float]]:
     return rows
 
 
+def _bench_tick_rows(cfg: BenchConfig, cmds: list[ActuatorCommand]
+                     ) -> list[tuple[str, float]]:
+    """A recorded bench tick's plant work (``BenchPlant``: measure, truth_row, step), whole
+    and in parts."""
+    bench = BenchPlant(LauPlant(cfg, x0_mm=2.5))
+    unit = bench.unit
+    one = [[c] for c in cmds]
+    n = len(cmds)
+
+    def tick() -> None:
+        measure, row, step = bench.measure, bench.truth_row, bench.step
+        for c in one:
+            row(measure())
+            step(c)
+
+    def measure() -> None:
+        for _ in range(n):
+            unit.tick += 1  # a new sample each call: the frame is built, not reused
+            unit.measure()
+
+    frames = bench.measure()
+
+    def truth_row() -> None:
+        row = bench.truth_row
+        for _ in range(n):
+            row(frames)
+
+    return [("bench tick: measure+truth_row+step", per_call(tick, n)),
+            ("  of which measure", per_call(measure, n)),
+            ("  of which truth_row", per_call(truth_row, n))]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000, help="steps per timing repeat")
@@ -101,16 +134,18 @@ def main() -> None:
         run()
         rows.append((f"plant.step ({sub} RK4 substeps)", per_call(run, n)))
         if sub == cfg.simulation.substeps:
-            # the compiled part of the step alone (same arguments as LauPlant.step passes)
-            args_k = (plant._x, plant._v, plant._h, plant._z1, plant._z2, plant._i,
-                      plant.initial_pressure_bar, 0.0, 0.0, plant._stage, plant._hot,
-                      plant._mag.table, plant._mag.mem)
+            # the mechanics kernel alone (the arguments plant_sample passes it)
+            x, v = plant.position_speed()
+            z1, z2, i0, u_p, u_i, dp = plant.begin_sample_inputs(cmds[0])
+            args_k = (x, v, plant.ts_s / sub, z1, z2, i0, u_p, u_i, dp, plant.stage_table,
+                      plant.sample_constants, plant.magnet_table, plant._mag.mem)
 
             def kernel(a: tuple = args_k) -> None:  # type: ignore[type-arg]
                 for _ in range(n):
                     integrate_sample(*a)
 
             rows.append(("  of which integrate_sample", per_call(kernel, n)))
+            rows.extend(_bench_tick_rows(c, cmds))
 
     mag = PreisachMagnet(build_curves(cfg.magnetic), cfg.magnetic, 2.5)
     xs = (2.5 + 1e-4 * np.random.default_rng(1).standard_normal(n)).tolist()

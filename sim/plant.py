@@ -10,10 +10,17 @@ Signal chain per sample Ts (everything held constant over the sample by the DACs
 Integration: the linear actuators are discretised exactly (ZOH) and evaluated at the RK4 stage
 times; the mechanics use ``substeps`` RK4 steps per sample; the Preisach memory is committed
 after every sub-step. One compiled kernel (:func:`integrate_sample`) does the whole sample's
-stage outputs, RK4 steps and commits; the DACs, the seeded random streams and the sensors stay
-Python. The plant applies a command in the sample it is given (the runtime, not the plant,
-implements ``simulation.actuation_delay_ticks``). It imports nothing from ``agents/``: inputs
-are setpoints, outputs are sensor readings, the truth is for analysis only.
+stage outputs, RK4 steps and commits; :func:`plant_sample` wraps it with the DAC latch
+(:func:`latch`) and the end-of-sample advance of the actuators, the disturbance and the
+interferometer (:func:`finish`), so that a step is one compiled call. The unit's state is one
+float64 row (layout ``_X`` .. below: mover, actuator states, latched inputs, then the
+disturbance's and the interferometer's own states, ``sim.disturbance``, ``sim.sensors``) and its
+constants another (``_C*``); the platform stacks the units' rows for its own kernel. The seeded
+streams stay numpy Generators: the kernels use blocks of their draws, Python refills a block
+when the kernel reports it used up (the same draws in the same order). The plant applies a
+command in the sample it is given (the runtime, not the plant, implements
+``simulation.actuation_delay_ticks``). It imports nothing from ``agents/``: inputs are
+setpoints, outputs are sensor readings, the truth is for analysis only.
 """
 
 from __future__ import annotations
@@ -37,17 +44,59 @@ from lau_platform.signals import (
 )
 from sim.contact import contact_force_n
 from sim.current import current_zoh
-from sim.dac import Dac
-from sim.disturbance import PressureDisturbance
+from sim.dac import Dac, dac_quantise
+from sim.disturbance import (
+    DIST_CONST_SIZE,
+    DIST_STATE_SIZE,
+    PressureDisturbance,
+    disturbance_advance,
+    disturbance_value,
+)
 from sim.lau_dynamics import MechParams, rk4_substep
 from sim.magnetic import PreisachMagnet, build_curves, preisach_commit, preisach_force
 from sim.pneumatic import pneumatic_zoh
-from sim.sensors import Interferometer, encoder_read_um
+from sim.sensors import (
+    IFM_CONST_SIZE,
+    IFM_FAULT,
+    IFM_STATE_SIZE,
+    Interferometer,
+    encoder_read,
+    ifm_advance,
+    ifm_read,
+)
 
 #: Fixed-point iteration of the rest position on the O-ring: at most this many steps, done
 #: once a step moves less than _REST_TOL_M (the O-ring is stiff: a few steps suffice).
 _REST_ITERATIONS = 50
 _REST_TOL_M = 1e-15
+
+#: A unit's state row: position m, speed m/s, pneumatic state [p bar, dp/dt bar/s], coil
+#: current A, latched pressure / current setpoints (DAC outputs), d_p of the sample (bar), open
+#: coil (1.0 / 0.0), the position a diverged sample reached; then the disturbance's and the
+#: interferometer's states.
+_X, _V, _Z1, _Z2, _I, _UP, _UI, _DP, _COIL, _XBAD = range(10)
+_DIST = _XBAD + 1
+_IFM = _DIST + DIST_STATE_SIZE
+#: Entries of a unit's state row (:attr:`LauPlant.sample_state`).
+STATE_SIZE = _IFM + IFM_STATE_SIZE
+#: A unit's constants row: :meth:`MechParams.hot_array` first (what ``rk4_substep`` reads as
+#: ``hot``), then the DACs' (lo, LSB, 1/LSB, top) for pressure and current, the full-sample ZOH
+#: of (2.16) (a11, a12, a21, a22, b1, b2) and of (2.19) (phi, gamma), Ts, the sub-step, the
+#: area (m^2), the encoder count (um); then the disturbance's and the interferometer's
+#: constants, then the stage table (rows of :func:`integrate_sample`'s ``stage``, flattened).
+_HOT_SIZE = 12
+(_CPLO, _CPLSB, _CPINV, _CPTOP, _CILO, _CILSB, _CIINV, _CITOP, _CA11, _CA12, _CA21, _CA22,
+ _CB1, _CB2, _CPHI, _CGAM, _CTS, _CH, _CAREA, _CENC) = range(_HOT_SIZE, _HOT_SIZE + 20)
+_CDIST = _CENC + 1
+_CIFM = _CDIST + DIST_CONST_SIZE
+_CSTAGE = _CIFM + IFM_CONST_SIZE
+#: Columns of the stage table (phi11, phi12, gamma1, e^(-a tau), gamma).
+_STAGE_COLUMNS = 5
+#: Kernel status: 0 done; a non-finite pressure / current command (nothing latched); a
+#: diverged integration (latched, not finished); bits for a used-up block of draws.
+_BAD_PRESSURE, _BAD_CURRENT, _DIVERGED = 1, 2, 3
+_ERROR_MASK = 3
+_REFILL_DIST, _REFILL_IFM = 4, 8
 
 
 @numba.njit(cache=True)
@@ -77,6 +126,101 @@ def integrate_sample(x_m: float, v_m_s: float, h_s: float, z1: float, z2: float,
         preisach_commit(table, mem, x * 1e3)
         p0, c0 = p1, c1
     return x, v
+
+
+@numba.njit(cache=True)
+def latch(st: np.ndarray, c: np.ndarray, pressure_bar: float, current_ma: float) -> int:
+    """Latch a command through the DACs into the state row ``st`` (compiled): the pressure and
+    current setpoints held over this sample, and d_p (2.18) of this sample (the state advanced
+    at the end of the last one, scaled by the setpoint). An open coil latches 0 A and loses its
+    current at once. Returns 0, or the status of a non-finite command (nothing latched)."""
+    u_p = dac_quantise(pressure_bar, c[_CPLO], c[_CPLSB], c[_CPINV], c[_CPTOP])
+    if u_p != u_p:
+        return _BAD_PRESSURE
+    fault = st[_COIL] != 0.0
+    u_i = 0.0
+    if not fault:
+        u_i = dac_quantise(current_ma * 1e-3, c[_CILO], c[_CILSB], c[_CIINV], c[_CITOP])
+        if u_i != u_i:
+            return _BAD_CURRENT
+    else:
+        st[_I] = 0.0
+    if u_p != st[_UP]:
+        st[_DP] = disturbance_value(st[_DIST:_IFM], c[_CDIST:_CIFM], u_p)
+    st[_UP] = u_p
+    st[_UI] = u_i
+    return 0
+
+
+@numba.njit(cache=True)
+def finish(st: np.ndarray, c: np.ndarray, x_m: float, v_m_s: float) -> int:
+    """End the sample with the mover at ``(x_m, v_m_s)`` (compiled): the full-sample ZOH of the
+    pneumatics (2.16) and the current (2.19) with the latched setpoints, the disturbance's next
+    d_p (2.18), the interferometer's count loss and next noise. Returns the refill bits of the
+    blocks of draws it used up."""
+    st[_X] = x_m
+    st[_V] = v_m_s
+    z1, z2, u_p = st[_Z1], st[_Z2], st[_UP]
+    st[_Z1] = c[_CA11] * z1 + c[_CA12] * z2 + c[_CB1] * u_p
+    st[_Z2] = c[_CA21] * z1 + c[_CA22] * z2 + c[_CB2] * u_p
+    st[_I] = c[_CPHI] * st[_I] + c[_CGAM] * st[_UI]
+    dist, dc = st[_DIST:_IFM], c[_CDIST:_CIFM]
+    flags = _REFILL_DIST if disturbance_advance(dist, dc) else 0
+    st[_DP] = disturbance_value(dist, dc, u_p)
+    if ifm_advance(st[_IFM:], c[_CIFM:_CSTAGE], v_m_s, c[_CTS]):
+        flags |= _REFILL_IFM
+    return flags
+
+
+@numba.njit(cache=True)
+def stage_table(c: np.ndarray) -> np.ndarray:
+    """The stage table of :func:`integrate_sample` inside the constants row ``c`` (a view)."""
+    return c[_CSTAGE:].reshape(((c.shape[0] - _CSTAGE) // _STAGE_COLUMNS, _STAGE_COLUMNS))
+
+
+@numba.njit(cache=True)
+def plant_sample(st: np.ndarray, c: np.ndarray, table: np.ndarray, mem: np.ndarray,
+                 pressure_bar: float, current_ma: float) -> int:
+    """One sample of the unit on the bench (compiled): :func:`latch` the command,
+    :func:`integrate_sample` the mechanics (2.28), :func:`finish` the sample. Returns 0, an
+    error status (a diverged position is kept in the row, the sample is not finished) or the
+    refill bits of :func:`finish`."""
+    status = latch(st, c, pressure_bar, current_ma)
+    if status != 0:
+        return status
+    x, v = integrate_sample(st[_X], st[_V], c[_CH], st[_Z1], st[_Z2], st[_I], st[_UP],
+                            st[_UI], st[_DP], stage_table(c), c, table, mem)
+    if not (abs(x) < 1.0):  # NaN or a runaway: never silently continue
+        st[_XBAD] = x
+        return _DIVERGED
+    return finish(st, c, x, v)
+
+
+@numba.njit(cache=True)
+def readings(st: np.ndarray, c: np.ndarray, tick: int) -> tuple[float, bool, float, float]:
+    """The unit's sensors at sample ``tick`` (compiled): interferometer reading (nm) and its
+    fault flag, encoder reading (um), pressure-sensor reading p = y + d_p (bar, (2.18))."""
+    x = st[_X]
+    ifm = st[_IFM:]
+    return (ifm_read(ifm, c[_CIFM:_CSTAGE], x, tick * c[_CTS]), ifm[IFM_FAULT] != 0.0,
+            encoder_read(x, c[_CENC]), st[_Z1] + st[_DP])
+
+
+@numba.njit(cache=True)
+def bench_truth(st: np.ndarray, c: np.ndarray, table: np.ndarray, mem: np.ndarray
+                ) -> tuple[float, float, float, float, float, float]:
+    """(x_m, v_m_s, p_bar, i_a, f_mag_n, f_coil_n) of :class:`PlantTruth` now, in the order of
+    :data:`lau_platform.signals.BENCH_TRUTH` (compiled): F_magnetic and K_motor with the unit's
+    spread (the ``hot`` entries 11, 10 of ``c``), p = y + d_p (2.18), F_coil = K_motor I."""
+    x, i = st[_X], st[_I]
+    f_raw, k_raw = preisach_force(table, mem, x * 1e3)
+    return (x, st[_V], st[_Z1] + st[_DP], i, f_raw + c[11], k_raw * c[10] * i)
+
+
+@numba.njit(cache=True)
+def unit_state(st: np.ndarray, c: np.ndarray) -> tuple[float, float, float, float]:
+    """(position m, speed m/s, pneumatic force (p bar * 1e5) * A N, coil current A) now."""
+    return st[_X], st[_V], (st[_Z1] + st[_DP]) * BAR_TO_PA * c[_CAREA], st[_I]
 
 
 class PlantTruth(NamedTuple):
@@ -134,22 +278,19 @@ class LauPlant:
                                          child_rng(self.seed, unit, "pressure_disturbance"))
         self._ifm = Interferometer(cfg.interferometer,
                                    child_rng(self.seed, unit, "interferometer"))
-        # actuator states: pneumatic [p (bar), dp/dt (bar/s)], coil current (A), DAC outputs
-        self._z1 = 0.0
-        self._z2 = 0.0
-        self._i = 0.0
-        self._u_p = 0.0
-        self._u_i = 0.0
-        self._dp = 0.0
         x0 = self._initial_position_m(x0_mm)
-        self._x = x0
-        self._v = 0.0
         self._mag = PreisachMagnet(self._curves, cfg.magnetic, x0 * 1e3)
         self._k_scale = float(k_motor_scale)
         self._f_off = float(f_mag_offset_n)
         self.mag_force = self._spread_force()
         self.mech = self._mp
         self._hot = self._mp.hot_array(self._k_scale, self._f_off)
+        # the state row (actuator states, setpoints and d_p start at 0) and the constants row
+        self._st = np.zeros(STATE_SIZE)
+        self._st[_X] = x0
+        self._dist.bind(self._st[_DIST:_IFM])
+        self._ifm.bind(self._st[_IFM:])
+        self._c = self._constants()
         #: the raw (spread-free) magnet for hot loops that apply the spread themselves (the
         #: compiled kernel bound to this magnet's arrays: no Python method in between)
         self.mag_raw: Callable[[float], tuple[float, float]] = functools.partial(
@@ -166,6 +307,15 @@ class LauPlant:
             mp = self._mp
             f_mag, _ = self.mag_force(x0 * 1e3)
             self.prefill(mp.weight_n + f_mag - contact_force_n(x0, 0.0, mp.contact))
+
+    def _constants(self) -> np.ndarray:
+        """The unit's constants row (layout ``_C*`` of the module)."""
+        pz, cz = self._pz, self._cz
+        row = [*self._hot, *self._dac_p.consts, *self._dac_i.consts, pz.a11, pz.a12, pz.a21,
+               pz.a22, pz.b1, pz.b2, cz.phi, cz.gamma, self.ts_s, self._h, self._mp.area_m2,
+               self.cfg.encoder.resolution_um, *self._dist.consts, *self._ifm.consts,
+               *self._stage.ravel()]
+        return np.array(row, dtype=np.float64)
 
     def _initial_position_m(self, x0_mm: float | None) -> float:
         """The start position: at rest on the O-ring (None) or ``x0_mm`` (checked)."""
@@ -196,17 +346,19 @@ class LauPlant:
         p0 = max(0.0, f_pneumatic_n / (BAR_TO_PA * self._mp.area_m2))
         # setpoint = a DAC code (so that holding it changes nothing), DC gain of (2.16)
         u0 = self._dac_p(p0 * cfg.pneumatic.a0_1_s2 / cfg.pneumatic.gain_k_1_s2)
-        self._z1 = u0 * cfg.pneumatic.gain_k_1_s2 / cfg.pneumatic.a0_1_s2
-        self._z2 = 0.0
-        self._u_p = u0
+        st = self._st
+        st[_Z1] = u0 * cfg.pneumatic.gain_k_1_s2 / cfg.pneumatic.a0_1_s2
+        st[_Z2] = 0.0
+        st[_UP] = u0
         self.initial_pressure_bar = u0
-        self._dp = self._dist.value(u0)
+        st[_DP] = self._dist.value(u0)
         self._frame = None
 
     def set_coil_fault(self, fault: bool = True) -> None:
         """Inject (or clear) an open-circuit coil: no current flows from the next sample on, and
         the current controller raises its fault flag (``SensorFrame.coil_fault``)."""
         self._coil_fault = bool(fault)
+        self._st[_COIL] = 1.0 if fault else 0.0
         self._frame = None
 
     # --------------------------------------------------------------------------------------
@@ -235,38 +387,47 @@ class LauPlant:
     def measure(self) -> SensorFrame:
         """Sensor readings at time tick * Ts (the same frame if called twice in a sample)."""
         fr = self._frame
-        if fr is not None and fr.tick == self.tick:
+        tick = self.tick
+        if fr is not None and fr.tick == tick:
             return fr
-        t = self.tick * self.ts_s
-        fr = SensorFrame(
-            tick=self.tick,
-            x_ifm_nm=self._ifm.read_nm(self._x, t),
-            ifm_fault=self._ifm.fault,
-            x_enc_um=encoder_read_um(self._x, self.cfg.encoder),
-            p_sensor_bar=self._z1 + self._dp,
-            coil_fault=self._coil_fault,
-        )
+        x_ifm, ifm_fault, x_enc, p = readings(self._st, self._c, tick)
+        fr = SensorFrame(tick, x_ifm, ifm_fault, x_enc, p, self._coil_fault)
         self._frame = fr
         return fr
 
     def step(self, cmd: ActuatorCommand) -> None:
         """Apply ``cmd`` through the DACs for one sample Ts, integrate, and advance ``tick``."""
-        u_p, u_i, dp = self._latch(cmd)
         mag = self._mag
-        x, v = integrate_sample(self._x, self._v, self._h, self._z1, self._z2, self._i, u_p,
-                                u_i, dp, self._stage, self._hot, mag.table, mag.mem)
-        if not (abs(x) < 1.0):  # NaN or a runaway: never silently continue
+        status = plant_sample(self._st, self._c, mag.table, mag.mem, cmd.pressure_bar,
+                              cmd.current_ma)
+        if status:
+            self._after_kernel(status, cmd)
+        self.tick += 1
+
+    def _after_kernel(self, status: int, cmd: ActuatorCommand) -> None:
+        """Report a kernel's error status (raises), or refill the blocks of draws it used up."""
+        err = status & _ERROR_MASK
+        if err == _BAD_PRESSURE:
+            raise self._dac_p.error(cmd.pressure_bar)
+        if err == _BAD_CURRENT:
+            raise self._dac_i.error(cmd.current_ma * 1e-3)
+        if err == _DIVERGED:
             raise ModelError(f"plant {self.unit}: integration diverged at tick {self.tick} "
-                             f"(x = {x!r} m)")
-        self.end_sample(x, v)
+                             f"(x = {float(self._st[_XBAD])!r} m)")
+        self.refill_draws()
+
+    def refill_draws(self) -> None:
+        """Refill the disturbance's and the interferometer's blocks of draws that are used up
+        (their seeded streams, in order)."""
+        self._dist.refill_if_used()
+        self._ifm.refill_if_used()
 
     # -- the unit's actuators along an imposed mover trajectory (platform simulator) --------
     def begin_sample(self, cmd: ActuatorCommand) -> tuple[list[float], list[float]]:
         """Latch ``cmd`` through the DACs and return the chamber pressure (bar) and coil
         current (A) at the ``2 substeps + 1`` stage times of this sample (start, mid, end of
         every sub-step): the exact ZOH actuator outputs the mechanics integrate with."""
-        u_p, u_i, dp = self._latch(cmd)
-        z1, z2, i0 = self._z1, self._z2, self._i
+        z1, z2, i0, u_p, u_i, dp = self.begin_sample_inputs(cmd)
         ps = [a * z1 + b * z2 + g * u_p + dp for a, b, g in self._p_stage]
         cs = [e * i0 + g * u_i for e, g in self._c_stage]
         return ps, cs
@@ -276,8 +437,11 @@ class LauPlant:
         """Latch ``cmd`` through the DACs (as :meth:`begin_sample`) and return the sample's
         actuator inputs ``(z1, z2, i0, u_p, u_i, d_p)``: with the rows of :attr:`stage_table`
         they give the pressure and current at the stage times (a compiled caller's form)."""
-        u_p, u_i, dp = self._latch(cmd)
-        return self._z1, self._z2, self._i, u_p, u_i, dp
+        status = latch(self._st, self._c, cmd.pressure_bar, cmd.current_ma)
+        if status:
+            self._after_kernel(status, cmd)
+        z1, z2, i0, u_p, u_i, dp = self._st[_Z1:_COIL].tolist()
+        return z1, z2, i0, u_p, u_i, dp
 
     @property
     def stage_table(self) -> np.ndarray:
@@ -290,24 +454,34 @@ class LauPlant:
         """The magnet's read-only curve table (:attr:`PreisachMagnet.table`)."""
         return self._mag.table
 
+    @property
+    def sample_state(self) -> np.ndarray:
+        """The unit's state row (layout ``_X`` .. of the module; the compiled kernels' form)."""
+        return self._st
+
+    @property
+    def sample_constants(self) -> np.ndarray:
+        """The unit's constants row (layout ``_C*`` of the module; do not change it)."""
+        return self._c
+
     def move_magnet_memory(self, into: np.ndarray) -> None:
         """Keep the magnet's memory in ``into`` (:meth:`PreisachMagnet.move_memory`; a
         platform stacks its units' memories for its compiled kernel)."""
         self._mag.move_memory(into)
         self.mag_raw = functools.partial(preisach_force, self._mag.table, self._mag.mem)
 
-    def _latch(self, cmd: ActuatorCommand) -> tuple[float, float, float]:
-        """Latch ``cmd`` through the DACs: (pressure setpoint bar, current setpoint A, d_p bar)
-        held over this sample."""
-        u_p = self._dac_p(cmd.pressure_bar)
-        u_i = 0.0 if self._coil_fault else self._dac_i(cmd.current_ma * 1e-3)
-        if self._coil_fault:
-            self._i = 0.0  # open circuit: the current is gone at once
-        dist = self._dist
-        # d_p of this sample: the state advanced at the end of the last step, scaled by u_p
-        dp = self._dp if u_p == self._u_p else dist.value(u_p)
-        self._u_p, self._u_i, self._dp = u_p, u_i, dp
-        return u_p, u_i, dp
+    def move_state(self, into: np.ndarray) -> None:
+        """Keep the state row in ``into`` (a writeable C-contiguous float64 array of
+        ``STATE_SIZE`` entries, e.g. one row of a platform's stacked states, which its compiled
+        kernel updates in place): the state is copied there and used from now on."""
+        if (into.shape != self._st.shape or into.dtype != np.float64
+                or not into.flags.c_contiguous or not into.flags.writeable):
+            raise ModelError(f"plant state: expected a writeable C-contiguous float64 array "
+                             f"of shape {self._st.shape}, got {into.dtype} {into.shape}")
+        into[...] = self._st
+        self._st = into
+        self._dist.bind(into[_DIST:_IFM])
+        self._ifm.bind(into[_IFM:])
 
     def commit_position(self, x_m: float) -> None:
         """Register the accepted mover position of a sub-step in the magnetic memory."""
@@ -315,18 +489,9 @@ class LauPlant:
 
     def end_sample(self, x_m: float, v_m_s: float) -> None:
         """Finish the sample with the mover at ``(x_m, v_m_s)``: advance the actuator, the
-        disturbance and the interferometer states, and ``tick``."""
-        self._x, self._v = x_m, v_m_s
-        z1, z2, i0, u_p, u_i = self._z1, self._z2, self._i, self._u_p, self._u_i
-        pz = self._pz
-        self._z1 = pz.a11 * z1 + pz.a12 * z2 + pz.b1 * u_p
-        self._z2 = pz.a21 * z1 + pz.a22 * z2 + pz.b2 * u_p
-        cz = self._cz
-        self._i = cz.phi * i0 + cz.gamma * u_i
-        dist = self._dist
-        dist.advance()
-        self._dp = dist.value(u_p)
-        self._ifm.advance(v_m_s, self.ts_s)
+        disturbance and the interferometer states (:func:`finish`), and ``tick``."""
+        if finish(self._st, self._c, x_m, v_m_s):
+            self.refill_draws()
         self.tick += 1
 
     @property
@@ -335,41 +500,47 @@ class LauPlant:
 
     def truth(self) -> PlantTruth:
         """The true state at time tick * Ts."""
-        x, v = self._x, self._v
+        x, v, z1, _, i, u_p, u_i, dp = self._st[_X:_COIL].tolist()
         f_raw, k_raw, hyst = self._mag.evaluate(x * 1e3)
         f_mag, k = f_raw + self._f_off, k_raw * self._k_scale  # the spread, as mag_force
-        p = self._z1 + self._dp
+        p = z1 + dp
         return PlantTruth(
-            t_s=self.tick * self.ts_s, x_m=x, v_m_s=v, p_bar=p, dp_bar=self._dp, i_a=self._i,
-            f_mag_n=f_mag, f_coil_n=k * self._i,
+            t_s=self.tick * self.ts_s, x_m=x, v_m_s=v, p_bar=p, dp_bar=dp, i_a=i,
+            f_mag_n=f_mag, f_coil_n=k * i,
             f_contact_n=contact_force_n(x, v, self._mp.contact), k_motor_n_a=k,
-            pressure_set_bar=self._u_p, current_set_a=self._u_i,
+            pressure_set_bar=u_p, current_set_a=u_i,
             hyst_h_n=hyst, hyst_ascending=self._mag.ascending,
             hyst_extrema=self._mag.n_extrema, ifm_lost_nm=self._ifm.lost_nm,
         )
 
+    def bench_truth(self) -> tuple[float, float, float, float, float, float]:
+        """The :data:`lau_platform.signals.BENCH_TRUTH` values of :meth:`truth` now, in that
+        order, from one compiled call (:func:`bench_truth`)."""
+        mag = self._mag
+        return bench_truth(self._st, self._c, mag.table, mag.mem)
+
     def position_speed(self) -> tuple[float, float]:
         """True (position m, speed m/s) now: a cheap subset of :meth:`truth` for loops."""
-        return self._x, self._v
+        x, v = self._st[_X:_Z1].tolist()
+        return x, v
 
     def state_row(self) -> tuple[float, float, float, float]:
         """(position m, speed m/s, pneumatic force N, coil current A) now, for recording."""
-        return (self._x, self._v, (self._z1 + self._dp) * BAR_TO_PA * self._mp.area_m2,
-                self._i)
+        return unit_state(self._st, self._c)
 
     @property
     def coil_current_a(self) -> float:
         """True coil current now (A)."""
-        return self._i
+        return float(self._st[_I])
 
     def magnetic_force_n(self) -> float:
         """True magnetic force now (N), without building a full :class:`PlantTruth`."""
-        return self.mag_force(self._x * 1e3)[0]
+        return self.mag_force(float(self._st[_X]) * 1e3)[0]
 
     @property
     def pneumatic_force_n(self) -> float:
         """Current pneumatic force p A in N (convenience for analysis)."""
-        return (self._z1 + self._dp) * BAR_TO_PA * self._mp.area_m2
+        return unit_state(self._st, self._c)[2]
 
 
 class BenchPlant:
@@ -385,7 +556,6 @@ class BenchPlant:
         self.units = [unit]
         self.ts_s = unit.ts_s
         self._frame = SENSOR_SIGNALS.getter()
-        self._truth = BENCH_TRUTH.getter()
 
     def measure(self) -> list[SensorFrame]:
         return [self.unit.measure()]
@@ -399,8 +569,9 @@ class BenchPlant:
         self.unit.step(cmds[0])
 
     def truth_row(self, frames: Sequence[SensorFrame]) -> tuple[float, ...]:
-        """Sensor frame and true state at this tick (:data:`unit_truth_signals`)."""
-        return self._frame(frames[0]) + self._truth(self.unit.truth())
+        """Sensor frame and true state at this tick (:data:`unit_truth_signals`): the true
+        state as :meth:`LauPlant.bench_truth` gives it, without a :class:`PlantTruth`."""
+        return self._frame(frames[0]) + self.unit.bench_truth()
 
     def set_coil_fault(self, i: int, fault: bool = True) -> None:
         if i != 0:

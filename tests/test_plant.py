@@ -4,6 +4,7 @@ independence from the agents.
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -12,14 +13,14 @@ import numpy as np
 import pytest
 
 from lau_platform.config import replace_path
-from lau_platform.errors import UsageError
+from lau_platform.errors import ModelError, UsageError
 from lau_platform.params import BenchConfig
 from lau_platform.platform_params import PlatformConfig
-from lau_platform.signals import ActuatorCommand, SensorFrame
+from lau_platform.signals import BENCH_TRUTH, SENSOR_SIGNALS, ActuatorCommand, SensorFrame
 from lau_platform.transport.codec import decode_sensor, encode_sensors
 from sim.lau_dynamics import rk4_substep_reference
 from sim.magnetic import build_curves
-from sim.plant import LauPlant, PlantTruth
+from sim.plant import _X, BenchPlant, LauPlant, PlantTruth
 
 W_N = 1.3174 * 9.81
 
@@ -191,3 +192,42 @@ def test_compiled_sample_follows_the_readable_rk4_and_commits(bench: BenchConfig
     # the two differ only in rounding (p (1e5 A) vs (p 1e5) A, * 1/m vs / m)
     assert worst < 1e-12
     assert landed
+
+
+def test_bench_truth_row_is_the_frame_and_the_truth_in_schema_order(bench: BenchConfig) -> None:
+    """BenchPlant.truth_row (one compiled call) against the schema getters applied to the
+    SensorFrame and the full PlantTruth, with coil current and a unit's spread."""
+    unit = LauPlant(bench, x0_mm=2.5, k_motor_scale=1.03, f_mag_offset_n=-0.02)
+    plant = BenchPlant(unit)
+    frame_of, truth_of = SENSOR_SIGNALS.getter(), BENCH_TRUTH.getter()
+    for k, (p, i) in enumerate(_commands(600, seed=5)):
+        frames = plant.measure()
+        row = plant.truth_row(frames)
+        assert row == frame_of(frames[0]) + truth_of(unit.truth())
+        assert all(type(v) in (float, bool) for v in row)
+        plant.step([ActuatorCommand(k, p, i)])
+
+
+def test_diverged_sample_is_a_model_error_and_does_not_advance(bench: BenchConfig) -> None:
+    plant = LauPlant(bench, x0_mm=2.5)
+    plant.step(ActuatorCommand(0, 0.47, 0.0))
+    plant.sample_state[_X] = math.nan   # a position the integration cannot continue from
+    with pytest.raises(ModelError, match=r"unit0: integration diverged at tick 1 \(x = nan"):
+        plant.step(ActuatorCommand(1, 0.47, 0.0))
+    assert plant.tick == 1
+
+
+def test_unit_state_moves_into_a_stacked_row(bench: BenchConfig) -> None:
+    """A unit whose state row lives in a stacked array (as on the platform) runs as before."""
+    a, b = LauPlant(bench, x0_mm=2.5), LauPlant(bench, x0_mm=2.5)
+    rows = np.zeros((2, a.sample_state.size))
+    b.move_state(rows[1])
+    assert np.shares_memory(b.sample_state, rows)
+    with pytest.raises(ModelError, match="plant state"):
+        b.move_state(np.zeros(3))
+    for k, (p, i) in enumerate(_commands(5000, seed=6)):
+        assert a.measure() == b.measure()
+        a.step(ActuatorCommand(k, p, i))
+        b.step(ActuatorCommand(k, p, i))
+    assert a.truth() == b.truth()
+    assert np.array_equal(rows[1], a.sample_state)
