@@ -197,6 +197,14 @@ def plant_sample(st: np.ndarray, c: np.ndarray, table: np.ndarray, mem: np.ndarr
 
 
 @numba.njit(cache=True)
+def latched_inputs(st: np.ndarray, out: np.ndarray) -> None:
+    """The latched sample's actuator inputs (z1, z2, i0, u_p, u_i, d_p) of the state row ``st``
+    into ``out`` (the form of :meth:`LauPlant.begin_sample_inputs`, compiled)."""
+    for k in range(6):
+        out[k] = st[_Z1 + k]
+
+
+@numba.njit(cache=True)
 def readings(st: np.ndarray, c: np.ndarray, tick: int) -> tuple[float, bool, float, float]:
     """The unit's sensors at sample ``tick`` (compiled): interferometer reading (nm) and its
     fault flag, encoder reading (um), pressure-sensor reading p = y + d_p (bar, (2.18))."""
@@ -401,11 +409,12 @@ class LauPlant:
         status = plant_sample(self._st, self._c, mag.table, mag.mem, cmd.pressure_bar,
                               cmd.current_ma)
         if status:
-            self._after_kernel(status, cmd)
+            self.check_status(status, cmd)
         self.tick += 1
 
-    def _after_kernel(self, status: int, cmd: ActuatorCommand) -> None:
-        """Report a kernel's error status (raises), or refill the blocks of draws it used up."""
+    def check_status(self, status: int, cmd: ActuatorCommand) -> None:
+        """Report the status of a kernel that sampled this unit with ``cmd`` (raises for an
+        error), or refill the blocks of draws it used up."""
         err = status & _ERROR_MASK
         if err == _BAD_PRESSURE:
             raise self._dac_p.error(cmd.pressure_bar)
@@ -439,7 +448,7 @@ class LauPlant:
         they give the pressure and current at the stage times (a compiled caller's form)."""
         status = latch(self._st, self._c, cmd.pressure_bar, cmd.current_ma)
         if status:
-            self._after_kernel(status, cmd)
+            self.check_status(status, cmd)
         z1, z2, i0, u_p, u_i, dp = self._st[_Z1:_COIL].tolist()
         return z1, z2, i0, u_p, u_i, dp
 
@@ -527,6 +536,11 @@ class LauPlant:
     def state_row(self) -> tuple[float, float, float, float]:
         """(position m, speed m/s, pneumatic force N, coil current A) now, for recording."""
         return unit_state(self._st, self._c)
+
+    @property
+    def coil_fault(self) -> bool:
+        """True while the coil is open (:meth:`set_coil_fault`)."""
+        return self._coil_fault
 
     @property
     def coil_current_a(self) -> float:

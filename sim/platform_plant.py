@@ -9,27 +9,32 @@ F_magnetic offset) and its own random streams (``child_rng(seed, "unit<i>", ...)
 
 The movers do not integrate themselves: they are rigidly attached to the plate at
 ``(x_i, y_i)``, so their heights and speeds follow from the pose (``sim.platform_dynamics``,
-exact or small-angle kinematics). Per sample, for every unit: ``begin_sample`` latches its
-command and gives the exact actuator outputs at the RK4 stage times; the rigid body
+exact or small-angle kinematics). Per sample, for every unit: its command is latched (DACs,
+d_p), which gives the exact actuator outputs at the RK4 stage times; the rigid body
 ``M_q q'' = J^T f_units + G`` (movers' mass and weight included in ``M_q`` and ``G``) is
 integrated with ``substeps`` RK4 steps, ``f_i`` = :func:`sim.lau_dynamics.unit_force_n` at the
 unit's point (pressure, coil, magnetic, damping, contact); after every sub-step each unit's
-magnetic memory commits its height; ``end_sample`` advances its actuator states along the
-imposed trajectory.
+magnetic memory commits its height; at the end its actuator, disturbance and interferometer
+states advance along the imposed trajectory.
 
 The whole sample's mechanics are one compiled numba kernel, :func:`integrate_platform_sample`:
 the units' pressures and currents at the stage times (from their latched actuator inputs), the
 RK4 steps whose stage function :func:`body_accel` sums the unit forces (the exact or
 small-angle kinematics, :func:`sim.contact.contact_force`, :func:`sim.magnetic.preisach_force`
 per unit) through the unrolled 3x3 inverse mass matrix, and the commits
-(:func:`sim.magnetic.preisach_commit`). The units' constants are one 2-D float64 array (a row
-per unit, columns ``_UX`` ..), their magnets' tables one stacked 3-D array, their memories one
-3-D array whose rows the units' :class:`sim.magnetic.PreisachMagnet` objects use as their
-``mem``. The DACs, the seeded random streams, ``end_sample`` and the sensors stay Python.
+(:func:`sim.magnetic.preisach_commit`). :func:`platform_sample` wraps it with every unit's
+latch and end of sample (:func:`sim.plant.latch`, :func:`sim.plant.finish`), so that a step is
+one compiled call. The units' constants are one 2-D float64 array (a row per unit, columns
+``_UX`` ..), their magnets' tables one stacked 3-D array, their memories one 3-D array whose
+rows the units' :class:`sim.magnetic.PreisachMagnet` objects use as their ``mem``, their state
+rows (``sim.plant``) one 2-D array whose rows the :class:`sim.plant.LauPlant` objects use as
+their own, their (fixed) constants rows a stacked copy. Python refills a unit's block of random
+draws when the kernel reports it used up.
 
-Sensors: each unit's own interferometer + encoder (``LauPlant.measure``) at every sample, and
-the triple-beam interferometer under the plate (``TripleBeamInterferometer``), read when the
-coordinator asks (:meth:`measure_pose`, at its own rate).
+Sensors: each unit's own interferometer + encoder (as ``LauPlant.measure``, all units in one
+compiled call, :func:`platform_readings`) at every sample, and the triple-beam interferometer
+under the plate (``TripleBeamInterferometer``), read when the coordinator asks
+(:meth:`measure_pose`, at its own rate).
 """
 
 from __future__ import annotations
@@ -62,7 +67,15 @@ from sim.magnetic import (
     preisach_commit,
     preisach_force,
 )
-from sim.plant import LauPlant
+from sim.plant import (
+    STATE_SIZE,
+    LauPlant,
+    finish,
+    latch,
+    latched_inputs,
+    readings,
+    unit_state,
+)
 from sim.platform_dynamics import (
     TripleBeamInterferometer,
     accel,
@@ -83,6 +96,8 @@ _REST_TOL_M = 1e-15
 #: The body's constants (:attr:`PlatformPlant.body_params`): M_q^-1 row-major (9), the gravity
 #: wrench G (3), then 1.0 for exact kinematics (0.0: small angles).
 _MINV, _GRAV, _EXACT = 0, 9, 12
+#: :func:`platform_sample`'s status of a diverged integration (as ``sim.plant``'s).
+_DIVERGED = 3
 
 
 @numba.njit(cache=True)
@@ -194,6 +209,62 @@ def integrate_platform_sample(z: float, rx: float, ry: float, vz: float, vrx: fl
     return z, rx, ry, vz, vrx, vry
 
 
+@numba.njit(cache=True)
+def platform_sample(z: float, rx: float, ry: float, vz: float, vrx: float, vry: float,
+                    h_s: float, cmds: np.ndarray, states: np.ndarray, consts: np.ndarray,
+                    act: np.ndarray, stage: np.ndarray, body: np.ndarray, units: np.ndarray,
+                    tables: np.ndarray, mems: np.ndarray, hv_out: np.ndarray
+                    ) -> tuple[int, int, float, float, float, float, float, float]:
+    """One sample of the platform (compiled): every unit latches its command ``cmds[i]``
+    (pressure bar, current mA) through its DACs (:func:`sim.plant.latch`, state row
+    ``states[i]``, constants ``consts[i]``), :func:`integrate_platform_sample` moves the body,
+    every unit finishes the sample at its height and speed (:func:`sim.plant.finish`).
+
+    Returns (status, unit, pose and speeds at the end): status 0 or the OR of the units'
+    refill bits; an input error status of the first unit ``unit`` whose command is not
+    finite (the units before it latched); the diverged status with the pose reached (the
+    units not finished).
+    """
+    for i in range(states.shape[0]):
+        status = latch(states[i], consts[i], cmds[i, 0], cmds[i, 1])
+        if status != 0:
+            return status, i, z, rx, ry, vz, vrx, vry
+        latched_inputs(states[i], act[i])
+    z, rx, ry, vz, vrx, vry = integrate_platform_sample(
+        z, rx, ry, vz, vrx, vry, h_s, act, stage, body, units, tables, mems, hv_out)
+    if not (abs(z) < 1.0 and abs(rx) < 1.0 and abs(ry) < 1.0):
+        return _DIVERGED, -1, z, rx, ry, vz, vrx, vry
+    flags = 0
+    for i in range(states.shape[0]):
+        flags |= finish(states[i], consts[i], hv_out[i, 0], hv_out[i, 1])
+    return flags, -1, z, rx, ry, vz, vrx, vry
+
+
+@numba.njit(cache=True)
+def platform_readings(states: np.ndarray, consts: np.ndarray, tick: int, out: np.ndarray
+                      ) -> None:
+    """Every unit's :func:`sim.plant.readings` at sample ``tick`` into the rows of ``out``
+    (interferometer nm, its fault flag 1.0 / 0.0, encoder um, pressure sensor bar)."""
+    for i in range(states.shape[0]):
+        x_ifm, fault, x_enc, p = readings(states[i], consts[i], tick)
+        out[i, 0] = x_ifm
+        out[i, 1] = 1.0 if fault else 0.0
+        out[i, 2] = x_enc
+        out[i, 3] = p
+
+
+@numba.njit(cache=True)
+def platform_unit_states(states: np.ndarray, consts: np.ndarray, out: np.ndarray) -> None:
+    """Every unit's :func:`sim.plant.unit_state` (position, speed, pneumatic force, coil
+    current) into the rows of ``out``."""
+    for i in range(states.shape[0]):
+        x, v, f, c = unit_state(states[i], consts[i])
+        out[i, 0] = x
+        out[i, 1] = v
+        out[i, 2] = f
+        out[i, 3] = c
+
+
 @dataclass(frozen=True, slots=True)
 class PlatformTruth:
     """True pose, speeds and per-unit quantities at time ``t_s`` (analysis only)."""
@@ -268,6 +339,15 @@ class PlatformPlant:
               u.f_mag_offset_n) for i, u in enumerate(self.units)], dtype=np.float64)
         self._act = np.zeros((self.n, 6))
         self._hv = np.zeros((self.n, 2))
+        # the units' state rows stacked (their own arrays from here on), constants stacked,
+        # the commands of a sample (filled through the flat view) and the per-unit outputs
+        self.states = np.zeros((self.n, STATE_SIZE))
+        for u, row in zip(self.units, self.states, strict=True):
+            u.move_state(row)
+        self.consts = np.stack([u.sample_constants for u in self.units])
+        self._cmds = np.zeros((self.n, 2))
+        self._cmds_flat = self._cmds.reshape(-1)
+        self._out = np.zeros((self.n, 4))
         self._unit_rows = [(float(self.x[i]), float(self.y[i]), u.mag_raw, u.mech,
                             u.k_motor_scale, u.f_mag_offset_n)
                            for i, u in enumerate(self.units)]
@@ -309,9 +389,13 @@ class PlatformPlant:
     def measure(self) -> list[SensorFrame]:
         """Every unit's sensor frame at time tick * Ts."""
         fr = self._frames
-        if fr is not None and fr[0].tick == self.tick:
+        tick = self.tick
+        if fr is not None and fr[0].tick == tick:
             return fr
-        fr = [u.measure() for u in self.units]
+        out = self._out
+        platform_readings(self.states, self.consts, tick, out)
+        fr = [SensorFrame(tick, x_ifm, fault != 0.0, x_enc, p, u.coil_fault)
+              for (x_ifm, fault, x_enc, p), u in zip(out.tolist(), self.units, strict=True)]
         self._frames = fr
         return fr
 
@@ -358,22 +442,36 @@ class PlatformPlant:
         if len(cmds) != self.n:
             raise UsageError(f"platform plant: expected {self.n} actuator commands, got "
                              f"{len(cmds)}")
-        act = self._act
-        for i, (u, c) in enumerate(zip(self.units, cmds, strict=True)):
-            act[i] = u.begin_sample_inputs(c)
+        flat = self._cmds_flat
+        j = 0
+        for c in cmds:
+            flat[j] = c.pressure_bar
+            flat[j + 1] = c.current_ma
+            j += 2
         z, rx, ry = self._q
         vz, vrx, vry = self._qd
-        z, rx, ry, vz, vrx, vry = integrate_platform_sample(
-            z, rx, ry, vz, vrx, vry, self._h, act, self.stages, self.body_params,
-            self.unit_params, self.tables, self.mems, self._hv)
-        if not (abs(z) < 1.0 and abs(rx) < 1.0 and abs(ry) < 1.0):
-            raise ModelError(f"platform: integration diverged at tick {self.tick} "
-                             f"(q = {z!r}, {rx!r}, {ry!r})")
+        status, unit, z, rx, ry, vz, vrx, vry = platform_sample(
+            z, rx, ry, vz, vrx, vry, self._h, self._cmds, self.states, self.consts, self._act,
+            self.stages, self.body_params, self.unit_params, self.tables, self.mems, self._hv)
+        if status:
+            self._check_status(status, unit, cmds, (z, rx, ry))
         self._q = [z, rx, ry]
         self._qd = [vz, vrx, vry]
-        for (hi, vi), u in zip(self._hv.tolist(), self.units, strict=True):
-            u.end_sample(hi, vi)
+        for u in self.units:
+            u.tick += 1
         self.tick += 1
+
+    def _check_status(self, status: int, unit: int, cmds: list[ActuatorCommand],
+                      q: tuple[float, float, float]) -> None:
+        """Report :func:`platform_sample`'s error status (raises), or refill the units' used-up
+        blocks of draws."""
+        if unit >= 0:
+            self.units[unit].check_status(status, cmds[unit])
+        if status == _DIVERGED:
+            raise ModelError(f"platform: integration diverged at tick {self.tick} "
+                             f"(q = {q[0]!r}, {q[1]!r}, {q[2]!r})")
+        for u in self.units:
+            u.refill_draws()
 
     def _kinematics(self, z: float, rx: float, ry: float, vz: float, vrx: float, vry: float
                     ) -> list[tuple[float, float]]:
@@ -394,10 +492,12 @@ class PlatformPlant:
     def truth_row(self, frames: Sequence[SensorFrame]) -> list[float]:
         """True pose, then per unit its interferometer reading and true state (position,
         speed, pneumatic force, coil current), at this tick."""
+        out = self._out
+        platform_unit_states(self.states, self.consts, out)
         row = list(self._q)
-        for u, fr in zip(self.units, frames, strict=True):
+        for fr, state in zip(frames, out.tolist(), strict=True):
             row.append(fr.x_ifm_nm)
-            row.extend(u.state_row())
+            row.extend(state)
         return row
 
     @property

@@ -7,6 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+from lau_platform.errors import UsageError
+from lau_platform.params import BAR_TO_PA
 from lau_platform.platform_params import PlatformConfig
 from lau_platform.signals import ActuatorCommand
 from sim.platform_plant import PlatformPlant
@@ -108,3 +110,36 @@ def test_units_magnets_keep_their_memory_in_the_kernels_stacked_array(
         assert mag.r == pytest.approx(h * 1e3, abs=1e-9)  # the kernel committed the heights
         assert u.mag_raw(h * 1e3) == mag.force(h * 1e3)
     assert not np.array_equal(plant.mems, before)
+
+
+def test_stacked_unit_rows_give_the_units_own_frames_and_truth(cfg3: PlatformConfig) -> None:
+    """The batched sensors and truth row against each unit's own measure() and truth() (its
+    PlantTruth: p A from p_bar), over a lift with coil currents and a coil fault."""
+    plant = PlatformPlant(cfg3)
+    for i, u in enumerate(plant.units):
+        assert np.shares_memory(u.sample_state, plant.states[i])
+    for k in range(6000):
+        if k == 3000:
+            plant.set_coil_fault(1)
+        frames = plant.measure()
+        assert frames == [u.measure() for u in plant.units]
+        row = plant.truth_row(frames)
+        want = list(plant.pose)
+        for u, fr in zip(plant.units, frames, strict=True):
+            t = u.truth()
+            want += [fr.x_ifm_nm, t.x_m, t.v_m_s, t.p_bar * BAR_TO_PA * u.mech.area_m2, t.i_a]
+        assert row == want
+        plant.step([ActuatorCommand(k, 0.5 + 0.02 * i, 30.0 * (i - 1)) for i in range(3)])
+    assert frames[1].coil_fault and plant.units[1].coil_current_a == 0.0
+    assert all(u.tick == plant.tick == 6000 for u in plant.units)
+
+
+def test_non_finite_unit_command_is_a_usage_error_and_does_not_advance(
+        cfg3: PlatformConfig) -> None:
+    plant = PlatformPlant(cfg3)
+    ok = [ActuatorCommand(0, 0.4, 0.0)] * 3
+    plant.step(ok)
+    pose = plant.pose
+    with pytest.raises(UsageError, match="current_ma: expected a finite number, got inf"):
+        plant.step([ok[0], ActuatorCommand(1, 0.4, float("inf")), ok[2]])
+    assert plant.tick == 1 and plant.pose == pose
