@@ -85,6 +85,8 @@ STATE_SIZE = _IFM + IFM_STATE_SIZE
 #: area (m^2), the encoder count (um); then the disturbance's and the interferometer's
 #: constants, then the stage table (rows of :func:`integrate_sample`'s ``stage``, flattened).
 _HOT_SIZE = 12
+#: The unit's spread inside ``hot``: K_motor factor, F_magnetic offset (N).
+_HOT_K_SCALE, _HOT_F_OFFSET = 10, 11
 (_CPLO, _CPLSB, _CPINV, _CPTOP, _CILO, _CILSB, _CIINV, _CITOP, _CA11, _CA12, _CA21, _CA22,
  _CB1, _CB2, _CPHI, _CGAM, _CTS, _CH, _CAREA, _CENC) = range(_HOT_SIZE, _HOT_SIZE + 20)
 _CDIST = _CENC + 1
@@ -199,7 +201,8 @@ def plant_sample(st: np.ndarray, c: np.ndarray, table: np.ndarray, mem: np.ndarr
 @numba.njit(cache=True)
 def latched_inputs(st: np.ndarray, out: np.ndarray) -> None:
     """The latched sample's actuator inputs (z1, z2, i0, u_p, u_i, d_p) of the state row ``st``
-    into ``out`` (the form of :meth:`LauPlant.begin_sample_inputs`, compiled)."""
+    into ``out`` (the form of :meth:`LauPlant.begin_sample_inputs`, compiled): the row keeps
+    them in that order from ``_Z1`` on."""
     for k in range(6):
         out[k] = st[_Z1 + k]
 
@@ -207,7 +210,7 @@ def latched_inputs(st: np.ndarray, out: np.ndarray) -> None:
 @numba.njit(cache=True)
 def readings(st: np.ndarray, c: np.ndarray, tick: int) -> tuple[float, bool, float, float]:
     """The unit's sensors at sample ``tick`` (compiled): interferometer reading (nm) and its
-    fault flag, encoder reading (um), pressure-sensor reading p = y + d_p (bar, (2.18))."""
+    fault flag, encoder reading (um), pressure-sensor reading p = z1 + d_p (bar, (2.18))."""
     x = st[_X]
     ifm = st[_IFM:]
     return (ifm_read(ifm, c[_CIFM:_CSTAGE], x, tick * c[_CTS]), ifm[IFM_FAULT] != 0.0,
@@ -219,10 +222,11 @@ def bench_truth(st: np.ndarray, c: np.ndarray, table: np.ndarray, mem: np.ndarra
                 ) -> tuple[float, float, float, float, float, float]:
     """(x_m, v_m_s, p_bar, i_a, f_mag_n, f_coil_n) of :class:`PlantTruth` now, in the order of
     :data:`lau_platform.signals.BENCH_TRUTH` (compiled): F_magnetic and K_motor with the unit's
-    spread (the ``hot`` entries 11, 10 of ``c``), p = y + d_p (2.18), F_coil = K_motor I."""
+    spread, p = z1 + d_p (2.18), F_coil = K_motor I."""
     x, i = st[_X], st[_I]
     f_raw, k_raw = preisach_force(table, mem, x * 1e3)
-    return (x, st[_V], st[_Z1] + st[_DP], i, f_raw + c[11], k_raw * c[10] * i)
+    return (x, st[_V], st[_Z1] + st[_DP], i, f_raw + c[_HOT_F_OFFSET],
+            k_raw * c[_HOT_K_SCALE] * i)
 
 
 @numba.njit(cache=True)
