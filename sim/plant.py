@@ -218,6 +218,12 @@ def readings(st: np.ndarray, c: np.ndarray, tick: int) -> tuple[float, bool, flo
 
 
 @numba.njit(cache=True)
+def coil_open(st: np.ndarray) -> bool:
+    """True while the unit of state row ``st`` has an open coil (compiled)."""
+    return st[_COIL] != 0.0
+
+
+@numba.njit(cache=True)
 def bench_truth(st: np.ndarray, c: np.ndarray, table: np.ndarray, mem: np.ndarray
                 ) -> tuple[float, float, float, float, float, float]:
     """(x_m, v_m_s, p_bar, i_a, f_mag_n, f_coil_n) of :class:`PlantTruth` now, in the order of
@@ -466,6 +472,11 @@ class LauPlant:
     def magnet_table(self) -> np.ndarray:
         """The magnet's read-only curve table (:attr:`PreisachMagnet.table`)."""
         return self._mag.table
+
+    @property
+    def magnet_memory(self) -> np.ndarray:
+        """The magnet's memory array (:attr:`PreisachMagnet.mem`; compiled callers update it)."""
+        return self._mag.mem
 
     @property
     def sample_state(self) -> np.ndarray:

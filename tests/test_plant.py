@@ -20,7 +20,7 @@ from lau_platform.signals import BENCH_TRUTH, SENSOR_SIGNALS, ActuatorCommand, S
 from lau_platform.transport.codec import decode_sensor, encode_sensors
 from sim.lau_dynamics import rk4_substep_reference
 from sim.magnetic import build_curves
-from sim.plant import _X, BenchPlant, LauPlant, PlantTruth
+from sim.plant import _X, BenchPlant, LauPlant, PlantTruth, coil_open
 
 W_N = 1.3174 * 9.81
 
@@ -157,9 +157,11 @@ def test_coil_fault_zeroes_the_current_and_raises_the_flag(cfg3: PlatformConfig)
     for _ in range(50):
         plant.step(ActuatorCommand(0, plant.initial_pressure_bar, 200.0))
     assert plant.coil_current_a > 0.1 and not plant.measure().coil_fault
+    assert not plant.coil_fault and not coil_open(plant.sample_state)
     plant.set_coil_fault()
     plant.step(ActuatorCommand(0, plant.initial_pressure_bar, 200.0))
     assert plant.coil_current_a == 0.0 and plant.measure().coil_fault
+    assert plant.coil_fault and coil_open(plant.sample_state)
     # and the flag crosses the Zenoh codec
     fr = SensorFrame(7, 1.0, False, 2.0, 0.4, True)
     assert decode_sensor(encode_sensors({"unit0": fr}), "unit0") == fr
