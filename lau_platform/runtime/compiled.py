@@ -107,11 +107,18 @@ class CompiledBench:
         self._good = np.zeros(5)
         #: the frame of the last tick a stretch ran (plausible: the host's last good one)
         self.last_frame: SensorFrame | None = None
+        self.ticks = 0     # ticks run compiled
         self._last_cmd = np.zeros(2)
         n = STRETCH_MAX_TICKS
         self._sim = np.zeros((n, SIM_COLUMNS))
         self._signals = np.zeros((n, N_SIGNALS))
         self._applied = np.zeros((n, 2))
+        # Load (or compile) the kernel now, not in the run's first stretch: no ticks.
+        unit = self._unit
+        bench_ticks(0, 0, self._delay, unit.sample_state, unit.sample_constants,
+                    unit.magnet_table, unit.magnet_memory, agent.state, agent.constants,
+                    self._lim, self._good.copy(), self._last_cmd.copy(), self._sim,
+                    self._signals, self._applied)
 
     def ready(self) -> bool:
         """Whether the next tick can be compiled: the agent has started (its first frame
@@ -142,6 +149,7 @@ class CompiledBench:
             if why == IMPLAUSIBLE:
                 break
         self._sync_out(k0, k)
+        self.ticks += k - k0
         return k
 
     def _sync_in(self, k0: int) -> None:

@@ -208,7 +208,7 @@ def run(system: System, plant: SimPlant, link: Link, n_ticks: int,
             if progress is not None:
                 for m in range(-(-k // PROGRESS_EVERY) * PROGRESS_EVERY, k_end, PROGRESS_EVERY):
                     progress(m)
-            if k_end > k:
+            if k_end > k and fast.last_frame is not None:
                 prev_hold = [hold_command(fast.last_frame)]
             k = k_end
             if k == end:
@@ -283,6 +283,7 @@ class InProcessLink:
     def __init__(self, system: System, tuning: str, *, compiled: bool = True) -> None:
         self.system = system
         self._compiled = compiled
+        self._bench: CompiledBench | None = None
         self.hosts: list[AgentHost] = [agent_host(system, i, tuning) for i in range(system.n)]
         self.coordinator: CoordinatorHost | None = (
             coordinator_host(system) if system.coordinated else None)
@@ -299,7 +300,8 @@ class InProcessLink:
                 or not isinstance(plant, BenchPlant)
                 or not isinstance(self.hosts[0].agent, LauAgent)):
             return None
-        return CompiledBench(self, plant)
+        self._bench = CompiledBench(self, plant)
+        return self._bench
 
     def take_sent(self, k: int) -> ActuatorCommand | None:
         """The command the agent sent at tick ``k`` (for the compiled stretch that applies
@@ -351,7 +353,9 @@ class InProcessLink:
         return rows_array(c.log.take(), n_rows, c.schema)
 
     def stats(self) -> dict[str, Any]:
-        return {"kind": "inprocess"}
+        """``kind``, and the ticks that ran compiled (``compiled_ticks``)."""
+        return {"kind": "inprocess",
+                "compiled_ticks": self._bench.ticks if self._bench is not None else 0}
 
     def qp_solve_times(self) -> list[float]:
         return list(self.coordinator.qp_solve_s) if self.coordinator is not None else []
