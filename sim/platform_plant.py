@@ -505,6 +505,42 @@ class PlatformPlant:
         """True pose (z m, rx rad, ry rad) now."""
         return self._q[0], self._q[1], self._q[2]
 
+    @property
+    def velocity(self) -> tuple[float, float, float]:
+        """True speeds (z m/s, rx rad/s, ry rad/s) now."""
+        return self._qd[0], self._qd[1], self._qd[2]
+
+    # -- for compiled callers of :func:`platform_sample` (the runtime's compiled stretches)
+    @property
+    def substep_s(self) -> float:
+        """The RK4 sub-step (s)."""
+        return self._h
+
+    @property
+    def latched(self) -> np.ndarray:
+        """The units' latched actuator inputs of a sample (:func:`platform_sample`'s ``act``)."""
+        return self._act
+
+    @property
+    def unit_motion(self) -> np.ndarray:
+        """The units' (height m, speed m/s) at the end of a sample (``hv_out``)."""
+        return self._hv
+
+    def advance_to(self, tick: int, q: np.ndarray) -> None:
+        """Samples up to ``tick`` ran outside :meth:`step` (a compiled caller of
+        :func:`platform_sample` over these arrays), ending at pose and speeds ``q`` (6)."""
+        z, rx, ry, vz, vrx, vry = q.tolist()
+        self._q = [z, rx, ry]
+        self._qd = [vz, vrx, vry]
+        for u in self.units:
+            u.tick = tick
+        self.tick = tick
+
+    def check_status(self, status: int, unit: int, cmds: list[ActuatorCommand],
+                     q: tuple[float, float, float]) -> None:
+        """Report a status of :func:`platform_sample` (raises for an error, else refills)."""
+        self._check_status(status, unit, cmds, q)
+
     def unit_heights_speeds(self) -> list[tuple[float, float]]:
         """True (height m, speed m/s) of every unit's mover now."""
         return self._kinematics(*self._q, *self._qd)

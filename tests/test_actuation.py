@@ -32,7 +32,8 @@ def _run(bench: BenchConfig, delay: int) -> tuple[Record, LauAgent, list[tuple[f
     cfg = replace_path(bench, "simulation.actuation_delay_ticks", delay)
     cfg = replace_path(cfg, "magnetic.initial_branch", "up")
     system = system_of(cfg)
-    link = InProcessLink(system, "improved")
+    # the Python loop: every tick goes through agent.tick, which the test wraps
+    link = InProcessLink(system, "improved", compiled=False)
     agent = link.hosts[0].agent
     assert isinstance(agent, LauAgent)
     inputs: list[tuple[float, float]] = []

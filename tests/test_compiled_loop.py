@@ -1,7 +1,8 @@
-"""The in-process bench's compiled stretches of ticks (lau_platform.runtime.compiled) give the
-record of the Python loop bit for bit: across a scheduled setpoint, a coil fault, the blocks
-of seeded draws running out, the stretch limit, both actuation delays and both tunings, and
-with frames the host rejects (which the Python loop runs).
+"""The in-process compiled stretches of ticks (lau_platform.runtime.compiled) give the record
+of the Python loop bit for bit. The bench: across a scheduled setpoint, a coil fault, the
+blocks of seeded draws running out, the stretch limit, both actuation delays and both
+tunings, and with frames the host rejects (which the Python loop runs). The platform: between
+its coordinator ticks, across a tilt step and a coil fault, both delays.
 """
 
 from __future__ import annotations
@@ -13,12 +14,15 @@ import pytest
 
 from lau_platform.config import replace_path
 from lau_platform.params import BenchConfig
+from lau_platform.platform_params import PlatformConfig
 from lau_platform.records import Record
 from lau_platform.runtime import InProcessLink, run
 from lau_platform.runtime.compiled import STRETCH_MAX_TICKS
 from lau_platform.runtime.lockstep import Action, RunResult
 from lau_platform.system import system_of
 from sim.plant import BenchPlant, LauPlant
+from sim.platform_plant import PlatformPlant
+from tests.platform_cases import floating
 
 X0_MM = 2.555
 #: Longer than a stretch (10000) and than a block of draws (4096), with events inside.
@@ -85,3 +89,33 @@ def test_frames_the_host_rejects_run_through_python_with_the_same_record(
     assert fast_link.hosts[0].implausible == rejected
     assert fast_res.stats["compiled_ticks"] < N_TICKS - rejected
     _assert_same(slow, fast)
+
+
+def _run_platform(cfg: PlatformConfig, compiled: bool, n: int,
+                  schedule: dict[int, Action]) -> tuple[Record, RunResult]:
+    system = system_of(cfg)
+    rec = Record("compiled", cfg.meta.seed, {})
+    res = run(system, PlatformPlant(cfg), InProcessLink(system, "improved", compiled=compiled),
+              n, rec, setup=lambda c: c.coordinator.set_target(2.5e-3, 0.0, 0.0),
+              schedule=schedule)
+    return rec, res
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_platform_stretches_between_coordinator_ticks_give_the_python_loops_record(
+        cfg3: PlatformConfig, delay: int) -> None:
+    cfg = replace_path(floating(cfg3, 2.5), "simulation.actuation_delay_ticks", delay)
+    n, tilt_at, fault_at = 6000, 1003, 4007       # events off the coordinator's grid too
+    schedule: dict[int, Action] = {
+        tilt_at: lambda c: c.coordinator.set_target(rx_rad=20e-6),
+        fault_at: lambda c: c.plant.set_coil_fault(0)}
+    slow, slow_res = _run_platform(cfg, False, n, dict(schedule))
+    fast, fast_res = _run_platform(cfg, True, n, dict(schedule))
+    ratio = round(1.0 / (cfg.coordinator.rate_hz * cfg.simulation.ts_s))     # 10
+    # every tick but the coordinator's (the first among them) and the two events'
+    assert fast_res.stats["compiled_ticks"] == n - n // ratio - 2
+    assert slow_res.stats["compiled_ticks"] == 0
+    _assert_same(slow, fast)
+    rx = fast["rx_true_nrad"]
+    assert rx[tilt_at - 1] == pytest.approx(0.0, abs=2000.0) and rx[-1] > 10e3   # nrad
+    assert fast["u0_i_true_ma"][-1] == 0.0

@@ -448,6 +448,8 @@ class AgentHost:
         self.log = SignalLog(logged)
         # ``logged`` is ``signals`` or a subset of it (a platform records fewer per unit)
         self._pick: Callable[[tuple[float, ...]], tuple[float, ...]] | None = None
+        #: the positions in ``signals`` of the logged ones
+        self.logged_columns = [signals.index(n) for n in logged.names]
         if logged.names != signals.names:
             self._pick = operator.itemgetter(*[signals.index(n) for n in logged.names])
         self.f_start_n = 0.0

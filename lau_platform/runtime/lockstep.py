@@ -38,7 +38,7 @@ import numpy as np
 from agents.lau_agent import LauAgent
 from lau_platform.actuation import ActuationDelay, hold_command
 from lau_platform.records import Record
-from lau_platform.runtime.compiled import STRETCH_MAX_TICKS, CompiledBench
+from lau_platform.runtime.compiled import CompiledBench, CompiledPlatform
 from lau_platform.runtime.hosts import AgentHost, CoordinatorHost, Report
 from lau_platform.runtime.units import KINDS, agent_host, coordinator_host
 from lau_platform.signals import (
@@ -49,7 +49,8 @@ from lau_platform.signals import (
     coordinator_signals,
 )
 from lau_platform.system import System
-from sim.plant import BenchPlant
+from sim.plant import BenchPlant, LauPlant
+from sim.platform_plant import PlatformPlant
 
 #: Progress callbacks are called every this many ticks (1 s at 10 kHz).
 PROGRESS_EVERY = 10000
@@ -91,7 +92,7 @@ class Link(Protocol):
     """Between the plant and the controllers (module doc)."""
 
     def controls(self, plant: Any) -> Controls: ...
-    def compiled(self, plant: Any) -> CompiledBench | None:
+    def compiled(self, plant: Any) -> CompiledBench | CompiledPlatform | None:
         """The compiled stretches of ticks for this plant, or None (the Python loop only)."""
     def start(self, recording: bool, realtime: bool) -> None: ...
     def send(self, k: int, frames: Sequence[SensorFrame],
@@ -200,16 +201,16 @@ def run(system: System, plant: SimPlant, link: Link, n_ticks: int,
     while k < n_ticks:
         if stop is not None and stop.is_set():
             break
-        if fast is not None and k not in schedule and fast.ready():
-            end = min(n_ticks, k + STRETCH_MAX_TICKS,
+        if fast is not None and k not in schedule and fast.ready(k):
+            end = min(n_ticks, fast.stretch_end(k),
                       events[bisect.bisect_right(events, k)] if events and events[-1] > k
                       else n_ticks)
             k_end = fast.run(k, end, rows)
             if progress is not None:
                 for m in range(-(-k // PROGRESS_EVERY) * PROGRESS_EVERY, k_end, PROGRESS_EVERY):
                     progress(m)
-            if k_end > k and fast.last_frame is not None:
-                prev_hold = [hold_command(fast.last_frame)]
+            if k_end > k:
+                prev_hold = [hold_command(f) for f in fast.last_frames]
             k = k_end
             if k == end:
                 continue
@@ -283,7 +284,7 @@ class InProcessLink:
     def __init__(self, system: System, tuning: str, *, compiled: bool = True) -> None:
         self.system = system
         self._compiled = compiled
-        self._bench: CompiledBench | None = None
+        self._fast: CompiledBench | CompiledPlatform | None = None
         self.hosts: list[AgentHost] = [agent_host(system, i, tuning) for i in range(system.n)]
         self.coordinator: CoordinatorHost | None = (
             coordinator_host(system) if system.coordinated else None)
@@ -293,25 +294,29 @@ class InProcessLink:
         coord = self.coordinator.coord if self.coordinator is not None else None
         return Controls(plant, [h.agent for h in self.hosts], coord)
 
-    def compiled(self, plant: Any) -> CompiledBench | None:
-        """The bench (one LAU, no coordinator, a :class:`sim.plant.BenchPlant`) runs its
-        ticks compiled unless the link was made with ``compiled=False``."""
-        if (not self._compiled or self.system.coordinated or len(self.hosts) != 1
-                or not isinstance(plant, BenchPlant)
-                or not isinstance(self.hosts[0].agent, LauAgent)):
+    def compiled(self, plant: Any) -> CompiledBench | CompiledPlatform | None:
+        """The bench (one LAU, no coordinator, a :class:`sim.plant.BenchPlant`) or a platform
+        of LAUs (a :class:`sim.platform_plant.PlatformPlant`) runs its ticks compiled
+        (:mod:`lau_platform.runtime.compiled`) unless the link was made with
+        ``compiled=False``; subclasses of these plants and agents run the Python loop."""
+        # exactly these classes: a subclass may add to a step that the kernels would skip
+        if not self._compiled or not all(type(h.agent) is LauAgent for h in self.hosts):
             return None
-        self._bench = CompiledBench(self, plant)
-        return self._bench
+        if (not self.system.coordinated and len(self.hosts) == 1
+                and type(plant) is BenchPlant and type(plant.unit) is LauPlant):
+            self._fast = CompiledBench(self, plant)
+        elif self.system.coordinated and type(plant) is PlatformPlant:
+            self._fast = CompiledPlatform(self, plant)
+        return self._fast
 
-    def take_sent(self, k: int) -> ActuatorCommand | None:
-        """The command the agent sent at tick ``k`` (for the compiled stretch that applies
-        it next), taken out of the link."""
-        cmds = self._cmds.pop(k, None)
-        return None if cmds is None else cmds[0]
+    def take_sent(self, k: int) -> list[ActuatorCommand] | None:
+        """The commands the agents sent at tick ``k`` (for the compiled stretch that applies
+        them next), taken out of the link."""
+        return self._cmds.pop(k, None)
 
-    def keep_sent(self, k: int, cmd: ActuatorCommand) -> None:
-        """The command a compiled stretch's last tick ``k`` sent, for the tick after it."""
-        self._cmds[k] = [cmd]
+    def keep_sent(self, k: int, cmds: list[ActuatorCommand]) -> None:
+        """The commands a compiled stretch's last tick ``k`` sent, for the tick after it."""
+        self._cmds[k] = cmds
 
     def start(self, recording: bool, realtime: bool) -> None:
         if recording:
@@ -355,7 +360,7 @@ class InProcessLink:
     def stats(self) -> dict[str, Any]:
         """``kind``, and the ticks that ran compiled (``compiled_ticks``)."""
         return {"kind": "inprocess",
-                "compiled_ticks": self._bench.ticks if self._bench is not None else 0}
+                "compiled_ticks": self._fast.ticks if self._fast is not None else 0}
 
     def qp_solve_times(self) -> list[float]:
         return list(self.coordinator.qp_solve_s) if self.coordinator is not None else []
