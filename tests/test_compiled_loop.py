@@ -112,8 +112,9 @@ def test_platform_stretches_between_coordinator_ticks_give_the_python_loops_reco
     slow, slow_res = _run_platform(cfg, False, n, dict(schedule))
     fast, fast_res = _run_platform(cfg, True, n, dict(schedule))
     ratio = round(1.0 / (cfg.coordinator.rate_hz * cfg.simulation.ts_s))     # 10
-    # every tick but the coordinator's (the first among them) and the two events'
-    assert fast_res.stats["compiled_ticks"] == n - n // ratio - 2
+    # every tick but the first and the two events'; the coordinator's between the units'
+    assert fast_res.stats["compiled_ticks"] == n - 3
+    assert fast_res.stats["coordinator_ticks"] == n // ratio
     assert slow_res.stats["compiled_ticks"] == 0
     _assert_same(slow, fast)
     rx = fast["rx_true_nrad"]

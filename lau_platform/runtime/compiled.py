@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
+from numba.typed import List
 
 from agents.lau_agent import N_SIGNALS, LauAgent, agent_tick
 from lau_platform.errors import UsageError
@@ -37,9 +38,10 @@ from sim.platform_plant import PlatformPlant, platform_readings, platform_sample
 if TYPE_CHECKING:
     from lau_platform.runtime.lockstep import Rows
 
-#: Why a stretch returned: done, a frame was implausible (its tick is not run), or the plant's
-#: kernel reported a status after the tick.
-DONE, IMPLAUSIBLE, PLANT_STATUS = range(3)
+#: Why a stretch returned: done, a frame was implausible (its tick is not run), the plant's
+#: kernel reported a status after the tick, or a coordinator tick's agents ran (Python runs
+#: the coordinator, then the call resumes there).
+DONE, IMPLAUSIBLE, PLANT_STATUS, COORDINATOR = range(4)
 #: Columns of a bench tick's simulator row: the sensor frame (interferometer nm, its fault
 #: flag, encoder um, pressure bar), then the truth of ``sim.plant.bench_truth``.
 SIM_COLUMNS = 10
@@ -112,35 +114,54 @@ def bench_ticks(k0: int, k1: int, delay: int, pst: np.ndarray, pc: np.ndarray,
 
 
 @numba.njit(cache=True)
-def platform_ticks(k0: int, k1: int, delay: int, q: np.ndarray, h_s: float,
-                   states: np.ndarray, consts: np.ndarray, act: np.ndarray, stage: np.ndarray,
-                   body: np.ndarray, units: np.ndarray, tables: np.ndarray, mems: np.ndarray,
-                   hv: np.ndarray, frames: np.ndarray, cmds: np.ndarray, ast: np.ndarray,
-                   aco: np.ndarray, lim: np.ndarray, good: np.ndarray, last_cmd: np.ndarray,
+def _platform_agents(k: int, states: np.ndarray, consts: np.ndarray, frames: np.ndarray,
+                     cmds: np.ndarray, ast: Any, aco: Any, lim: np.ndarray, good: np.ndarray,
+                     last_cmd: np.ndarray, delay: int) -> bool:
+    """Steps 1-4 of tick ``k`` on a platform: every unit's sensors, its host's verdict, its
+    agent's tick and the command that acts, into ``cmds``; False (nothing run) if a frame is
+    implausible."""
+    platform_readings(states, consts, k, frames)
+    for i in range(states.shape[0]):
+        if not _plausible(lim[i], good[i], k, frames[i, 0], frames[i, 1] != 0.0,
+                          frames[i, 2], frames[i, 3]):
+            return False
+    for i in range(states.shape[0]):
+        p_sensor = frames[i, 3]
+        p_cmd, i_cmd = agent_tick(ast[i], aco[i], float(k), frames[i, 0], frames[i, 1] != 0.0,
+                                  frames[i, 2], p_sensor, coil_open(states[i]))
+        cmds[i, 0], cmds[i, 1] = _applied(delay, k, p_cmd, i_cmd, p_sensor, last_cmd[i])
+    return True
+
+
+@numba.njit(cache=True)
+def platform_ticks(k0: int, k1: int, resume: bool, ratio: int, delay: int, q: np.ndarray,
+                   h_s: float, states: np.ndarray, consts: np.ndarray, act: np.ndarray,
+                   stage: np.ndarray, body: np.ndarray, units: np.ndarray, tables: np.ndarray,
+                   mems: np.ndarray, hv: np.ndarray, frames: np.ndarray, cmds: np.ndarray,
+                   ast: Any, aco: Any, lim: np.ndarray, good: np.ndarray, last_cmd: np.ndarray,
                    logged: np.ndarray, sim_rows: np.ndarray, agent_rows: np.ndarray,
                    applied_rows: np.ndarray) -> tuple[int, int, int, int]:
-    """Ticks ``k0 .. k1 - 1`` of a platform (module doc), none of them a coordinator tick:
-    the pose and speeds ``q`` (6, in place), the rigid body's and units' arrays of
-    ``sim.platform_plant.platform_sample``, unit i's agent arrays ``ast[i]``, ``aco[i]``, its
-    host's ``lim[i]``, ``good[i]`` and ``last_cmd[i]``; ``logged`` the agent signals its log
-    keeps. Row ``k - k0`` of the row arrays is tick k's (``agent_rows[i]`` unit i's).
-    Returns ``(next tick, why, plant status, unit of an input error or -1)``."""
+    """Ticks ``k0 .. k1 - 1`` of a platform (module doc): the pose and speeds ``q`` (6, in
+    place), the rigid body's and units' arrays of ``sim.platform_plant.platform_sample``,
+    unit i's agent arrays ``ast[i]``, ``aco[i]`` (typed lists: the agents' own arrays), its
+    host's ``lim[i]``, ``good[i]`` and ``last_cmd[i]``; ``logged`` the agent signals the logs
+    keep. On a coordinator tick (every ``ratio``-th) it returns after the agents, for Python
+    to run the coordinator; called again with ``resume`` from that tick, it finishes it.
+    Row ``k - k0`` of the row arrays is tick k's (``agent_rows[i]`` unit i's). Returns
+    ``(next tick, why, plant status, unit of an input error or -1)``."""
     n = states.shape[0]
     for k in range(k0, k1):
-        platform_readings(states, consts, k, frames)                          # 1. sensors
-        for i in range(n):
-            if not _plausible(lim[i], good[i], k, frames[i, 0], frames[i, 1] != 0.0,
-                              frames[i, 2], frames[i, 3]):
+        if not (resume and k == k0):
+            if not _platform_agents(k, states, consts, frames, cmds, ast, aco, lim, good,
+                                    last_cmd, delay):                       # 1.-4.
                 return k, IMPLAUSIBLE, 0, -1
-        r = k - k0
-        for i in range(n):                                                    # 3. agents
-            p_sensor = frames[i, 3]
-            p_cmd, i_cmd = agent_tick(ast[i], aco[i], float(k), frames[i, 0],
-                                      frames[i, 1] != 0.0, frames[i, 2], p_sensor,
-                                      coil_open(states[i]))
-            cmds[i, 0], cmds[i, 1] = _applied(delay, k, p_cmd, i_cmd, p_sensor, last_cmd[i])
-            for j in range(logged.shape[0]):                                  # 5. record
-                agent_rows[i, r, j] = ast[i, logged[j]]
+            if k % ratio == 0:
+                return k, COORDINATOR, 0, -1
+        r = k - k0                                                        # 5. record
+        for i in range(n):
+            a = ast[i]
+            for j in range(logged.shape[0]):
+                agent_rows[i, r, j] = a[logged[j]]
             applied_rows[r, 2 * i], applied_rows[r, 2 * i + 1] = cmds[i, 0], cmds[i, 1]
         row = sim_rows[r]
         row[0], row[1], row[2] = q[0], q[1], q[2]
@@ -264,57 +285,48 @@ class CompiledBench(_Stretches):
 
 
 class CompiledPlatform(_Stretches):
-    """A platform's stretches of ticks between coordinator ticks through
-    :func:`platform_ticks`, kept in step with the plant (pose, tick counters, blocks of
-    draws), the agents (their state arrays are copied in and back: the hosts change them
-    between stretches), the hosts and the link."""
+    """A platform's stretches of ticks through :func:`platform_ticks`, kept in step with the
+    plant (pose, tick counters, blocks of draws), the hosts and the link; on a coordinator
+    tick the agents' reports go to the coordinator host and its force commands to the
+    hosts, in Python, as in :meth:`lau_platform.runtime.lockstep.InProcessLink.send`."""
 
     def __init__(self, link: Any, plant: PlatformPlant) -> None:
         super().__init__(link)
         self._plant = plant
+        self._coordinator = link.coordinator
         self._ratio = link.system.ratio
         n = len(self._agents)
-        self._ast = np.stack([a.state for a in self._agents])
-        self._aco = np.stack([a.constants for a in self._agents])
+        self._ast = List([a.state for a in self._agents])
+        self._aco = List([a.constants for a in self._agents])
         self._logged = np.array(self._hosts[0].logged_columns, dtype=np.int64)
         self._q = np.zeros(6)
         self._frames = np.zeros((n, 4))
         self._cmds = np.zeros((n, 2))
-        m = self._ratio
+        m = STRETCH_MAX_TICKS
         self._sim = np.zeros((m, POSE_COLUMNS + UNIT_COLUMNS * n))
         self._signals = np.zeros((n, m, self._logged.shape[0]))
         self._applied = np.zeros((m, 2 * n))
-        self._call(0, 0)   # load (or compile) the kernel now, not in the first stretch
+        self._call(0, 0, False)   # load (or compile) the kernel now, not in the first stretch
 
-    def ready(self, k: int) -> bool:
-        """Tick ``k`` can be compiled unless it is a coordinator tick (module doc)."""
-        return k % self._ratio != 0 and super().ready(k)
-
-    def stretch_end(self, k: int) -> int:
-        """The next coordinator tick after ``k``: where a stretch from ``k`` ends."""
-        return (k // self._ratio + 1) * self._ratio
-
-    def _call(self, k0: int, k1: int) -> tuple[int, int, int, int]:
+    def _call(self, k0: int, k1: int, resume: bool) -> tuple[int, int, int, int]:
         p = self._plant
-        return platform_ticks(k0, k1, self._delay, self._q, p.substep_s, p.states, p.consts,
-                              p.latched, p.stages, p.body_params, p.unit_params, p.tables,
-                              p.mems, p.unit_motion, self._frames, self._cmds, self._ast,
-                              self._aco, self._lim, self._good, self._last_cmd, self._logged,
-                              self._sim, self._signals, self._applied)
+        return platform_ticks(k0, k1, resume, self._ratio, self._delay, self._q, p.substep_s,
+                              p.states, p.consts, p.latched, p.stages, p.body_params,
+                              p.unit_params, p.tables, p.mems, p.unit_motion, self._frames,
+                              self._cmds, self._ast, self._aco, self._lim, self._good,
+                              self._last_cmd, self._logged, self._sim, self._signals,
+                              self._applied)
 
     def run(self, k0: int, k1: int, rows: Rows | None) -> int:
-        """Ticks ``k0 .. k1 - 1``, none a coordinator tick; returns the tick it stopped at
-        (:meth:`CompiledBench.run`)."""
+        """Ticks ``k0 .. k1 - 1``; returns the tick it stopped at (:meth:`CompiledBench.run`)."""
         plant, hosts = self._plant, self._hosts
         for h in hosts:
             h.force_ready(k0)   # in one process the coordinator's command is always there
         self._sync_in(k0)
-        for i, a in enumerate(self._agents):
-            self._ast[i] = a.state
         self._q[:] = (*plant.pose, *plant.velocity)
-        k = k0
+        k, resume = k0, False
         while k < k1:
-            k_next, why, status, unit = self._call(k, k1)
+            k_next, why, status, unit = self._call(k, k1, resume)
             n = k_next - k
             if rows is not None:
                 rows.sim.frombytes(self._sim[:n].tobytes())
@@ -328,10 +340,24 @@ class CompiledPlatform(_Stretches):
                 plant.tick -= 1     # the plant reports the tick it ran
                 plant.check_status(status, unit, cmds, plant.pose)
                 plant.tick += 1
-            k = k_next
-            if why == IMPLAUSIBLE:
+            k, resume = k_next, why == COORDINATOR
+            if resume:
+                self._coordinate(k)
+            elif why == IMPLAUSIBLE:
                 break
-        for i, a in enumerate(self._agents):
-            a.state[:] = self._ast[i]
         self._sync_out(k0, k, [u.coil_fault for u in plant.units])
         return k
+
+    def _coordinate(self, c: int) -> None:
+        """Coordinator tick ``c``, its agents ticked: their reports, the coordinator's tick on
+        the pose at ``c``, its force commands offered and installed for tick ``c + 1``."""
+        pose = self._plant.measure_pose()
+        reports = []
+        for h, g, u in zip(self._hosts, self._good.tolist(), self._plant.units, strict=True):
+            h.ran_to(SensorFrame(c, g[GOOD_IFM], g[GOOD_FAULT] != 0.0, g[GOOD_ENC], g[GOOD_P],
+                                 u.coil_fault))
+            reports.append(h.report(c))
+        forces = self._coordinator.tick(c, pose, reports)
+        for h, f in zip(self._hosts, forces.tolist(), strict=True):
+            h.offer_force(c, f)
+            h.force_ready(c + 1)

@@ -562,12 +562,17 @@ class AgentHost:
             agent.set_platform_command_n(self.force_n)
         if self.ratio is None or frame.tick % self.ratio:
             return cmd, None
-        x, v, f_d, fault = agent.report()
+        return cmd, self.report(frame.tick)
+
+    def report(self, tick: int) -> Report:
+        """The unit's report of coordinator tick ``tick``, after its agent ticked: its
+        estimates, the disturbance of the last plausible tick, the force in force."""
+        x, v, f_d, fault = self.agent.report()
         if self.last_rejection:
             f_d = self._f_d_good
         else:
             self._f_d_good = f_d
-        return cmd, Report(frame.tick, UnitReport(x, v, f_d, fault), self.force_n)
+        return Report(tick, UnitReport(x, v, f_d, fault), self.force_n)
 
     def _checked(self, frame: SensorFrame) -> SensorFrame:
         """``frame`` if plausible, else the agent's prediction for its tick (module doc)."""
