@@ -26,7 +26,6 @@ from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
-from numba.typed import List
 
 from agents.lau_agent import N_SIGNALS, LauAgent, agent_tick
 from lau_platform.errors import UsageError
@@ -143,7 +142,7 @@ def platform_ticks(k0: int, k1: int, resume: bool, ratio: int, delay: int, q: np
                    applied_rows: np.ndarray) -> tuple[int, int, int, int]:
     """Ticks ``k0 .. k1 - 1`` of a platform (module doc): the pose and speeds ``q`` (6, in
     place), the rigid body's and units' arrays of ``sim.platform_plant.platform_sample``,
-    unit i's agent arrays ``ast[i]``, ``aco[i]`` (typed lists: the agents' own arrays), its
+    X, its
     host's ``lim[i]``, ``good[i]`` and ``last_cmd[i]``; ``logged`` the agent signals the logs
     keep. On a coordinator tick (every ``ratio``-th) it returns after the agents, for Python
     to run the coordinator; called again with ``resume`` from that tick, it finishes it.
@@ -296,8 +295,8 @@ class CompiledPlatform(_Stretches):
         self._coordinator = link.coordinator
         self._ratio = link.system.ratio
         n = len(self._agents)
-        self._ast = List([a.state for a in self._agents])
-        self._aco = List([a.constants for a in self._agents])
+        self._ast = tuple(a.state for a in self._agents)
+        self._aco = tuple(a.constants for a in self._agents)
         self._logged = np.array(self._hosts[0].logged_columns, dtype=np.int64)
         self._q = np.zeros(6)
         self._frames = np.zeros((n, 4))
