@@ -22,7 +22,8 @@ links, real-time pacing, other kinds of unit.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from array import array
+from typing import Any, Protocol
 
 import numba
 import numpy as np
@@ -33,9 +34,6 @@ from lau_platform.runtime.hosts import PLAUSIBLE, AgentHost, sensor_verdict
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from sim.plant import BenchPlant, bench_truth, coil_open, plant_sample, readings, unit_state
 from sim.platform_plant import PlatformPlant, platform_readings, platform_sample
-
-if TYPE_CHECKING:
-    from lau_platform.runtime.lockstep import Rows
 
 #: Why a stretch returned: done, a frame was implausible (its tick is not run), the plant's
 #: kernel reported a status after the tick, or a coordinator tick's agents ran (Python runs
@@ -53,6 +51,13 @@ GOOD_TICK, GOOD_IFM, GOOD_FAULT, GOOD_ENC, GOOD_P = range(5)
 #: Longest stretch of one call (1 s at 10 kHz): the rows' arrays are this long, and a stop
 #: request is seen at least this often.
 STRETCH_MAX_TICKS = 10000
+
+
+class Rows(Protocol):
+    """The run's per-tick buffers (``lau_platform.runtime.lockstep.Rows``)."""
+
+    sim: array[float]
+    applied: array[float]
 
 
 @numba.njit(cache=True)
