@@ -27,6 +27,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from lau_platform.errors import ModelError
@@ -46,6 +47,22 @@ def effectiveness_matrix(x_m: Sequence[float] | np.ndarray, y_m: Sequence[float]
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
         raise ModelError("attachment points: expected finite coordinates, got NaN or inf")
     return np.vstack([np.ones_like(x), y, -x])
+
+
+@numba.njit(cache=True)
+def matvec(a: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``a @ v`` in compiled code, bit for bit as numpy's matmul gives it (a new array).
+
+    Both end in the same BLAS gemv (numba's ``np.dot`` calls it too), so the kernels keep the
+    rounding (FMA, order of the sums) of the numpy expressions they stand for; numpy takes a
+    dot product for a single row, and an empty sum is zero.
+    """
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return np.zeros(m)
+    if m == 1:
+        return np.array([np.dot(np.ascontiguousarray(a[0]), v)])
+    return np.dot(a, v)
 
 
 def numerical_rank(b: np.ndarray) -> int:
