@@ -5,6 +5,10 @@ kept apart from the methods (:mod:`.qp`, the primary constrained QP, whose solve
 behind the interface of :mod:`.qp_backend`, and :mod:`.pseudo_inverse`, the redistributed
 pseudo-inverse of thesis (3.10)-(3.12) used as the fallback and cross-check). Every method
 has the one interface ``allocate(tau_c, f_prev, f_min, f_max, f_ref) -> AllocationResult``.
+
+The per-tick arithmetic on the small arrays (force limits, rate window, the QP's gradient, the
+result's wrench and flags) is compiled (numba); the functions here and in :mod:`.effectiveness`
+are the Python entry points to the same kernels.
 """
 
 from __future__ import annotations
@@ -12,10 +16,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+import numba
 import numpy as np
 
 from lau_platform.allocation.effectiveness import EffectivenessModel
 from lau_platform.errors import AllocationError
+from lau_platform.platform_model import matvec
 from lau_platform.platform_params import N_DOF
 
 #: A unit counts as at a bound when within this of it (N); the QPs solve to ~1e-9 N.
@@ -89,6 +95,36 @@ class Allocator(Protocol):
                   weights: AllocationWeights | None = None) -> None: ...
 
 
+@numba.njit(cache=True)
+def finish_into(b: np.ndarray, active: np.ndarray, tau_c: np.ndarray, f_act: np.ndarray,
+                lo: np.ndarray, hi: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
+                out: np.ndarray, flags: np.ndarray) -> None:
+    """The arrays of :func:`finish` (compiled): ``out`` = [f (all units), achieved,
+    unallocated], ``flags`` = [sat_low, sat_high, rate_limited] (each over all units).
+
+    ``f_act`` is projected onto ``[lo, hi]`` in place; units out of service get zeros.
+    """
+    n = f_min.size
+    for j in range(f_act.size):
+        f_act[j] = min(max(f_act[j], lo[j]), hi[j])
+    achieved = matvec(b, f_act)                                   # tau = B f (3.9)
+    out[:n] = 0.0
+    flags[:] = False
+    for j in range(f_act.size):
+        i = active[j]
+        at_lo = f_act[j] <= lo[j] + BOUND_TOL_N
+        at_hi = f_act[j] >= hi[j] - BOUND_TOL_N
+        out[i] = f_act[j]
+        flags[i] = at_lo
+        flags[n + i] = at_hi
+        # at an edge of the box that is not the force limit: the rate limit binds
+        flags[2 * n + i] = ((at_lo and lo[j] > f_min[i] + BOUND_TOL_N)
+                            or (at_hi and hi[j] < f_max[i] - BOUND_TOL_N))
+    for k in range(N_DOF):
+        out[n + k] = achieved[k]
+        out[n + N_DOF + k] = tau_c[k] - achieved[k]
+
+
 def finish(model: EffectivenessModel, tau_c: np.ndarray, f_act: np.ndarray, lo: np.ndarray,
            hi: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, status: str, iterations: int,
            solve_time_s: float, method: str) -> AllocationResult:
@@ -97,32 +133,36 @@ def finish(model: EffectivenessModel, tau_c: np.ndarray, f_act: np.ndarray, lo: 
     ``lo``/``hi`` are the effective boxes of the units in service; the forces are projected
     onto them (solvers meet bounds only to their tolerance) before the wrench is computed.
     """
-    f_act = np.minimum(np.maximum(f_act, lo), hi)
     n = model.n_units
-    a = model.active
-    achieved = model.b @ f_act
-    at_lo = f_act <= lo + BOUND_TOL_N
-    at_hi = f_act >= hi - BOUND_TOL_N
-    everyone = a.size == n  # all units in service (the usual case): no scatter needed
-    fmin_a = f_min if everyone else f_min[a]
-    fmax_a = f_max if everyone else f_max[a]
-    rate_a = (at_lo & (lo > fmin_a + BOUND_TOL_N)) | (at_hi & (hi < fmax_a - BOUND_TOL_N))
-    if everyone:
-        f, sat_low, sat_high, rate = f_act, at_lo, at_hi, rate_a
-    else:
-        f = np.zeros(n)
-        f[a] = f_act
-        sat_low = np.zeros(n, dtype=bool)
-        sat_high = np.zeros(n, dtype=bool)
-        rate = np.zeros(n, dtype=bool)
-        sat_low[a] = at_lo
-        sat_high[a] = at_hi
-        rate[a] = rate_a
+    out = np.empty(n + 2 * N_DOF)
+    flags = np.empty(3 * n, dtype=bool)
+    finish_into(model.b, model.active, tau_c, np.array(f_act, dtype=float), lo, hi, f_min,
+                f_max, out, flags)
     return AllocationResult(
-        f=f, achieved=achieved, unallocated=np.asarray(tau_c, dtype=float) - achieved,
-        sat_low=sat_low, sat_high=sat_high, rate_limited=rate, status=status,
+        f=out[:n], achieved=out[n:n + N_DOF], unallocated=out[n + N_DOF:],
+        sat_low=flags[:n], sat_high=flags[n:2 * n], rate_limited=flags[2 * n:], status=status,
         iterations=iterations, solve_time_s=solve_time_s, method=method,
     )
+
+
+@numba.njit(cache=True)
+def inputs_finite(tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
+                  f_ref: np.ndarray) -> bool:
+    """Whether every allocation input is finite (compiled; shapes checked by the caller)."""
+    return (_finite(tau_c) and _finite(f_prev) and _finite(f_min) and _finite(f_max)
+            and _finite(f_ref))
+
+
+@numba.njit(cache=True)
+def _finite(v: np.ndarray) -> bool:
+    return bool(np.isfinite(v).all())
+
+
+def inputs_shaped(n: int, tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray,
+                  f_max: np.ndarray, f_ref: np.ndarray) -> bool:
+    """Whether the allocation inputs (arrays) have the shapes of ``n`` units."""
+    return (tau_c.shape == (N_DOF,) and f_prev.shape == f_min.shape == f_max.shape
+            == f_ref.shape == (n,))
 
 
 def check_inputs(model: EffectivenessModel, tau_c: np.ndarray, f_prev: np.ndarray,
@@ -131,8 +171,9 @@ def check_inputs(model: EffectivenessModel, tau_c: np.ndarray, f_prev: np.ndarra
     n = model.n_units
     shapes_ok = (np.shape(tau_c) == (N_DOF,) and np.shape(f_prev) == np.shape(f_min)
                  == np.shape(f_max) == np.shape(f_ref) == (n,))
-    if shapes_ok and np.isfinite(np.concatenate((tau_c, f_prev, f_min, f_max, f_ref))).all():
-        return  # the common case, one vectorised check (this runs every coordinator tick)
+    if shapes_ok and inputs_finite(*(np.asarray(v, dtype=float)
+                                     for v in (tau_c, f_prev, f_min, f_max, f_ref))):
+        return  # the common case
     if np.shape(tau_c) != (N_DOF,) or not np.all(np.isfinite(tau_c)):
         raise AllocationError(f"tau_c: expected {N_DOF} finite values [Fz, Mx, My], got {tau_c!r}")
     for name, v in (("f_prev", f_prev), ("f_min", f_min), ("f_max", f_max), ("f_ref", f_ref)):

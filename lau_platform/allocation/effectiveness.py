@@ -17,10 +17,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
-from lau_platform import lau_model
 from lau_platform.errors import AllocationError
+from lau_platform.lau_model import guarded_f_mag_avg, guarded_k_motor
 from lau_platform.params import BAR_TO_PA
 from lau_platform.platform_model import (
     effectiveness_matrix,
@@ -38,9 +39,12 @@ __all__ = [
     "effectiveness_matrix",
     "force_limits",
     "holdable_dofs",
+    "limit_const",
     "numerical_rank",
     "rate_window",
+    "unit_force_limits",
     "weighted_pinv",
+    "window_into",
 ]
 
 #: Names of the three vertical degrees of freedom, in wrench / pose order.
@@ -101,6 +105,34 @@ class ActuatorRange:
             )
 
 
+#: Columns of :func:`limit_const`: the pressure force at p_min and p_max (N), the largest
+#: coil current (A), the mover weight (N).
+P_MIN_N, P_MAX_N, I_MAX_A, WEIGHT_N = range(4)
+
+
+def limit_const(ranges: Sequence[ActuatorRange]) -> np.ndarray:
+    """The per-unit constants (one row per unit, columns :data:`P_MIN_N` ...) of
+    :func:`unit_force_limits`."""
+    lim = np.empty((len(ranges), 4))
+    for i, r in enumerate(ranges):
+        lim[i] = (r.p_min_bar * BAR_TO_PA * r.area_m2, r.p_max_bar * BAR_TO_PA * r.area_m2,
+                  r.i_max_a, r.weight_n)
+    return lim
+
+
+@numba.njit(cache=True)
+def unit_force_limits(x_mm: np.ndarray, lim: np.ndarray, coil_ok: np.ndarray,
+                      lo: np.ndarray, hi: np.ndarray) -> None:
+    """``lo``, ``hi`` = the bounds of :func:`force_limits` for the constants ``lim`` of
+    :func:`limit_const` (compiled)."""
+    for i in range(lim.shape[0]):
+        x = x_mm[i]
+        fmag = guarded_f_mag_avg(x)                               # (2.7)
+        coil = guarded_k_motor(x) * lim[i, I_MAX_A] if coil_ok[i] else 0.0   # (2.15)
+        lo[i] = lim[i, P_MIN_N] - coil - fmag - lim[i, WEIGHT_N]   # (2.8)
+        hi[i] = lim[i, P_MAX_N] + coil - fmag - lim[i, WEIGHT_N]
+
+
 def force_limits(x_mm: Sequence[float] | np.ndarray, ranges: Sequence[ActuatorRange],
                  coil_ok: Sequence[bool] | np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray]:
@@ -115,14 +147,10 @@ def force_limits(x_mm: Sequence[float] | np.ndarray, ranges: Sequence[ActuatorRa
     n = len(ranges)
     if len(x_mm) != n:
         raise AllocationError(f"force limits: expected {n} unit positions, got {len(x_mm)}")
+    ok = np.ones(n, dtype=bool) if coil_ok is None else np.asarray(coil_ok, dtype=bool)
     lo = np.empty(n)
     hi = np.empty(n)
-    for i, (x, r) in enumerate(zip(x_mm, ranges, strict=True)):
-        fmag = lau_model.guarded_f_mag_avg(float(x))
-        coil = 0.0 if (coil_ok is not None and not coil_ok[i]) else (
-            lau_model.guarded_k_motor(float(x)) * r.i_max_a)
-        lo[i] = r.p_min_bar * BAR_TO_PA * r.area_m2 - coil - fmag - r.weight_n
-        hi[i] = r.p_max_bar * BAR_TO_PA * r.area_m2 + coil - fmag - r.weight_n
+    unit_force_limits(np.asarray(x_mm, dtype=float), limit_const(ranges), ok, lo, hi)
     return lo, hi
 
 
@@ -195,6 +223,22 @@ class EffectivenessModel:
         return f
 
 
+@numba.njit(cache=True)
+def window_into(f_prev: np.ndarray, df: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
+                lo: np.ndarray, hi: np.ndarray) -> bool:
+    """``lo``, ``hi`` = the box of :func:`rate_window` (compiled); False if a force limit is
+    empty or not finite (the box is then not made)."""
+    for i in range(f_min.size):
+        width = f_max[i] - f_min[i]  # finite and >= 0 iff both limits are finite and ordered
+        if not (np.isfinite(width) and width >= 0.0):
+            return False
+    for i in range(f_min.size):
+        # np.minimum / np.maximum of finite values, one unit at a time
+        lo[i] = min(max(f_prev[i] - df[i], f_min[i]), f_max[i])
+        hi[i] = max(min(f_prev[i] + df[i], f_max[i]), f_min[i])
+    return True
+
+
 def rate_window(f_prev: np.ndarray, df: np.ndarray, f_min: np.ndarray, f_max: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
     """Effective box ``[lo, hi]`` = force limits intersected with ``|f - f_prev| <= df``.
@@ -203,13 +247,19 @@ def rate_window(f_prev: np.ndarray, df: np.ndarray, f_min: np.ndarray, f_max: np
     past the previous force) the force limits win: the window is clipped into them, so the
     box is never empty. Raises if a force limit is itself empty or not finite.
     """
-    width = f_max - f_min  # finite and >= 0 iff both limits are finite and ordered
-    if not (np.isfinite(width).all() and (width >= 0.0).all()):
-        bad = [i for i in range(len(f_min)) if not f_min[i] <= f_max[i]]
-        raise AllocationError(
-            "force limits: expected finite f_min <= f_max per unit, got "
-            + ", ".join(f"unit {i}: [{f_min[i]:g}, {f_max[i]:g}] N" for i in bad)
-        )
-    lo = np.minimum(np.maximum(f_prev - df, f_min), f_max)
-    hi = np.maximum(np.minimum(f_prev + df, f_max), f_min)
+    n = len(f_min)
+    lo = np.empty(n)
+    hi = np.empty(n)
+    if not window_into(np.asarray(f_prev, dtype=float), np.asarray(df, dtype=float),
+                       np.asarray(f_min, dtype=float), np.asarray(f_max, dtype=float), lo, hi):
+        raise_bad_limits(f_min, f_max)
     return lo, hi
+
+
+def raise_bad_limits(f_min: np.ndarray, f_max: np.ndarray) -> None:
+    """The error of a force limit that is empty or not finite (:func:`rate_window`)."""
+    bad = [i for i in range(len(f_min)) if not f_min[i] <= f_max[i]]
+    raise AllocationError(
+        "force limits: expected finite f_min <= f_max per unit, got "
+        + ", ".join(f"unit {i}: [{f_min[i]:g}, {f_max[i]:g}] N" for i in bad)
+    )

@@ -35,12 +35,24 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numba
 import numpy as np
 
-from lau_platform.allocation import AllocationResult, AllocationWeights, check_inputs, finish
-from lau_platform.allocation.effectiveness import EffectivenessModel, rate_window
+from lau_platform.allocation import (
+    AllocationResult,
+    AllocationWeights,
+    check_inputs,
+    finish,
+    inputs_finite,
+    inputs_shaped,
+)
+from lau_platform.allocation.effectiveness import (
+    EffectivenessModel,
+    raise_bad_limits,
+    window_into,
+)
 from lau_platform.allocation.pseudo_inverse import redistributed_pinv
-from lau_platform.allocation.qp_backend import QpBackend, QpProblem
+from lau_platform.allocation.qp_backend import QpBackend, QpProblem, qp_gradient
 from lau_platform.allocation.qp_daqp import DaqpBackend
 from lau_platform.allocation.qp_osqp import OSQP_EPS, OsqpBackend
 from lau_platform.allocation.qp_qpsolvers import QpsolversBackend
@@ -58,6 +70,9 @@ QPSOLVERS_PREFIX = "qpsolvers:"
 #: A force within this relative distance of a bound counts as at it when the solver reports
 #: no multipliers.
 AT_BOUND_REL = 1e-9
+
+#: Codes of :func:`qp_prepare`: inputs in order, a non-finite input, an empty force limit.
+INPUTS_OK, BAD_INPUT, BAD_LIMITS = range(3)
 
 __all__ = ["BACKENDS", "OSQP_EPS", "PERSISTENT_BACKENDS", "QpAllocator", "make_backend",
            "solve_qp_cold"]
@@ -116,20 +131,22 @@ class QpAllocator:
     def allocate(self, tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray,
                  f_max: np.ndarray, f_ref: np.ndarray) -> AllocationResult:
         """Allocate ``tau_c`` = [Fz N, Mx N m, My N m]; arrays over all units (module doc)."""
-        tau_c = np.asarray(tau_c, dtype=float)
-        check_inputs(self.model, tau_c, f_prev, f_min, f_max, f_ref)
-        a = self.model.active
-        if a.size == self.model.n_units:  # all in service: no fancy-index copies
-            lo, hi = rate_window(f_prev, self.df_n, f_min, f_max)
-            f_ref_a = f_ref
-        else:
-            lo, hi = rate_window(f_prev[a], self.df_n[a], f_min[a], f_max[a])
-            f_ref_a = f_ref[a]
-        problem = self._problem
+        tau_c, f_prev, f_min, f_max, f_ref = (np.asarray(v, dtype=float)
+                                              for v in (tau_c, f_prev, f_min, f_max, f_ref))
+        model, problem = self.model, self._problem
+        if not inputs_shaped(model.n_units, tau_c, f_prev, f_min, f_max, f_ref):
+            check_inputs(model, tau_c, f_prev, f_min, f_max, f_ref)
+        box = np.empty((4, problem.n))   # lo, hi, f_ref and g of the units in service
+        code = qp_prepare(tau_c, f_prev, f_min, f_max, f_ref, self.df_n, model.active,
+                          problem.bt_w2, problem.r2, box)
+        if code == BAD_INPUT:
+            check_inputs(model, tau_c, f_prev, f_min, f_max, f_ref)
+        if code == BAD_LIMITS:
+            raise_bad_limits(f_min[model.active], f_max[model.active])
+        lo, hi, f_ref_a, g = box
         if problem.n == 0:
-            return finish(self.model, tau_c, np.zeros(0), lo, hi, f_min, f_max,
+            return finish(model, tau_c, np.zeros(0), lo, hi, f_min, f_max,
                           "no units in service", 0, 0.0, self.method)
-        g = problem.gradient(tau_c, f_ref_a)
         t0 = time.perf_counter()
         try:
             x, status, iters, active = self._backend.solve(g, lo, hi, tau_c, f_ref_a)
@@ -141,8 +158,7 @@ class QpAllocator:
         if x is None or not np.isfinite(x).all():
             x, _ = redistributed_pinv(problem.b, tau_c, f_ref_a, lo, hi, problem.w)
             status = f"fallback: {status}"
-        return finish(self.model, tau_c, x, lo, hi, f_min, f_max, status, iters, dt,
-                      self.method)
+        return finish(model, tau_c, x, lo, hi, f_min, f_max, status, iters, dt, self.method)
 
     def _refine(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, tau: np.ndarray,
                 f_ref: np.ndarray, active: np.ndarray | None) -> np.ndarray:
@@ -180,6 +196,23 @@ class QpAllocator:
             return x  # active set not exact: keep the solver's own answer
         x[free] = xf
         return x
+
+
+@numba.njit(cache=True)
+def qp_prepare(tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
+               f_ref: np.ndarray, df: np.ndarray, active: np.ndarray, bt_w2: np.ndarray,
+               r2: float, box: np.ndarray) -> int:
+    """The QP's data of one tick over the units in service (compiled): ``box`` = [lo, hi]
+    (:func:`~lau_platform.allocation.effectiveness.rate_window`), f_ref and the gradient g
+    (module doc); returns :data:`INPUTS_OK` or what is wrong."""
+    if not inputs_finite(tau_c, f_prev, f_min, f_max, f_ref):
+        return BAD_INPUT
+    if not window_into(f_prev[active], df[active], f_min[active], f_max[active], box[0],
+                       box[1]):
+        return BAD_LIMITS
+    box[2] = f_ref[active]
+    qp_gradient(bt_w2, r2, tau_c, box[2], box[3])
+    return INPUTS_OK
 
 
 def solve_qp_cold(model: EffectivenessModel, weights: AllocationWeights, tau_c: np.ndarray,

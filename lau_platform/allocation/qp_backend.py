@@ -16,7 +16,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+import numba
 import numpy as np
+
+from lau_platform.platform_model import matvec
 
 
 @dataclass(frozen=True)
@@ -48,7 +51,19 @@ class QpProblem:
 
     def gradient(self, tau_c: np.ndarray, f_ref: np.ndarray) -> np.ndarray:
         """g of the QP (module doc) for the wrench ``tau_c`` and the preferred forces."""
-        return -2.0 * (self.bt_w2 @ tau_c + self.r2 * f_ref)
+        g = np.empty(self.n)
+        qp_gradient(self.bt_w2, self.r2, np.asarray(tau_c, dtype=float),
+                    np.asarray(f_ref, dtype=float), g)
+        return g
+
+
+@numba.njit(cache=True)
+def qp_gradient(bt_w2: np.ndarray, r2: float, tau_c: np.ndarray, f_ref: np.ndarray,
+                g: np.ndarray) -> None:
+    """``g = -2 (B^T W^2 tau_c + r^2 f_ref)`` of the QP (module doc; compiled)."""
+    bt_tau = matvec(bt_w2, tau_c)
+    for i in range(g.size):
+        g[i] = -2.0 * (bt_tau[i] + r2 * f_ref[i])
 
 
 #: One solve: forces ``x`` (None if the solver failed), the solver's word on the outcome
