@@ -50,7 +50,7 @@ import numba
 import numpy as np
 
 from lau_platform import setpoint_profile as sp
-from lau_platform.allocation import AllocationResult, AllocationWeights, Allocator
+from lau_platform.allocation import AllocationResult, AllocationWeights, Allocator, all_finite
 from lau_platform.allocation.effectiveness import (
     DOF_NAMES,
     ActuatorRange,
@@ -633,7 +633,7 @@ class Coordinator:
     def _checked_pose(self, pose: Sequence[float], reports: Sequence[UnitReport]
                       ) -> np.ndarray:
         q = np.asarray(pose, dtype=float)
-        if q.shape != (N_DOF,) or not np.isfinite(q).all():
+        if q.shape != (N_DOF,) or not all_finite(q):
             raise UsageError(f"pose: expected {N_DOF} finite values [z m, rx rad, ry rad], got "
                              f"{pose}")
         if len(reports) != self.n:

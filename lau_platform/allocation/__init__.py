@@ -149,12 +149,13 @@ def finish(model: EffectivenessModel, tau_c: np.ndarray, f_act: np.ndarray, lo: 
 def inputs_finite(tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
                   f_ref: np.ndarray) -> bool:
     """Whether every allocation input is finite (compiled; shapes checked by the caller)."""
-    return (_finite(tau_c) and _finite(f_prev) and _finite(f_min) and _finite(f_max)
-            and _finite(f_ref))
+    return (all_finite(tau_c) and all_finite(f_prev) and all_finite(f_min)
+            and all_finite(f_max) and all_finite(f_ref))
 
 
 @numba.njit(cache=True)
-def _finite(v: np.ndarray) -> bool:
+def all_finite(v: np.ndarray) -> bool:
+    """Whether every value of ``v`` is finite (compiled: cheaper than numpy on a few)."""
     return bool(np.isfinite(v).all())
 
 

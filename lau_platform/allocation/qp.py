@@ -41,6 +41,7 @@ import numpy as np
 from lau_platform.allocation import (
     AllocationResult,
     AllocationWeights,
+    all_finite,
     check_inputs,
     finish,
     inputs_finite,
@@ -131,8 +132,9 @@ class QpAllocator:
     def allocate(self, tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray,
                  f_max: np.ndarray, f_ref: np.ndarray) -> AllocationResult:
         """Allocate ``tau_c`` = [Fz N, Mx N m, My N m]; arrays over all units (module doc)."""
-        tau_c, f_prev, f_min, f_max, f_ref = (np.asarray(v, dtype=float)
-                                              for v in (tau_c, f_prev, f_min, f_max, f_ref))
+        tau_c, f_prev = np.asarray(tau_c, dtype=float), np.asarray(f_prev, dtype=float)
+        f_min, f_max = np.asarray(f_min, dtype=float), np.asarray(f_max, dtype=float)
+        f_ref = np.asarray(f_ref, dtype=float)
         model, problem = self.model, self._problem
         if not inputs_shaped(model.n_units, tau_c, f_prev, f_min, f_max, f_ref):
             check_inputs(model, tau_c, f_prev, f_min, f_max, f_ref)
@@ -152,10 +154,10 @@ class QpAllocator:
             x, status, iters, active = self._backend.solve(g, lo, hi, tau_c, f_ref_a)
         except Exception as exc:  # a solver crash must not stop the coordinator
             x, status, iters, active = None, f"{type(exc).__name__}: {exc}", 0, None
-        if x is not None and np.isfinite(x).all():
+        if x is not None and all_finite(x):
             x = self._refine(x, lo, hi, tau_c, f_ref_a, active)
         dt = time.perf_counter() - t0
-        if x is None or not np.isfinite(x).all():
+        if x is None or not all_finite(x):
             x, _ = redistributed_pinv(problem.b, tau_c, f_ref_a, lo, hi, problem.w)
             status = f"fallback: {status}"
         return finish(model, tau_c, x, lo, hi, f_min, f_max, status, iters, dt, self.method)
@@ -167,11 +169,14 @@ class QpAllocator:
         ``active`` (from the solver's multipliers) marks the bounds in force; None: judge by
         the distance of ``x`` from the bounds.
         """
+        exact = self._backend.exact_active_set
+        if exact and x.size <= N_DOF:
+            return x  # no null space at all (the case below for every active set)
         if active is None:
             tol = AT_BOUND_REL * (1.0 + np.abs(x))
             active = (x <= lo + tol) | (x >= hi - tol)
         free = ~active
-        if self._backend.exact_active_set and np.count_nonzero(free) <= N_DOF:
+        if exact and np.count_nonzero(free) <= N_DOF:
             # no null space among the free forces (no more of them than wrench components):
             # H_F has the modest condition of (W B_F)^2 and the active-set solver's answer is
             # already exact to round-off
