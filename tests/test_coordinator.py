@@ -11,6 +11,7 @@ again.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -235,3 +236,28 @@ def test_a_dof_held_again_restarts_its_reference_at_the_pose(cfg3: PlatformConfi
     rate = cfg3.coordinator.speed_share_rx * cfg3.coordinator.max_unit_speed_mm_s * 1e-3 / \
         float(np.max(np.abs(cfg3.units.y_m)))
     assert out.reference[1] == pytest.approx(40e-6, abs=rate * c.ts)
+
+
+def test_pose_profile_rate_limits_then_filters(cfg3: PlatformConfig) -> None:
+    """(4.1)-(4.4) per DoF: q moves at most ``step`` per tick towards the target, the output
+    m(k) = p m(k-1) + g q(k-1) (recomputed here in plain Python)."""
+    c = Coordinator(cfg3)
+    prof = c.profile
+    prof.reset(np.zeros(3))
+    prof.target[:] = [1e-4, -2e-5, 3e-5]
+    cc = cfg3.coordinator
+    v = cc.max_unit_speed_mm_s * 1e-3    # the shared unit speed budget (module doc, 2.)
+    steps = [cc.speed_share_z * v * c.ts,
+             cc.speed_share_rx * v / float(np.max(np.abs(cfg3.units.y_m))) * c.ts,
+             cc.speed_share_ry * v / float(np.max(np.abs(cfg3.units.x_m))) * c.ts]
+    pole = math.exp(-cc.profile_omega_c_rad_s * c.ts)
+    q, m = [0.0] * 3, [0.0] * 3
+    for _ in range(300):
+        r, rd, _ = prof.step()
+        for k in range(3):
+            m[k] = pole * m[k] + (1.0 - pole) * q[k]
+            t = float(prof.target[k])
+            q[k] = min(q[k] + steps[k], t) if t > q[k] else max(q[k] - steps[k], t)
+        np.testing.assert_allclose(r, m, rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(rd, (1.0 - pole) / c.ts * (np.array(q) - m), rtol=1e-9,
+                                   atol=1e-15)

@@ -15,7 +15,7 @@ from lau_platform.allocation.effectiveness import (
 )
 from lau_platform.errors import AllocationError
 from lau_platform.lau_model import f_mag_avg, k_motor
-from lau_platform.platform_model import effectiveness_matrix
+from lau_platform.platform_model import effectiveness_matrix, matvec
 from tests.allocation_cases import ring
 
 
@@ -67,3 +67,17 @@ def test_force_limits_follow_actuator_ranges_and_position() -> None:
     assert lo2[0] == pytest.approx(-f_mag_avg(2.5))
     assert hi2[0] == pytest.approx(2e5 * 3.1466e-4 - f_mag_avg(2.5))
     assert hi2[1] == hi[1]
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (3, 4), (3, 7), (4, 3), (7, 3), (1, 3), (3, 1),
+                                   (3, 0)])
+@pytest.mark.parametrize("order", ["C", "F"])
+def test_compiled_products_equal_numpys_matmul_bit_for_bit(shape: tuple[int, int],
+                                                           order: str) -> None:
+    # The coordinator's and the allocation's kernels compute B f, M_q v, the static share
+    # and the QP's gradient with matvec; numpy's own matmul is the reference.
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        a = np.asarray(rng.normal(size=shape) * 10.0 ** rng.integers(-4, 4, shape), order=order)
+        v = rng.normal(size=shape[1]) * 10.0 ** rng.integers(-4, 4, shape[1])
+        assert np.array_equal(matvec(a, v), a @ v)
