@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from agents.coordinator import Coordinator, UnitReport
+from lau_platform.errors import UsageError
+from lau_platform.platform_params import PlatformConfig
 from lau_platform.system import load_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -26,15 +28,16 @@ SKIP = 500
 def measure(config: str, ticks: int) -> tuple[float, float, float]:
     """Median tick, QP solve and anchor time (us) over ``ticks`` alternating calls."""
     cfg = load_config(config)
+    if not isinstance(cfg, PlatformConfig):
+        raise UsageError(f"config: expected a platform configuration, got {config}")
     c = Coordinator(cfg)
     c.set_initial_forces()
     c.set_target(z_m=2.5e-3, rx_rad=10e-6)
     reps = [UnitReport(2.5, 0.0, 0.0) for _ in range(cfg.n_units)]
-    pose = np.array([2.5e-3, 0.0, 0.0])
     m, v = np.random.default_rng(0).random((3, 3)), np.ones(3)
     t_tick, t_qp, t_anchor = [], [], []
     for k in range(SKIP + ticks):
-        pose[0] = 2.5e-3 + 1e-9 * np.sin(k / 20)
+        pose = (2.5e-3 + 1e-9 * np.sin(k / 20), 0.0, 0.0)
         t0 = time.perf_counter()
         out = c.tick(pose, reps)
         t1 = time.perf_counter()
