@@ -12,10 +12,12 @@ The actuator input is not the command but the output of the actuator models (4.2
 ZOH model of G_pneumatic (4.23) driven by the pressure command, and the static K_current (4.24).
 :class:`OringContact` corrects the estimate for what (2.28) leaves out at the base: the O-ring.
 
-The 10 kHz arithmetic is two compiled kernels (numba), :func:`ekf_correct` and
-:func:`ekf_predict`, over the state and covariance arrays that :class:`DisturbanceObserver`
-holds, unrolled over the entries (P is symmetric: 10 distinct entries), because numpy on 4x4
-matrices costs more in call overhead than the whole filter does in float operations.
+The 10 kHz arithmetic is compiled kernels (numba) over arrays the objects hold (views of the
+agent's arrays when an agent owns them, :mod:`lau_platform.kernel_state`): :func:`ekf_correct`
+and :func:`ekf_predict` over the state and covariance, unrolled over the entries (P is
+symmetric: 10 distinct entries), because numpy on 4x4 matrices costs more in call overhead
+than the whole filter does in float operations; :func:`oring_apply` (the contact handling) and
+:func:`pneumatic_step` (the actuator model (4.23)).
 tests/test_control_design.py checks them against the equations evaluated with numpy.
 """
 

@@ -26,12 +26,11 @@ import numba
 import numpy as np
 
 from lau_platform.params import PressureDisturbanceConfig
+from sim.draws import BLOCK, SeededDraws
 
-#: Draws w per block: one ``standard_normal(_BLOCK)`` call per 4096 samples.
-_BLOCK = 4096
 #: State layout: n (bar), index of the next draw, then the block of draws w.
 DIST_N, DIST_INDEX, DIST_DRAWS = range(3)
-DIST_STATE_SIZE = DIST_DRAWS + _BLOCK
+DIST_STATE_SIZE = DIST_DRAWS + BLOCK
 #: Constants layout: enabled (1.0 / 0.0), phi, drive std * sqrt(1 - phi^2), offset, 1 / p_ref.
 _ENABLED, _PHI, _DRIVE, _OFFSET, _GAIN = range(5)
 DIST_CONST_SIZE = _GAIN + 1
@@ -54,18 +53,19 @@ def disturbance_advance(st: np.ndarray, c: np.ndarray) -> bool:
     k = int(st[DIST_INDEX])
     st[DIST_N] = c[_PHI] * st[DIST_N] + c[_DRIVE] * st[DIST_DRAWS + k]
     st[DIST_INDEX] = k + 1
-    return k + 1 >= _BLOCK
+    return k + 1 >= BLOCK
 
 
-class PressureDisturbance:
+class PressureDisturbance(SeededDraws):
     """The d_p generator: :meth:`value` for the coming sample, :meth:`advance` after it."""
 
-    __slots__ = ("_rng", "consts", "enabled", "state")
+    __slots__ = ("consts", "enabled")
+    INDEX, DRAWS = DIST_INDEX, DIST_DRAWS
 
     def __init__(self, cfg: PressureDisturbanceConfig, ts_s: float,
                  rng: np.random.Generator) -> None:
         self.enabled = cfg.enabled and (cfg.std_bar > 0.0 or cfg.offset_bar != 0.0)
-        self._rng = rng
+        super().__init__(rng, 1.0, DIST_STATE_SIZE)     # the draws are w ~ N(0, 1)
         phi = math.exp(-ts_s / cfg.corr_time_s)
         c = np.zeros(DIST_CONST_SIZE)
         c[_ENABLED] = 1.0 if self.enabled else 0.0
@@ -73,27 +73,10 @@ class PressureDisturbance:
         c[_OFFSET], c[_GAIN] = cfg.offset_bar, 1.0 / cfg.reference_bar
         c.setflags(write=False)
         self.consts = c
-        self.state = np.zeros(DIST_STATE_SIZE)
         if self.enabled:
             # start in the stationary distribution, so that a run has no warm-up transient
             self.state[DIST_N] = float(rng.standard_normal()) * cfg.std_bar
             self.refill()
-
-    def refill(self) -> None:
-        """A fresh block of draws w, used from its start."""
-        self.state[DIST_DRAWS:] = self._rng.standard_normal(_BLOCK)
-        self.state[DIST_INDEX] = 0.0
-
-    def refill_if_used(self) -> None:
-        """:meth:`refill` if the block of draws is used up."""
-        if self.state[DIST_INDEX] >= _BLOCK:
-            self.refill()
-
-    def bind(self, into: np.ndarray) -> None:
-        """Keep the state in ``into`` (a float64 view of ``DIST_STATE_SIZE`` entries, e.g. part
-        of the plant's state row) from now on: the state is copied there."""
-        into[...] = self.state
-        self.state = into
 
     def value(self, u_set_bar: float) -> float:
         """d_p in bar for setpoint ``u_set_bar`` with the current state (no advance)."""

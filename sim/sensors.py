@@ -26,13 +26,12 @@ import numba
 import numpy as np
 
 from lau_platform.params import EncoderConfig, InterferometerConfig
+from sim.draws import BLOCK, SeededDraws
 
-#: Noise draws per block: one ``standard_normal(_BLOCK)`` call per 4096 samples.
-_BLOCK = 4096
 #: State layout: white noise of the coming reading (nm), reading minus truth from lost counts
 #: (nm), sticky fault flag (1.0 / 0.0), index of the next draw, then the block of draws (nm).
 IFM_NOISE, IFM_LOST, IFM_FAULT, IFM_INDEX, IFM_DRAWS = range(5)
-IFM_STATE_SIZE = IFM_DRAWS + _BLOCK
+IFM_STATE_SIZE = IFM_DRAWS + BLOCK
 #: Constants layout: count (nm) and its inverse, speed limit (m/s), loss fraction, drift (nm/s).
 _Q, _INV_Q, _VMAX, _LOSS, _DRIFT = range(5)
 IFM_CONST_SIZE = _DRIFT + 1
@@ -53,7 +52,7 @@ def ifm_advance(st: np.ndarray, c: np.ndarray, v_m_s: float, ts_s: float) -> boo
     k = int(st[IFM_INDEX])
     st[IFM_NOISE] = st[IFM_DRAWS + k]
     st[IFM_INDEX] = k + 1
-    return k + 1 >= _BLOCK
+    return k + 1 >= BLOCK
 
 
 @numba.njit(cache=True)
@@ -64,41 +63,23 @@ def ifm_read(st: np.ndarray, c: np.ndarray, x_m: float, t_s: float) -> float:
     return np.rint(raw * c[_INV_Q]) * c[_Q] + st[IFM_LOST]
 
 
-class Interferometer:
+class Interferometer(SeededDraws):
     """Interferometer state (module doc): noise stream, lost-count offset, sticky fault flag."""
 
-    __slots__ = ("_rng", "_sigma", "consts", "state")
+    __slots__ = ("consts",)
+    INDEX, DRAWS = IFM_INDEX, IFM_DRAWS
 
     def __init__(self, cfg: InterferometerConfig, rng: np.random.Generator) -> None:
-        self._sigma = cfg.noise_std_nm
-        self._rng = rng
+        super().__init__(rng, cfg.noise_std_nm, IFM_STATE_SIZE)   # the noise in nm
         c = np.zeros(IFM_CONST_SIZE)
         c[_Q], c[_INV_Q] = cfg.resolution_nm, 1.0 / cfg.resolution_nm
         c[_VMAX], c[_LOSS] = cfg.max_speed_mm_s * 1e-3, cfg.count_loss_fraction
         c[_DRIFT] = cfg.drift_nm_per_s
         c.setflags(write=False)
         self.consts = c
-        self.state = np.zeros(IFM_STATE_SIZE)
         self.refill()
         self.state[IFM_NOISE] = self.state[IFM_DRAWS]  # the first reading's noise
         self.state[IFM_INDEX] = 1.0
-
-    def refill(self) -> None:
-        """A fresh block of noise draws (nm), used from its start."""
-        st = self.state
-        st[IFM_DRAWS:] = self._rng.standard_normal(_BLOCK) * self._sigma
-        st[IFM_INDEX] = 0.0
-
-    def refill_if_used(self) -> None:
-        """:meth:`refill` if the block of draws is used up."""
-        if self.state[IFM_INDEX] >= _BLOCK:
-            self.refill()
-
-    def bind(self, into: np.ndarray) -> None:
-        """Keep the state in ``into`` (a float64 view of ``IFM_STATE_SIZE`` entries, e.g. part
-        of the plant's state row) from now on: the state is copied there."""
-        into[...] = self.state
-        self.state = into
 
     @property
     def drift_nm_s(self) -> float:
