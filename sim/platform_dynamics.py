@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
+import numba
 import numpy as np
 
 from lau_platform.platform_model import RigidBody
@@ -97,12 +98,47 @@ def pose_from_heights(h: Sequence[float], x: np.ndarray, y: np.ndarray, exact: b
     return q
 
 
+@numba.njit(cache=True)
+def _beam_height(z: float, rx: float, ry: float, bx: float, by: float, exact: bool) -> float:
+    """Height of the body point under beam ``(bx, by)`` (module doc: exact or small-angle)."""
+    if exact:
+        return z + by * math.sin(rx) - bx * math.sin(ry) * math.cos(rx)
+    return z + by * rx - bx * ry
+
+
+@numba.njit(cache=True)
+def beam_pose(z: float, rx: float, ry: float, noise_m: np.ndarray, beams: np.ndarray,
+              inv: np.ndarray, res_m: float, exact: bool, read: np.ndarray
+              ) -> tuple[float, float, float]:
+    """The three beams' readings (``read``, m: height plus ``noise_m``, in counts of
+    ``res_m``) at pose ``(z, rx, ry)`` and the pose reconstructed from them (compiled):
+    the small-angle inverse ``inv`` (row by row) of h = B^T q, then with ``exact`` chord
+    iterations with it (converging by a factor ~|angle| per step: four steps reach round-off
+    below 1 mrad), instead of :func:`pose_from_heights`' Newton steps."""
+    for j in range(3):
+        h = _beam_height(z, rx, ry, beams[j, 0], beams[j, 1], exact) + noise_m[j]
+        read[j] = np.rint(h / res_m) * res_m      # rint: half to even, as Python's round()
+    h0, h1, h2 = read[0], read[1], read[2]
+    qz = inv[0] * h0 + inv[1] * h1 + inv[2] * h2
+    qx = inv[3] * h0 + inv[4] * h1 + inv[5] * h2
+    qy = inv[6] * h0 + inv[7] * h1 + inv[8] * h2
+    if exact:
+        for _ in range(_CHORD_STEPS):
+            e0 = _beam_height(qz, qx, qy, beams[0, 0], beams[0, 1], exact) - h0
+            e1 = _beam_height(qz, qx, qy, beams[1, 0], beams[1, 1], exact) - h1
+            e2 = _beam_height(qz, qx, qy, beams[2, 0], beams[2, 1], exact) - h2
+            qz -= inv[0] * e0 + inv[1] * e1 + inv[2] * e2
+            qx -= inv[3] * e0 + inv[4] * e1 + inv[5] * e2
+            qy -= inv[6] * e0 + inv[7] * e1 + inv[8] * e2
+    return qz, qx, qy
+
+
 class TripleBeamInterferometer:
     """Three interferometer beams under the platform: quantised noisy heights -> pose.
 
     Each beam reads its height with white noise (``child_rng(seed, "platform_ifm", j)``) and
     counts of ``resolution_nm``; :meth:`measure` returns ``(z_nm, rx_nrad, ry_nrad)`` as the
-    coordinator sees them and the three raw readings.
+    coordinator sees them and the three raw readings (:func:`beam_pose`).
     """
 
     def __init__(self, cfg: PlatformConfig, seed: int | None = None) -> None:
@@ -114,41 +150,16 @@ class TripleBeamInterferometer:
         self.exact = cfg.platform.kinematics == "exact"
         s = cfg.meta.seed if seed is None else seed
         self._rng = [child_rng(s, "platform_ifm", j) for j in range(N_DOF)]
-        # hot path in floats: the beams and the inverse of the small-angle map h = B^T q
-        self._beams = tuple((float(bx), float(by)) for bx, by in zip(self.x, self.y,
-                                                                      strict=True))
-        inv = np.linalg.inv(np.column_stack([np.ones(N_DOF), self.y, -self.x]))
-        self._inv = tuple(float(v) for v in inv.ravel())
+        self._beams = np.column_stack([self.x, self.y])
+        self._inv = np.linalg.inv(np.column_stack([np.ones(N_DOF), self.y, -self.x])).ravel()
+        self._noise = np.zeros(N_DOF)
 
-    def measure(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(pose [z m, rx rad, ry rad] reconstructed from the beams, beam readings m).
-
-        The exact inversion uses chord iterations with the small-angle inverse (converging by
-        a factor ~|angle| per step: four steps reach round-off below 1 mrad) instead of
-        :func:`pose_from_heights`' Newton steps: the same pose to ~1e-18 m, without numpy
-        overhead at the coordinator rate.
-        """
-        z, rx, ry = float(q[0]), float(q[1]), float(q[2])
-        read = []
-        for (bx, by), rng in zip(self._beams, self._rng, strict=True):
-            h = self._height(z, rx, ry, bx, by)
-            noisy = h + self.noise_m * float(rng.standard_normal())
-            read.append(round(noisy / self.res_m) * self.res_m)
-        m = self._inv
-        h0, h1, h2 = read
-        qz = m[0] * h0 + m[1] * h1 + m[2] * h2
-        qx = m[3] * h0 + m[4] * h1 + m[5] * h2
-        qy = m[6] * h0 + m[7] * h1 + m[8] * h2
-        if self.exact:
-            for _ in range(_CHORD_STEPS):
-                e0, e1, e2 = (self._height(qz, qx, qy, bx, by) - r
-                              for (bx, by), r in zip(self._beams, read, strict=True))
-                qz -= m[0] * e0 + m[1] * e1 + m[2] * e2
-                qx -= m[3] * e0 + m[4] * e1 + m[5] * e2
-                qy -= m[6] * e0 + m[7] * e1 + m[8] * e2
-        return np.array([qz, qx, qy]), np.array(read)
-
-    def _height(self, z: float, rx: float, ry: float, bx: float, by: float) -> float:
-        if self.exact:
-            return z + by * math.sin(rx) - bx * math.sin(ry) * math.cos(rx)
-        return z + by * rx - bx * ry
+    def measure(self, q: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(pose [z m, rx rad, ry rad] reconstructed from the beams, beam readings m)."""
+        noise = self._noise
+        for j, rng in enumerate(self._rng):
+            noise[j] = self.noise_m * float(rng.standard_normal())
+        read = np.empty(N_DOF)
+        qz, qx, qy = beam_pose(float(q[0]), float(q[1]), float(q[2]), noise, self._beams,
+                               self._inv, self.res_m, self.exact, read)
+        return np.array([qz, qx, qy]), read

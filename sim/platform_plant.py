@@ -401,7 +401,7 @@ class PlatformPlant:
 
     def measure_pose(self) -> tuple[float, float, float]:
         """Triple-beam interferometer: (z m, rx rad, ry rad) reconstructed from the beams."""
-        q, _ = self.ifm.measure(np.array(self._q))
+        q, _ = self.ifm.measure(self._q)
         return float(q[0]), float(q[1]), float(q[2])
 
     def set_coil_fault(self, i: int, fault: bool = True) -> None:
