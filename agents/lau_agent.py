@@ -102,7 +102,7 @@ TUNINGS = ("thesis", "improved")
 
 #: Largest platform force command accepted, N (a unit carries a few N; beyond is a fault).
 MAX_PLATFORM_FORCE_N = 100.0
-#: Rate of the lift-off excess (LauAgent._liftoff_limit) relative to the lift-off ramp:
+#: Rate of the lift-off excess (:func:`_liftoff_limit`) relative to the lift-off ramp:
 #: 1 N/s at the bench's 20 N/s. The mover leaves the O-ring with about that rate times the
 #: pneumatic lag a1/a0 = 13 ms of force to spare (13 mN), which accelerates it unobserved
 #: across the contact band (0.05 - 0.0365 mm): sqrt(2 * 13 mN * 13.5 um / 1.32 kg) = 0.5 mm/s,
