@@ -19,6 +19,8 @@ them directly, :class:`lau_platform.transport.zenoh_link.ZenohLink` sends SENSOR
 and waits for ACTUATOR frames. The loop is the same, so the same scenario, config and seed give
 the same record bit for bit either way. The agents' and the coordinator's signals come from
 their signal logs after the last tick (in-process: their hosts' buffers; over Zenoh: a query).
+In one process the steps run compiled between two scheduled actions
+(:mod:`lau_platform.runtime.compiled`), with the same kernels in the same order.
 Nothing in the record depends on the wall clock (solve times and real-time factors are
 returned in :class:`RunResult`).
 """
@@ -157,7 +159,7 @@ def run(system: System, plant: SimPlant, link: Link, n_ticks: int,
     ``setup`` acts on the controls before tick 0 (e.g. the first setpoint), ``schedule`` maps
     ticks to actions; ``stop`` ends the run early; ``realtime`` paces the ticks to the wall
     clock (:class:`Pacer`). Where the link offers it (:meth:`Link.compiled`: the in-process
-    bench), the ticks between two actions run in one compiled call each
+    bench and platform, not paced), the ticks between two actions run in compiled calls
     (:mod:`lau_platform.runtime.compiled`), the same ticks in the same order.
     """
     schedule = schedule or {}
