@@ -147,12 +147,13 @@ def platform_ticks(k0: int, k1: int, resume: bool, ratio: int, delay: int, q: np
                    applied_rows: np.ndarray) -> tuple[int, int, int, int]:
     """Ticks ``k0 .. k1 - 1`` of a platform (module doc): the pose and speeds ``q`` (6, in
     place), the rigid body's and units' arrays of ``sim.platform_plant.platform_sample``,
-    X, its
-    host's ``lim[i]``, ``good[i]`` and ``last_cmd[i]``; ``logged`` the agent signals the logs
-    keep. On a coordinator tick (every ``ratio``-th) it returns after the agents, for Python
-    to run the coordinator; called again with ``resume`` from that tick, it finishes it.
-    Row ``k - k0`` of the row arrays is tick k's (``agent_rows[i]`` unit i's). Returns
-    ``(next tick, why, plant status, unit of an input error or -1)``."""
+    unit i's agent arrays ``ast[i]``, ``aco[i]`` (tuples of the agents' own arrays: one
+    compilation per number of units), its host's ``lim[i]``, ``good[i]`` and
+    ``last_cmd[i]``; ``logged`` the agent signals the logs keep. On a coordinator tick
+    (every ``ratio``-th) it returns after the agents, for Python to run the coordinator;
+    called again with ``resume`` from that tick, it finishes it. Row ``k - k0`` of the row
+    arrays is tick k's (``agent_rows[i]`` unit i's). Returns ``(next tick, why, plant
+    status, unit of an input error or -1)``."""
     n = states.shape[0]
     for k in range(k0, k1):
         if not (resume and k == k0):
