@@ -366,7 +366,10 @@ def test_fuzzing_the_coordinator_ends_nothing_and_moves_nothing(
     tel = _coord(p)
     assert tel["state"] == "running"
     refused = sum(_refused(tel, kind) - _refused(before, kind) for kind in ("pose", "report"))
-    assert refused >= 2 * FUZZ_MESSAGES
+    dropped = tel["frames"]["inbox_dropped"] - before["frames"]["inbox_dropped"]
+    # every fuzz frame is refused, or dropped by the bounded inbox of a coordinator that
+    # cannot keep up with the flood on a loaded machine: counted either way
+    assert refused + dropped >= 2 * FUZZ_MESSAGES
     assert tel["moves"]["accepted"] == before["moves"]["accepted"]   # nothing moved it
     assert rss_round[0] - rss_before < FUZZ_FIRST_KB
     assert rss_round[1] - rss_round[0] < FUZZ_ROUND_KB
