@@ -224,6 +224,15 @@ class _Stretches:
             if sent is not None:
                 self._last_cmd[:] = [(c.pressure_bar, c.current_ma) for c in sent]
 
+    def _append(self, rows: Rows, k: int, n: int, sim: np.ndarray, applied: np.ndarray,
+                signals: Any) -> None:
+        """The first ``n`` rows of a call from tick ``k`` on: the simulator's and the applied
+        commands' to the run's buffers, host i's signals (``signals[i]``) to its log."""
+        rows.sim.frombytes(sim[:n].tobytes())
+        rows.applied.frombytes(applied[:n].tobytes())
+        for h, sig in zip(self._hosts, signals, strict=True):
+            h.log.extend_rows(k, sig[:n])
+
     def _sync_out(self, k0: int, k: int, coil_faults: list[bool]) -> None:
         if k == k0:
             return
@@ -247,7 +256,6 @@ class CompiledBench(_Stretches):
     def __init__(self, link: Any, plant: BenchPlant) -> None:
         super().__init__(link)
         self._agent = self._agents[0]
-        self._host = self._hosts[0]
         self._unit = plant.unit
         n = STRETCH_MAX_TICKS
         self._sim = np.zeros((n, SIM_COLUMNS))
@@ -272,10 +280,7 @@ class CompiledBench(_Stretches):
         while k < k1:
             k_next, why, status = self._call(k, k1)
             if rows is not None:
-                n = k_next - k
-                rows.sim.frombytes(self._sim[:n].tobytes())
-                rows.applied.frombytes(self._applied[:n].tobytes())
-                self._host.log.extend_rows(k, self._signals[:n])
+                self._append(rows, k, k_next - k, self._sim, self._applied, [self._signals])
             if why == PLANT_STATUS:
                 # the tick ran; the plant reports it (an error raises, as its step would)
                 unit.tick = k_next - 1
@@ -298,7 +303,6 @@ class CompiledPlatform(_Stretches):
     def __init__(self, link: Any, plant: PlatformPlant) -> None:
         super().__init__(link)
         self._plant = plant
-        self._coordinator = link.coordinator
         self._ratio = link.system.ratio
         n = len(self._agents)
         self._ast = tuple(a.state for a in self._agents)
@@ -334,10 +338,7 @@ class CompiledPlatform(_Stretches):
             k_next, why, status, unit = self._call(k, k1, resume)
             n = k_next - k
             if rows is not None:
-                rows.sim.frombytes(self._sim[:n].tobytes())
-                rows.applied.frombytes(self._applied[:n].tobytes())
-                for h, sig in zip(hosts, self._signals, strict=True):
-                    h.log.extend_rows(k, sig[:n])
+                self._append(rows, k, n, self._sim, self._applied, self._signals)
             plant.advance_to(k_next, self._q)
             if why == PLANT_STATUS:
                 cmds = [ActuatorCommand(k_next - 1, p, i)
@@ -362,7 +363,6 @@ class CompiledPlatform(_Stretches):
             h.ran_to(SensorFrame(c, g[GOOD_IFM], g[GOOD_FAULT] != 0.0, g[GOOD_ENC], g[GOOD_P],
                                  u.coil_fault))
             reports.append(h.report(c))
-        forces = self._coordinator.tick(c, pose, reports)
-        for h, f in zip(self._hosts, forces.tolist(), strict=True):
-            h.offer_force(c, f)
+        self._link.coordinate(c, pose, reports)
+        for h in self._hosts:
             h.force_ready(c + 1)

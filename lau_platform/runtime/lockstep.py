@@ -39,6 +39,7 @@ import numpy as np
 
 from agents.lau_agent import LauAgent
 from lau_platform.actuation import ActuationDelay, hold_command
+from lau_platform.errors import UsageError
 from lau_platform.records import Record
 from lau_platform.runtime.compiled import CompiledBench, CompiledPlatform
 from lau_platform.runtime.hosts import AgentHost, CoordinatorHost, Report
@@ -338,10 +339,17 @@ class InProcessLink:
             if rep is not None:
                 reports.append(rep)
         if pose is not None and self.coordinator is not None:
-            forces = self.coordinator.tick(k, pose, reports)
-            for h, f in zip(self.hosts, forces, strict=True):
-                h.offer_force(k, float(f))
+            self.coordinate(k, pose, reports)
         self._cmds[k] = cmds
+
+    def coordinate(self, k: int, pose: Sequence[float], reports: Sequence[Report]) -> None:
+        """Coordinator tick ``k`` on ``pose`` and the units' reports; its force commands are
+        offered to the hosts (they act from ``k + 1``)."""
+        if self.coordinator is None:
+            raise UsageError("coordinator tick of a system without a coordinator")
+        forces = self.coordinator.tick(k, pose, reports)
+        for h, f in zip(self.hosts, forces.tolist(), strict=True):
+            h.offer_force(k, f)
 
     def receive(self, k: int, fallback: list[ActuatorCommand],
                 deadline: float | None) -> list[ActuatorCommand]:
