@@ -50,7 +50,13 @@ import numba
 import numpy as np
 
 from lau_platform import setpoint_profile as sp
-from lau_platform.allocation import AllocationResult, AllocationWeights, Allocator, all_finite
+from lau_platform.allocation import (
+    AllocationResult,
+    AllocationWeights,
+    Allocator,
+    all_finite,
+    result_of,
+)
 from lau_platform.allocation.effectiveness import (
     DOF_NAMES,
     ActuatorRange,
@@ -59,7 +65,7 @@ from lau_platform.allocation.effectiveness import (
     unit_force_limits,
 )
 from lau_platform.allocation.pseudo_inverse import PseudoInverseAllocator
-from lau_platform.allocation.qp import QpAllocator
+from lau_platform.allocation.qp import INPUTS_OK, WARM_UP_SLOT, QpAllocator, qp_allocate
 from lau_platform.errors import UsageError
 from lau_platform.kernel_state import array_of, flag
 from lau_platform.lqr import LQR_SCALE, design_lqr
@@ -346,6 +352,28 @@ def coordinator_finish(s: np.ndarray, c: np.ndarray, f: np.ndarray, unallocated:
         s[INTEG + k] = 1.0 if ok else 0.0
 
 
+@numba.njit(cache=True)
+def coordinator_qp_tick(s: np.ndarray, c: np.ndarray, q: np.ndarray, rep: np.ndarray,
+                        in_service: np.ndarray, coil_ok: np.ndarray, alloc: Any,
+                        out: np.ndarray, res: np.ndarray, flags: np.ndarray, f_cmd: np.ndarray
+                        ) -> tuple[int, int, float, bool, bool, bool]:
+    """Steps 2.-6. of a tick with the QP allocation, in one compiled call:
+    :func:`coordinator_step`, :func:`~lau_platform.allocation.qp.qp_allocate` of what is
+    allocated (``alloc``: :meth:`QpAllocator.kernel_args`; its arrays into ``res`` and
+    ``flags``) and :func:`coordinator_finish` (``f_cmd``). Returns ``(code of the
+    allocation's inputs, iterations, solve time s, integrators that ran)``; nothing is
+    allocated or commanded unless the code is ``INPUTS_OK``."""
+    integ = coordinator_step(s, c, q, rep, in_service, coil_ok, out)
+    n = in_service.size
+    units = s[P_UNITS:P_UNITS + N_UNIT_STATE * n].reshape((N_UNIT_STATE, n))
+    lim = out[OUT_UNITS:OUT_UNITS + 3 * n].reshape((3, n))
+    code, iters, dt = qp_allocate(alloc, out[OUT_TAU_ALLOC:OUT_UNITS], units[F_PREV], lim[0],
+                                  lim[1], lim[2], res, flags)
+    if code == INPUTS_OK:
+        coordinator_finish(s, c, res[:n], res[n + N_DOF:], in_service, f_cmd)
+    return code, iters, dt, integ[0], integ[1], integ[2]
+
+
 class Coordinator:
     """The platform coordinator (module doc). ``cfg`` is a validated PlatformConfig.
 
@@ -617,17 +645,61 @@ class Coordinator:
         self._reheld.clear()
         n = self.n
         out = np.empty(OUT_UNITS + 3 * n)
-        integ = coordinator_step(self.s, self.c, q, np.array(reports, dtype=float),
-                                 self.in_service, self.coil_ok, out)
-        res = self.allocator.allocate(out[OUT_TAU_ALLOC:OUT_UNITS], self.f_prev,
-                                      out[OUT_UNITS:OUT_UNITS + n],
-                                      out[OUT_UNITS + n:OUT_UNITS + 2 * n],
-                                      out[OUT_UNITS + 2 * n:])
+        rep_rows = np.array(reports, dtype=float)
         f_cmd = np.empty(n)
-        coordinator_finish(self.s, self.c, res.f, res.unallocated, self.in_service, f_cmd)
+        a = self.allocator
+        if isinstance(a, QpAllocator):
+            res = np.empty(n + 2 * N_DOF)
+            flags = np.empty(3 * n, dtype=bool)
+            code, iters, dt, i_z, i_rx, i_ry = coordinator_qp_tick(
+                self.s, self.c, q, rep_rows, self.in_service, self.coil_ok, a.kernel_args(), out,
+                res, flags, f_cmd)
+            if code != INPUTS_OK:
+                self.raise_allocation_error(code, out)
+            return self.took(out, res, flags, f_cmd, iters, dt, (i_z, i_rx, i_ry))
+        integ = coordinator_step(self.s, self.c, q, rep_rows, self.in_service, self.coil_ok,
+                                 out)
+        result = a.allocate(out[OUT_TAU_ALLOC:OUT_UNITS], self.f_prev,
+                            out[OUT_UNITS:OUT_UNITS + n], out[OUT_UNITS + n:OUT_UNITS + 2 * n],
+                            out[OUT_UNITS + 2 * n:])
+        coordinator_finish(self.s, self.c, result.f, result.unallocated, self.in_service, f_cmd)
+        return self._output(f_cmd, out, result, integ)
+
+    def compiled_faults(self) -> np.ndarray | None:
+        """What the next tick may run as :func:`coordinator_qp_tick` alone: None if it may
+        not (another allocation method, a DoF to be held again), else per unit the fault flag
+        (1.0 / 0.0) its report must carry for step 1. to change nothing (a unit out for a
+        fault that reports it again; one in service that reports none), -1.0 if it needs
+        Python whatever it reports (its fault clearing is being counted)."""
+        if not isinstance(self.allocator, QpAllocator) or self._reheld:
+            return None
+        return np.array([(1.0 if self._fault_clear[i] == 0 else -1.0) if "fault" in r else 0.0
+                         for i, r in enumerate(self.out_reasons)])
+
+    def raise_allocation_error(self, code: int, out: np.ndarray) -> None:
+        """The error of a tick whose allocation inputs (``out``) :func:`coordinator_qp_tick`
+        refused with ``code``."""
+        a = self.allocator
+        if not isinstance(a, QpAllocator):
+            raise UsageError("coordinator_qp_tick: expected the QP allocation")
+        a.raise_for(code, out[OUT_TAU_ALLOC:OUT_UNITS], self.f_prev,
+                    *out[OUT_UNITS:].reshape((3, self.n)))
+
+    def took(self, out: np.ndarray, res: np.ndarray, flags: np.ndarray, f_cmd: np.ndarray,
+             iters: int, dt: float, integ: tuple[bool, bool, bool]) -> CoordinatorOutput:
+        """The output of a tick :func:`coordinator_qp_tick` ran (its arrays), counted."""
+        a = self.allocator
+        if not isinstance(a, QpAllocator):
+            raise UsageError("coordinator_qp_tick: expected the QP allocation")
+        status = a.status if a.model.active.size else "no units in service"
+        return self._output(f_cmd, out, result_of(res, flags, status, iters, dt, a.method),
+                            integ)
+
+    def _output(self, f_cmd: np.ndarray, out: np.ndarray, result: AllocationResult,
+                integ: tuple[bool, bool, bool]) -> CoordinatorOutput:
         self.tick_count += 1
         self._last = CoordinatorOutput(self.tick_count - 1, f_cmd, out[OUT_TAU_C:OUT_TAU_ALLOC],
-                                       out[OUT_R:OUT_TAU_C], res, integ)
+                                       out[OUT_R:OUT_TAU_C], result, integ)
         return self._last
 
     def _checked_pose(self, pose: Sequence[float], reports: Sequence[UnitReport]
@@ -649,6 +721,12 @@ class Coordinator:
         coordinator_step(s, self.c, np.zeros(N_DOF), rep, self.in_service, self.coil_ok, out)
         coordinator_finish(s, self.c, np.zeros(n), np.zeros(N_DOF), self.in_service,
                            np.empty(n))
+        a = self.allocator
+        if isinstance(a, QpAllocator):   # its solver not called: WARM_UP_SLOT
+            alloc = (WARM_UP_SLOT, *a.kernel_args()[1:])
+            coordinator_qp_tick(s, self.c, np.zeros(N_DOF), rep, self.in_service,
+                                self.coil_ok, alloc, out, np.empty(n + 2 * N_DOF),
+                                np.empty(3 * n, dtype=bool), np.empty(n))
 
     def held_dof_names(self) -> tuple[str, ...]:
         return tuple(DOF_NAMES[k] for k in self.model.held_dofs)

@@ -87,6 +87,7 @@ from lau_platform.outer_loop import (
     N_PLATFORM_STATE,
     N_POSITION_CONST,
     N_POSITION_STATE,
+    P_DIST,
     PlatformLoop,
     PositionLoop,
     platform_step,
@@ -372,6 +373,25 @@ class _Signals:
     v_m_s2 = slot(V_M_S2, "Linear controller output v, m/s^2.", "st")
 
 
+@numba.njit(cache=True)
+def agent_report(st: np.ndarray, report_pressure: bool) -> tuple[float, float, float, bool]:
+    """:meth:`LauAgent.report` of the agent state ``st`` (compiled)."""
+    f_d = st[P_PLATFORM + P_DIST] if report_pressure else st[P_EKF + 2]
+    return st[P_EKF] * 1e-6, st[P_EKF + 1] * 1e-6, f_d, st[COIL_FAULT] != 0.0
+
+
+@numba.njit(cache=True)
+def platform_command(st: np.ndarray, f_n: float) -> bool:
+    """:meth:`LauAgent.set_platform_command_n` on the agent state ``st`` (compiled); False,
+    nothing changed, for a force that is not finite or beyond :data:`MAX_PLATFORM_FORCE_N`."""
+    if not (math.isfinite(f_n) and abs(f_n) <= MAX_PLATFORM_FORCE_N):
+        return False
+    st[P_PLATFORM + F_CMD] = f_n
+    st[MODE] = 1.0
+    st[LIFT_EXCESS] = 0.0    # a position-mode lift-off excess ends with the mode
+    return True
+
+
 class LauAgent:
     """Controller of one LAU (see module doc). ``tuning`` selects ``[control.<tuning>]``.
 
@@ -462,12 +482,9 @@ class LauAgent:
         except (TypeError, ValueError) as exc:
             raise UsageError(f"platform force command: expected a number in N, got "
                              f"{f_n!r}") from exc
-        if not isfinite(f) or abs(f) > MAX_PLATFORM_FORCE_N:
+        if not platform_command(self._st, f):
             raise UsageError(f"platform force command: expected a finite force within "
                              f"+-{MAX_PLATFORM_FORCE_N:g} N, got {f_n!r}")
-        self._platform.f_cmd_n = f
-        self._st[MODE] = 1.0
-        self._st[LIFT_EXCESS] = 0.0    # a position-mode lift-off excess ends with the mode
 
     def platform_force_from_frame_n(self, frame: SensorFrame) -> float:
         """The platform force this unit delivers according to ``frame`` (no coil current):
@@ -487,9 +504,12 @@ class LauAgent:
         mover's own inertia and damping and the actuator-model lag, not the unit's actuator
         errors (docs/platform.md); the pressure sensor does see them.
         """
-        x0, x1, x2 = self.ekf.x[:3].tolist()
-        f_d = self._platform.p_dist_n if self._report_pressure else x2
-        return x0 * 1e-6, x1 * 1e-6, f_d, bool(self._st[COIL_FAULT] != 0.0)
+        return agent_report(self._st, self._report_pressure)
+
+    @property
+    def reports_pressure(self) -> bool:
+        """Whether :meth:`report`'s ``F_d_hat`` is the pressure's (else the EKF's)."""
+        return self._report_pressure
 
     @property
     def started(self) -> bool:

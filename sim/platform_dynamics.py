@@ -28,9 +28,12 @@ import numpy as np
 from lau_platform.platform_model import RigidBody
 from lau_platform.platform_params import N_DOF, PlatformConfig
 from lau_platform.rng import child_rng
+from sim.draws import BLOCK, SeededDraws
 
 #: Chord steps of the exact pose inversion from the beams (see ``measure``).
 _CHORD_STEPS = 4
+#: A beam's row of draws: the index of its next draw, then the block.
+BEAM_INDEX, BEAM_DRAWS = range(2)
 
 
 def point_heights(q: Sequence[float] | np.ndarray, x: np.ndarray, y: np.ndarray, exact: bool
@@ -133,12 +136,40 @@ def beam_pose(z: float, rx: float, ry: float, noise_m: np.ndarray, beams: np.nda
     return qz, qx, qy
 
 
+@numba.njit(cache=True)
+def beams_used_up(draws: np.ndarray) -> bool:
+    """Whether a beam's block of draws (``draws[j]``: :class:`BeamNoise`) is used up."""
+    return bool((draws[:, BEAM_INDEX] >= BLOCK).any())
+
+
+@numba.njit(cache=True)
+def beam_measure(z: float, rx: float, ry: float, draws: np.ndarray, beams: np.ndarray,
+                 inv: np.ndarray, res_m: float, exact: bool, read: np.ndarray
+                 ) -> tuple[float, float, float]:
+    """:func:`beam_pose` with each beam's next draw of noise (m) taken from its block in
+    ``draws`` (none may be used up: :func:`beams_used_up`)."""
+    noise = np.empty(draws.shape[0])
+    for j in range(draws.shape[0]):
+        i = int(draws[j, BEAM_INDEX])
+        noise[j] = draws[j, BEAM_DRAWS + i]
+        draws[j, BEAM_INDEX] = i + 1
+    return beam_pose(z, rx, ry, noise, beams, inv, res_m, exact, read)
+
+
+class BeamNoise(SeededDraws):
+    """One beam's white noise (m): a block of seeded draws (:mod:`sim.draws`)."""
+
+    __slots__ = ()
+    INDEX, DRAWS = BEAM_INDEX, BEAM_DRAWS
+
+
 class TripleBeamInterferometer:
     """Three interferometer beams under the platform: quantised noisy heights -> pose.
 
-    Each beam reads its height with white noise (``child_rng(seed, "platform_ifm", j)``) and
-    counts of ``resolution_nm``; :meth:`measure` returns ``(z_nm, rx_nrad, ry_nrad)`` as the
-    coordinator sees them and the three raw readings (:func:`beam_pose`).
+    Each beam reads its height with white noise (``child_rng(seed, "platform_ifm", j)``, one
+    block of draws per beam in the rows of :attr:`draws`) and counts of ``resolution_nm``;
+    :meth:`measure` returns the pose as the coordinator sees it and the three raw readings
+    (:func:`beam_measure`). :attr:`kernel_args` are its arrays for compiled callers.
     """
 
     def __init__(self, cfg: PlatformConfig, seed: int | None = None) -> None:
@@ -149,17 +180,26 @@ class TripleBeamInterferometer:
         self.noise_m = c.noise_std_nm * 1e-9
         self.exact = cfg.platform.kinematics == "exact"
         s = cfg.meta.seed if seed is None else seed
-        self._rng = [child_rng(s, "platform_ifm", j) for j in range(N_DOF)]
+        self.draws = np.zeros((N_DOF, BEAM_DRAWS + BLOCK))
+        self._noise = []
+        for j in range(N_DOF):
+            beam = BeamNoise(child_rng(s, "platform_ifm", j), self.noise_m, BEAM_DRAWS + BLOCK)
+            beam.bind(self.draws[j])
+            self._noise.append(beam)
+        self.draws[:, BEAM_INDEX] = BLOCK    # the first measure fills the blocks
         self._beams = np.column_stack([self.x, self.y])
         self._inv = np.linalg.inv(np.column_stack([np.ones(N_DOF), self.y, -self.x])).ravel()
-        self._noise = np.zeros(N_DOF)
+        self.kernel_args = (self.draws, self._beams, self._inv, self.res_m, self.exact)
+
+    def refill(self) -> None:
+        """A fresh block of draws for every beam that has used up its block."""
+        for beam in self._noise:
+            beam.refill_if_used()
 
     def measure(self, q: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(pose [z m, rx rad, ry rad] reconstructed from the beams, beam readings m)."""
-        noise = self._noise
-        for j, rng in enumerate(self._rng):
-            noise[j] = self.noise_m * float(rng.standard_normal())
+        self.refill()
         read = np.empty(N_DOF)
-        qz, qx, qy = beam_pose(float(q[0]), float(q[1]), float(q[2]), noise, self._beams,
-                               self._inv, self.res_m, self.exact, read)
+        qz, qx, qy = beam_measure(float(q[0]), float(q[1]), float(q[2]), *self.kernel_args,
+                                  read)
         return np.array([qz, qx, qy]), read

@@ -138,6 +138,13 @@ def finish(model: EffectivenessModel, tau_c: np.ndarray, f_act: np.ndarray, lo: 
     flags = np.empty(3 * n, dtype=bool)
     finish_into(model.b, model.active, tau_c, np.array(f_act, dtype=float), lo, hi, f_min,
                 f_max, out, flags)
+    return result_of(out, flags, status, iterations, solve_time_s, method)
+
+
+def result_of(out: np.ndarray, flags: np.ndarray, status: str, iterations: int,
+              solve_time_s: float, method: str) -> AllocationResult:
+    """The :class:`AllocationResult` of :func:`finish_into`'s arrays (views of them)."""
+    n = flags.size // 3
     return AllocationResult(
         f=out[:n], achieved=out[n:n + N_DOF], unallocated=out[n + N_DOF:],
         sat_low=flags[:n], sat_high=flags[n:2 * n], rate_limited=flags[2 * n:], status=status,

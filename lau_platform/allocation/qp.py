@@ -31,7 +31,9 @@ set (exact for a strictly convex QP with that active set); if the result would l
 
 from __future__ import annotations
 
+import itertools
 import time
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -44,6 +46,7 @@ from lau_platform.allocation import (
     all_finite,
     check_inputs,
     finish,
+    finish_into,
     inputs_finite,
     inputs_shaped,
 )
@@ -75,8 +78,15 @@ AT_BOUND_REL = 1e-9
 #: Codes of :func:`qp_prepare`: inputs in order, a non-finite input, an empty force limit.
 INPUTS_OK, BAD_INPUT, BAD_LIMITS = range(3)
 
-__all__ = ["BACKENDS", "OSQP_EPS", "PERSISTENT_BACKENDS", "QpAllocator", "make_backend",
-           "solve_qp_cold"]
+#: The allocators compiled callers reach by slot (:func:`solve_registered`): a compiled
+#: function holds no Python object, so it names the allocator by number.
+_REGISTERED: weakref.WeakValueDictionary[int, QpAllocator] = weakref.WeakValueDictionary()
+_SLOTS = itertools.count()
+#: The slot of no allocator: :func:`solve_registered` returns zero forces (loading kernels).
+WARM_UP_SLOT = -1
+
+__all__ = ["BACKENDS", "OSQP_EPS", "PERSISTENT_BACKENDS", "WARM_UP_SLOT", "QpAllocator",
+           "make_backend", "qp_allocate", "solve_qp_cold", "solve_registered"]
 
 
 def make_backend(name: str) -> QpBackend:
@@ -103,6 +113,9 @@ class QpAllocator:
         self.method = f"qp/{backend}"
         self.weights = weights
         self.df_n = np.asarray(df_n, dtype=float)
+        self.status = ""   # the last solve's word on its outcome (:meth:`solve_box`)
+        self._slot = next(_SLOTS)
+        _REGISTERED[self._slot] = self
         self.set_model(model)
 
     # -- set-up (once per mask) -------------------------------------------------------------
@@ -141,14 +154,23 @@ class QpAllocator:
         box = np.empty((4, problem.n))   # lo, hi, f_ref and g of the units in service
         code = qp_prepare(tau_c, f_prev, f_min, f_max, f_ref, self.df_n, model.active,
                           problem.bt_w2, problem.r2, box)
-        if code == BAD_INPUT:
-            check_inputs(model, tau_c, f_prev, f_min, f_max, f_ref)
-        if code == BAD_LIMITS:
-            raise_bad_limits(f_min[model.active], f_max[model.active])
-        lo, hi, f_ref_a, g = box
+        if code != INPUTS_OK:
+            self.raise_for(code, tau_c, f_prev, f_min, f_max, f_ref)
+        lo, hi = box[0], box[1]
         if problem.n == 0:
             return finish(model, tau_c, np.zeros(0), lo, hi, f_min, f_max,
                           "no units in service", 0, 0.0, self.method)
+        x, iters, dt = self.solve_box(tau_c, box)
+        return finish(model, tau_c, x, lo, hi, f_min, f_max, self.status, iters, dt,
+                      self.method)
+
+    def solve_box(self, tau_c: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, int, float]:
+        """The forces of the units in service for the data ``box`` = [lo, hi, f_ref, g] of
+        :func:`qp_prepare`: the backend's solve, refined (module doc), or the redistributed
+        pseudo-inverse if the backend fails; returns ``(x, iterations, solve time s)`` and
+        keeps the outcome's word in :attr:`status`."""
+        lo, hi, f_ref_a, g = box
+        problem = self._problem
         t0 = time.perf_counter()
         try:
             x, status, iters, active = self._backend.solve(g, lo, hi, tau_c, f_ref_a)
@@ -160,7 +182,22 @@ class QpAllocator:
         if x is None or not all_finite(x):
             x, _ = redistributed_pinv(problem.b, tau_c, f_ref_a, lo, hi, problem.w)
             status = f"fallback: {status}"
-        return finish(model, tau_c, x, lo, hi, f_min, f_max, status, iters, dt, self.method)
+        self.status = status
+        return x, iters, dt
+
+    def kernel_args(self) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+        """What :func:`qp_tick` needs of this allocator and its current mask: its slot for
+        :func:`solve_registered`, the rate limits, the units in service, B^T W^2, r^2 and B."""
+        p = self._problem
+        return self._slot, self.df_n, self.model.active, p.bt_w2, p.r2, p.b
+
+    def raise_for(self, code: int, tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray,
+                  f_max: np.ndarray, f_ref: np.ndarray) -> None:
+        """The one-line error of :func:`qp_prepare`'s ``code`` for these inputs."""
+        model = self.model
+        if code == BAD_INPUT:
+            check_inputs(model, tau_c, f_prev, f_min, f_max, f_ref)
+        raise_bad_limits(f_min[model.active], f_max[model.active])
 
     def _refine(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, tau: np.ndarray,
                 f_ref: np.ndarray, active: np.ndarray | None) -> np.ndarray:
@@ -218,6 +255,47 @@ def qp_prepare(tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray, f_max: 
     box[2] = f_ref[active]
     qp_gradient(bt_w2, r2, tau_c, box[2], box[3])
     return INPUTS_OK
+
+
+def _solve_slot(slot: int, tau_c: np.ndarray, box: np.ndarray, x: np.ndarray
+                ) -> tuple[int, float]:
+    """:meth:`QpAllocator.solve_box` of the allocator in ``slot``, its forces into ``x``."""
+    if slot == WARM_UP_SLOT:
+        x[:] = 0.0
+        return 0, 0.0
+    f, iters, dt = _REGISTERED[slot].solve_box(tau_c, box)
+    x[:] = f
+    return iters, dt
+
+
+@numba.njit(cache=True)
+def solve_registered(slot: int, tau_c: np.ndarray, box: np.ndarray, x: np.ndarray
+                     ) -> tuple[int, float]:
+    """The QP solve of a compiled caller: back in Python for the solver (DAQP's own
+    interface), about 3 us more than a call from Python; ``(iterations, solve time s)``."""
+    with numba.objmode(iters="int64", dt="float64"):
+        iters, dt = _solve_slot(slot, tau_c, box, x)
+    return iters, dt
+
+
+@numba.njit(cache=True)
+def qp_allocate(alloc: tuple[int, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray],
+                tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray, f_max: np.ndarray,
+                f_ref: np.ndarray, out: np.ndarray, flags: np.ndarray
+                ) -> tuple[int, int, float]:
+    """:meth:`QpAllocator.allocate` compiled, for the arrays ``alloc`` of
+    :meth:`QpAllocator.kernel_args`: the result's arrays into ``out`` and ``flags``
+    (:func:`~lau_platform.allocation.finish_into`); returns ``(code of qp_prepare,
+    iterations, solve time s)``, nothing solved unless the code is :data:`INPUTS_OK`."""
+    slot, df, active, bt_w2, r2, b = alloc
+    box = np.empty((4, active.size))
+    code = qp_prepare(tau_c, f_prev, f_min, f_max, f_ref, df, active, bt_w2, r2, box)
+    if code != INPUTS_OK:
+        return code, 0, 0.0
+    x = np.zeros(active.size)
+    iters, dt = (0, 0.0) if active.size == 0 else solve_registered(slot, tau_c, box, x)
+    finish_into(b, active, tau_c, x, box[0], box[1], f_min, f_max, out, flags)
+    return code, iters, dt
 
 
 def solve_qp_cold(model: EffectivenessModel, weights: AllocationWeights, tau_c: np.ndarray,

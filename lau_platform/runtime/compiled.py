@@ -30,6 +30,13 @@ import numpy as np
 
 from agents.lau_agent import N_SIGNALS, LauAgent, agent_tick
 from lau_platform.errors import UsageError
+from lau_platform.runtime.compiled_coordinator import (
+    ALLOCATION_ERROR,
+    BAD_FORCE,
+    RAN,
+    CoordinatorMirror,
+    coordinate,
+)
 from lau_platform.runtime.hosts import PLAUSIBLE, AgentHost, sensor_verdict
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from sim.plant import BenchPlant, bench_truth, coil_open, plant_sample, readings, unit_state
@@ -144,14 +151,15 @@ def platform_ticks(k0: int, k1: int, resume: bool, ratio: int, delay: int, q: np
                    mems: np.ndarray, hv: np.ndarray, frames: np.ndarray, cmds: np.ndarray,
                    ast: Any, aco: Any, lim: np.ndarray, good: np.ndarray, last_cmd: np.ndarray,
                    logged: np.ndarray, sim_rows: np.ndarray, agent_rows: np.ndarray,
-                   applied_rows: np.ndarray) -> tuple[int, int, int, int]:
+                   applied_rows: np.ndarray, co: Any) -> tuple[int, int, int, int]:
     """Ticks ``k0 .. k1 - 1`` of a platform (module doc): the pose and speeds ``q`` (6, in
     place), the rigid body's and units' arrays of ``sim.platform_plant.platform_sample``,
     unit i's agent arrays ``ast[i]``, ``aco[i]`` (tuples of the agents' own arrays: one
     compilation per number of units), its host's ``lim[i]``, ``good[i]`` and
-    ``last_cmd[i]``; ``logged`` the agent signals the logs keep. On a coordinator tick
-    (every ``ratio``-th) it returns after the agents, for Python to run the coordinator;
-    called again with ``resume`` from that tick, it finishes it. Row ``k - k0`` of the row
+    ``last_cmd[i]``; ``logged`` the agent signals the logs keep. A coordinator tick (every
+    ``ratio``-th) runs after the agents (:mod:`.compiled_coordinator`, over the arrays
+    ``co``), or the call returns for Python to run it (why: the plant status slot); called
+    again with ``resume`` from that tick, it finishes it. Row ``k - k0`` of the row
     arrays is tick k's (``agent_rows[i]`` unit i's). Returns ``(next tick, why, plant
     status, unit of an input error or -1)``."""
     n = states.shape[0]
@@ -161,7 +169,9 @@ def platform_ticks(k0: int, k1: int, resume: bool, ratio: int, delay: int, q: np
                                     last_cmd, delay):                       # 1.-4.
                 return k, IMPLAUSIBLE, 0, -1
             if k % ratio == 0:
-                return k, COORDINATOR, 0, -1
+                how = coordinate(k, q, ast, co)
+                if how != RAN:
+                    return k, COORDINATOR, how, -1
         r = k - k0                                                        # 5. record
         for i in range(n):
             a = ast[i]
@@ -202,6 +212,11 @@ class _Stretches:
         #: the frames of the last tick a stretch ran (plausible: the hosts' last good ones)
         self.last_frames: list[SensorFrame] = []
         self.ticks = 0     # ticks run compiled
+
+    @property
+    def coordinator_ticks(self) -> int:
+        """The coordinator ticks that ran compiled."""
+        return 0
 
     def ready(self, k: int) -> bool:
         """Whether tick ``k`` can be compiled: every agent has started (its first frame goes
@@ -315,7 +330,15 @@ class CompiledPlatform(_Stretches):
         self._sim = np.zeros((m, POSE_COLUMNS + UNIT_COLUMNS * n))
         self._signals = np.zeros((n, m, self._logged.shape[0]))
         self._applied = np.zeros((m, 2 * n))
+        if link.coordinator is None:
+            raise UsageError("compiled platform: expected a coordinator")
+        self._mirror = CoordinatorMirror(link.coordinator, self._hosts, self._agents,
+                                         plant.ifm.kernel_args, m // self._ratio + 2)
         self._call(0, 0, False)   # load (or compile) the kernel now, not in the first stretch
+
+    @property
+    def coordinator_ticks(self) -> int:
+        return self._mirror.ticks
 
     def _call(self, k0: int, k1: int, resume: bool) -> tuple[int, int, int, int]:
         p = self._plant
@@ -324,7 +347,7 @@ class CompiledPlatform(_Stretches):
                               p.unit_params, p.tables, p.mems, p.unit_motion, self._frames,
                               self._cmds, self._ast, self._aco, self._lim, self._good,
                               self._last_cmd, self._logged, self._sim, self._signals,
-                              self._applied)
+                              self._applied, self._mirror.arrays)
 
     def run(self, k0: int, k1: int, rows: Rows | None) -> int:
         """Ticks ``k0 .. k1 - 1``; returns the tick it stopped at (:meth:`CompiledBench.run`)."""
@@ -332,6 +355,7 @@ class CompiledPlatform(_Stretches):
         for h in hosts:
             h.force_ready(k0)   # in one process the coordinator's command is always there
         self._sync_in(k0)
+        self._mirror.sync_in()
         self._q[:] = (*plant.pose, *plant.velocity)
         k, resume = k0, False
         while k < k1:
@@ -348,16 +372,30 @@ class CompiledPlatform(_Stretches):
                 plant.tick += 1
             k, resume = k_next, why == COORDINATOR
             if resume:
-                self._coordinate(k)
+                self._coordinate(k, status)
             elif why == IMPLAUSIBLE:
                 break
+        self._mirror.sync_out()
         self._sync_out(k0, k, [u.coil_fault for u in plant.units])
         return k
 
-    def _coordinate(self, c: int) -> None:
-        """Coordinator tick ``c``, its agents ticked: their reports, the coordinator's tick on
-        the pose at ``c``, its force commands offered and installed for tick ``c + 1``."""
-        pose = self._plant.measure_pose()
+    def _coordinate(self, c: int, how: int) -> None:
+        """Coordinator tick ``c`` in Python, its agents ticked (``how``: why not compiled):
+        their reports, the coordinator's tick on the pose at ``c``, its force commands
+        offered and installed for tick ``c + 1``."""
+        mirror = self._mirror
+        mirror.sync_out()
+        if how == ALLOCATION_ERROR:
+            mirror.raise_allocation_error()
+        if how == BAD_FORCE:
+            for h, f in zip(self._hosts, mirror.forces, strict=True):
+                h.offer_force(c, f)
+                h.force_ready(c + 1)     # fails as the Python loop's install does
+        else:
+            self._python_coordinate(c, mirror.measured_pose or self._plant.measure_pose())
+        mirror.sync_in()
+
+    def _python_coordinate(self, c: int, pose: tuple[float, float, float]) -> None:
         reports = []
         for h, g, u in zip(self._hosts, self._good.tolist(), self._plant.units, strict=True):
             h.ran_to(SensorFrame(c, g[GOOD_IFM], g[GOOD_FAULT] != 0.0, g[GOOD_ENC], g[GOOD_P],

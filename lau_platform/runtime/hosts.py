@@ -519,6 +519,17 @@ class AgentHost:
         self._install(need, f)
         return True
 
+    def installed(self, c_tick: int, f_n: float, f_d: float) -> None:
+        """The coordinator's command ``f_n`` of its tick ``c_tick`` was installed outside
+        :meth:`force_ready` (a compiled stretch), after a report of disturbance ``f_d`` from
+        a plausible frame: take up from there."""
+        self.hold = None
+        for t in [t for t in self._forces if t <= c_tick]:
+            del self._forces[t]
+        self.force_tick = c_tick
+        self.force_n = f_n
+        self._f_d_good = f_d
+
     def keep_last_force(self, k: int) -> None:
         """The command for tick ``k`` did not come in time: tick with the one in force."""
         if self.ratio is not None:
@@ -600,6 +611,42 @@ class AgentHost:
         self.force_tick = force_tick_for(frame.tick, self.ratio or 1)
 
 
+#: Verdicts of :func:`pose_verdict`.
+POSE_OK, POSE_OUTSIDE, POSE_TOO_FAST = range(3)
+
+
+@numba.njit(cache=True)
+def pose_verdict(b_all: np.ndarray, z: float, rx: float, ry: float, heights: np.ndarray,
+                 good_tick: int, good_heights: np.ndarray, c_tick: int, x_hi_mm: float,
+                 ts_s: float) -> int:
+    """The coordinator host's verdict on the pose of coordinator tick ``c_tick`` (compiled):
+    every unit's height (mm, B^T q) into ``heights``; :data:`POSE_OUTSIDE` the travel plus
+    :data:`PLAUSIBLE_MARGIN_MM`, :data:`POSE_TOO_FAST` a step faster than
+    :data:`ENCODER_MAX_SPEED_MM_S` from ``good_heights`` of the last plausible pose (of tick
+    ``good_tick``, -1: none), else :data:`POSE_OK`."""
+    outside = False
+    step = 0.0
+    for i in range(heights.size):
+        h = (b_all[0, i] * z + b_all[1, i] * rx + b_all[2, i] * ry) * 1e3
+        heights[i] = h
+        outside = outside or not -PLAUSIBLE_MARGIN_MM <= h <= x_hi_mm
+        if good_tick >= 0:
+            step = max(step, abs(h - good_heights[i]))
+    if outside:
+        return POSE_OUTSIDE
+    if 0 <= good_tick < c_tick and step > ENCODER_MAX_SPEED_MM_S * (c_tick - good_tick) * ts_s:
+        return POSE_TOO_FAST
+    return POSE_OK
+
+
+@numba.njit(cache=True)
+def report_plausible(x_mm: float, v_mm_s: float, f_dist_n: float, f_unit_n: float,
+                     x_hi_mm: float) -> bool:
+    """Whether a unit's report is plausible (compiled; :class:`CoordinatorHost`)."""
+    return (-PLAUSIBLE_MARGIN_MM <= x_mm <= x_hi_mm and abs(v_mm_s) <= ENCODER_MAX_SPEED_MM_S
+            and abs(f_dist_n) <= MAX_REPORT_FORCE_N and abs(f_unit_n) <= MAX_REPORT_FORCE_N)
+
+
 class CoordinatorHost:
     """The coordinator in the runtime (module doc): plausible poses and reports, floating
     start, units lost and back, and the row log.
@@ -622,7 +669,7 @@ class CoordinatorHost:
         self._next_row = 0    # log row of the next coordinator tick: c_tick // ratio
         self._x_hi_mm = coordinator.cfg.contact.limiter_mm + PLAUSIBLE_MARGIN_MM
         self._good_pose: tuple[int, np.ndarray] | None = None
-        self._good_heights: list[float] = []    # unit heights (mm) of the last plausible pose
+        self._good_heights = np.zeros(coordinator.n)   # unit heights (mm), last plausible pose
         self._good: list[Report | None] = [None] * coordinator.n
         self.implausible = 0
         self.last_rejection = ""
@@ -694,33 +741,31 @@ class CoordinatorHost:
                                                strict=True) if s)
 
     def _checked_pose(self, c_tick: int, pose: Sequence[float]) -> Sequence[float]:
-        # Python floats from here: on N <= 24 values each numpy call costs more than its work
-        heights = self.coord.unit_heights_mm(pose).tolist()
-        reason = ""
-        if not all(-PLAUSIBLE_MARGIN_MM <= h <= self._x_hi_mm for h in heights):
-            reason = (f"expected unit heights in [{-PLAUSIBLE_MARGIN_MM:g}, {self._x_hi_mm:g}] "
-                      f"mm, got {[round(h, 6) for h in heights]}")
-        elif self._good_pose is not None:
-            c0, _ = self._good_pose
-            step = max(abs(h - h0) for h, h0 in zip(heights, self._good_heights, strict=True))
-            if c0 < c_tick and step > ENCODER_MAX_SPEED_MM_S * (c_tick - c0) * self.ts_s:
-                reason = (f"expected unit heights moving below {ENCODER_MAX_SPEED_MM_S:g} mm/s, "
-                          f"got a step of {step:.6g} mm in {c_tick - c0} ticks")
-        if not reason:
+        heights = np.empty(self.coord.n)
+        good = self._good_pose
+        verdict = pose_verdict(self.coord.b_all, float(pose[0]), float(pose[1]),
+                               float(pose[2]), heights, -1 if good is None else good[0],
+                               self._good_heights, c_tick, self._x_hi_mm, self.ts_s)
+        if verdict == POSE_OK:
             self._good_pose = (c_tick, np.asarray(pose, dtype=float))
             self._good_heights = heights
             return pose
-        if self._good_pose is None:
+        if verdict == POSE_OUTSIDE:
+            reason = (f"expected unit heights in [{-PLAUSIBLE_MARGIN_MM:g}, {self._x_hi_mm:g}] "
+                      f"mm, got {[round(h, 6) for h in heights.tolist()]}")
+        else:
+            c0 = good[0] if good is not None else c_tick
+            step = float(np.max(np.abs(heights - self._good_heights)))
+            reason = (f"expected unit heights moving below {ENCODER_MAX_SPEED_MM_S:g} mm/s, "
+                      f"got a step of {step:.6g} mm in {c_tick - c0} ticks")
+        if good is None:
             raise FrameError(f"pose of tick {c_tick}: {reason} (first pose: nothing to hold)")
         self._reject(f"pose of tick {c_tick}: {reason}; the last plausible pose is used")
-        return tuple(float(v) for v in self._good_pose[1])
+        return tuple(float(v) for v in good[1])
 
     def _checked_report(self, i: int, rep: Report) -> Report:
         u = rep.unit
-        if (-PLAUSIBLE_MARGIN_MM <= u.x_mm <= self._x_hi_mm
-                and abs(u.v_mm_s) <= ENCODER_MAX_SPEED_MM_S
-                and abs(u.f_dist_n) <= MAX_REPORT_FORCE_N
-                and abs(rep.f_unit_n) <= MAX_REPORT_FORCE_N):
+        if report_plausible(u.x_mm, u.v_mm_s, u.f_dist_n, rep.f_unit_n, self._x_hi_mm):
             self._good[i] = rep
             return rep
         good = self._good[i]
@@ -734,6 +779,36 @@ class CoordinatorHost:
     def _reject(self, reason: str) -> None:
         self.implausible += 1
         self.last_rejection = reason
+
+    @property
+    def x_hi_mm(self) -> float:
+        """The highest plausible unit height (mm): the travel plus :data:`PLAUSIBLE_MARGIN_MM`."""
+        return self._x_hi_mm
+
+    @property
+    def good_pose(self) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """The last plausible pose: its coordinator tick, the pose and the unit heights (mm)."""
+        g = self._good_pose
+        return None if g is None else (g[0], g[1], self._good_heights)
+
+    def ran_compiled(self, reports: Sequence[Report], pose: np.ndarray, heights: np.ndarray,
+                     ticks: int, solve_time_s: float, rows: np.ndarray, first_row: int,
+                     solve_s: np.ndarray) -> None:
+        """``ticks`` ticks ran outside :meth:`tick` (a compiled stretch), every pose and
+        report plausible, the last on ``pose`` (its unit ``heights``) with ``reports``: take
+        up from there; ``rows`` are the log's rows from ``first_row`` on, ``solve_s`` their
+        solve times."""
+        c_tick = reports[0].tick
+        self._good_pose = (c_tick, pose)
+        self._good_heights = heights
+        self._good = list(reports)
+        self.ticks += ticks
+        self._next_row = c_tick // self.ratio + 1
+        self.last_solve_time_s = solve_time_s
+        self.last_rejection = ""
+        if self.log.active and rows.shape[0]:
+            self.log.extend_rows(first_row, rows)
+            self.qp_solve_s.extend(solve_s.tolist())
 
     def lost_report(self, i: int, c_tick: int, pose: Sequence[float] | None) -> Report:
         """What stands in for unit ``i``'s report while its agent is lost: its height from the

@@ -368,12 +368,14 @@ class InProcessLink:
         return rows_array(c.log.take(), n_rows, c.schema)
 
     def stats(self) -> dict[str, Any]:
-        """``kind``, the ticks that ran compiled (``compiled_ticks``) and the coordinator's
-        (``coordinator_ticks``)."""
-        c = self.coordinator
+        """``kind``, the ticks that ran compiled (``compiled_ticks``), the coordinator's
+        (``coordinator_ticks``) and how many of them ran compiled
+        (``compiled_coordinator_ticks``)."""
+        c, fast = self.coordinator, self._fast
         return {"kind": "inprocess",
-                "compiled_ticks": self._fast.ticks if self._fast is not None else 0,
-                "coordinator_ticks": c.ticks if c is not None else 0}
+                "compiled_ticks": fast.ticks if fast is not None else 0,
+                "coordinator_ticks": c.ticks if c is not None else 0,
+                "compiled_coordinator_ticks": fast.coordinator_ticks if fast is not None else 0}
 
     def qp_solve_times(self) -> list[float]:
         return list(self.coordinator.qp_solve_s) if self.coordinator is not None else []
