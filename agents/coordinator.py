@@ -35,8 +35,12 @@ on the nominal platform model of :mod:`lau_platform.platform_model`. Per tick, i
 
 Steps 2.-5. are compiled blocks (:func:`pose_profile_step`, :func:`pose_speed`,
 :func:`pose_control`, :func:`allocation_inputs`) that :func:`coordinator_step` runs in one
-call over the coordinator's state and constants arrays; the allocation method follows through
-its own ``allocate``, and :func:`coordinator_finish` makes the commands and step 6.
+call over the coordinator's state and constants arrays, and :func:`coordinator_finish` makes
+the commands and step 6. With the QP allocation (the default) one compiled call,
+:func:`coordinator_qp_tick`, runs the step, the allocation
+(:func:`~lau_platform.allocation.qp.qp_allocate`, the solver called back in Python) and the
+finish; the compiled lockstep loop calls it too. Other methods follow through their own
+``allocate`` between the two calls.
 """
 
 from __future__ import annotations

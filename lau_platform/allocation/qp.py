@@ -20,6 +20,12 @@ Backends, all behind the same :meth:`QpAllocator.allocate` and the one interface
 The choice was made by measurement (``benchmarks/bench_allocation.py``, docs/performance.md).
 If a backend fails the redistributed pseudo-inverse answers (status ``fallback: ...``).
 
+Compiled callers (the coordinator's tick, ``agents.coordinator.coordinator_qp_tick``) run
+:func:`qp_allocate`: the same data (:func:`qp_prepare`) and result (``finish_into``) compiled,
+and the solve, :meth:`QpAllocator.solve_box`, called back in Python through
+:func:`solve_registered` (numba's object mode, ~3 us), so that DAQP is called through its own
+interface.
+
 Active-set refinement: ``H`` squares the condition of the least-squares problem (w/r ~ 1e5
 becomes 1e10), so a QP solver returns the wrench exactly but the split inside the null space
 of B (N > 3 units) only to ~1e-3 N. Once the solver has found the active set, the free forces
@@ -138,6 +144,8 @@ class QpAllocator:
         self._problem = QpProblem.build(model.b, np.asarray(self.weights.w, dtype=float),
                                         self.weights.r)
         self._refine_cache: dict[bytes, np.ndarray] = {}
+        p = self._problem
+        self._kernel_args = (self._slot, self.df_n, model.active, p.bt_w2, p.r2, p.b)
         if self._problem.n > 0:
             self._backend.setup(self._problem)
 
@@ -188,8 +196,7 @@ class QpAllocator:
     def kernel_args(self) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
         """What :func:`qp_tick` needs of this allocator and its current mask: its slot for
         :func:`solve_registered`, the rate limits, the units in service, B^T W^2, r^2 and B."""
-        p = self._problem
-        return self._slot, self.df_n, self.model.active, p.bt_w2, p.r2, p.b
+        return self._kernel_args
 
     def raise_for(self, code: int, tau_c: np.ndarray, f_prev: np.ndarray, f_min: np.ndarray,
                   f_max: np.ndarray, f_ref: np.ndarray) -> None:

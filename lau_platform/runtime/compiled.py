@@ -6,15 +6,17 @@ one compiled call (numba) that runs, per tick k, what the Python loop does (modu
 the host's plausibility verdict (:func:`lau_platform.runtime.hosts.sensor_verdict`), every
 unit's agent tick (``agents.lau_agent.agent_tick``), the command that acts (the actuation
 delay), the record's row, and the plant's sample. :func:`bench_ticks` runs the single-unit
-bench (``sim.plant.plant_sample``), :func:`platform_ticks` a platform's units and rigid body
-(``sim.platform_plant.platform_sample``) between two coordinator ticks: the coordinator's
-tick, every ``ratio``-th, stays Python (its QP is DAQP's), and so does every scheduled action.
-The rows go into arrays of the stretch's length that Python appends to the run's buffers and
-the hosts' logs once per stretch.
+bench (``sim.plant.plant_sample``), :func:`platform_ticks` a platform's units, rigid body
+(``sim.platform_plant.platform_sample``) and coordinator, whose tick (every ``ratio``-th,
+after the agents') runs in the same call (:mod:`.compiled_coordinator`; its QP solver is
+called back in Python). Every scheduled action stays Python. The rows go into arrays of the
+stretch's length that Python appends to the run's buffers and the hosts' logs once per
+stretch.
 
 A call returns early, before the tick's agents run, on what Python must handle: a frame a host
-finds implausible (the Python loop runs that tick: its reason, the prediction in its place),
-or after the tick, when the plant's kernel reports a used-up block of seeded draws (a refill)
+finds implausible (the Python loop runs that tick: its reason, the prediction in its place);
+after the agents, on a coordinator tick that needs Python (:mod:`.compiled_coordinator`); or
+after the tick, when the plant's kernel reports a used-up block of seeded draws (a refill)
 or an error. So the same scenario, config and seed give the same record bit for bit as the
 Python loop (tests/test_compiled_loop.py), which stays the path of everything else: Zenoh
 links, real-time pacing, other kinds of unit.
