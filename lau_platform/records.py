@@ -31,7 +31,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.io
 
 from lau_platform import __version__
 from lau_platform.errors import RecordError, UsageError
@@ -124,6 +123,9 @@ def _mat_bytes(signals: Mapping[str, np.ndarray], meta_json: str,
     so only the description field (bytes 0-115) is replaced; the version and endian fields
     (bytes 124-127) and the subsystem offset (116-123) stay as scipy wrote them.
     """
+    # here, not at the top: only the MATLAB copy needs scipy.io (0.03-0.1 s to import)
+    import scipy.io
+
     buf = io.BytesIO()
     scipy.io.savemat(buf, {**signals, "meta_json": meta_json, "units": dict(units)},
                      do_compression=True)

@@ -35,12 +35,10 @@ import argparse
 import csv
 import itertools
 import math
-import multiprocessing
 import sys
 import time
 import tomllib
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -218,6 +216,10 @@ def run_jobs(jobs: Sequence[Job], n_jobs: int, progress: bool = False
                 results[i] = (m, wall)
                 bar.update(1)
         else:
+            # here, not at the top: every command's parser imports this module
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
             ctx = multiprocessing.get_context(START_METHOD)
             with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx) as pool:
                 for fut in as_completed([pool.submit(run_job, job) for job in jobs]):

@@ -99,11 +99,30 @@ def scenario(
     return deco
 
 
+class _NoBar:
+    """What :func:`progress_bar` gives when nothing is shown: tqdm's counter without tqdm."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def __enter__(self) -> _NoBar:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+
+
 def progress_bar(ctx: RunContext, total: int, desc: str) -> Any:
-    """A tqdm bar over ``total`` ticks, shown only when ``ctx.progress`` (a terminal)."""
+    """A tqdm bar over ``total`` ticks, shown only when ``ctx.progress`` (a terminal); tqdm is
+    imported only then."""
+    if not ctx.progress:
+        return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="tick", disable=not ctx.progress, leave=False,
+    return tqdm(total=total, desc=desc, unit="tick", leave=False,
                 mininterval=0.5)
 
 
