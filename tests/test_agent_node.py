@@ -216,9 +216,14 @@ def test_a_flood_of_future_force_commands_costs_no_memory_and_no_speed(
     ratio = p.system.ratio
 
     def rate() -> float:
-        k0, t0 = p.tick, time.monotonic()
-        p.wait_tick(k0 + 200)
-        return (p.tick - k0) / (time.monotonic() - t0)
+        # the best of three windows: a burst of load from the machine's other jobs slows one
+        # window, a flood that leaves the loop slow slows all three
+        best = 0.0
+        for _ in range(3):
+            k0, t0 = p.tick, time.monotonic()
+            p.wait_tick(k0 + 200)
+            best = max(best, (p.tick - k0) / (time.monotonic() - t0))
+        return best
 
     rate_before, rss_before = rate(), rss_kb(pid)
     since = len(p.plant.trace)

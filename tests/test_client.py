@@ -110,7 +110,11 @@ def test_platform_axes_limits_and_state(platform: Stage) -> None:
                                  "ry": (-tilt, tilt)}
     st = platform.state()
     assert (st.state, st.reasons) == ("running", ())
+    # one query may go unanswered on a busy machine (the hub drops a query that arrives too
+    # soon after the previous one, Stage.state); the second must bring every process's reply
     roles = sorted(f"{t['role']}/{t['id']}" for t in platform.telemetry())
+    if not roles:
+        roles = sorted(f"{t['role']}/{t['id']}" for t in platform.telemetry())
     assert roles == ["agent/unit0", "agent/unit1", "agent/unit2", "coordinator/coord",
                      "sim/sim"]
 
