@@ -15,18 +15,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from lau_platform.errors import ConfigError
+from lau_platform.params import DELAYS, check_delay
 from lau_platform.signals import ActuatorCommand, SensorFrame
 
-#: Delays the runtime and the agent implement (ticks).
-DELAYS = (0, 1)
-
-def check_delay(delay_ticks: int) -> int:
-    """``delay_ticks`` if it is one of :data:`DELAYS`, else a ConfigError naming the key."""
-    if delay_ticks not in DELAYS:
-        raise ConfigError("simulation.actuation_delay_ticks", "0 or 1 ticks", delay_ticks)
-    return delay_ticks
-
+__all__ = ["DELAYS", "ActuationDelay", "check_delay", "delay_push", "hold_command"]
 
 def hold_command(frame: SensorFrame) -> ActuatorCommand:
     """The command in force before a unit's first one acts: measured pressure, no current."""

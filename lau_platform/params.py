@@ -57,6 +57,19 @@ class SimulationConfig:
     )
 
 
+#: Actuation delays the runtime and the agent implement (ticks; lau_platform.actuation). Here,
+#: with the schema, and not beside the delay's kernels: the programs that only read a config
+#: (telemetry, move, launch) check it without importing numba.
+DELAYS = (0, 1)
+
+
+def check_delay(delay_ticks: int) -> int:
+    """``delay_ticks`` if it is one of :data:`DELAYS`, else a ConfigError naming the key."""
+    if delay_ticks not in DELAYS:
+        raise ConfigError("simulation.actuation_delay_ticks", "0 or 1 ticks", delay_ticks)
+    return delay_ticks
+
+
 @config_dataclass
 class PlantConfig:
     """Rigid mover of one LAU, Table 2.1 and eq. (2.28)."""

@@ -21,9 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from lau_platform import config as cfglib
-from lau_platform.actuation import check_delay
 from lau_platform.errors import ConfigError, UsageError
-from lau_platform.params import BenchConfig, MetaConfig
+from lau_platform.params import BenchConfig, MetaConfig, check_delay
 from lau_platform.platform_params import PlatformConfig, resolve_platform_data
 
 #: The repository's config folder: default config paths fall back to it when they are not

@@ -110,6 +110,19 @@ def test_building_the_parser_imports_nothing_heavy() -> None:
     assert HEAVY.isdisjoint(eval(proc.stdout)), proc.stdout
 
 
+def test_a_client_reads_its_system_without_the_kernels() -> None:
+    # telemetry, move and launch read the config and talk Zenoh: no numba (0.2-0.3 s a start)
+    code = ("import sys; from lau_platform.system import load_config, system_of; "
+            "import lau_platform.transport.requests, lau_platform.transport.session; "
+            "system_of(load_config('config/npps100_6d.toml')); "
+            "print(sorted({m.split('.')[0] for m in sys.modules}))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120, env={"PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    modules = eval(proc.stdout)
+    assert "zenoh" in modules and "numba" not in modules, proc.stdout
+
+
 def test_version_answers() -> None:
     proc = _cli("--version")
     assert proc.returncode == 0 and proc.stdout.strip() == "lau-platform 0.1.0"
