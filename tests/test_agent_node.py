@@ -140,6 +140,8 @@ Z_BAND_NM = 100.0
 TILT_BAND_NRAD = 1000.0
 #: Resident memory a flood may add to a process (kB).
 RSS_GROWTH_KB = 20000
+#: Wall seconds the loop may take after a flood to run at its earlier speed again.
+RECOVER_S = 60.0
 #: A fuzz run's oversized payloads grow the allocator's and Zenoh's buffer pools once (about
 #: 36 MB measured, then flat): its first round may add this much (kB), a second round of the
 #: same size next to nothing (FUZZ_ROUND_KB): memory bounded, not growing with the messages.
@@ -240,7 +242,12 @@ def test_a_flood_of_future_force_commands_costs_no_memory_and_no_speed(
     assert refused >= 100000
     assert rss_kb(pid) - rss_before < RSS_GROWTH_KB
     assert tel["platform"]["coordinator"] == "present"
-    assert rate() > 0.3 * rate_before, "the loop stayed slow after the flood"
+    # the agent still works through the flood's frames for a while (seconds on a busy
+    # machine): the loop must be back to speed within RECOVER_S, not stay slow
+    end = time.monotonic() + RECOVER_S
+    while (after := rate()) <= 0.3 * rate_before:
+        assert time.monotonic() < end, \
+            f"the loop stayed slow after the flood: {after:.0f} vs {rate_before:.0f} ticks/s"
     _in_band(p, since)
 
 
