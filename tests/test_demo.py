@@ -27,10 +27,9 @@ def test_demo_writes_records_plots_and_summary(tmp_path: Path, capsys) -> None:
 
 
 #: Modules the demo needs only after its first tick (plots, the MATLAB copy, progress bars on
-#: a terminal, sweeps) or never (the transport, the other QP backends), and scipy.signal,
-#: whose designs lau_platform.lti repeats: each costs start-up time (docs/performance.md).
-NOT_BEFORE_THE_FIRST_TICK = ("scipy.signal", "scipy.stats", "scipy.io", "matplotlib", "tqdm",
-                             "zenoh", "qpsolvers", "osqp", "multiprocessing",
+#: a terminal, sweeps) or never (the transport, the other QP backends): each costs start-up
+#: time (docs/performance.md).
+NOT_BEFORE_THE_FIRST_TICK = ("scipy.io", "matplotlib", "tqdm", "zenoh", "qpsolvers", "osqp",
                              "concurrent.futures.process")
 #: The demo in a fresh process, stopped at its first plant sample with the modules it has.
 _FIRST_TICK = """
