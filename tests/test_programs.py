@@ -186,8 +186,13 @@ def test_launch_platform_move_telemetry_and_sigterm(hub_dir: Path) -> None:
         assert len(c["unallocated"]) == 3 and len(c["saturated"]) == 3
         assert coord["residual_norm"] >= 0.0
         # a missed deadline is a late frame on a shared machine, not a fault: at most 1 % of
-        # the coordinator's ticks (one every 10 agent ticks)
-        assert coord["tick"] > 1000
+        # the coordinator's ticks (one every 10 agent ticks), over at least 1000 of them; on a
+        # busy machine the platform takes longer to get there, so wait for it (bounded)
+        for _ in range(120):
+            if coord["tick"] > 1000:
+                break
+            coord = telemetry()["coordinator/coord"]
+        assert coord["tick"] > 1000, coord["tick"]
         assert coord["counters"]["deadline_misses"] <= coord["tick"] // 10 // 100
     finally:
         out, err = finish(proc)
