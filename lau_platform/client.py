@@ -336,7 +336,7 @@ def assess(system: System, rows: Sequence[dict[str, Any]], missing: Sequence[str
     (no liveliness token); see :class:`StageState`."""
     fault: list[str] = [f"{n}: not alive (no liveliness token)" for n in missing]
     degraded: list[str] = []
-    by_name = {f"{r.get('role')}/{r.get('id')}": r for r in rows}
+    by_name = {_name(r): r for r in rows}
     for name in required_processes(system):
         row = by_name.get(name)
         if row is None:
@@ -364,6 +364,11 @@ def assess(system: System, rows: Sequence[dict[str, Any]], missing: Sequence[str
     if fault:
         return StageState("fault", tuple(fault + degraded))
     return StageState("degraded" if degraded else "running", tuple(degraded))
+
+
+def _name(row: dict[str, Any]) -> str:
+    """``role/id`` of a telemetry reply."""
+    return f"{row.get('role')}/{row.get('id')}"
 
 
 def required_processes(system: System) -> tuple[str, ...]:
@@ -582,12 +587,6 @@ class Stage:
         needed = required_processes(self.system)
         rows = self.telemetry(timeout)
         missing = self._alive.missing(needed)
-        answered = {f"{r.get('role')}/{r.get('id')}" for r in rows}
-        if any(n not in answered and n not in missing for n in needed):
-            # alive but silent: one reply can be lost on the way (the hub drops a query that
-            # comes too soon after another on a busy machine); silent twice is a fault
-            rows = self.telemetry(timeout)
-            missing = self._alive.missing(needed)
         if not rows and len(missing) == len(needed):
             raise NotConnected(f"platform {self.system.platform!r}: no process answers")
         self._adopt_target(rows)
@@ -595,7 +594,21 @@ class Stage:
 
     def telemetry(self, timeout: float | None = None) -> list[dict[str, Any]]:
         """Every process's telemetry reply (JSON objects: role, id, pid, tick, state,
-        counters, peers and the role's own fields; docs/protocol.md), by role and id."""
+        counters, peers and the role's own fields; docs/protocol.md), by role and id.
+
+        A process that is alive but did not answer is asked once more: one reply can be lost
+        on the way (the hub drops a query that comes too soon after another on a busy
+        machine). Silent twice, it is left out (:meth:`state` calls that a fault)."""
+        rows = self._query_telemetry(timeout)
+        needed = required_processes(self.system)
+        missing = self._alive.missing(needed)
+        answered = {_name(r) for r in rows}
+        if any(n not in answered and n not in missing for n in needed):
+            again = {_name(r): r for r in self._query_telemetry(timeout)}
+            rows = [r for r in rows if _name(r) not in again] + list(again.values())
+        return rows
+
+    def _query_telemetry(self, timeout: float | None) -> list[dict[str, Any]]:
         t = self.timeout if timeout is None else timeout
         with self._query_lock:
             wait_s = self._next_query - time.monotonic()
@@ -612,7 +625,7 @@ class Stage:
         """Take the target the system reports if it differs from the tracked one, but only
         from a reply at or after the tick the tracked target acts from: an older (or cached)
         reply does not know the last move yet."""
-        by_name = {f"{r.get('role')}/{r.get('id')}": r for r in rows}
+        by_name = {_name(r): r for r in rows}
         if self.system.coordinated:
             rows_used = [by_name.get(f"coordinator/{COORDINATOR_ID}", {})]
             got = rows_used[0].get("target")

@@ -110,11 +110,26 @@ def test_platform_axes_limits_and_state(platform: Stage) -> None:
                                  "ry": (-tilt, tilt)}
     st = platform.state()
     assert (st.state, st.reasons) == ("running", ())
-    # one query may go unanswered on a busy machine (the hub drops a query that arrives too
-    # soon after the previous one, Stage.state); the second must bring every process's reply
     roles = sorted(f"{t['role']}/{t['id']}" for t in platform.telemetry())
-    if not roles:
-        roles = sorted(f"{t['role']}/{t['id']}" for t in platform.telemetry())
+    assert roles == ["agent/unit0", "agent/unit1", "agent/unit2", "coordinator/coord",
+                     "sim/sim"]
+
+
+def test_telemetry_asks_again_for_a_reply_lost_on_the_way(
+        platform: Stage, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The hub can drop a query on a busy machine: a live process missing from the replies is
+    asked once more, and its reply joins the others."""
+    real = Stage._query_telemetry
+    calls: list[int] = []
+
+    def first_loses_unit1(self: Stage, timeout: float | None) -> list[dict]:
+        rows = real(self, timeout)
+        calls.append(len(rows))
+        return [r for r in rows if r.get("id") != "unit1"] if len(calls) == 1 else rows
+
+    monkeypatch.setattr(Stage, "_query_telemetry", first_loses_unit1)
+    roles = sorted(f"{t['role']}/{t['id']}" for t in platform.telemetry())
+    assert len(calls) == 2
     assert roles == ["agent/unit0", "agent/unit1", "agent/unit2", "coordinator/coord",
                      "sim/sim"]
 

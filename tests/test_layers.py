@@ -165,3 +165,18 @@ def test_the_checker_sees_a_cycle() -> None:
     """The cycle finder itself: a planted cycle is found, a chain is not."""
     assert _cycles({"a": ["b"], "b": ["c"], "c": ["a"], "d": ["a"]}) == [["a", "b", "c"]]
     assert _cycles({"a": ["b"], "b": ["c"], "c": []}) == []
+
+
+@pytest.mark.parametrize("node", ["agent_node", "coordinator_node"])
+def test_a_controller_process_does_not_load_the_simulator(node: str) -> None:
+    """An agent or coordinator process imports the runtime's hosts, not the lockstep loop and
+    the plant models behind it (each costs start-up time of every process)."""
+    import os
+    import subprocess
+    import sys
+    code = (f"import sys, lau_platform.transport.{node}; "
+            "print(sorted(m for m in sys.modules if m == 'sim' or m.startswith('sim.')))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
