@@ -19,6 +19,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -26,6 +27,7 @@ import zenoh
 
 from lau_platform.errors import UsageError
 from lau_platform.params import BenchConfig
+from lau_platform.runtime import Controls
 from lau_platform.signals import SensorFrame
 from lau_platform.system import coordinator_ratio, system_of, write_config_json
 from lau_platform.transport import codec
@@ -172,34 +174,48 @@ def _rejected(p: RunningPlatform, proc: str, kind: str) -> int:
 
 
 def test_absurd_sensor_values_never_reach_the_estimator(platform: RunningPlatform) -> None:
-    """A foreign client answers every SENSOR frame k with one of tick k + 1 carrying only
-    unit0's entry, x = 1e300 (or an absurd pressure), before the simulator's frame k + 1: the
-    agent of unit0 ticks on its prediction, the estimate stays at the unit's height and the
-    pose in its band; the other agents refuse the frame (no entry of theirs) and count it."""
+    """A foreign client sends SENSOR frames of tick k carrying only unit0's entry, x = 1e300
+    (or an absurd pressure), before the simulator's frame k (from the loop's thread, which
+    waits until unit0's agent has ticked on it: the foreign frame wins every time): the agent
+    of unit0 ticks on its prediction and refuses the simulator's frame k as not newer, the
+    estimate stays at the unit's height and the pose in its band; the other agents refuse the
+    foreign frame (no entry of theirs) and count it."""
     p = platform
+    assert p.link is not None
+    session = p.link.sim.session
     since = len(p.plant.trace)
-    seen: queue.SimpleQueue[int] = queue.SimpleQueue()
-    n_spoofs = 15          # each one that wins costs the simulator a deadline
+    n_spoofs = 15
     before = _rejected(p, "agent/unit0", "sensor")
     before_1 = _rejected(p, "agent/unit1", "sensor")
+
+    def handled() -> int:        # frames unit0's agent ticked on its prediction, or refused
+        t = query_telemetry(session, p.keys.telemetry("agent", "unit0"), WAIT_S,
+                            fresh=True)[0]
+        return int(t["frames"]["implausible"] + t["counters"]["rejected"])
+
+    done: queue.SimpleQueue[int] = queue.SimpleQueue()
     with foreign_client(p.cfg) as client:
         pub = publisher(client, p.keys.sensor)
 
-        def real(sample: zenoh.Sample) -> None:    # the simulator's frames, not our own
-            frame = codec.decode_sensor(sample.payload.to_bytes(), "unit0")
-            if frame.x_ifm_nm < 1e12 and frame.p_sensor_bar < 10.0:
-                seen.put(frame.tick)
+        def spoof(i: int, k: int) -> Any:
+            def act(_c: Controls) -> None:    # (the loop's thread, before frame k is sent)
+                bad = SensorFrame(k, 1e300, False, 2500.0, 0.45) if i % 2 else \
+                    SensorFrame(k, 2.5e6, False, 2500.0, 40.0)
+                n0 = handled()
+                pub.put(codec.encode_sensors({"unit0": bad}))
+                poll(lambda: handled() > n0, what="unit0's agent handling the foreign frame")
+                done.put(k)
+            return act
 
-        sub = client.declare_subscriber(p.keys.sensor, real)
+        k0 = p.tick + 50
         for i in range(n_spoofs):
-            k = seen.get(timeout=WAIT_S)
-            bad = SensorFrame(k + 1, 1e300, False, 2500.0, 0.45) if i % 2 else \
-                SensorFrame(k + 1, 2.5e6, False, 2500.0, 40.0)
-            pub.put(codec.encode_sensors({"unit0": bad}))
-        sub.undeclare()
+            p.schedule[k0 + 5 * i] = spoof(i, k0 + 5 * i)
+        for _ in range(n_spoofs):
+            done.get(timeout=WAIT_S)
     p.wait_tick(p.tick + 100)
     tel = p.telemetry()["agent/unit0"]
-    assert tel["frames"]["implausible"] > 0          # some spoofs won the race ...
+    assert tel["frames"]["implausible"] > 0          # the foreign frames won ...
+    # ... and the simulator's frames of their ticks were refused, or the foreign ones
     assert tel["counters"]["rejected_by_kind"]["sensor"] - before >= n_spoofs
     assert abs(tel["agent"]["x_hat_mm"] - 2.5) < 1e-3  # ... none reached the estimator
     assert "sensor frame" in tel["counters"]["last_rejection"]
