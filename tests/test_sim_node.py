@@ -73,8 +73,8 @@ class Attack:
 
     def __call__(self, c: Controls) -> None:
         k = ATTACK_AT
-        inbox = self.sim._inbox
-        before = inbox.qsize() + sim_seen(self.sim)
+        waiting = self.sim.frames_waiting
+        before = waiting() + sim_seen(self.sim)
         for u in self.units:
             # the simulator: commands for ticks it is not waiting for (k + 1 with no delay)
             for t in (k + 1, k + 1000, *FAR):
@@ -92,9 +92,9 @@ class Attack:
         for t in (0, k + 5000, *FAR):
             self.pubs["sensor", ""].put(codec.encode_sensors({u: SensorFrame(
                 t, 9e6, False, 9000.0, 1.9) for u in self.units}))
-        # wait until the simulator has the k + 1 commands in its inbox (it books them while it
-        # waits for tick k): their place in the run is then fixed
-        poll(lambda: inbox.qsize() + sim_seen(self.sim) >= before + 4 * len(self.units),
+        # wait until the simulator has the commands (it books them while it waits for tick k):
+        # their place in the run is then fixed
+        poll(lambda: waiting() + sim_seen(self.sim) >= before + 4 * len(self.units),
              what="the foreign commands at the simulator")
         self._logs()
 
@@ -115,7 +115,7 @@ def _refused(tel: dict[str, Any], kind: str) -> int:
 
 
 def sim_seen(sim: Any) -> int:
-    """Actuator frames the simulator has booked or refused on arrival."""
+    """Actuator frames the simulator has booked or refused."""
     return int(sim.counters.received + sim.counters.rejected)
 
 
@@ -194,10 +194,10 @@ def test_a_tick_no_unit_answered_marks_nobody_late(hub_dir: Path) -> None:
         pubs = {u: publisher(peer, keys.actuator(u)) for u in units}
 
         def answer(k: int, who: tuple[str, ...]) -> None:
-            seen = node._inbox.qsize()
+            seen = node.frames_waiting()
             for u in who:
                 pubs[u].put(codec.encode_actuator(u, ActuatorCommand(k, 1.9, 1300.0)))
-            poll(lambda: node._inbox.qsize() >= seen + len(who), what="the commands")
+            poll(lambda: node.frames_waiting() >= seen + len(who), what="the commands")
 
         def collect(k: int) -> float:
             t0 = time.perf_counter()

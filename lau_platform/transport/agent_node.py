@@ -3,10 +3,13 @@
 Receives the SENSOR frames (one per tick, every unit's readings) and takes its unit's entry,
 runs ``agent.tick`` and publishes the ACTUATOR frame (same tick) and an ESTIMATE frame;
 answers setpoint queries (JSON) with a JSON reply or a JSON error reply that says why nothing
-moved. Everything that reaches the controller passes through the
-single main-loop thread, in arrival order: sensor frames and setpoint requests share one queue,
-so a setpoint acknowledged before tick k's frame was sent is in force at tick k (this is what
-makes distributed runs with setpoint schedules deterministic).
+moved. Everything that reaches the controller passes through the single main-loop thread. The
+sensor frames come straight from Zenoh's channel (:mod:`lau_platform.transport.channels`: one
+wake-up per frame); force frames, requests and liveliness changes come through the inbox and
+wake the main loop. A request is handled after every sensor frame that arrived before it (the
+simulator sends both over the same link, in order), so a setpoint acknowledged before tick k's
+frame was sent is in force at tick k (this is what makes distributed runs with setpoint
+schedules deterministic).
 
 On a platform the agent also takes FORCE frames from the coordinator and sends it a REPORT
 frame every coordinator tick; a sensor frame whose force command is not here yet waits for it
@@ -23,9 +26,9 @@ time ends the hold. The simulator's token gone (or no sensor frame for :data:`SI
 stops the agent commanding: frames waiting for their command are dropped and telemetry says
 ``simulator lost``. Every frame is untrusted (:mod:`lau_platform.runtime.hosts`): ticks
 outside the window are rejected, a sensor frame without a valid entry of this unit is
-rejected on arrival (so it never counts as the newest frame let in), an implausible reading
-is replaced by the agent's prediction, the inbox is bounded
-(:mod:`lau_platform.transport.guards`).
+rejected before it counts as the newest frame let in, an implausible reading is replaced by
+the agent's prediction, the inbox and the sensor channel are bounded
+(:mod:`lau_platform.transport.guards`, :mod:`lau_platform.transport.channels`).
 
 Per tick only the ACTUATOR frame is required; the ESTIMATE stream is decimated
 (``zenoh.estimate_every_ticks``, default every 10th tick = 1 kHz, what a coordinator or a
@@ -40,7 +43,6 @@ run (docs/performance.md).
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections import deque
@@ -53,6 +55,7 @@ from lau_platform.errors import FrameError, LauError
 from lau_platform.runtime.hosts import TICK_WINDOW, AgentHost, TickWindow
 from lau_platform.signals import SensorFrame
 from lau_platform.transport import codec
+from lau_platform.transport.channels import Channels
 from lau_platform.transport.guards import (
     Inbox,
     LogAccess,
@@ -81,6 +84,11 @@ MAX_BACKLOG = 1000
 #: waits for the previous tick's, hence two), so ticking on it only delays the frames that
 #: count. A restarted agent, or one that fell behind, starts again at the newest frame.
 STALE_BEHIND = 2
+#: Sensor frames taken from the channel at once (what arrived while the agent was busy); the
+#: newest of them decides which are stale (STALE_BEHIND).
+MAX_BATCH = 64
+#: Requests are handled after the sensor frames that arrived before them (module doc).
+REQUESTS = ("setpoint", "log")
 
 
 class AgentNode(Node):
@@ -89,6 +97,7 @@ class AgentNode(Node):
     def __init__(self, session: zenoh.Session, keys: Keys, host: AgentHost, *, zc: Any,
                  ts_s: float, injector: Any = None) -> None:
         self._inbox = Inbox()            # before Node's liveliness callbacks can use it
+        self._channels: Channels | None = None
         self._injector = injector        # (and before its telemetry can be asked for)
         self._reject_lock = threading.Lock()     # rejects come from Zenoh's threads too
         super().__init__(session, keys, "agent", host.unit, ts_s=ts_s, zc=zc)
@@ -137,40 +146,59 @@ class AgentNode(Node):
                 keys.force(unit), direct_callback(self._enqueue_bytes("force")))]
         # Declared before the liveliness token, over the same link: the simulator takes the
         # token as the sign that this agent receives the sensor stream (SimNode.wait_ready).
-        self._sensor_sub = session.declare_subscriber(
-            keys.sensor, direct_callback(self._enqueue_sensor()))
+        self._channels = Channels(session, {"sensor": keys.sensor}, name=f"agent-{unit}",
+                                  pending=lambda: self._inbox.qsize() > 0)
+        self._handled = 0                # sensor frames handled (serve's max_ticks)
         self.state = "waiting"
         if not host.coordinated:
             self.announce()
         # on a platform: announced by serve() once the coordinator's report subscriber is
         # linked (Node.announce_when_matched)
 
-    # --- callbacks: enqueue only ------------------------------------------------------------
-    def _enqueue_sensor(self) -> Any:
-        put = self._inbox.put
-        unit = self.unit
+    # --- callbacks: enqueue only, then wake the main loop ---------------------------------
+    def _put(self, item: tuple[str, Any]) -> None:
+        self._inbox.put(item)
+        if self._channels is not None:
+            self._channels.wake()
 
-        def cb(sample: zenoh.Sample) -> None:
-            # (Zenoh's thread) decoded here, so that a frame this agent cannot use (none of
-            # its unit's, corrupt) never counts as the newest one let in: it would make the
-            # real frames before it look stale (STALE_BEHIND)
-            data = sample.payload.to_bytes()
-            tick = frame_tick(data)
-            if not self._sensor_ticks_ok(tick):
-                self.reject("sensor", f"sensor frame ({len(data)} B, tick {tick}): refused "
-                                      "on arrival, not a tick this agent can use")
-                return
-            try:
-                frame = codec.decode_sensor(data, unit)
-            except FrameError as exc:
-                self.reject("sensor", exc)
-                return
-            self._arrived = max(self._arrived, tick)
-            put(("sensor", frame))
-        return cb
+    def _admit_sensor(self, data: bytes) -> SensorFrame | None:
+        """A sensor frame taken from the channel, decoded before any frame of its batch is
+        handled, so that a frame this agent cannot use (none of its unit's, corrupt) never
+        counts as the newest one let in: it would make the real frames before it look stale
+        (STALE_BEHIND)."""
+        tick = frame_tick(data)
+        if not self._sensor_ticks_ok(tick):
+            self.reject("sensor", f"sensor frame ({len(data)} B, tick {tick}): refused on "
+                                  "arrival, not a tick this agent can use")
+            return None
+        try:
+            frame = codec.decode_sensor(data, self.unit)
+        except FrameError as exc:
+            self.reject("sensor", exc)
+            return None
+        self._arrived = max(self._arrived, tick)
+        return frame
+
+    def _sensor_frames(self, deadline: float | None) -> bool:
+        """Handle the sensor frames that are there, waiting for the first until ``deadline``
+        (None: no waiting); False if none came."""
+        channels = self._channels
+        assert channels is not None
+        data = channels.take("sensor") if deadline is None else channels.wait("sensor",
+                                                                              deadline)
+        if data is None:
+            return False
+        batch = [data]
+        while len(batch) < MAX_BATCH and (data := channels.take("sensor")) is not None:
+            batch.append(data)
+        frames = [f for f in map(self._admit_sensor, batch) if f is not None]
+        for frame in frames:
+            guarded(self.reject, "sensor", self.handle_sensor, frame)
+        self._handled += len(batch)
+        return True
 
     def _enqueue_bytes(self, kind: str) -> Any:
-        put = self._inbox.put
+        put = self._put
         usable = self._force_usable
 
         def cb(sample: zenoh.Sample) -> None:
@@ -203,7 +231,7 @@ class AgentNode(Node):
         return h.last_tick < 0 or tick <= h.last_tick + TICK_WINDOW * ratio
 
     def _enqueue(self, kind: str) -> Any:
-        put = self._inbox.put
+        put = self._put
 
         def cb(query: zenoh.Query) -> None:
             put((kind, query))
@@ -215,14 +243,15 @@ class AgentNode(Node):
         super()._book_alive(key, kind)
         peer = self.keys.parse_alive(key)
         if peer in (("coordinator", COORDINATOR_ID), ("sim", "sim")):
-            self._inbox.put(("peer", (peer[0], kind == zenoh.SampleKind.PUT)))
+            self._put(("peer", (peer[0], kind == zenoh.SampleKind.PUT)))
 
     def extra_telemetry(self) -> dict[str, Any]:
         h = self.host
         hold = h.hold
         out: dict[str, Any] = {
             "unit": self.unit, "frame_gaps": self.gaps, "simulator": self.simulator,
-            "frames": {"implausible": h.implausible, "inbox_dropped": self._inbox.dropped,
+            "frames": {"implausible": h.implausible, "inbox_dropped": self._inbox.dropped + (
+                           self._channels.dropped if self._channels is not None else 0),
                        "skipped": self.skipped},
             "platform": None if h.ratio is None else {
                 "coordinator_every_ticks": h.ratio, "coordinator": self.coordinator,
@@ -243,7 +272,7 @@ class AgentNode(Node):
 
     # --- frames -----------------------------------------------------------------------------
     def handle_sensor(self, frame: SensorFrame) -> None:
-        """A decoded sensor frame of this unit (decoded on arrival, :meth:`_enqueue_sensor`)."""
+        """A decoded sensor frame of this unit (:meth:`_admit_sensor`)."""
         self.counters.received += 1
         if frame.tick < self._arrived - STALE_BEHIND and self._window.last < frame.tick:
             self._window.pass_over(frame.tick)
@@ -439,27 +468,31 @@ class AgentNode(Node):
     # --- main loop --------------------------------------------------------------------------
     def serve(self, stop: threading.Event, max_ticks: int | None = None) -> None:
         """Main loop until ``stop`` is set (or ``max_ticks`` frames were handled)."""
-        handled = 0
         if (self.host.coordinated and self._token is None
                 and not self.announce_when_matched([self._report_pub], stop)):
             return
         handlers: dict[str, Callable[[Any], None]] = {
             "force": self.handle_force, "setpoint": self.handle_setpoint, "log": self.handle_log,
-            "peer": self.handle_peer, "sensor": self.handle_sensor}
+            "peer": self.handle_peer}
+        inbox = self._inbox
         while not stop.is_set():
-            timeout = POLL_S
-            if self._backlog:
-                timeout = min(POLL_S, max(0.0, self._pending_deadline - time.perf_counter()))
-            try:
-                kind, item = self._inbox.get(timeout=timeout)
-            except queue.Empty:
-                self._idle()
-                continue
-            guarded(self.reject, kind, handlers[kind], item)
-            if kind == "sensor":
-                handled += 1
-                if max_ticks is not None and handled >= max_ticks and not self._backlog:
-                    return
+            if inbox.qsize():
+                kind, item = inbox.get_nowait()
+                if kind in REQUESTS:
+                    self._sensor_frames(None)     # the frames that came before it (module doc)
+                guarded(self.reject, kind, handlers[kind], item)
+                # one queued item, then the frames that are there: a flood in the inbox must
+                # not hold back the sensor stream (nor make it look stalled)
+                self._sensor_frames(None)
+            else:
+                now = time.perf_counter()
+                timeout = POLL_S
+                if self._backlog:
+                    timeout = min(POLL_S, max(0.0, self._pending_deadline - now))
+                if not self._sensor_frames(now + timeout):
+                    self._idle()
+            if max_ticks is not None and self._handled >= max_ticks and not self._backlog:
+                return
 
     def _idle(self) -> None:
         """Nothing arrived: a pending frame past its deadline, a silent simulator."""
@@ -470,8 +503,10 @@ class AgentNode(Node):
             self._simulator_lost("silent")
 
     def close(self) -> None:
-        undeclare_all((self._sensor_sub, self._setpoint_q, self._log_q, self._act_pub,
-                       self._est_pub, *self._platform_ents))
+        if self._channels is not None:
+            self._channels.close()
+        undeclare_all((self._setpoint_q, self._log_q, self._act_pub, self._est_pub,
+                       *self._platform_ents))
         if self._injector is not None:
             self._injector.close()
         super().close()

@@ -76,6 +76,10 @@ class Inbox:
         """The next item; :class:`queue.Empty` after ``timeout`` seconds."""
         return self._q.get(timeout=timeout)
 
+    def get_nowait(self) -> Any:
+        """The next item; :class:`queue.Empty` if there is none."""
+        return self._q.get(block=False)
+
     def qsize(self) -> int:
         return self._q.qsize()
 

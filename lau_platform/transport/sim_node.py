@@ -10,7 +10,10 @@ a restarted one answering past ticks is waited for from the next tick on). A tic
 unit answered (a lost SENSOR message) marks nobody late: the next tick waits for every live
 agent again, so the simulator never runs ahead of all of them.
 Frames that do not decode, are for another unit, or carry another tick are rejected and
-counted: they never reach the plant; the inbox is bounded (:mod:`lau_platform.transport.guards`).
+counted: they never reach the plant. The ACTUATOR frames come straight from Zenoh's channels,
+one per unit (:mod:`lau_platform.transport.channels`: one wake-up per frame, bounded, every
+wait with its deadline); the simulator waits on the units one after the other, which waits for
+all of them (the others' frames queue meanwhile), and a lost agent's liveliness wakes the wait.
 
 A recording run names a fresh token in its signal-log requests (``{"op": "start", "token":
 T}``; docs/protocol.md): while it records, nobody without T can restart or fetch the logs.
@@ -18,7 +21,6 @@ T}``; docs/protocol.md): while it records, nobody without T can restart or fetch
 
 from __future__ import annotations
 
-import queue
 import secrets
 import threading
 import time
@@ -30,12 +32,12 @@ import zenoh
 from lau_platform.errors import FrameError, TransportError, UsageError
 from lau_platform.signals import ActuatorCommand, SensorFrame
 from lau_platform.transport import codec
-from lau_platform.transport.guards import Inbox, frame_tick
+from lau_platform.transport.channels import Channels
+from lau_platform.transport.guards import frame_tick
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import (
     MATCH_POLL_S,
     Node,
-    direct_callback,
     log,
     matched,
     undeclare_all,
@@ -55,11 +57,11 @@ class SimNode(Node):
     def __init__(self, session: zenoh.Session, keys: Keys, units: list[str] | tuple[str, ...],
                  *, zc: Any, ts_s: float, coordinated: bool = False,
                  early_commands: bool = False, injector: Any = None) -> None:
+        self._channels: Channels | None = None   # before Node's liveliness callbacks wake it
         super().__init__(session, keys, "sim", "sim", ts_s=ts_s, zc=zc)
         self.units = tuple(units)
         self.zc = zc
         self.timeout_s = zc.lockstep_timeout_ms * 1e-3
-        self._inbox = Inbox()
         self._reject_lock = threading.Lock()     # rejects come from Zenoh's threads too
         self._injector = injector
         self._late: set[str] = set()     # missed a deadline, not heard from since
@@ -73,10 +75,8 @@ class SimNode(Node):
             "sensor", keys.sensor, self._sensor_pub.put)
         self._matching = [self._sensor_pub.declare_matching_listener(
             zenoh.handlers.Callback(self._on_matching))]
-        self._subs = []
-        for u in self.units:
-            self._subs.append(session.declare_subscriber(
-                keys.actuator(u), direct_callback(self._on_frame(codec.KIND_ACTUATOR, u))))
+        self._channels = Channels(session, {u: keys.actuator(u) for u in self.units},
+                                  name="sim-sim")
         self.last_cmd: dict[str, ActuatorCommand | None] = {u: None for u in self.units}
         self._cmd_at: dict[str, ActuatorCommand] = {}
         # With several units and the one-tick delay, a fast agent's command k+1 can arrive
@@ -108,28 +108,35 @@ class SimNode(Node):
         self.state = "waiting"
         self.announce()
 
-    # --- callbacks: enqueue only ------------------------------------------------------------
-    def _on_frame(self, kind: int, unit: str) -> Any:
-        put = self._inbox.put
+    # --- frames ------------------------------------------------------------------------------
+    def _receive(self, unit: str, data: bytes, k: int) -> None:
+        """An ACTUATOR frame of ``unit`` while tick ``k`` is waited for: booked if it is of
+        that tick (or, :data:`EARLIEST_TICKS`, of the next ones), else refused."""
+        tick = frame_tick(data)
+        if 0 <= tick - k <= EARLIEST_TICKS:
+            self._book(codec.KIND_ACTUATOR, unit, data, k)
+            return
+        if tick < k:
+            # a late agent answering past ticks is catching up (a restarted one skips to the
+            # newest sensor frame): wait for it again from the next tick
+            self._late.discard(unit)
+        self.reject("actuator", f"actuator frame of {unit} ({len(data)} B, tick {tick}): "
+                                "refused, not a tick waited for")
 
-        def cb(sample: zenoh.Sample) -> None:
-            # (Zenoh's thread) only the ticks the simulator waits for, or the next ones
-            data = sample.payload.to_bytes()
-            tick = frame_tick(data)
-            if 0 <= tick - self._waiting_tick <= EARLIEST_TICKS:
-                put((kind, unit, data))
-            else:
-                if tick < self._waiting_tick:
-                    # a late agent answering past ticks is catching up (a restarted one
-                    # skips to the newest sensor frame): wait for it again from the next tick
-                    self._late.discard(unit)
-                self.reject("actuator", f"actuator frame of {unit} ({len(data)} B, tick "
-                                        f"{tick}): refused on arrival, not a tick waited for")
-        return cb
+    def frames_waiting(self) -> int:
+        """ACTUATOR frames that arrived and were not booked or refused yet (the loop's thread;
+        :meth:`Channels.waiting`)."""
+        return self._channels.waiting() if self._channels is not None else 0
 
     def reject(self, kind: str, exc: FrameError | str) -> None:
         with self._reject_lock:
             super().reject(kind, exc)
+
+    def _book_alive(self, key: str, kind: zenoh.SampleKind) -> None:
+        # (service thread) a wait for an agent that is gone ends at once, not at its deadline
+        super()._book_alive(key, kind)
+        if kind == zenoh.SampleKind.DELETE and self._channels is not None:
+            self._channels.wake()
 
     def _on_matching(self, _status: zenoh.MatchingStatus) -> None:
         with self._match:
@@ -138,7 +145,8 @@ class SimNode(Node):
     def extra_telemetry(self) -> dict[str, Any]:
         return {"units": list(self.units), "lockstep_timeout_ms": self.zc.lockstep_timeout_ms,
                 "deadline_misses_by_unit": dict(self.deadline_misses_by_unit),
-                "late_units": sorted(self._late), "inbox_dropped": self._inbox.dropped,
+                "late_units": sorted(self._late),
+                "inbox_dropped": self._channels.dropped if self._channels is not None else 0,
                 "realtime": self.realtime, "overruns": self.overruns,
                 **({"faults_injected": dict(self._injector.counts)} if self._injector else {})}
 
@@ -208,24 +216,26 @@ class SimNode(Node):
         self._cmd_at[unit] = cmd
 
     def _wait(self, k: int, have: dict[str, Any], deadline: float) -> list[str]:
-        """Drain the inbox until every live unit is in ``have`` or ``deadline``; returns the
-        units still missing."""
-        inbox = self._inbox
-        while True:
-            missing = [u for u in self.units if u not in have]
-            if not missing:
-                return []
-            # An agent known to be gone, or late, is not waited for (module doc).
-            if not any(u not in self._late and self.peer_alive("agent", u) for u in missing):
-                return missing
-            left = deadline - time.perf_counter()
-            if left <= 0:
-                return missing
-            try:
-                kind, unit, data = inbox.get(timeout=left)
-            except queue.Empty:
-                continue
-            self._book(kind, unit, data, k)
+        """Take the units' frames until every live unit is in ``have`` or ``deadline``;
+        returns the units still missing. Waiting for the units one after the other waits for
+        all of them: the frames of the others queue in their channels meanwhile."""
+        channels = self._channels
+        assert channels is not None
+        for u in self.units:
+            while u not in have:
+                # An agent known to be gone, or late, is not waited for (module doc).
+                waited = u not in self._late and self.peer_alive("agent", u)
+                data = channels.wait(u, deadline) if waited else channels.take(u)
+                if data is None:
+                    if not waited or time.perf_counter() >= deadline:
+                        break
+                    continue      # woken: look at its liveliness again
+                self._receive(u, data, k)
+        # what a late or lost unit sent while the others were waited for counts too
+        for u in self.units:
+            while u not in have and (data := channels.take(u)) is not None:
+                self._receive(u, data, k)
+        return [u for u in self.units if u not in have]
 
     def collect_commands(self, k: int, hold: dict[str, ActuatorCommand],
                          deadline: float | None = None) -> dict[str, ActuatorCommand]:
@@ -312,7 +322,9 @@ class SimNode(Node):
             return None
 
     def close(self) -> None:
-        undeclare_all((*self._matching, *self._subs, self._sensor_pub,
+        if self._channels is not None:
+            self._channels.close()
+        undeclare_all((*self._matching, self._sensor_pub,
                        *self._setpoint_queriers.values(), self._pose_pub, self._move_querier))
         if self._injector is not None:
             self._injector.close()

@@ -1,0 +1,205 @@
+"""Frame streams that a process's main loop reads straight from Zenoh: no Python on Zenoh's
+threads for the per-tick frames.
+
+Why (measured, docs/performance.md): a frame handed to a Python callback makes Zenoh's
+receiving thread take the GIL and run Python, and the main loop then needs a second wake-up
+(the callback's queue, then the GIL again); in the lockstep round trip that cost about 40 µs
+of CPU per message on each side on this machine. Here the samples of a key go into Zenoh's own
+FIFO channel (Rust: no GIL taken on Zenoh's thread) and the main loop blocks in the channel's
+``recv`` with the GIL released: one wake-up per message.
+
+:class:`Channels`, one per process, owns the process's frame subscribers (one FIFO channel
+each) and a keeper thread that adds what Zenoh's channels lack:
+
+* a deadline for every wait. A channel's ``recv`` has no timeout, so at the deadline the keeper
+  puts a DELETE sample on the channel's key for this session only
+  (``Locality.SESSION_LOCAL``), and :meth:`Channels.wake` does the same for the main loop's
+  other events (requests, liveliness, frames that still arrive by callback). A DELETE on these
+  keys only ever means "look again": no frame is one, and no grant of the access-control table
+  lets a peer send one;
+* a bound that never stalls Zenoh for long. A full FIFO channel blocks Zenoh's receiving
+  thread of that link (and, behind it, the sender's puts); so whenever the main loop has been
+  away from its channels for :data:`KEEPER_S` (answering a request, or hung), the keeper moves
+  what they hold into a bounded overflow queue per stream (:data:`~guards.INBOX_LIMIT`
+  frames, beyond that dropped and counted in :attr:`Channels.dropped`), which the main loop
+  reads first when it comes back. Every frame is seen in arrival order or counted as dropped,
+  as with the callback inbox (:mod:`lau_platform.transport.guards`).
+
+Only the main loop calls :meth:`~Channels.wait`, :meth:`~Channels.take` and
+:meth:`~Channels.close`; :meth:`~Channels.wake` may be called from any thread.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import zenoh
+
+from lau_platform.transport.guards import INBOX_LIMIT
+from lau_platform.transport.node import undeclare_all
+
+#: Samples a stream's Zenoh channel holds before Zenoh's receiving thread waits for room. The
+#: lockstep has at most two frames of a stream outstanding; a channel pins each sample's
+#: receive buffer (about 8.5 kB resident, measured), so it is kept small.
+CHANNEL_CAPACITY = 256
+#: The main loop away from its channels for this long (s): the keeper empties them into the
+#: overflow queues, and it looks at least this often (module doc).
+KEEPER_S = 0.02
+
+_DELETE = zenoh.SampleKind.DELETE
+
+
+class Channels:
+    """The frame streams of one process (module doc). ``streams`` maps a stream's name to its
+    key expression; ``pending`` says whether the main loop has other work queued (checked
+    before it blocks, so that a :meth:`wake` cannot be missed)."""
+
+    def __init__(self, session: zenoh.Session, streams: Mapping[str, str], *, name: str,
+                 pending: Callable[[], bool] = lambda: False,
+                 capacity: int = CHANNEL_CAPACITY, overflow_limit: int = INBOX_LIMIT) -> None:
+        self._pending = pending
+        self._overflow_limit = overflow_limit
+        self.dropped = 0
+        self._subs: dict[str, Any] = {}
+        self._wakers: dict[str, zenoh.Publisher] = {}
+        self._overflow: dict[str, deque[bytes]] = {}
+        for stream, key in streams.items():
+            self._subs[stream] = session.declare_subscriber(
+                key, zenoh.handlers.FifoChannel(capacity))
+            self._wakers[stream] = session.declare_publisher(
+                key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            self._overflow[stream] = deque()
+        # held by the main loop while it reads a channel, by the keeper while it empties them
+        self._lock = threading.Lock()
+        self._blocked_on: str | None = None   # the stream the main loop waits on, if any
+        self._seen = time.perf_counter()      # when the main loop last left its channels
+        self._alarm = threading.Condition(threading.Lock())
+        self._at = math.inf                   # the deadline of the current wait
+        self._until = -math.inf               # what the keeper sleeps until (-inf: awake)
+        self._closed = False
+        # a wake-up and close() never overlap: undeclaring a publisher while another thread
+        # is inside its delete() fails ("Already borrowed")
+        self._wake_lock = threading.Lock()
+        self._wakers_gone = False
+        self._keeper = threading.Thread(target=self._keep, name=f"{name}-keeper", daemon=True)
+        self._keeper.start()
+
+    # --- main loop ------------------------------------------------------------------------------
+    def take(self, stream: str) -> bytes | None:
+        """The next frame of ``stream`` if one is there, else None (never waits)."""
+        with self._lock:
+            data = self._next(stream)
+            self._seen = time.perf_counter()
+        return data
+
+    def wait(self, stream: str, deadline: float) -> bytes | None:
+        """The next frame of ``stream``, waiting for it until ``deadline`` (``perf_counter``
+        time); None at the deadline, after a :meth:`wake` or with other work pending."""
+        with self._lock:
+            data = self._next(stream)
+            if data is not None:
+                self._seen = time.perf_counter()
+                return data
+            # Set before pending() is asked: an event queued after that sees it and wakes us.
+            self._blocked_on = stream
+            try:
+                if self._pending() or time.perf_counter() >= deadline:
+                    return None
+                self._arm(deadline)
+                sample = self._subs[stream].recv()
+            finally:
+                self._blocked_on = None
+                self._seen = time.perf_counter()
+        return None if sample.kind == _DELETE else sample.payload.to_bytes()
+
+    def waiting(self) -> int:
+        """The frames that arrived and were not read yet, every stream: taken off Zenoh's
+        channels into the overflow queues, in their order."""
+        with self._lock:
+            self._empty()
+            self._seen = time.perf_counter()
+            return sum(len(q) for q in self._overflow.values())
+
+    def _next(self, stream: str) -> bytes | None:
+        """(lock held) what the overflow queue holds first, then the channel; wake-ups skipped."""
+        over = self._overflow[stream]
+        if over:
+            return over.popleft()
+        sub = self._subs[stream]
+        while (sample := sub.try_recv()) is not None:
+            if sample.kind != _DELETE:
+                return sample.payload.to_bytes()
+        return None
+
+    # --- any thread -----------------------------------------------------------------------------
+    def wake(self) -> None:
+        """Make the main loop's current :meth:`wait` return None (if it is in one)."""
+        with self._wake_lock:
+            stream = self._blocked_on
+            if stream is not None and not self._wakers_gone:
+                # its channel was empty when the wait began: the put finds room
+                self._wakers[stream].delete()
+
+    # --- keeper ---------------------------------------------------------------------------------
+    def _arm(self, deadline: float) -> None:
+        with self._alarm:
+            self._at = deadline
+            if deadline < self._until:
+                self._alarm.notify()
+
+    def _keep(self) -> None:
+        while not self._closed:
+            with self._alarm:
+                now = time.perf_counter()
+                self._until = min(self._at, now + KEEPER_S)
+                if self._until > now:
+                    self._alarm.wait(self._until - now)
+                self._until = -math.inf
+                now = time.perf_counter()
+                due = self._at <= now
+                if due:
+                    self._at = math.inf
+            if due:
+                self.wake()
+            if now - self._seen > KEEPER_S and self._lock.acquire(blocking=False):
+                try:
+                    self._empty()
+                finally:
+                    self._lock.release()
+
+    def _empty(self) -> None:
+        """(lock held) every channel into its overflow queue (module doc)."""
+        for stream, sub in self._subs.items():
+            over = self._overflow[stream]
+            while (sample := sub.try_recv()) is not None:
+                if sample.kind == _DELETE:
+                    continue
+                if len(over) < self._overflow_limit:
+                    over.append(sample.payload.to_bytes())
+                else:
+                    self.dropped += 1
+
+    def close(self) -> None:
+        """Stop the keeper and undeclare the streams (the main loop's thread, after its loop)."""
+        if self._closed:
+            return
+        with self._alarm:
+            self._closed = True
+            self._alarm.notify()
+        self._keeper.join(timeout=2.0)
+        # A wake-up still under way may wait for room in a channel that nobody reads any
+        # more: make room until it is done.
+        while not self._wake_lock.acquire(timeout=0.01):
+            for sub in self._subs.values():
+                while sub.try_recv() is not None:
+                    pass
+        try:
+            self._wakers_gone = True
+        finally:
+            self._wake_lock.release()
+        undeclare_all((*self._subs.values(), *self._wakers.values()))
