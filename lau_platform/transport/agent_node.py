@@ -4,12 +4,12 @@ Receives the SENSOR frames (one per tick, every unit's readings) and takes its u
 runs ``agent.tick`` and publishes the ACTUATOR frame (same tick) and an ESTIMATE frame;
 answers setpoint queries (JSON) with a JSON reply or a JSON error reply that says why nothing
 moved. Everything that reaches the controller passes through the single main-loop thread. The
-sensor frames come straight from Zenoh's channel (:mod:`lau_platform.transport.channels`: one
-wake-up per frame); force frames, requests and liveliness changes come through the inbox and
-wake the main loop. A request is handled after every sensor frame that arrived before it (the
-simulator sends both over the same link, in order), so a setpoint acknowledged before tick k's
-frame was sent is in force at tick k (this is what makes distributed runs with setpoint
-schedules deterministic).
+sensor and force frames come straight from Zenoh's channels (one wake-up per frame,
+:mod:`lau_platform.transport.channels`); requests and liveliness changes come through the
+inbox and wake the main loop. A request is handled after every frame that arrived before it (the
+simulator sends frames and requests over the same link, in order), so a setpoint acknowledged
+before tick k's frame was sent is in force at tick k (this is what makes distributed runs with
+setpoint schedules deterministic).
 
 On a platform the agent also takes FORCE frames from the coordinator and sends it a REPORT
 frame every coordinator tick; a sensor frame whose force command is not here yet waits for it
@@ -65,7 +65,7 @@ from lau_platform.transport.guards import (
     refuse,
 )
 from lau_platform.transport.keys import COORDINATOR_ID, Keys
-from lau_platform.transport.node import POLL_S, Node, direct_callback, undeclare_all, worth_logging
+from lau_platform.transport.node import POLL_S, Node, undeclare_all, worth_logging
 from lau_platform.transport.requests import parse_setpoint_request
 from lau_platform.transport.session import congestion_of, priority_of
 
@@ -142,11 +142,13 @@ class AgentNode(Node):
                 keys.report(unit), encoding=codec.ENCODING_FRAME, **qos)
             self._put_report = self._report_pub.put if injector is None else injector.wrap(
                 "report", keys.report(unit), self._report_pub.put)
-            self._platform_ents = [self._report_pub, session.declare_subscriber(
-                keys.force(unit), direct_callback(self._enqueue_bytes("force")))]
+            self._platform_ents = [self._report_pub]
         # Declared before the liveliness token, over the same link: the simulator takes the
         # token as the sign that this agent receives the sensor stream (SimNode.wait_ready).
-        self._channels = Channels(session, {"sensor": keys.sensor}, name=f"agent-{unit}",
+        streams = {"sensor": keys.sensor}
+        if host.coordinated:
+            streams["force"] = keys.force(unit)
+        self._channels = Channels(session, streams, name=f"agent-{unit}",
                                   pending=lambda: self._inbox.qsize() > 0)
         self._handled = 0                # sensor frames handled (serve's max_ticks)
         self.state = "waiting"
@@ -179,52 +181,58 @@ class AgentNode(Node):
         self._arrived = max(self._arrived, tick)
         return frame
 
-    def _sensor_frames(self, deadline: float | None) -> bool:
-        """Handle the sensor frames that are there, waiting for the first until ``deadline``
-        (None: no waiting); False if none came."""
+    def _frames(self, deadline: float | None) -> bool:
+        """Handle the frames that are there: the force commands, then the sensor frames
+        (:data:`MAX_BATCH` at most). With a ``deadline`` it first waits for the stream the
+        agent needs next: the force command a queued frame waits for, else the next sensor
+        frame. False if nothing came."""
         channels = self._channels
         assert channels is not None
-        data = channels.take("sensor") if deadline is None else channels.wait("sensor",
-                                                                              deadline)
-        if data is None:
-            return False
-        batch = [data]
+        first, stream = None, "sensor"
+        if deadline is not None:
+            stream = "force" if self._backlog else "sensor"
+            first = channels.wait(stream, deadline)
+        got = first is not None
+        if self.host.coordinated:
+            data = first if stream == "force" else channels.take("force")
+            while data is not None:
+                self._force_frame(data)
+                data = channels.take("force")
+                got = True
+        batch = [first] if first is not None and stream == "sensor" else []
         while len(batch) < MAX_BATCH and (data := channels.take("sensor")) is not None:
             batch.append(data)
-        frames = [f for f in map(self._admit_sensor, batch) if f is not None]
-        for frame in frames:
-            guarded(self.reject, "sensor", self.handle_sensor, frame)
-        self._handled += len(batch)
-        return True
+        if batch:
+            frames = [f for f in map(self._admit_sensor, batch) if f is not None]
+            for frame in frames:
+                guarded(self.reject, "sensor", self.handle_sensor, frame)
+            self._handled += len(batch)
+        return got or bool(batch)
 
-    def _enqueue_bytes(self, kind: str) -> Any:
-        put = self._put
-        usable = self._force_usable
-
-        def cb(sample: zenoh.Sample) -> None:
-            data = sample.payload.to_bytes()
-            tick = frame_tick(data)
-            if usable(tick):
-                put((kind, data))
-            else:
-                self.reject(kind, f"{kind} frame ({len(data)} B, tick {tick}): refused on "
-                                  "arrival, not a tick this agent can use")
-        return cb
+    def _force_frame(self, data: bytes) -> None:
+        """A force frame taken from the channel: refused at once unless the host may take its
+        tick (or it is one already past: a sign that the coordinator is there)."""
+        tick = frame_tick(data)
+        if self._force_usable(tick):
+            guarded(self.reject, "force", self.handle_force, data)
+        else:
+            self.reject("force", f"force frame ({len(data)} B, tick {tick}): refused on "
+                                 "arrival, not a tick this agent can use")
 
     def reject(self, kind: str, exc: FrameError | str) -> None:
         with self._reject_lock:
             super().reject(kind, exc)
 
     def _sensor_ticks_ok(self, tick: int) -> bool:
-        """(Zenoh's thread) a sensor tick the window may admit: newer than the last one
-        handled, not far ahead of the last one let in (frames may wait in the inbox: an agent
-        slower than the simulator's clock); a stalled stream: any."""
+        """A sensor tick the window may admit: newer than the last one handled, not far ahead
+        of the last one let in (frames may wait in the channel: an agent slower than the
+        simulator's clock); a stalled stream: any."""
         w = self._window
         return (w.last < 0 or (w.last < tick <= self._arrived + w.span)
                 or time.perf_counter() - self._last_frame_t > self._stall_s)
 
     def _force_usable(self, tick: int) -> bool:
-        """(Zenoh's thread) a force tick the host may take (hosts.AgentHost.offer_force), or
+        """A force tick the host may take (hosts.AgentHost.offer_force), or
         one already past: a sign that the coordinator is there (handle_force)."""
         h = self.host
         ratio = h.ratio or 1
@@ -472,24 +480,23 @@ class AgentNode(Node):
                 and not self.announce_when_matched([self._report_pub], stop)):
             return
         handlers: dict[str, Callable[[Any], None]] = {
-            "force": self.handle_force, "setpoint": self.handle_setpoint, "log": self.handle_log,
-            "peer": self.handle_peer}
+            "setpoint": self.handle_setpoint, "log": self.handle_log, "peer": self.handle_peer}
         inbox = self._inbox
         while not stop.is_set():
             if inbox.qsize():
                 kind, item = inbox.get_nowait()
                 if kind in REQUESTS:
-                    self._sensor_frames(None)     # the frames that came before it (module doc)
+                    self._frames(None)     # the frames that came before it (module doc)
                 guarded(self.reject, kind, handlers[kind], item)
                 # one queued item, then the frames that are there: a flood in the inbox must
                 # not hold back the sensor stream (nor make it look stalled)
-                self._sensor_frames(None)
+                self._frames(None)
             else:
                 now = time.perf_counter()
                 timeout = POLL_S
                 if self._backlog:
                     timeout = min(POLL_S, max(0.0, self._pending_deadline - now))
-                if not self._sensor_frames(now + timeout):
+                if not self._frames(now + timeout):
                     self._idle()
             if max_ticks is not None and self._handled >= max_ticks and not self._backlog:
                 return

@@ -18,12 +18,13 @@ each) and a keeper thread that adds what Zenoh's channels lack:
   keys only ever means "look again": no frame is one, and no grant of the access-control table
   lets a peer send one;
 * a bound that never stalls Zenoh for long. A full FIFO channel blocks Zenoh's receiving
-  thread of that link (and, behind it, the sender's puts); so whenever the main loop has been
-  away from its channels for :data:`KEEPER_S` (answering a request, or hung), the keeper moves
-  what they hold into a bounded overflow queue per stream (:data:`~guards.INBOX_LIMIT`
-  frames, beyond that dropped and counted in :attr:`Channels.dropped`), which the main loop
-  reads first when it comes back. Every frame is seen in arrival order or counted as dropped,
-  as with the callback inbox (:mod:`lau_platform.transport.guards`).
+  thread of that link (and, behind it, the sender's puts and every other message on that
+  link); so a stream that the main loop has not read for :data:`KEEPER_S` (it waits on another
+  one, answers a request, or hangs) is moved by the keeper into the stream's bounded overflow
+  queue (:data:`~guards.INBOX_LIMIT` frames, beyond that dropped and counted in
+  :attr:`Channels.dropped`), and a main loop waiting on another stream is woken to read it.
+  The main loop reads a stream's overflow queue first. Every frame is seen in arrival order or
+  counted as dropped, as with the callback inbox (:mod:`lau_platform.transport.guards`).
 
 Only the main loop calls :meth:`~Channels.wait`, :meth:`~Channels.take` and
 :meth:`~Channels.close`; :meth:`~Channels.wake` may be called from any thread.
@@ -68,16 +69,20 @@ class Channels:
         self._subs: dict[str, Any] = {}
         self._wakers: dict[str, zenoh.Publisher] = {}
         self._overflow: dict[str, deque[bytes]] = {}
+        # a stream's lock: held by the main loop while it reads the stream, by the keeper
+        # while it moves the stream into its overflow queue
+        self._locks: dict[str, threading.Lock] = {}
+        self._seen: dict[str, float] = {}     # when the main loop last read each stream
+        now = time.perf_counter()
         for stream, key in streams.items():
             self._subs[stream] = session.declare_subscriber(
                 key, zenoh.handlers.FifoChannel(capacity))
             self._wakers[stream] = session.declare_publisher(
                 key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
             self._overflow[stream] = deque()
-        # held by the main loop while it reads a channel, by the keeper while it empties them
-        self._lock = threading.Lock()
+            self._locks[stream] = threading.Lock()
+            self._seen[stream] = now
         self._blocked_on: str | None = None   # the stream the main loop waits on, if any
-        self._seen = time.perf_counter()      # when the main loop last left its channels
         self._alarm = threading.Condition(threading.Lock())
         self._at = math.inf                   # the deadline of the current wait
         self._until = -math.inf               # what the keeper sleeps until (-inf: awake)
@@ -92,18 +97,18 @@ class Channels:
     # --- main loop ------------------------------------------------------------------------------
     def take(self, stream: str) -> bytes | None:
         """The next frame of ``stream`` if one is there, else None (never waits)."""
-        with self._lock:
+        with self._locks[stream]:
             data = self._next(stream)
-            self._seen = time.perf_counter()
+            self._seen[stream] = time.perf_counter()
         return data
 
     def wait(self, stream: str, deadline: float) -> bytes | None:
         """The next frame of ``stream``, waiting for it until ``deadline`` (``perf_counter``
         time); None at the deadline, after a :meth:`wake` or with other work pending."""
-        with self._lock:
+        with self._locks[stream]:
             data = self._next(stream)
             if data is not None:
-                self._seen = time.perf_counter()
+                self._seen[stream] = time.perf_counter()
                 return data
             # Set before pending() is asked: an event queued after that sees it and wakes us.
             self._blocked_on = stream
@@ -114,19 +119,22 @@ class Channels:
                 sample = self._subs[stream].recv()
             finally:
                 self._blocked_on = None
-                self._seen = time.perf_counter()
+                self._seen[stream] = time.perf_counter()
         return None if sample.kind == _DELETE else sample.payload.to_bytes()
 
     def waiting(self) -> int:
         """The frames that arrived and were not read yet, every stream: taken off Zenoh's
         channels into the overflow queues, in their order."""
-        with self._lock:
-            self._empty()
-            self._seen = time.perf_counter()
-            return sum(len(q) for q in self._overflow.values())
+        n = 0
+        for stream in self._subs:
+            with self._locks[stream]:
+                self._move(stream)
+                n += len(self._overflow[stream])
+        return n
 
     def _next(self, stream: str) -> bytes | None:
-        """(lock held) what the overflow queue holds first, then the channel; wake-ups skipped."""
+        """(stream's lock held) what the overflow queue holds first, then the channel;
+        wake-ups skipped."""
         over = self._overflow[stream]
         if over:
             return over.popleft()
@@ -164,25 +172,30 @@ class Channels:
                 due = self._at <= now
                 if due:
                     self._at = math.inf
-            if due:
+            moved = False
+            for stream, lock in self._locks.items():
+                if now - self._seen[stream] > KEEPER_S and lock.acquire(blocking=False):
+                    try:
+                        moved = self._move(stream) or moved
+                    finally:
+                        lock.release()
+            if due or moved:
                 self.wake()
-            if now - self._seen > KEEPER_S and self._lock.acquire(blocking=False):
-                try:
-                    self._empty()
-                finally:
-                    self._lock.release()
 
-    def _empty(self) -> None:
-        """(lock held) every channel into its overflow queue (module doc)."""
-        for stream, sub in self._subs.items():
-            over = self._overflow[stream]
-            while (sample := sub.try_recv()) is not None:
-                if sample.kind == _DELETE:
-                    continue
-                if len(over) < self._overflow_limit:
-                    over.append(sample.payload.to_bytes())
-                else:
-                    self.dropped += 1
+    def _move(self, stream: str) -> bool:
+        """(stream's lock held) the stream's channel into its overflow queue (module doc);
+        whether a frame was there."""
+        sub, over = self._subs[stream], self._overflow[stream]
+        moved = False
+        while (sample := sub.try_recv()) is not None:
+            if sample.kind == _DELETE:
+                continue
+            moved = True
+            if len(over) < self._overflow_limit:
+                over.append(sample.payload.to_bytes())
+            else:
+                self.dropped += 1
+        return moved
 
     def close(self) -> None:
         """Stop the keeper and undeclare the streams (the main loop's thread, after its loop)."""
