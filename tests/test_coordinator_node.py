@@ -188,17 +188,10 @@ def test_reports_that_come_after_their_pose_was_dropped_do_not_stall_the_coordin
         assert all(len(node._reports[u]) == 0 for u in units)
 
 
-class _Sample:
-    """What a subscriber callback reads of a Zenoh sample."""
-
-    def __init__(self, data: bytes) -> None:
-        self.payload = zenoh.ZBytes(data)
-
-
 def test_a_far_future_pose_let_in_while_the_stream_stalled_does_not_hide_the_real_ones(
         hub_dir: Path) -> None:
     """While the pose stream stalls (longer than the timeout without a pose), any pose gets
-    into the inbox, so that a restarted simulator can be followed. A foreign pose of a
+    in (is admitted), so that a restarted simulator can be followed. A foreign pose of a
     far-future tick, refused by the window, used to count as the newest pose arrived
     nevertheless: every real pose after it was skipped as stale and the coordinator never ran
     a tick again (seen under fuzzing, docs/faults.md)."""
@@ -206,8 +199,8 @@ def test_a_far_future_pose_let_in_while_the_stream_stalled_does_not_hide_the_rea
         units, ratio = node.units, node.ratio
         n = len(units)
         def tick(c: int) -> None:
-            node._on_pose(_Sample(codec.encode_pose(c, _pose(c))))   # type: ignore[arg-type]
-            _, _, data = node._inbox.get(timeout=1.0)
+            data = codec.encode_pose(c, _pose(c))
+            assert node._admit_pose(data)
             node.handle_pose(data)
             for i, u in enumerate(units):
                 node.handle_report(u, codec.encode_report(u, c, *_rep(c, i, n)))
@@ -216,9 +209,8 @@ def test_a_far_future_pose_let_in_while_the_stream_stalled_does_not_hide_the_rea
         assert node.host.ticks == 1
         node._last_pose_t -= 2 * node.timeout_s          # the stream stalled
         far = codec.encode_pose(10**15, (2.5e-3, 0.0, 0.0))
-        node._on_pose(_Sample(far))                        # type: ignore[arg-type]
-        _, _, data = node._inbox.get(timeout=1.0)
-        node.handle_pose(data)
+        assert node._admit_pose(far)                       # let in: the stream stalled
+        node.handle_pose(far)
         assert node.counters.rejected_by_reason["pose"] == 1
         for c in (ratio, 2 * ratio):
             tick(c)

@@ -44,10 +44,11 @@ import zenoh
 from lau_platform.transport.guards import INBOX_LIMIT
 from lau_platform.transport.node import undeclare_all
 
-#: Samples a stream's Zenoh channel holds before Zenoh's receiving thread waits for room. The
-#: lockstep has at most two frames of a stream outstanding; a channel pins each sample's
-#: receive buffer (about 8.5 kB resident, measured), so it is kept small.
-CHANNEL_CAPACITY = 256
+#: Samples a stream's Zenoh channel holds before Zenoh's receiving thread waits for room
+#: (until the main loop or the keeper reads them). The lockstep has at most two frames of a
+#: stream outstanding, and a sample in a channel pins its whole receive buffer (up to 64 kB;
+#: with 256 per stream a flood of reports grew the coordinator by 27 MB), so it is small.
+CHANNEL_CAPACITY = 16
 #: The main loop away from its channels for this long (s): the keeper empties them into the
 #: overflow queues, and it looks at least this often (module doc).
 KEEPER_S = 0.02

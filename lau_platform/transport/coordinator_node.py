@@ -13,7 +13,9 @@ Pose setpoints arrive as JSON queries on ``lau/<platform>/move`` (``lau-platform
 2.5mm --rx 20urad``); they are checked by :meth:`Coordinator.set_target` (travel, tilt limit,
 every unit inside its travel) and a refused request moves nothing and gets an error reply with
 the reason. A request acknowledged before the pose frame of tick c left the simulator is in
-force at coordinator tick c (one queue for frames and requests, as in the agent).
+force at coordinator tick c: poses and reports come straight from Zenoh's channels
+(:mod:`lau_platform.transport.channels`), requests through the inbox, and a request is handled
+after every frame that arrived before it, as in the agent.
 
 Faults (docs/platform.md): a unit whose agent is lost - its liveliness token gone, or its
 report missing at the deadline (``zenoh.lockstep_timeout_ms``) - is taken out of service at
@@ -32,7 +34,6 @@ ones.
 from __future__ import annotations
 
 import functools
-import queue
 import threading
 import time
 from collections import deque
@@ -46,6 +47,7 @@ from agents.coordinator import UnitReport
 from lau_platform.errors import FrameError, LauError, UsageError
 from lau_platform.runtime.hosts import CoordinatorHost, Report, TickWindow
 from lau_platform.transport import codec
+from lau_platform.transport.channels import Channels
 from lau_platform.transport.guards import (
     Inbox,
     LogAccess,
@@ -58,7 +60,6 @@ from lau_platform.transport.keys import COORDINATOR_ID, Keys
 from lau_platform.transport.node import (
     POLL_S,
     Node,
-    direct_callback,
     log,
     undeclare_all,
 )
@@ -74,6 +75,10 @@ MAX_PENDING = 4
 #: coordinator that fell behind (restarted while the agents held on their own) goes on from
 #: the present, where the agents are, instead of working through a backlog they are past.
 STALE_POSES = 1
+#: Frames taken from one stream at once (what arrived while the coordinator was busy).
+MAX_BATCH = 64
+#: Requests are handled after the frames that arrived before them (module doc).
+REQUESTS = ("move", "log")
 
 
 class CoordinatorNode(Node):
@@ -121,10 +126,12 @@ class CoordinatorNode(Node):
         self._injector = injector
         self._put_force = {u: p.put if injector is None else injector.wrap(
             "force", keys.force(u), p.put) for u, p in self._force_pubs.items()}
-        self._subs = [session.declare_subscriber(keys.pose, direct_callback(self._on_pose))]
-        for u in self.units:
-            self._subs.append(session.declare_subscriber(
-                keys.report(u), direct_callback(self._on_report(u))))
+        # the frames come straight from Zenoh's channels (transport.channels), one stream
+        # per key: the poses, each unit's reports
+        self._report_streams = {keys.report(u): u for u in self.units}
+        self._channels = Channels(session, {keys.pose: keys.pose,
+                                            **{k: k for k in self._report_streams}},
+                                  name="coordinator", pending=lambda: self._inbox.qsize() > 0)
         self._move_q = session.declare_queryable(
             keys.move, zenoh.handlers.Callback(self._on_query("move")))
         self._log_q = session.declare_queryable(
@@ -133,11 +140,11 @@ class CoordinatorNode(Node):
         self.state = "waiting"
         # announced by serve() once every agent's force subscriber is linked
 
-    # --- callbacks: enqueue only ------------------------------------------------------------
-    def _on_pose(self, sample: zenoh.Sample) -> None:
-        # (Zenoh's thread) newer than the last pose handled, not far ahead of the last one
-        # let in (poses may wait in the inbox); a stalled stream: any
-        data = sample.payload.to_bytes()
+    # --- frames as they arrive (before any of their batch is handled) -----------------------
+    def _admit_pose(self, data: bytes) -> bool:
+        """Whether a pose frame goes on to :meth:`handle_pose`: newer than the last pose
+        handled, not far ahead of the last one let in (poses may wait in the channel); a
+        stalled stream: any. Refused (and counted) otherwise."""
         tick, w = frame_tick(data), self._window
         in_window = w.last < 0 or w.last < tick <= self._pose_arrived + w.span
         if in_window or time.perf_counter() - self._last_pose_t > self.timeout_s:
@@ -146,34 +153,71 @@ class CoordinatorNode(Node):
                 # window adopts it: a foreign far-future tick must not make every real pose
                 # look stale
                 self._pose_arrived = max(self._pose_arrived, tick)
-            self._inbox.put(("pose", None, data))
-        else:
-            self.reject("pose", f"pose frame ({len(data)} B, tick {tick}): refused on arrival, "
-                                "outside the tick window")
+            return True
+        self.reject("pose", f"pose frame ({len(data)} B, tick {tick}): refused on arrival, "
+                            "outside the tick window")
+        return False
 
-    def _on_report(self, unit: str) -> Any:
-        put = self._inbox.put
+    def _admit_report(self, unit: str, data: bytes) -> bool:
+        """Whether a report frame goes on to :meth:`handle_report`: a report of a tick already
+        run, or ahead of the pose, is of no use (_report_tick_refused); a lost unit's is a
+        sign of life: kept."""
+        tick = frame_tick(data)
+        ahead = max(self.last_coord_tick, self._pose_arrived)
+        if unit in self.lost or (tick > self.last_coord_tick
+                                 and (ahead < 0 or tick <= ahead + self._window.span)):
+            return True
+        self.reject("report", f"report frame of {unit} ({len(data)} B, tick {tick}): "
+                              "refused on arrival, not a tick to come")
+        return False
 
-        def cb(sample: zenoh.Sample) -> None:
-            # (Zenoh's thread) a report of a tick already run, or ahead of the pose, is of
-            # no use (_report_tick_refused); a lost unit's is a sign of life: kept
-            data = sample.payload.to_bytes()
-            tick = frame_tick(data)
-            ahead = max(self.last_coord_tick, self._pose_arrived)
-            if unit in self.lost or (tick > self.last_coord_tick
-                                     and (ahead < 0 or tick <= ahead + self._window.span)):
-                put(("report", unit, data))
+    def _frames(self, stream: str | None, deadline: float) -> bool:
+        """Handle the frames that are there, in tick order (a pose before the reports of its
+        tick, as they come); with a ``stream``, first wait for its next frame until
+        ``deadline``. False if nothing came."""
+        channels = self._channels
+        first = channels.wait(stream, deadline) if stream is not None else None
+        poses: list[bytes] = []
+        reports: list[tuple[str, bytes]] = []
+        pose_key = self.keys.pose
+        if first is not None:
+            if stream == pose_key:
+                poses.append(first)
             else:
-                self.reject("report", f"report frame of {unit} ({len(data)} B, tick {tick}): "
-                                      "refused on arrival, not a tick to come")
-        return cb
+                reports.append((self._report_streams[stream or ""], first))
+        while len(poses) < MAX_BATCH and (data := channels.take(pose_key)) is not None:
+            poses.append(data)
+        for key, unit in self._report_streams.items():
+            n = 0
+            while n < MAX_BATCH and (data := channels.take(key)) is not None:
+                reports.append((unit, data))
+                n += 1
+        if not poses and not reports:
+            return False
+        todo: list[tuple[int, int, str, bytes]] = [
+            (frame_tick(d), 0, "", d) for d in poses if self._admit_pose(d)]
+        todo += [(frame_tick(d), 1, u, d) for u, d in reports if self._admit_report(u, d)]
+        todo.sort(key=lambda t: (t[0], t[1]))
+        reject = self.reject
+        for _tick, is_report, unit, data in todo:
+            if is_report:
+                guarded(reject, "report", functools.partial(self.handle_report, unit), data)
+            else:
+                guarded(reject, "pose", self.handle_pose, data)
+        return True
+
+    def _put(self, item: tuple[str, Any, Any]) -> None:
+        self._inbox.put(item)
+        channels = getattr(self, "_channels", None)    # (liveliness may come before it)
+        if channels is not None:
+            channels.wake()
 
     def reject(self, kind: str, exc: FrameError | str) -> None:
         with self._reject_lock:
             super().reject(kind, exc)
 
     def _on_query(self, kind: str) -> Any:
-        put = self._inbox.put
+        put = self._put
 
         def cb(query: zenoh.Query) -> None:
             put((kind, None, query))
@@ -185,7 +229,7 @@ class CoordinatorNode(Node):
         peer = self.keys.parse_alive(key)
         if peer is not None and (peer[0] == "sim" or (peer[0] == "agent"
                                                       and peer[1] in self.units)):
-            self._inbox.put(("peer", peer, kind == zenoh.SampleKind.PUT))
+            self._put(("peer", peer, kind == zenoh.SampleKind.PUT))
 
     # --- telemetry ----------------------------------------------------------------------------
     def extra_telemetry(self) -> dict[str, Any]:
@@ -200,7 +244,7 @@ class CoordinatorNode(Node):
                            for u, why in self.lost.items()},
             "frames": {"implausible": self.host.implausible, "poses_dropped": self.poses_dropped,
                        "poses_skipped": self.poses_skipped,
-                       "inbox_dropped": self._inbox.dropped},
+                       "inbox_dropped": self._inbox.dropped + self._channels.dropped},
             "qp_solve_us": {"p50": float(np.percentile(qp, 50)) if qp.size else None,
                             "p99": float(np.percentile(qp, 99)) if qp.size else None},
             "tick_us": {"p50": float(np.percentile(tk, 50)) if tk.size else None,
@@ -487,28 +531,49 @@ class CoordinatorNode(Node):
                 list(self._force_pubs.values()), stop):
             return
         handlers: dict[str, Callable[[Any, Any], None]] = {
-            "pose": lambda _u, item: self.handle_pose(item), "report": self.handle_report,
             "move": lambda _u, item: self.handle_move(item),
             "log": lambda _u, item: self.handle_log(item), "peer": self.handle_peer}
         reject = self.reject
+        inbox = self._inbox
         while not stop.is_set():
-            try:
-                kind, unit, item = self._inbox.get(
-                    timeout=min(POLL_S, self.timeout_s) if self._poses else POLL_S)
-            except queue.Empty:
-                guarded(reject, "deadline", lambda _: self._on_idle(), None)
-                continue
-            handler = handlers[kind]
-            guarded(reject, kind, functools.partial(handler, unit), item)
+            now = time.perf_counter()
+            if inbox.qsize():
+                kind, unit, item = inbox.get_nowait()
+                if kind in REQUESTS:
+                    self._frames(None, now)     # the frames that came before it (module doc)
+                guarded(reject, kind, functools.partial(handlers[kind], unit), item)
+                self._frames(None, now)         # a flood of requests holds back no frame
+            else:
+                stream, deadline = self._awaited_stream(now)
+                if not self._frames(stream, deadline):
+                    guarded(reject, "deadline", lambda _: self._on_idle(), None)
+                    continue
             if self._poses or self._pending_fetch is not None:
                 guarded(reject, "deadline", lambda _: self._on_idle(), None)
+
+    def _awaited_stream(self, now: float) -> tuple[str, float]:
+        """The stream whose frame the next tick needs (the pose, else the first missing
+        report of the oldest pose) and how long to wait for it (the pose's deadline, a pending
+        fetch's, at most POLL_S)."""
+        deadline = now + POLL_S
+        if self._pending_fetch is not None:
+            deadline = min(deadline, self._pending_fetch[2])
+        if not self._poses:
+            return self.keys.pose, deadline
+        k = min(self._poses)
+        deadline = min(deadline, self._waiting_since + self.timeout_s)
+        for u in self._awaited():
+            if k not in self._reports[u]:
+                return self.keys.report(u), deadline
+        return self.keys.pose, deadline
 
     def _on_idle(self) -> None:
         self.check_deadline()
         self._answer_fetch()
 
     def close(self) -> None:
-        undeclare_all((*self._subs, *self._force_pubs.values(), self._move_q, self._log_q))
+        self._channels.close()
+        undeclare_all((*self._force_pubs.values(), self._move_q, self._log_q))
         if self._pending_fetch is not None:
             refuse(self._pending_fetch[0], "coordinator stopping")
         if self._injector is not None:
