@@ -85,6 +85,7 @@ class SimNode(Node):
         self._early_ok = early_commands
         self._cmd_next: dict[str, ActuatorCommand] = {}
         self._waiting_tick = -1
+        self._last_in = self.units[0]    # the unit whose frame came last (_wait)
         self.deadline_misses_by_unit = {u: 0 for u in self.units}
         self.realtime = False
         self.overruns = 0
@@ -218,23 +219,31 @@ class SimNode(Node):
     def _wait(self, k: int, have: dict[str, Any], deadline: float) -> list[str]:
         """Take the units' frames until every live unit is in ``have`` or ``deadline``;
         returns the units still missing. Waiting for the units one after the other waits for
-        all of them: the frames of the others queue in their channels meanwhile."""
+        all of them (the frames of the others queue in their channels meanwhile); the unit
+        that came last at the tick before is waited for first, so that the others are mostly
+        there by then: one wake-up per tick rather than one per unit."""
         channels = self._channels
         assert channels is not None
-        for u in self.units:
-            while u not in have:
-                # An agent known to be gone, or late, is not waited for (module doc).
-                waited = u not in self._late and self.peer_alive("agent", u)
-                data = channels.wait(u, deadline) if waited else channels.take(u)
-                if data is None:
-                    if not waited or time.perf_counter() >= deadline:
-                        break
-                    continue      # woken: look at its liveliness again
+
+        def sweep() -> None:
+            # what is there, of every unit (late and lost ones too), without waiting
+            for u in self.units:
+                while u not in have and (data := channels.take(u)) is not None:
+                    self._receive(u, data, k)
+
+        sweep()
+        while True:
+            # An agent known to be gone, or late, is not waited for (module doc).
+            waited = [u for u in self.units if u not in have and u not in self._late
+                      and self.peer_alive("agent", u)]
+            if not waited or time.perf_counter() >= deadline:
+                break
+            u = self._last_in if self._last_in in waited else waited[0]
+            data = channels.wait(u, deadline)
+            if data is not None:      # (None: woken; look at the liveliness again)
+                self._last_in = u
                 self._receive(u, data, k)
-        # what a late or lost unit sent while the others were waited for counts too
-        for u in self.units:
-            while u not in have and (data := channels.take(u)) is not None:
-                self._receive(u, data, k)
+            sweep()
         return [u for u in self.units if u not in have]
 
     def collect_commands(self, k: int, hold: dict[str, ActuatorCommand],
