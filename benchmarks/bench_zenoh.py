@@ -1,9 +1,12 @@
 """Zenoh measurements for docs/protocol.md and docs/performance.md (one command, side by side).
 
     PYTHONPATH=$PWD python benchmarks/bench_zenoh.py [--n 5000] [--seconds 1.0] [--quick]
+        [--only round-trip|runs|platform]
 
-1. round trip between two Python processes (ping -> pong -> ping), per transport, QoS and
-   receive path: p50 / p99 / p99.9;
+1. round trip between two Python processes (ping -> pong -> ping), per transport, QoS,
+   receive path (a callback that hands the sample to the main thread through a queue, or the
+   main thread blocked in ``recv`` on Zenoh's FIFO channel as the runtime does) and payload
+   (heap, or shared memory): p50 / p99 / p99.9 and the CPU time of both processes;
 2. pitfalls: a channel queryable that does not drop its query; a put right after the peer
    declared its subscriber; liveliness loss of a killed and of a frozen (SIGSTOP) process;
 3. the distributed single-unit run at 10 kHz (mm-step) with and without the one-tick
@@ -36,7 +39,8 @@ PRIO = {"rt": zenoh.Priority.REAL_TIME, "data": zenoh.Priority.DATA}
 CC = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}
 
 
-def _open(listen: list[str], connect: list[str], lowlatency: bool = False) -> zenoh.Session:
+def _open(listen: list[str], connect: list[str], lowlatency: bool = False,
+          shm: bool = False) -> zenoh.Session:
     c = zenoh.Config()
     c.insert_json5("mode", '"peer"')
     c.insert_json5("scouting/multicast/enabled", "false")
@@ -46,61 +50,106 @@ def _open(listen: list[str], connect: list[str], lowlatency: bool = False) -> ze
     if lowlatency:
         c.insert_json5("transport/unicast/lowlatency", "true")
         c.insert_json5("transport/unicast/qos/enabled", "false")
+    if shm:
+        c.insert_json5("transport/shared_memory/enabled", "true")
     return zenoh.open(c)
 
 
-def _receiver(s: zenoh.Session, key: str, how: str):  # type: ignore[no-untyped-def]
-    q: queue.SimpleQueue = queue.SimpleQueue()
-    sub = s.declare_subscriber(key, zenoh.handlers.Callback(q.put, indirect=(how == "indirect")))
-    return sub, q
+class _Receiver:
+    """The receive path of one side: ``direct`` / ``indirect``: a callback (on Zenoh's thread,
+    or on a Python thread of zenoh-python's) puts the sample into a queue the main thread
+    waits on; ``fifo``: the main thread blocks in ``recv`` on Zenoh's FIFO channel (what
+    lau_platform.transport.channels does)."""
+
+    def __init__(self, s: zenoh.Session, key: str, how: str) -> None:
+        self.fifo = how == "fifo"
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        handler = zenoh.handlers.FifoChannel(256) if self.fifo else zenoh.handlers.Callback(
+            self.q.put, indirect=(how == "indirect"))
+        self.sub = s.declare_subscriber(key, handler)
+
+    def get(self, timeout: float) -> bytes:
+        sample = self.sub.recv() if self.fifo else self.q.get(timeout=timeout)
+        return sample.payload.to_bytes()
 
 
-def pong(ep: str, how: str, prio: str, express: bool, cc: str, lowlat: bool) -> None:
-    s = _open([ep], [], lowlat)
-    pub = s.declare_publisher("bench/pong", priority=PRIO[prio], express=express,
-                              congestion_control=CC[cc])
-    _sub, q = _receiver(s, "bench/ping", how)
+class _Sender:
+    """A publisher whose payload is copied into a shared-memory buffer first (``shm``)."""
+
+    def __init__(self, s: zenoh.Session, key: str, prio: str, express: bool, cc: str,
+                 shm: bool) -> None:
+        self.pub = s.declare_publisher(key, priority=PRIO[prio], express=express,
+                                       congestion_control=CC[cc])
+        self.provider = zenoh.shm.ShmProvider.default_backend(1 << 20) if shm else None
+
+    def put(self, data: bytes) -> None:
+        if self.provider is None:
+            self.pub.put(data)
+            return
+        buf = self.provider.alloc(len(data), policy=zenoh.shm.BlockOn(
+            zenoh.shm.GarbageCollect()))
+        buf[:] = data
+        self.pub.put(buf)
+
+
+def pong(ep: str, how: str, prio: str, express: bool, cc: str, lowlat: bool,
+         shm: bool) -> None:
+    s = _open([ep], [], lowlat, shm)
+    pub = _Sender(s, "bench/pong", prio, express, cc, shm)
+    rx = _Receiver(s, "bench/ping", how)
     print("ready", flush=True)
+    n, cpu0 = 0, 0.0
     while True:
         try:
-            b = q.get(timeout=30).payload.to_bytes()
+            b = rx.get(timeout=30)
         except queue.Empty:
             break
         if b == b"stop":
             break
+        if n == 0:
+            cpu0 = time.process_time()      # from the first round trip on: no start-up
+        n += 1
         pub.put(b)
+    print(f"cpu {(time.process_time() - cpu0) / max(n - 1, 1)}", flush=True)
     s.close()
 
 
-def ping(ep: str, how: str, prio: str, express: bool, cc: str, lowlat: bool, n: int) -> dict:
+def ping(ep: str, how: str, prio: str, express: bool, cc: str, lowlat: bool, n: int,
+         shm: bool = False) -> dict:
     child = subprocess.Popen([sys.executable, __file__, "--pong", ep, how, prio,
-                              str(int(express)), cc, str(int(lowlat))],
+                              str(int(express)), cc, str(int(lowlat)), str(int(shm))],
                              stdout=subprocess.PIPE, text=True)
     assert child.stdout is not None
     child.stdout.readline()
-    s = _open([], [ep], lowlat)
-    pub = s.declare_publisher("bench/ping", priority=PRIO[prio], express=express,
-                              congestion_control=CC[cc])
-    _sub, q = _receiver(s, "bench/pong", how)
+    s = _open([], [ep], lowlat, shm)
+    pub = _Sender(s, "bench/ping", prio, express, cc, shm)
+    rx = _Receiver(s, "bench/pong", how)
     ml: queue.SimpleQueue = queue.SimpleQueue()
-    listener = pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
-    while not pub.matching_status.matching:
+    listener = pub.pub.declare_matching_listener(zenoh.handlers.Callback(ml.put))
+    while not pub.pub.matching_status.matching:
         ml.get(timeout=10)
     lat = []
     payload = bytes(48)
+    cpu0 = 0.0
     for i in range(n + 200):
+        if i == 200:
+            cpu0 = time.process_time()
         t0 = time.perf_counter_ns()
         pub.put(payload)
-        q.get(timeout=5)
+        rx.get(timeout=5)
         if i >= 200:
             lat.append(time.perf_counter_ns() - t0)
+    cpu_ping = time.process_time() - cpu0
     pub.put(b"stop")
+    line = child.stdout.readline()
     listener.undeclare()
     s.close()
     child.wait(10)
     a = np.array(lat) / 1e3
+    cpu_pong = float(line.split()[1]) if line.startswith("cpu") else float("nan")
     return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
-            "p99.9_us": float(np.percentile(a, 99.9)), "max_us": float(a.max())}
+            "p99.9_us": float(np.percentile(a, 99.9)), "max_us": float(a.max()),
+            "cpu_ping_us": cpu_ping / n * 1e6, "cpu_pong_us": cpu_pong * 1e6}
 
 
 def bench_round_trip(tmp: str, n: int, quick: bool) -> list[tuple[str, dict]]:
@@ -113,13 +162,17 @@ def bench_round_trip(tmp: str, n: int, quick: bool) -> list[tuple[str, dict]]:
         ("tcp   rt express block direct", "tcp", "direct", "rt", True, "block", False),
         ("tcp   data       block direct", "tcp", "direct", "data", False, "block", False),
         ("tcp   lowlatency       direct", "tcp", "direct", "data", False, "block", True),
+        ("unix  lowlatency rt    direct", "unix", "direct", "rt", True, "block", True),
+        ("unix  lowlatency rt    fifo", "unix", "fifo", "rt", True, "block", True),
+        ("unix  lowlatency data  fifo", "unix", "fifo", "data", False, "drop", True),
+        ("unix  lowlatency rt    fifo shm", "unix", "fifo", "rt", True, "block", True),
     ]
     if quick:
         cases = cases[:2]
     for i, (name, tr, how, prio, ex, cc, ll) in enumerate(cases):
         ep = (f"unixsock-stream/{tmp}/rt{i}.sock" if tr == "unix"
               else f"tcp/127.0.0.1:{27447 + i}")
-        rows.append((name, ping(ep, how, prio, ex, cc, ll, n)))
+        rows.append((name, ping(ep, how, prio, ex, cc, ll, n, shm=name.endswith("shm"))))
         print(f"  {name:34s} " + "  ".join(f"{k}={v:8.1f}" for k, v in rows[-1][1].items()),
               flush=True)
     return rows
@@ -347,16 +400,20 @@ def bench_platform(tmp: str, seconds: float) -> list[tuple[str, dict]]:
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--pong":
-        ep, how, prio, ex, cc, ll = sys.argv[2:8]
-        pong(ep, how, prio, ex == "1", cc, ll == "1")
+        ep, how, prio, ex, cc, ll, shm = sys.argv[2:9]
+        pong(ep, how, prio, ex == "1", cc, ll == "1", shm == "1")
         return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=5000, help="round trips per case")
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated s per run")
     ap.add_argument("--quick", action="store_true", help="fewer cases")
-    ap.add_argument("--only", choices=("runs", "platform"), help="only this part")
+    ap.add_argument("--only", choices=("round-trip", "runs", "platform"),
+                    help="only this part")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="lzb", dir="/tmp") as tmp:
+        if args.only == "round-trip":
+            print(json.dumps({"round_trip": dict(bench_round_trip(tmp, args.n, args.quick))}))
+            return
         if args.only == "runs":
             print(json.dumps({"runs": dict(bench_runs(tmp, args.seconds))}))
             return
