@@ -9,6 +9,7 @@ compared with the same system in one process, bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import os
 import threading
 import time
 from pathlib import Path
@@ -67,6 +68,15 @@ def _assert_same(a: Record, b: Record) -> None:
     assert a.units == b.units
 
 
+def _child_policies(link) -> set[int]:  # type: ignore[no-untyped-def]
+    """The scheduling policies of every thread of the link's running children."""
+    out = set()
+    for proc in link.children.procs.values():
+        for tid in os.listdir(f"/proc/{proc.pid}/task"):
+            out.add(os.sched_getscheduler(int(tid)))
+    return out
+
+
 def _both(cfg, n: int, target) -> tuple[Record, Record, dict]:  # type: ignore[no-untyped-def]
     """The same system and schedule in one process and distributed (one agent process per
     unit and the coordinator)."""
@@ -75,7 +85,10 @@ def _both(cfg, n: int, target) -> tuple[Record, Record, dict]:  # type: ignore[n
     run(system, PlatformPlant(cfg), InProcessLink(system, "improved"), n, ref, setup=target)
     rec = Record("t", cfg.meta.seed, {})
     with zenoh_link(system, tuning="improved") as link:
+        assert os.SCHED_BATCH not in _child_policies(link)
         stats = run(system, PlatformPlant(cfg), link, n, rec, setup=target).stats
+        # a lockstep run puts the controllers it spawned on SCHED_BATCH, every thread
+        assert _child_policies(link) == {os.SCHED_BATCH}
     return ref, rec, stats
 
 
@@ -212,6 +225,7 @@ def test_realtime_paces_to_the_wall_clock_and_reports_its_misses(bench: BenchCon
                     realtime=True).stats
         tel = {t["role"]: t for t in query_telemetry(sim.session,
                                                      Keys("bench").all_telemetry, 5.0)}
+        assert os.SCHED_BATCH not in _child_policies(link)   # paced: default scheduling
     assert stats["realtime"] is True and stats["ticks"] == n
     assert stats["wall_s"] >= (n - 1) * ts          # paced: never faster than the clock
     # A miss costs at most the rest of its tick: far below one 5 s lockstep timeout.

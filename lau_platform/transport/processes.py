@@ -125,6 +125,28 @@ class Children:
             self.start("coordinator", coordinator_argv(
                 config_path, hub, [*extra, *coord_extra, *mine("coordinator", COORDINATOR_ID)]))
 
+    def batch_scheduling(self) -> None:
+        """Every thread of every running child on the SCHED_BATCH policy (Linux; best
+        effort): its wake-ups then no longer preempt the process that runs, so that on a
+        machine with fewer cores than processes each runs its tick to its next wait instead
+        of being switched out at every frame another one receives (measured for the 3-unit
+        platform, docs/performance.md). Same share of the CPU; for lockstep runs only, where
+        no wall-clock deadline is waited for."""
+        batch = getattr(os, "SCHED_BATCH", None)
+        if batch is None:
+            return
+        param = os.sched_param(0)
+        for p in self.procs.values():
+            if p.poll() is not None:
+                continue
+            try:
+                tids = os.listdir(f"/proc/{p.pid}/task")
+            except OSError:
+                continue
+            for tid in tids:
+                with contextlib.suppress(OSError, ValueError):
+                    os.sched_setscheduler(int(tid), batch, param)
+
     def crashed(self) -> dict[str, int]:
         """Children that exited on their own with a non-zero code: name -> exit code."""
         return {n: p.returncode for n, p in self.procs.items()

@@ -121,6 +121,9 @@ class ZenohLink:
     def start(self, recording: bool, realtime: bool) -> None:
         sim = self.sim
         sim.realtime = realtime
+        if not realtime:
+            # the controllers spawned for this run: lockstep, no wall-clock deadline
+            self.children.batch_scheduling()
         if recording:
             sim.start_signal_logs()
             if self.system.coordinated:
