@@ -18,15 +18,26 @@ __version__ = "0.1.0"
 _KERNEL_PACKAGES = ("lau_platform", "agents", "sim")
 
 
-def kernel_cache_dir(root: Path, base: Path) -> Path:
-    """``base/lau_platform/numba/<key>``, the key a digest of the stamps (path, modification
-    time, size) of every source file of :data:`_KERNEL_PACKAGES` under ``root``."""
+def source_stamp(root: Path) -> str:
+    """A digest of the stamps (path, modification time, size) of every source file of
+    :data:`_KERNEL_PACKAGES` under ``root``: it names the caches of compiled kernels and of
+    designs (:mod:`lau_platform.design_cache`), so a change of any source starts fresh ones."""
     stamp = hashlib.sha256()
     for pkg in _KERNEL_PACKAGES:
         for path in sorted((root / pkg).rglob("*.py")):
             st = path.stat()
             stamp.update(f"{path}\0{st.st_mtime_ns}\0{st.st_size}\n".encode())
-    return base / "lau_platform" / "numba" / stamp.hexdigest()[:16]
+    return stamp.hexdigest()[:16]
+
+
+def cache_base() -> Path:
+    """``$XDG_CACHE_HOME``, else ``~/.cache``."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+
+
+def kernel_cache_dir(root: Path, base: Path) -> Path:
+    """``base/lau_platform/numba/<key>``, the key :func:`source_stamp` of ``root``."""
+    return base / "lau_platform" / "numba" / source_stamp(root)
 
 
 def _kernel_cache() -> None:
@@ -42,8 +53,7 @@ def _kernel_cache() -> None:
     """
     if "NUMBA_CACHE_DIR" in os.environ or "numba" in sys.modules:
         return
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    where = kernel_cache_dir(Path(__file__).resolve().parent.parent, base)
+    where = kernel_cache_dir(Path(__file__).resolve().parent.parent, cache_base())
     try:
         where.mkdir(parents=True, exist_ok=True)
     except OSError:

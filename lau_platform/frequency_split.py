@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy import signal
 
+from lau_platform.design_cache import cached
 from lau_platform.errors import DesignError
 from lau_platform.kernel_state import array_of
 
@@ -48,6 +48,7 @@ class SplitDesign:
     desat_gain: float = 0.0     # g Ts of the coil desaturation integrator (0: thesis split)
 
 
+@cached
 def design_split(order: int, cutoff_hz: float, ts_s: float,
                  desaturation_rad_s: float = 0.0) -> SplitDesign:
     """Design L(z) with ``scipy.signal.butter(order, cutoff_hz, fs=1/ts_s)`` (3.39), plus the
@@ -60,6 +61,8 @@ def design_split(order: int, cutoff_hz: float, ts_s: float,
         raise DesignError(f"frequency split: expected a coil desaturation rate in [0, "
                           f"{2 * math.pi * cutoff_hz:.4g}) rad/s (below the split cut-off), "
                           f"got {desaturation_rad_s!r} rad/s")
+    from scipy import signal  # (here: a cached design never imports it, design_cache)
+
     b, a = signal.butter(order, cutoff_hz, fs=fs)
     sos = signal.butter(order, cutoff_hz, fs=fs, output="sos")
     zi = signal.sosfilt_zi(sos)

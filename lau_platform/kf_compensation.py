@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-import scipy.linalg
 
+from lau_platform.design_cache import cached
 from lau_platform.errors import DesignError
 from lau_platform.kernel_state import array_of, slot
 from lau_platform.lau_model import pneumatic_ss_zoh
@@ -49,8 +49,11 @@ class KfDesign:
     gain: tuple[float, float, float]
 
 
+@cached
 def design_kf(al: AllocationConfig, pn: PneumaticConfig, ts_s: float) -> KfDesign:
     """Build (3.43) from the ZOH pneumatic model and solve for the steady-state gain."""
+    import scipy.linalg  # (here: a cached design never imports it, design_cache)
+
     ss = pneumatic_ss_zoh(pn, ts_s)
     f = np.zeros((N_STATES, N_STATES))
     f[0, 0] = 1.0

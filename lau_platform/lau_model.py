@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy import signal
 
+from lau_platform.design_cache import cached
 from lau_platform.errors import ModelError
 from lau_platform.params import CurrentConfig, PneumaticConfig
 
@@ -136,6 +136,7 @@ def pneumatic_tf(p: PneumaticConfig) -> tuple[np.ndarray, np.ndarray]:
     return np.array([p.gain_k_1_s2]), np.array([1.0, p.a1_1_s, p.a0_1_s2])
 
 
+@cached
 def pneumatic_ss_zoh(p: PneumaticConfig, ts_s: float) -> DiscreteSS:
     """ZOH discretisation of (2.16) in the thesis' state coordinates (3.52)-(3.54).
 
@@ -143,6 +144,8 @@ def pneumatic_ss_zoh(p: PneumaticConfig, ts_s: float) -> DiscreteSS:
     C = [1, 0] (the companion form of (2.36)). With Ts = 1e-4 s this gives
     A~ = [[0.99996, 9.9418e-5], [-0.89490, 0.98836]], B~ = [4.4832e-5, 0.89490]^T.
     """
+    from scipy import signal  # (here: a cached design never imports it, design_cache)
+
     a = np.array([[0.0, 1.0], [-p.a0_1_s2, -p.a1_1_s]])
     b = np.array([[0.0], [p.gain_k_1_s2]])
     c = np.array([[1.0, 0.0]])
@@ -151,8 +154,11 @@ def pneumatic_ss_zoh(p: PneumaticConfig, ts_s: float) -> DiscreteSS:
     return DiscreteSS(ad, bd, cd, dd, ts_s)
 
 
+@cached
 def pneumatic_tf_zoh(p: PneumaticConfig, ts_s: float) -> tuple[np.ndarray, np.ndarray]:
     """G_pneumatic(z), eq. (4.23): ZOH of (2.16); numerator and denominator in powers of z."""
+    from scipy import signal
+
     num, den = pneumatic_tf(p)
     numd, dend, _ = signal.cont2discrete((num, den), ts_s, method="zoh")
     numd = np.atleast_1d(np.squeeze(numd))

@@ -18,9 +18,8 @@ from typing import Protocol
 
 import numba
 import numpy as np
-import scipy.linalg
-from scipy import signal
 
+from lau_platform.design_cache import cached
 from lau_platform.errors import DesignError
 from lau_platform.kernel_state import array_of, slot
 
@@ -57,12 +56,16 @@ class LqrDesign:
     bd: np.ndarray
 
 
+@cached
 def design_lqr(w: LqrWeights, a_damp: float, ts_s: float, scale: float = LQR_SCALE
                ) -> LqrDesign:
     """Solve the DARE of (4.69)-(4.72) for damping ``a_damp`` (1/s) and state scaling ``scale``.
 
     Raises :class:`DesignError` if the Riccati equation has no stabilising solution.
     """
+    import scipy.linalg  # (here: a cached design never imports scipy, design_cache)
+    from scipy import signal
+
     a = np.array([[0.0, 1.0, 0.0], [0.0, -a_damp, 0.0], [-1.0, 0.0, 0.0]])
     b = np.array([[0.0], [1.0], [0.0]])
     t = scale * np.eye(N_STATES)                            # (4.70)

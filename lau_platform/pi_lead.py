@@ -18,8 +18,8 @@ from typing import overload
 
 import numba
 import numpy as np
-from scipy import optimize, signal
 
+from lau_platform.design_cache import cached
 from lau_platform.errors import DesignError
 from lau_platform.kernel_state import array_of, slot
 from lau_platform.params import PiLeadConfig, PlantConfig
@@ -58,8 +58,11 @@ def loop_gain(w: np.ndarray | float, d_kp: float, d_ki: float, t: float, a: floa
     return c / (s * (s + c_m))
 
 
+@cached
 def design_pi_lead(p: PiLeadConfig, plant: PlantConfig, ts_s: float) -> PiLeadDesign:
     """Derive K_p, K_i (4.81)-(4.82), discretise the lead, compute crossover and phase margin."""
+    from scipy import optimize, signal  # (here: a cached design never imports scipy)
+
     c_m = plant.c_damp_n_s_m / plant.mass_kg
     kp = p.omega_s_rad_s**2                                  # (4.82)
     ki = c_m * kp                                            # (4.81)
