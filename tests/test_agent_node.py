@@ -252,10 +252,18 @@ def test_a_flood_of_future_force_commands_costs_no_memory_and_no_speed(
         for i in range(100000):
             pub.put(codec.encode_force("unit1", (k // ratio + 10**5 + i) * ratio, 30.0))
     p.wait_tick(p.tick + 300)
-    tel = p.telemetry()["agent/unit1"]
-    dropped = tel["frames"]["inbox_dropped"]
-    refused = tel["counters"]["rejected_by_kind"].get("force", 0) - before + dropped
-    assert refused >= 100000
+
+    def refused(tel: dict) -> int:
+        return (tel["counters"]["rejected_by_kind"].get("force", 0) - before
+                + tel["frames"]["inbox_dropped"])
+
+    # the agent reads the flood off its channel after the frames it needs (seconds on a busy
+    # machine): every frame must be counted by then, refused or dropped
+    def counted() -> dict | None:
+        tel = p.telemetry().get("agent/unit1")     # (a reply can be lost on a busy machine)
+        return tel if tel is not None and refused(tel) >= 100000 else None
+
+    tel = poll(counted, what="every flood frame refused or dropped")
     assert rss_kb(pid) - rss_before < RSS_GROWTH_KB
     assert tel["platform"]["coordinator"] == "present"
     # the agent still works through the flood's frames for a while (seconds on a busy
@@ -323,10 +331,17 @@ def test_fuzzing_an_agent_ends_nothing_and_moves_nothing(platform: RunningPlatfo
                                     timeout=WAIT_S):
                 assert reply.ok is None
     p.wait_tick(p.tick + 300)
-    tel = p.telemetry()["agent/unit2"]
+
+    def refused(tel: dict) -> int:
+        return tel["counters"]["rejected"] + tel["frames"]["inbox_dropped"] - refused_before
+
+    # every fuzz frame counted, refused or dropped, once the agent has read them all
+    def counted() -> dict | None:
+        tel = p.telemetry().get("agent/unit2")     # (a reply can be lost on a busy machine)
+        return tel if tel is not None and refused(tel) >= 2 * FUZZ_MESSAGES else None
+
+    tel = poll(counted, what="every fuzz frame refused or dropped")
     assert tel["state"] == "running"
-    refused = tel["counters"]["rejected"] + tel["frames"]["inbox_dropped"] - refused_before
-    assert refused >= 2 * FUZZ_MESSAGES
     assert rss_round[0] - rss_before < FUZZ_FIRST_KB
     assert rss_round[1] - rss_round[0] < FUZZ_ROUND_KB
     _in_band(p, since)

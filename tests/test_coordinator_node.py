@@ -280,7 +280,14 @@ def test_floods_of_far_poses_and_reports_are_refused_at_no_cost(
             reps[u].put(codec.encode_report(u, t, 2.5, 0.0, 0.0, i % 2 == 0))
     k_after = p.tick
     p.wait_tick(k_after + 300)
-    tel = _coord(p)
+    # the coordinator reads the flood off its channels between the frames it needs: wait
+    # (bounded) until it has counted as many as were sent, then they must be exactly those
+    def counted() -> dict | None:
+        tel = p.telemetry().get("coordinator/coord")   # (a reply can be lost on a busy machine)
+        return tel if tel is not None and (
+            _refused(tel, "report") - _refused(before, "report") >= 100000) else None
+
+    tel = poll(counted, what="the flood's 100 000 reports refused")
     assert _refused(tel, "pose") - _refused(before, "pose") == 1
     assert _refused(tel, "report") - _refused(before, "report") == 100000
     assert tel["last_coordinator_tick"] > k_after
@@ -355,13 +362,20 @@ def test_fuzzing_the_coordinator_ends_nothing_and_moves_nothing(
                 for reply in client.get(key, payload=payload, timeout=WAIT_S):
                     assert reply.ok is None, (key, payload[:40])
     p.wait_tick(p.tick + 300)
-    tel = _coord(p)
+
+    def n_counted(tel: dict) -> int:
+        refused = sum(_refused(tel, kind) - _refused(before, kind) for kind in ("pose", "report"))
+        return refused + tel["frames"]["inbox_dropped"] - before["frames"]["inbox_dropped"]
+
+    def counted() -> dict | None:
+        tel = p.telemetry().get("coordinator/coord")   # (a reply can be lost on a busy machine)
+        return tel if tel is not None and n_counted(tel) >= 2 * FUZZ_MESSAGES else None
+
+    # every fuzz frame is refused, or dropped by the bounded overflow of a coordinator that
+    # cannot keep up with the flood on a loaded machine: counted either way, once it has read
+    # them all
+    tel = poll(counted, what="every fuzz frame refused or dropped")
     assert tel["state"] == "running"
-    refused = sum(_refused(tel, kind) - _refused(before, kind) for kind in ("pose", "report"))
-    dropped = tel["frames"]["inbox_dropped"] - before["frames"]["inbox_dropped"]
-    # every fuzz frame is refused, or dropped by the bounded inbox of a coordinator that
-    # cannot keep up with the flood on a loaded machine: counted either way
-    assert refused + dropped >= 2 * FUZZ_MESSAGES
     assert tel["moves"]["accepted"] == before["moves"]["accepted"]   # nothing moved it
     assert rss_round[0] - rss_before < FUZZ_FIRST_KB
     assert rss_round[1] - rss_round[0] < FUZZ_ROUND_KB
