@@ -64,7 +64,11 @@ def cached(fn: Callable[P, R]) -> Callable[P, R]:
         where = design_dir()
         if where is None:
             return fn(*args, **kwargs)
-        digest = hashlib.sha256(pickle.dumps((name, args, sorted(kwargs.items())), 5))
+        try:
+            key = pickle.dumps((name, args, sorted(kwargs.items())), 5)
+        except (pickle.PicklingError, TypeError, AttributeError):
+            return fn(*args, **kwargs)      # arguments that cannot name a file: not kept
+        digest = hashlib.sha256(key)
         path = where / f"{name}-{digest.hexdigest()[:32]}.pickle"
         kept = _load(path, name)
         if kept is not None:

@@ -8,6 +8,7 @@ import os
 import pickle
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -99,3 +100,18 @@ def test_a_process_with_its_designs_kept_does_not_import_scipy_signal(tmp_path: 
     assert all(r.returncode == 0 for r in runs), [r.stderr[-2000:] for r in runs]
     assert runs[0].stdout.strip() == "['scipy.optimize', 'scipy.signal']"   # computed
     assert runs[1].stdout.strip() == "[]"                                   # kept
+
+
+def test_arguments_that_cannot_name_a_file_are_computed_every_time(cache: Path) -> None:
+    calls: list[int] = []
+
+    @design_cache.cached
+    def design(gain: object) -> int:
+        calls.append(1)
+        return 7
+
+    lock = threading.Lock()          # not picklable
+    assert design(lock) == 7 and design(lock) == 7
+    assert len(calls) == 2 and _files(cache) == []
+    assert design(3) == 7 and design(3) == 7          # picklable: computed once, then kept
+    assert len(calls) == 3 and len(_files(cache)) == 1
