@@ -129,3 +129,31 @@ def test_a_stream_nobody_reads_is_kept_in_order_up_to_its_limit_and_the_rest_cou
         assert kept == [_frame(i) for i in range(limit)]
     finally:
         ch.close()
+
+
+def test_a_keeper_error_is_logged_and_the_wait_still_ends(
+        sessions: tuple[zenoh.Session, zenoh.Session], monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
+    """Every wait ends only through the keeper: an error in one of its rounds must not end it
+    (nor leave the wait it took the deadline of)."""
+    hub, _peer = sessions
+    real = Channels._keep_once
+    failed = threading.Event()
+
+    def fails_once(self: Channels) -> None:
+        if not failed.is_set():
+            failed.set()
+            raise RuntimeError("keeper round failed")
+        real(self)
+
+    monkeypatch.setattr(Channels, "_keep_once", fails_once)
+    ch = Channels(hub, {"a": KEY}, name="t")
+    try:
+        assert failed.wait(WAIT_S)
+        for _ in range(2):                  # after the failed round, deadlines still end waits
+            t0 = time.perf_counter()
+            assert ch.wait("a", t0 + 0.2) is None
+            assert 0.2 <= time.perf_counter() - t0 < WAIT_S
+    finally:
+        ch.close()
+    assert "keeper round failed" in caplog.text

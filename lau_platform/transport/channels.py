@@ -32,6 +32,7 @@ Only the main loop calls :meth:`~Channels.wait`, :meth:`~Channels.take` and
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -42,7 +43,7 @@ from typing import Any
 import zenoh
 
 from lau_platform.transport.guards import INBOX_LIMIT
-from lau_platform.transport.node import undeclare_all
+from lau_platform.transport.node import log, undeclare_all
 
 #: Samples a stream's Zenoh channel holds before Zenoh's receiving thread waits for room
 #: (until the main loop or the keeper reads them). The lockstep has at most two frames of a
@@ -162,26 +163,42 @@ class Channels:
                 self._alarm.notify()
 
     def _keep(self) -> None:
+        # Every wait of the main loop ends only through the keeper (a channel's recv has no
+        # timeout): an unexpected error is logged and the keeper goes on, it never ends.
         while not self._closed:
-            with self._alarm:
-                now = time.perf_counter()
-                self._until = min(self._at, now + KEEPER_S)
-                if self._until > now:
-                    self._alarm.wait(self._until - now)
-                self._until = -math.inf
-                now = time.perf_counter()
-                due = self._at <= now
-                if due:
-                    self._at = math.inf
-            moved = False
-            for stream, lock in self._locks.items():
-                if now - self._seen[stream] > KEEPER_S and lock.acquire(blocking=False):
-                    try:
-                        moved = self._move(stream) or moved
-                    finally:
-                        lock.release()
-            if due or moved:
-                self.wake()
+            try:
+                self._keep_once()
+            except Exception:
+                log.exception("%s: channel keeper", self._keeper.name)
+                # the round may have taken a deadline without waking its wait: wake it now
+                # (a wait woken early looks again and waits anew)
+                with contextlib.suppress(Exception):
+                    self.wake()
+                time.sleep(KEEPER_S)
+
+    def _keep_once(self) -> None:
+        """One round of the keeper: sleep until the current wait's deadline or KEEPER_S, move
+        the streams the main loop has not read, wake the main loop if a deadline passed or
+        frames were moved."""
+        with self._alarm:
+            now = time.perf_counter()
+            self._until = min(self._at, now + KEEPER_S)
+            if self._until > now:
+                self._alarm.wait(self._until - now)
+            self._until = -math.inf
+            now = time.perf_counter()
+            due = self._at <= now
+            if due:
+                self._at = math.inf
+        moved = False
+        for stream, lock in self._locks.items():
+            if now - self._seen[stream] > KEEPER_S and lock.acquire(blocking=False):
+                try:
+                    moved = self._move(stream) or moved
+                finally:
+                    lock.release()
+        if due or moved:
+            self.wake()
 
     def _move(self, stream: str) -> bool:
         """(stream's lock held) the stream's channel into its overflow queue (module doc);
