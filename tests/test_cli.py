@@ -15,7 +15,7 @@ import signal
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -255,10 +255,19 @@ def _limit_file_size() -> None:
 
 def test_full_disk_leaves_no_record_behind(tmp_path: Path) -> None:
     out = tmp_path / "o"
-    proc = subprocess.run(
-        [sys.executable, "-m", "lau_platform.cli", "run", "constant-pressure", "--duration",
-         "0.5", "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, preexec_fn=_limit_file_size)
+
+    def run(where: Path, limit: Callable[[], None] | None) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "lau_platform.cli", "run", "constant-pressure", "--duration",
+             "0.5", "--out", str(where)], cwd=ROOT, capture_output=True, text=True,
+            timeout=300, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+            preexec_fn=limit)
+
+    # first without the limit: the kernels and designs this run needs are then in their
+    # caches, so the full disk meets the record (what this test is about), not numba's cache
+    warm = run(tmp_path / "warm", None)
+    assert warm.returncode == 0, warm.stderr
+    proc = run(out, _limit_file_size)
     assert proc.returncode == 1, proc.stderr
     assert "cannot write" in _one_line(proc)
     assert list(out.iterdir()) == []     # no record, no partial file, no temporary file
