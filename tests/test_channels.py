@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -157,3 +157,53 @@ def test_a_keeper_error_is_logged_and_the_wait_still_ends(
     finally:
         ch.close()
     assert "keeper round failed" in caplog.text
+
+
+def _flood_time(peer: zenoh.Session, key: str, n: int, received: Callable[[], int]) -> float:
+    """Seconds from the first of ``n`` puts on ``key`` until ``received()`` counts them all."""
+    pub = publisher(peer, key)
+    t0 = time.perf_counter()
+    for i in range(n):
+        pub.put(_frame(i))
+    end = t0 + WAIT_S
+    while received() < n:
+        assert time.perf_counter() < end, f"{received()} of {n} frames after {WAIT_S} s"
+        time.sleep(0.002)
+    return time.perf_counter() - t0
+
+
+def test_a_flood_on_a_stream_the_loop_does_not_wait_on_goes_at_the_pace_it_comes(
+        sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """A full channel stalls Zenoh's thread; while the main loop waits on another stream only
+    the keeper empties it. Against a callback subscriber on the same link (the anchor, in the
+    same run), the flood must not take twenty times as long (2.8-6.3 times with four CPU
+    burners running); with one keeper round per KEEPER_S it took 60 times (16 frames per
+    20 ms)."""
+    hub, peer = sessions
+    n = 10000
+    got = [0]
+    anchor_sub = hub.declare_subscriber(
+        "lau-test/channels/anchor", lambda _s: got.__setitem__(0, got[0] + 1))
+    anchor = _flood_time(peer, "lau-test/channels/anchor", n, lambda: got[0])
+    anchor_sub.undeclare()
+
+    ch = Channels(hub, {"a": KEY, "b": OTHER}, name="t")
+    taken = [0]
+    stop = threading.Event()
+
+    def main_loop() -> None:       # waits on "a" (nothing comes), reads "b" in between
+        while not stop.is_set():
+            ch.wait("a", time.perf_counter() + 0.05)
+            while ch.take("b") is not None:
+                taken[0] += 1
+
+    loop = threading.Thread(target=main_loop)
+    loop.start()
+    try:
+        flood = _flood_time(peer, OTHER, n, lambda: taken[0] + ch.dropped)
+    finally:
+        stop.set()
+        loop.join(WAIT_S)
+        ch.close()
+    assert taken[0] == n and ch.dropped == 0
+    assert flood < 20 * max(anchor, 0.05), (flood, anchor)

@@ -23,6 +23,9 @@ each) and a keeper thread that adds what Zenoh's channels lack:
   one, answers a request, or hangs) is moved by the keeper into the stream's bounded overflow
   queue (:data:`~guards.INBOX_LIMIT` frames, beyond that dropped and counted in
   :attr:`Channels.dropped`), and a main loop waiting on another stream is woken to read it.
+  Once the keeper finds a channel full (a flood), it drains every stream the main loop is not
+  reading at that moment every :data:`FLOOD_S` until a round finds nothing to move: a flood
+  then stalls Zenoh's thread for 1 ms at a time, not 20.
   The main loop reads a stream's overflow queue first. Every frame is seen in arrival order or
   counted as dropped, as with the callback inbox (:mod:`lau_platform.transport.guards`).
 
@@ -53,6 +56,9 @@ CHANNEL_CAPACITY = 16
 #: The main loop away from its channels for this long (s): the keeper empties them into the
 #: overflow queues, and it looks at least this often (module doc).
 KEEPER_S = 0.02
+#: In a flood (module doc) the keeper looks this often (s): a full channel then stalls
+#: Zenoh's receiving thread for at most this long.
+FLOOD_S = 0.001
 
 _DELETE = zenoh.SampleKind.DELETE
 
@@ -66,6 +72,7 @@ class Channels:
                  pending: Callable[[], bool] = lambda: False,
                  capacity: int = CHANNEL_CAPACITY, overflow_limit: int = INBOX_LIMIT) -> None:
         self._pending = pending
+        self._capacity = capacity
         self._overflow_limit = overflow_limit
         self.dropped = 0
         self._subs: dict[str, Any] = {}
@@ -88,6 +95,9 @@ class Channels:
         self._alarm = threading.Condition(threading.Lock())
         self._at = math.inf                   # the deadline of the current wait
         self._until = -math.inf               # what the keeper sleeps until (-inf: awake)
+        # a channel was full at a round of the keeper: a flood, which it drains every FLOOD_S
+        # until a round finds nothing to move
+        self._flooded = False
         self._closed = False
         # a wake-up and close() never overlap: undeclaring a publisher while another thread
         # is inside its delete() fails ("Already borrowed")
@@ -177,12 +187,13 @@ class Channels:
                 time.sleep(KEEPER_S)
 
     def _keep_once(self) -> None:
-        """One round of the keeper: sleep until the current wait's deadline or KEEPER_S, move
-        the streams the main loop has not read, wake the main loop if a deadline passed or
+        """One round of the keeper: sleep until the current wait's deadline or KEEPER_S
+        (FLOOD_S in a flood), move the streams the main loop has not read (every stream it is
+        not reading at this moment, in a flood), wake the main loop if a deadline passed or
         frames were moved."""
         with self._alarm:
             now = time.perf_counter()
-            self._until = min(self._at, now + KEEPER_S)
+            self._until = min(self._at, now + (FLOOD_S if self._flooded else KEEPER_S))
             if self._until > now:
                 self._alarm.wait(self._until - now)
             self._until = -math.inf
@@ -190,25 +201,35 @@ class Channels:
             due = self._at <= now
             if due:
                 self._at = math.inf
-        moved = False
+        # A full channel stalls Zenoh's receiving thread, and with it every stream of the link
+        # (the one the main loop waits on too): in a flood the keeper therefore drains every
+        # stream the main loop does not hold, every FLOOD_S, until the flood has passed.
+        moved = full = False
         for stream, lock in self._locks.items():
-            if now - self._seen[stream] > KEEPER_S and lock.acquire(blocking=False):
+            if ((self._flooded or now - self._seen[stream] > KEEPER_S)
+                    and lock.acquire(blocking=False)):
                 try:
-                    moved = self._move(stream) or moved
+                    n = self._move(stream)
                 finally:
                     lock.release()
+                moved = moved or n > 0
+                full = full or n >= self._capacity
+        if full:
+            self._flooded = True
+        elif not moved:
+            self._flooded = False
         if due or moved:
             self.wake()
 
-    def _move(self, stream: str) -> bool:
+    def _move(self, stream: str) -> int:
         """(stream's lock held) the stream's channel into its overflow queue (module doc);
-        whether a frame was there."""
+        how many frames were there."""
         sub, over = self._subs[stream], self._overflow[stream]
-        moved = False
+        moved = 0
         while (sample := sub.try_recv()) is not None:
             if sample.kind == _DELETE:
                 continue
-            moved = True
+            moved += 1
             if len(over) < self._overflow_limit:
                 over.append(sample.payload.to_bytes())
             else:
