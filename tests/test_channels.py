@@ -152,8 +152,10 @@ def test_a_keeper_error_is_logged_and_the_wait_still_ends(
         assert failed.wait(WAIT_S)
         for _ in range(2):                  # after the failed round, deadlines still end waits
             t0 = time.perf_counter()
-            assert ch.wait("a", t0 + 0.2) is None
-            assert 0.2 <= time.perf_counter() - t0 < WAIT_S
+            end = t0 + 0.2
+            while time.perf_counter() < end:   # (the keeper's wake after its error may end
+                assert ch.wait("a", end) is None   # a wait early: the loop waits again)
+            assert time.perf_counter() - t0 < WAIT_S
     finally:
         ch.close()
     assert "keeper round failed" in caplog.text
