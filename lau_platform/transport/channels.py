@@ -24,8 +24,8 @@ each) and a keeper thread that adds what Zenoh's channels lack:
   queue (:data:`~guards.INBOX_LIMIT` frames, beyond that dropped and counted in
   :attr:`Channels.dropped`), and a main loop waiting on another stream is woken to read it.
   Once the keeper finds a channel full (a flood), it drains every stream the main loop is not
-  reading at that moment every :data:`FLOOD_S` until a round finds nothing to move: a flood
-  then stalls Zenoh's thread for 1 ms at a time, not 20.
+  reading at that moment every :data:`FLOOD_S` until a round finds every channel below its
+  capacity: a flood then stalls Zenoh's thread for 1 ms at a time, not 20.
   The main loop reads a stream's overflow queue first. Every frame is seen in arrival order or
   counted as dropped, as with the callback inbox (:mod:`lau_platform.transport.guards`).
 
@@ -95,8 +95,8 @@ class Channels:
         self._alarm = threading.Condition(threading.Lock())
         self._at = math.inf                   # the deadline of the current wait
         self._until = -math.inf               # what the keeper sleeps until (-inf: awake)
-        # a channel was full at a round of the keeper: a flood, which it drains every FLOOD_S
-        # until a round finds nothing to move
+        # a channel was full at the keeper's last round: a flood, which it drains every
+        # FLOOD_S until a round finds every channel below its capacity
         self._flooded = False
         self._closed = False
         # a wake-up and close() never overlap: undeclaring a publisher while another thread
@@ -214,10 +214,9 @@ class Channels:
                     lock.release()
                 moved = moved or n > 0
                 full = full or n >= self._capacity
-        if full:
-            self._flooded = True
-        elif not moved:
-            self._flooded = False
+        # a flood fills a channel within FLOOD_S; the streams the loop reads do not (at most
+        # a few frames per ms), so the keeper leaves the flood mode when the flood has passed
+        self._flooded = full
         if due or moved:
             self.wake()
 
