@@ -69,11 +69,19 @@ def _assert_same(a: Record, b: Record) -> None:
 
 
 def _child_policies(link) -> set[int]:  # type: ignore[no-untyped-def]
-    """The scheduling policies of every thread of the link's running children."""
+    """The scheduling policies of every thread of the link's running children (a thread or a
+    child that ends while they are read is skipped: the run may be ending)."""
     out = set()
     for proc in link.children.procs.values():
-        for tid in os.listdir(f"/proc/{proc.pid}/task"):
-            out.add(os.sched_getscheduler(int(tid)))
+        try:
+            tids = os.listdir(f"/proc/{proc.pid}/task")
+        except FileNotFoundError:
+            continue
+        for tid in tids:
+            try:
+                out.add(os.sched_getscheduler(int(tid)))
+            except ProcessLookupError:
+                continue
     return out
 
 
