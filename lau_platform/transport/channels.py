@@ -12,8 +12,8 @@ FIFO channel (Rust: no GIL taken on Zenoh's thread) and the main loop blocks in 
 each) and a keeper thread that adds what Zenoh's channels lack:
 
 * a deadline for every wait. A channel's ``recv`` has no timeout, so at the deadline the keeper
-  puts a DELETE sample on the channel's key for this session only
-  (``Locality.SESSION_LOCAL``), and :meth:`Channels.wake` does the same for the main loop's
+  puts a DELETE sample on the channel's key that only the process's own Zenoh session
+  receives (``Locality.SESSION_LOCAL``), and :meth:`Channels.wake` does the same for the main loop's
   other events (requests, liveliness, frames that still arrive by callback). A DELETE on these
   keys only ever means "look again": no frame is one, and no grant of the access-control table
   lets a peer send one;
